@@ -1,0 +1,61 @@
+"""Bezier curves in the standard Bernstein basis (thesis eq. 52, typo corrected).
+
+A curve of degree n over the interval [θa, θb] with control points P_0..P_n is
+
+    Φ(θ) = Σ_i C(n, i) (1 − s)^(n−i) s^i P_i,        s = (θ − θa) / (θb − θa).
+
+θb < θa is allowed (phases 3 and 4 run with decreasing θ); s outside [0, 1]
+extrapolates the polynomial, which the phase-1/3 convention of DESIGN.md §3 needs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["bernstein", "bezier", "bezier_derivative_points"]
+
+
+def bernstein(degree: int, s: Float[Array, ""]) -> Float[Array, " n+1"]:
+    """Bernstein basis values b_i(s) = C(n, i) (1 − s)^(n−i) s^i, i = 0..n."""
+    i = jnp.arange(degree + 1)
+    binom = jnp.asarray([math.comb(degree, k) for k in range(degree + 1)], dtype=jnp.float64)
+    return binom * (1.0 - s) ** (degree - i) * s**i
+
+
+def bezier_derivative_points(points: Float[Array, "... n+1"]) -> Float[Array, "... n"]:
+    """Control points of d/ds of a Bezier curve: n (P_{i+1} − P_i)."""
+    degree = points.shape[-1] - 1
+    return degree * (points[..., 1:] - points[..., :-1])
+
+
+def bezier(
+    points: Float[Array, "j n+1"], theta_a, theta_b, theta
+) -> tuple[Float[Array, " j"], Float[Array, " j"], Float[Array, " j"]]:
+    """Value, first and second θ-derivative of a Bezier curve.
+
+    Arguments:
+        points: control points, one row per joint, degree = columns − 1 (≥ 2 in gaits; ≥ 0 here).
+        theta_a, theta_b: interval ends (θa ≠ θb).
+        theta: where to evaluate.
+
+    Returns:
+        (Φ(θ), Φ′(θ), Φ″(θ)), each with one entry per row of `points`.
+    """
+    degree = points.shape[-1] - 1
+    width = theta_b - theta_a
+    s = (theta - theta_a) / width
+    value = points @ bernstein(degree, s)
+    if degree >= 1:
+        d1 = bezier_derivative_points(points)
+        first = (d1 @ bernstein(degree - 1, s)) / width
+    else:
+        first = jnp.zeros(points.shape[:-1])
+    if degree >= 2:
+        d2 = bezier_derivative_points(bezier_derivative_points(points))
+        second = (d2 @ bernstein(degree - 2, s)) / width**2
+    else:
+        second = jnp.zeros(points.shape[:-1])
+    return value, first, second

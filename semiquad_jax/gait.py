@@ -1,0 +1,223 @@
+"""Gaits as data: four phases of Bezier virtual holonomic constraints (DESIGN.md §3).
+
+Phase 1: hind leg in stance, front leg lifts, ends at θ̇ = 0.  Phase 2: front leg swings down,
+ends at the front-foot impact, then F²⁻³.  Phase 3: front leg in stance, hind leg lifts, ends
+at θ̇ = 0.  Phase 4: ends at the hind-foot impact, then F⁴⁻¹.  In phase k the actuated joints
+follow q_{2..5} = Φ_k(θ), a Bezier curve (bezier.py) over the interval [θa_k, θb_k]:
+
+* phase 1: [θ0, θe¹], θ0 the double-support angle of P1's first column;
+* phase 2: [θ*₁, θ_end2], θ*₁ the actual stop of phase 1, θ_end2 the double-support angle of
+  P2's last column;
+* phases 3 and 4 likewise with θ⁺ (after the impact), θe³, θ*₃ and P4's last column.
+
+θe¹ and θe³ are shape parameters only; the lift phases end where θ̇ = 0, before or beyond them.
+
+Rules applied by the simulator at each switch (:class:`ColumnRules`): position continuity sets
+the first column of phases 2–4 to the configuration where the previous phase ended; C¹ at the
+θ̇ = 0 switches sets the second column of phases 2 and 4 so that Φ′ is continuous (accelerations
+and torques are then continuous, since all rates vanish there); HZD impact invariance sets the
+second column of phase 3 so that the post-impact joint rates lie on the phase-3 constraint
+(Westervelt–Grizzle).  The thesis's own C² claim is not reproduced (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .bezier import bezier
+
+__all__ = [
+    "ColumnRules",
+    "Gait",
+    "PhaseCurve",
+    "double_support_angle",
+    "load_gaits",
+    "load_gait",
+    "save_gait",
+    "PHASE_DIRECTION",
+    "LIFT_PHASES",
+    "GAIT_FORMAT",
+]
+
+GAIT_FORMAT = "semiquad_jax.gait/1"
+# Sign of θ̇ in each phase: θ rises while the front leg lifts, falls while it swings down, etc.
+PHASE_DIRECTION = (1.0, -1.0, -1.0, 1.0)
+LIFT_PHASES = (True, False, True, False)
+
+
+class ColumnRules(NamedTuple):
+    """Which control-point columns the simulator derives at run time (see module docstring)."""
+
+    continuity: bool = True
+    c1_at_stop: bool = False
+    hzd_invariance: bool = False
+
+
+class PhaseCurve(NamedTuple):
+    """One phase's constraint q_{2..5} = Φ(θ) over [theta_a, theta_b]."""
+
+    points: Float[Array, "4 n+1"]
+    theta_a: Float[Array, ""]
+    theta_b: Float[Array, ""]
+
+    def __call__(self, theta):
+        """(Φ(θ), Φ′(θ), Φ″(θ))."""
+        return bezier(self.points, self.theta_a, self.theta_b, theta)
+
+    def full(self, theta):
+        """(q̄, q̄′, q̄″) with q̄ = [θ; Φ(θ)] the full configuration along the constraint."""
+        phi, d1, d2 = self(theta)
+        one = jnp.ones((1,))
+        return (
+            jnp.concatenate([jnp.reshape(theta, (1,)), phi]),
+            jnp.concatenate([one, d1]),
+            jnp.concatenate([0.0 * one, d2]),
+        )
+
+
+def double_support_angle(params, joints: Float[Array, "4"]) -> Float[Array, ""]:
+    """The stance-ankle angle θ ∈ [0, π) that puts the swing foot on the floor for fixed
+    actuated joint angles q_{2..5} = `joints` (the chord from foot to foot is then level)."""
+    c = jnp.concatenate([jnp.zeros(1), jnp.cumsum(joints)])
+    vx = jnp.sum(params.length * jnp.cos(c))
+    vy = jnp.sum(params.length * jnp.sin(c))
+    return jnp.mod(-jnp.arctan2(vy, vx), jnp.pi)
+
+
+def _check_points(points) -> np.ndarray:
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[0] != 4 or arr.shape[1] != 4:
+        raise ValueError(
+            "`points` must have shape (4 phases, 4 joints, degree + 1), " f"got {arr.shape}"
+        )
+    if arr.shape[2] < 3:
+        raise ValueError(f"Bezier degree must be >= 2 (>= 3 columns per phase), got {arr.shape[2] - 1}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("`points` contains non-finite values")
+    return arr
+
+
+class Gait(eqx.Module):
+    """A four-phase gait (immutable pytree).
+
+    Arguments:
+        points: control points, shape (4 phases, 4 joints q2..q5, degree + 1) [rad].
+        thetadot0: initial stance-ankle rate θ̇0 > 0 [rad/s] at the start of phase 1.
+        theta_e1, theta_e3: interval ends of the phase-1 and phase-3 curves [rad], in (0, π).
+        rules: which columns are derived at run time (static).
+        name: an identifier (static, not traced).
+    """
+
+    points: Float[Array, "4 4 n+1"] = eqx.field(converter=jnp.asarray)
+    thetadot0: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    theta_e1: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    theta_e3: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    rules: ColumnRules = eqx.field(static=True, default=ColumnRules())
+    name: str = eqx.field(static=True, default="gait")
+
+    @property
+    def degree(self) -> int:
+        return self.points.shape[-1] - 1
+
+    @classmethod
+    def create(cls, points, thetadot0, theta_e1, theta_e3, rules=ColumnRules(), name="gait") -> "Gait":
+        """Build a gait from user data, validating it (a ValueError names the bad argument)."""
+        arr = _check_points(points)
+        for label, value, lo, hi in (
+            ("thetadot0", thetadot0, 0.0, 50.0),
+            ("theta_e1", theta_e1, 0.0, np.pi),
+            ("theta_e3", theta_e3, 0.0, np.pi),
+        ):
+            v = float(value)
+            if not (np.isfinite(v) and lo < v < hi):
+                raise ValueError(f"`{label}` must be in ({lo}, {hi:.6g}), got {v}")
+        return cls(arr, float(thetadot0), float(theta_e1), float(theta_e3), ColumnRules(*rules), name)
+
+    # ---------------------------------------------------------------- file formats
+    def to_dict(self) -> dict:
+        pts = np.asarray(self.points)
+        return {
+            "format": GAIT_FORMAT,
+            "id": self.name,
+            "degree": self.degree,
+            "thetadot0": float(self.thetadot0),
+            "theta_e1": float(self.theta_e1),
+            "theta_e3": float(self.theta_e3),
+            "rules": self.rules._asdict(),
+            "phases": [
+                {"phase": k + 1, "control_points": pts[k].tolist()} for k in range(4)
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Gait":
+        """Read our own format or one entry of the thesis format (keys P1..P4)."""
+        if "phases" in data:
+            points = [ph["control_points"] for ph in sorted(data["phases"], key=lambda p: p["phase"])]
+            rules = ColumnRules(**data.get("rules", {}))
+        elif all(f"P{k}" in data for k in range(1, 5)):
+            points = [data[f"P{k}"] for k in range(1, 5)]
+            # The published columns are used as given, except that position continuity
+            # replaces their rounded first columns by the exact switch configurations.
+            rules = ColumnRules(continuity=True, c1_at_stop=False, hzd_invariance=False)
+        else:
+            raise ValueError("gait entry has neither `phases` nor `P1`..`P4`")
+        for key in ("thetadot0", "theta_e1", "theta_e3"):
+            if key not in data:
+                raise ValueError(f"gait entry lacks `{key}`")
+        return cls.create(
+            points, data["thetadot0"], data["theta_e1"], data["theta_e3"], rules, str(data.get("id", "gait"))
+        )
+
+
+def load_gaits(path) -> list[Gait]:
+    """All gaits of a file: our format (one gait, or {"gaits": [...]}) or the thesis format."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"gait file not found: {path}") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"gait file {path} is not valid JSON: {err}") from None
+    entries = data["gaits"] if isinstance(data, dict) and "gaits" in data else [data]
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"gait file {path} holds no gaits")
+    return [Gait.from_dict(entry) for entry in entries]
+
+
+def load_gait(path, gait_id: str | None = None) -> Gait:
+    """One gait of a file, by `gait_id` (default: the first)."""
+    gaits = load_gaits(path)
+    if gait_id is None:
+        return gaits[0]
+    for g in gaits:
+        if g.name == gait_id:
+            return g
+    raise ValueError(f"no gait with id {gait_id!r} in {path}; ids: {[g.name for g in gaits]}")
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write a file atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def save_gait(gait: Gait, path, metadata: dict | None = None) -> None:
+    """Save a gait in our readable JSON format (round trip is exact)."""
+    data = gait.to_dict()
+    if metadata:
+        data["metadata"] = metadata
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
