@@ -9,11 +9,22 @@ so one parameter set and one model serve both stance legs (DESIGN.md §2).
 from __future__ import annotations
 
 import equinox as eqx
-import jax.numpy as jnp
+import jax
 import numpy as np
 from jaxtyping import Array, Float
 
 __all__ = ["RobotParams"]
+
+
+def _to_array(value):
+    """Keep JAX arrays (and tracers) as they are; turn Python data into float64 numpy arrays."""
+    if isinstance(value, jax.Array):
+        return value
+    return np.asarray(value, dtype=np.float64)
+
+
+def _is_traced(*values) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in values)
 
 
 def _as_vector(value, name: str) -> np.ndarray:
@@ -40,11 +51,11 @@ class RobotParams(eqx.Module):
         friction: Coulomb friction coefficient μ at the feet, > 0.
     """
 
-    mass: Float[Array, "5"] = eqx.field(converter=jnp.asarray, default=(0.40, 3.21, 6.618, 3.21, 0.40))
-    length: Float[Array, "5"] = eqx.field(converter=jnp.asarray, default=(0.15, 0.15, 0.375, 0.15, 0.15))
-    com: Float[Array, "5"] = eqx.field(converter=jnp.asarray, default=(0.083, 0.139, 0.1875, 0.139, 0.083))
+    mass: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.40, 3.21, 6.618, 3.21, 0.40))
+    length: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.15, 0.15, 0.375, 0.15, 0.15))
+    com: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.083, 0.139, 0.1875, 0.139, 0.083))
     inertia: Float[Array, "5"] = eqx.field(
-        converter=jnp.asarray, default=(0.0034, 0.0043, 0.3157, 0.0043, 0.0034)
+        converter=_to_array, default=(0.0034, 0.0043, 0.3157, 0.0043, 0.0034)
     )
     gravity: float = 9.81
     rotor_inertia: float = 0.0
@@ -53,6 +64,8 @@ class RobotParams(eqx.Module):
     friction: float = 0.7
 
     def __check_init__(self):
+        if _is_traced(self.mass, self.length, self.com, self.inertia):
+            return  # built inside a transformation: validated where it was made concrete
         m = _as_vector(self.mass, "mass")
         ell = _as_vector(self.length, "length")
         s = _as_vector(self.com, "com")
