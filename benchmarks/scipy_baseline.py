@@ -72,7 +72,9 @@ STATUS_NAMES = (
     "SOLVER_FAILURE",
     "INVALID_INPUT",
 )
-OK, NO_STOP, NO_IMPACT, FELL, FOOT_THROUGH_FLOOR, SINGULAR, STEP_LIMIT, SOLVER_FAILURE, INVALID_INPUT = range(9)
+(OK, NO_STOP, NO_IMPACT, FELL, FOOT_THROUGH_FLOOR, SINGULAR, STEP_LIMIT, SOLVER_FAILURE, INVALID_INPUT) = (
+    range(9)
+)
 
 PHASE_DIRECTION = (1.0, -1.0, -1.0, 1.0)  # sign of θ̇ in phases 1..4
 LIFT_PHASES = (True, False, True, False)  # phases ending at θ̇ = 0
@@ -216,7 +218,8 @@ class _Curve:
         self.d1 = n * np.diff(self.points, axis=1)
         self.d2 = (n - 1) * np.diff(self.d1, axis=1)
         self._basis = [
-            (np.array([math.comb(k, i) for i in range(k + 1)], dtype=float), np.arange(k + 1)) for k in (n, n - 1, n - 2)
+            (np.array([math.comb(k, i) for i in range(k + 1)], dtype=float), np.arange(k + 1))
+            for k in (n, n - 1, n - 2)
         ]
         self.n = n
 
@@ -494,7 +497,7 @@ def simulate_cycle(
             _event(guard),
             _event(lambda t, y: y[0] - lo),
             _event(lambda t, y: hi - y[0]),
-            _event(lambda t, y, curve=curve: alpha_beta_gamma(robot, curve, y[0])[0] * sign_alpha0),
+            _event(lambda t, y, curve=curve, sg=sign_alpha0: alpha_beta_gamma(robot, curve, y[0])[0] * sg),
         ]
         sol = solve_ivp(
             rhs,

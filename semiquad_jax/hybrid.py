@@ -78,7 +78,8 @@ class SimConfig(eqx.Module):
         max_phase_time: time limit of each phase [s].
         max_steps: step limit of each phase.
         theta_bounds: (θmin, θmax) [rad]; leaving them means the robot fell.
-        grid: points per phase at which the dense solution is sampled for metrics.
+        grid: points per phase at which the dense solution is sampled for metrics; 0 turns dense
+            output off (the cheaper setting for gradients; grid-based metrics then unavailable).
             The default (0, π) is physical (the stance shank above the floor); the thesis's gait
             2_velocity_long rotates past π in phase 1 (its published P2 first column matches
             Φ1 at θ ≈ 3.17), so :meth:`thesis` widens them.
@@ -90,8 +91,8 @@ class SimConfig(eqx.Module):
     impact: str = eqx.field(static=True, default="rigid")
     rtol: float = eqx.field(static=True, default=1e-10)
     atol: float = eqx.field(static=True, default=1e-10)
-    max_phase_time: float = eqx.field(static=True, default=3.0)
-    max_steps: int = eqx.field(static=True, default=4096)
+    max_phase_time: float = eqx.field(static=True, default=2.0)
+    max_steps: int = eqx.field(static=True, default=2048)
     theta_bounds: tuple[float, float] = eqx.field(static=True, default=(0.0, math.pi))
     grid: int = eqx.field(static=True, default=48)
     touchdown_tol: float = eqx.field(static=True, default=1e-6)
@@ -117,8 +118,8 @@ class SimConfig(eqx.Module):
         lo, hi = self.theta_bounds
         if not -math.pi <= lo < hi <= 2 * math.pi:
             raise ValueError(f"`theta_bounds` must satisfy -pi <= min < max <= 2 pi, got {self.theta_bounds}")
-        if self.grid < 4:
-            raise ValueError(f"`grid` must be >= 4, got {self.grid}")
+        if self.grid != 0 and self.grid < 4:
+            raise ValueError(f"`grid` must be 0 (no dense output) or >= 4, got {self.grid}")
 
 
 class PhaseLog(eqx.Module):
@@ -315,12 +316,15 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
             dt0=None,
             y0=y0,
             args=curve,
-            saveat=diffrax.SaveAt(t1=True, dense=True),
+            saveat=diffrax.SaveAt(t1=True, dense=config.grid > 0),
             stepsize_controller=diffrax.PIDController(
                 rtol=config.rtol, atol=config.atol, dtmax=0.05 * config.max_phase_time
             ),
             event=event,
             max_steps=config.max_steps,
+            # Full checkpointing: with the default binomial checkpoints the event-time gradients
+            # came out wrong by up to 20% here (they depended on max_steps); exact with this.
+            adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.max_steps),
             throw=False,
         )
         y_end = sol.ys[-1]
@@ -352,8 +356,12 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         failed_now = failed | (code != Status.OK)
 
         # Grid for metrics (dense interpolation of the accepted solution).
-        t_grid = jnp.linspace(0.0, t_end, config.grid)
-        y_grid = jax.vmap(sol.evaluate)(t_grid)
+        if config.grid > 0:
+            t_grid = jnp.linspace(0.0, t_end, config.grid)
+            y_grid = jax.vmap(sol.evaluate)(t_grid)
+        else:  # no dense output (cheaper gradients): the end point only
+            t_grid = t_end[None]
+            y_grid = y_end[None]
 
         # Switch to the next phase: rest (identity) or impact + relabel.
         q_minus, dq_minus, _ = curve.full(theta_e)

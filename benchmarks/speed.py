@@ -1,0 +1,328 @@
+"""Throughput of the JAX hybrid-zero-dynamics evaluation against a plain scipy loop.
+
+    python benchmarks/speed.py [--quick] --out benchmarks/results/speed.json
+
+Measured in one run on this machine, on one population of perturbed copies of a thesis gait
+(member 0 is the published gait itself), all in thesis mode (every published gait completes there):
+
+* `jax`: `jax.jit(jax.vmap(evaluate))`, `evaluate` = `semiquad_jax.hybrid.simulate_reduced` reduced to
+  the quantities the scipy baseline returns (phase durations, stop angles, switch rates, T_tot,
+  final state) and the scalar objective f = T_tot + |periodicity residual|²;
+* `jax_value_and_grad`: `jax.jit(jax.vmap(jax.value_and_grad(f)))` w.r.t. the control points and θ̇0;
+* `scipy`: `benchmarks/scipy_baseline.py` (solve_ivp DOP853 with events) in a Python loop.
+
+Both sides use rtol = atol = 1e-10 (default).  Compile time (ahead-of-time `lower().compile()`) is
+reported apart from the warm-up call and the timed calls (median, `block_until_ready`).  The scipy
+rate does not depend on the batch size (a loop): it is measured on min(batch, --scipy-max) members
+and reused above that, as `scipy_members_measured` records.  A new batch shape recompiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from a checkout without an installed package
+    sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import scipy  # noqa: E402
+import scipy_baseline as sb  # noqa: E402  (same folder)
+
+from semiquad_jax.gait import Gait, load_gaits  # noqa: E402  (enables float64)
+from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
+from semiquad_jax.params import RobotParams  # noqa: E402
+
+FULL_BATCHES = (1, 4, 16, 64, 256, 1024, 4096)
+QUICK_BATCHES = (1, 4, 16, 64, 256)
+FULL_GRAD_BATCHES = (1, 4, 16, 64, 256)
+QUICK_GRAD_BATCHES = (1, 16, 256)
+DEFAULT_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
+
+_T0 = time.perf_counter()
+
+
+def progress(message: str) -> None:
+    print(f"[{time.perf_counter() - _T0:7.1f} s] {message}", file=sys.stderr, flush=True)
+
+
+def population(base: Gait, size: int, scale: float, rate_scale: float, seed: int):
+    """`size` perturbed copies of `base`: control points + scale·N(0, 1) [rad] on every entry,
+    θ̇0 · (1 + rate_scale·N(0, 1)); member 0 is `base` unchanged."""
+    rng = np.random.default_rng(seed)
+    points = np.asarray(base.points)[None] + scale * rng.normal(size=(size, *base.points.shape))
+    thetadot0 = float(base.thetadot0) * (1.0 + rate_scale * rng.normal(size=size))
+    points[0], thetadot0[0] = np.asarray(base.points), float(base.thetadot0)
+    return points, thetadot0
+
+
+def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
+    """(batched evaluation, batched value-and-gradient), both jitted over a leading batch axis."""
+
+    def evaluate(points, thetadot0):
+        gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
+        sol = simulate_reduced(gait, params, config)
+        objective = sol.total_time + jnp.sum(sol.periodicity_residual**2)
+        return dict(
+            objective=objective,
+            total_time=sol.total_time,
+            status=sol.status,
+            failed_phase=sol.failed_phase,
+            durations=sol.phases.duration,
+            theta_end=sol.phases.theta_end,
+            thetadot_end=sol.phases.thetadot_end,
+            theta_final=sol.theta_final,
+            thetadot_final=sol.thetadot_final,
+        )
+
+    def objective(points, thetadot0):
+        return evaluate(points, thetadot0)["objective"]
+
+    value = jax.jit(jax.vmap(evaluate))
+    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(objective, argnums=(0, 1))))
+    return value, value_and_grad
+
+
+def time_jax(fn, args, min_time: float, max_repeats: int):
+    """(compile s, warm-up s, median run s, number of timed runs, output)."""
+    start = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    warmup_s = time.perf_counter() - start
+    times: list[float] = []
+    while not times or (len(times) < max_repeats and sum(times) < min_time):
+        start = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - start)
+    return compile_s, warmup_s, statistics.median(times), len(times), jax.device_get(out)
+
+
+def time_scipy(gaits, robot, tol: float):
+    start = time.perf_counter()
+    results = sb.evaluate_batch(gaits, robot, impact="thesis", rtol=tol, atol=tol)
+    return time.perf_counter() - start, results
+
+
+def machine_info() -> dict:
+    device = jax.devices()[0]
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpu_usable": usable,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "device": f"{device.platform}:{getattr(device, 'device_kind', str(device))}",
+        "x64": bool(jax.config.jax_enable_x64),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+    }
+
+
+def agreement(jax_out: dict, scipy_results) -> dict:
+    """Compare the members both backends evaluated (the first len(scipy_results) of the batch)."""
+    n = len(scipy_results)
+    status_jax = np.asarray(jax_out["status"][:n])
+    status_sp = np.array([r.status for r in scipy_results])
+    both = (status_jax == 0) & (status_sp == 0)
+    t_jax = np.asarray(jax_out["total_time"][:n])
+    t_sp = np.array([r.total_time for r in scipy_results])
+    dur_jax = np.asarray(jax_out["durations"][:n])
+    dur_sp = np.array([r.durations for r in scipy_results])
+    fin_jax = np.stack([jax_out["theta_final"][:n], jax_out["thetadot_final"][:n]], axis=1)
+    fin_sp = np.array([[r.theta_final, r.thetadot_final] for r in scipy_results])
+
+    def max_diff(a, b):
+        return float(np.max(np.abs(a[both] - b[both]))) if np.any(both) else None
+
+    return {
+        "members_compared": int(n),
+        "both_ok": int(np.sum(both)),
+        "status_mismatches": int(np.sum(status_jax != status_sp)),
+        "max_abs_diff_total_time": max_diff(t_jax, t_sp),
+        "max_abs_diff_durations": max_diff(dur_jax, dur_sp),
+        "max_abs_diff_final_state": max_diff(fin_jax, fin_sp),
+    }
+
+
+def markdown(report: dict) -> str:
+    eps, comp = report["evals_per_second"], report["compile_seconds"]
+    m, a = report["machine"], report["agreement"]
+    lines = [
+        f"# Reduced-dynamics gait evaluation: JAX vs scipy ({'quick' if report['settings']['quick'] else 'full'})",
+        "",
+        f"Machine: {m['platform']}, {m['cpu_usable']} usable CPU cores, JAX {m['jax']} on {m['device']}, "
+        f"scipy {m['scipy']}. Tolerances rtol = atol = {report['settings']['tol']:g} on both sides, "
+        f"thesis mode, population of perturbed `{report['settings']['base_gait']}`.",
+        "",
+        "| batch | JAX evals/s | JAX compile [s] | JAX value+grad /s | v+g compile [s] | v+g time / value time "
+        "| scipy evals/s | JAX / scipy | JAX ok |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def fmt(x, spec=".1f"):
+        return "–" if x is None else format(x, spec)
+
+    for b in report["settings"]["batches"]:
+        k = str(b)
+        lines.append(
+            f"| {b} | {fmt(eps['jax'].get(k))} | {fmt(comp['jax'].get(k))} "
+            f"| {fmt(eps['jax_value_and_grad'].get(k))} | {fmt(comp['jax_value_and_grad'].get(k))} "
+            f"| {fmt(report['value_and_grad_time_over_value_time'].get(k), '.2f')} "
+            f"| {fmt(eps['scipy'].get(k))} | {fmt(report['ratio_jax_over_scipy_by_batch'].get(k), '.2f')} "
+            f"| {fmt(report['jax_fraction_ok'].get(k), '.3f')} |"
+        )
+    lines += [
+        "",
+        f"JAX / scipy at the largest batch ({report['settings']['batches'][-1]}): "
+        f"**{report['ratio_jax_over_scipy']:.2f}**.",
+        f"Agreement on the first {a['members_compared']} members: {a['both_ok']} completed in both, "
+        f"{a['status_mismatches']} status mismatches, max |ΔT_tot| = {fmt(a['max_abs_diff_total_time'], '.2e')} s, "
+        f"max |Δ phase duration| = {fmt(a['max_abs_diff_durations'], '.2e')} s.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="batches up to 256 (default: up to 4096)")
+    parser.add_argument("--out", required=True, help="JSON report; a markdown table is written beside it")
+    parser.add_argument("--gaits", default=str(DEFAULT_GAITS), help="thesis gait file")
+    parser.add_argument("--gait", default="2_velocity_small", help="id of the gait to perturb")
+    parser.add_argument(
+        "--scale", type=float, default=1e-3, help="std of the control-point perturbation [rad]"
+    )
+    parser.add_argument("--rate-scale", type=float, default=5e-3, help="relative std of the θ̇0 perturbation")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tol", type=float, default=1e-10, help="rtol = atol of both solvers")
+    parser.add_argument("--scipy-max", type=int, default=64, help="most members timed in the scipy loop")
+    parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
+    parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
+    parser.add_argument("--max-repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+
+    if not jax.config.jax_enable_x64:
+        raise SystemExit("float64 is required (semiquad_jax enables jax_enable_x64 on import)")
+    batches = list(QUICK_BATCHES if args.quick else FULL_BATCHES)
+    grad_batches = args.grad_batches
+    if grad_batches is None:
+        grad_batches = list(QUICK_GRAD_BATCHES if args.quick else FULL_GRAD_BATCHES)
+    grad_batches = [b for b in grad_batches if b in batches]
+
+    base = next((g for g in load_gaits(args.gaits) if g.name == args.gait), None)
+    if base is None:
+        raise SystemExit(f"no gait {args.gait!r} in {args.gaits}")
+    params, config, robot = RobotParams(), SimConfig.thesis(rtol=args.tol, atol=args.tol), sb.Robot()
+    points, thetadot0 = population(base, max(FULL_BATCHES), args.scale, args.rate_scale, args.seed)
+    scipy_gaits = [
+        sb.BaselineGait(points[i], thetadot0[i], float(base.theta_e1), float(base.theta_e3))
+        for i in range(min(args.scipy_max, len(thetadot0)))
+    ]
+    value_fn, grad_fn = jax_functions(base, params, config)
+    info = machine_info()
+    progress(
+        f"machine: {info['platform']}, {info['cpu_usable']} cores, jax {info['jax']} on {info['device']}"
+    )
+    progress(f"batches {batches}, value+grad at {grad_batches}, tol {args.tol:g}, gait {args.gait}")
+
+    eps = {"jax": {}, "jax_value_and_grad": {}, "scipy": {}}
+    compile_s = {"jax": {}, "jax_value_and_grad": {}}
+    warmup_s = {"jax": {}, "jax_value_and_grad": {}}
+    run_s = {"jax": {}, "jax_value_and_grad": {}, "scipy": {}}
+    fraction_ok, grad_finite, scipy_members, scipy_cache = {}, {}, {}, {}
+    jax_outputs = {}
+
+    for b in batches:
+        k = str(b)
+        batch_args = (jnp.asarray(points[:b]), jnp.asarray(thetadot0[:b]))
+        c, w, r, n, out = time_jax(value_fn, batch_args, args.min_time, args.max_repeats)
+        compile_s["jax"][k], warmup_s["jax"][k], run_s["jax"][k], eps["jax"][k] = c, w, r, b / r
+        fraction_ok[k] = float(np.mean(out["status"] == 0))
+        jax_outputs[b] = out
+        progress(
+            f"jax        batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s ({n} runs) -> {b / r:9.1f} evals/s"
+        )
+
+        if b in grad_batches:
+            c, w, r, n, (val, grads) = time_jax(grad_fn, batch_args, args.min_time, args.max_repeats)
+            compile_s["jax_value_and_grad"][k], warmup_s["jax_value_and_grad"][k] = c, w
+            run_s["jax_value_and_grad"][k], eps["jax_value_and_grad"][k] = r, b / r
+            grad_finite[k] = float(
+                np.mean(np.all(np.isfinite(grads[0]), axis=(1, 2, 3)) & np.isfinite(grads[1]))
+            )
+            progress(
+                f"value+grad batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s ({n} runs) -> {b / r:9.1f} /s"
+            )
+
+        m = min(b, len(scipy_gaits))
+        if m not in scipy_cache:
+            scipy_cache[m] = time_scipy(scipy_gaits[:m], robot, args.tol)
+            t, _ = scipy_cache[m]
+            progress(f"scipy      {m:5d} members: {t:8.3f} s -> {m / t:9.1f} evals/s")
+        t, _ = scipy_cache[m]
+        scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
+
+    ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
+    vg_cost = {k: run_s["jax_value_and_grad"][k] / run_s["jax"][k] for k in run_s["jax_value_and_grad"]}
+    largest = batches[-1]
+    m_largest = scipy_members[str(largest)]
+    report = {
+        "settings": {
+            "quick": args.quick,
+            "batches": batches,
+            "grad_batches": grad_batches,
+            "tol": args.tol,
+            "impact": "thesis",
+            "gait_file": str(args.gaits),
+            "base_gait": args.gait,
+            "scale": args.scale,
+            "rate_scale": args.rate_scale,
+            "seed": args.seed,
+            "jax_solver": "diffrax Tsit5, PID controller, SimConfig.thesis defaults otherwise",
+            "scipy_solver": "solve_ivp DOP853, max_step 0.15 s, terminal events",
+            "timing": f"median of >= 1 timed runs (until {args.min_time} s or {args.max_repeats} runs) "
+            "after an AOT compile and one warm-up call",
+        },
+        "machine": info,
+        "evals_per_second": eps,
+        "compile_seconds": compile_s,
+        "warmup_seconds": warmup_s,
+        "run_seconds": run_s,
+        "scipy_members_measured": scipy_members,
+        "ratio_jax_over_scipy": ratio[str(largest)],
+        "ratio_jax_over_scipy_by_batch": ratio,
+        "value_and_grad_time_over_value_time": vg_cost,
+        "jax_fraction_ok": fraction_ok,
+        "jax_grad_finite_fraction": grad_finite,
+        "agreement": agreement(jax_outputs[largest], scipy_cache[m_largest][1]),
+    }
+    out_path = Path(args.out)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(report, indent=2) + "\n")
+    table = markdown(report)
+    out_path.with_suffix(".md").write_text(table)
+    print(table)
+    progress(f"wrote {out_path} and {out_path.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""The JAX hybrid zero dynamics against an independent numpy/scipy implementation.
+
+`benchmarks/scipy_baseline.py` shares no code with `semiquad_jax`: closed-form M, C, G (no autodiff),
+its own Bezier, impact and relabel maps, and `solve_ivp` (DOP853) with terminal events.  Both run at
+rtol = atol = 1e-12, so event times, stop angles and switch rates must agree to 1e-8 (seen: ~1e-11).
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from semiquad_jax import model
+from semiquad_jax.gait import load_gaits
+from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
+from semiquad_jax.params import RobotParams
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
+TOL = 1e-12  # solver tolerances on both sides
+AGREE = 1e-8  # absolute agreement of times [s], angles [rad] and rates [rad/s]
+
+pytestmark = pytest.mark.skipif(
+    not GAITS_FILE.exists(), reason=f"shared reference gaits not found at {GAITS_FILE} (shared/ beside main/)"
+)
+
+
+def _load_baseline():
+    path = ROOT / "benchmarks" / "scipy_baseline.py"
+    spec = importlib.util.spec_from_file_location("scipy_baseline", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["scipy_baseline"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+sb = _load_baseline()
+
+
+@pytest.fixture(scope="module")
+def thesis_entries():
+    return json.loads(GAITS_FILE.read_text())["gaits"]
+
+
+@pytest.fixture(scope="module")
+def jax_gaits():
+    return {g.name: g for g in load_gaits(GAITS_FILE)}
+
+
+def _jax(gait, config):
+    sol = simulate_reduced(gait, config=config)
+    return jax.tree_util.tree_map(np.asarray, sol)
+
+
+def test_baseline_is_independent():
+    """The reference imports neither semiquad_jax nor JAX (independence is the point)."""
+    tree = ast.parse((ROOT / "benchmarks" / "scipy_baseline.py").read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module.split(".")[0])
+    assert not imported & {"semiquad_jax", "jax", "jaxlib", "diffrax", "equinox"}, imported
+
+
+def test_model_matrices_match():
+    params, robot = RobotParams(), sb.Robot()
+    rng = np.random.default_rng(20240611)
+    for _ in range(10):
+        q = rng.uniform(-np.pi, np.pi, 5)
+        qdot = rng.normal(scale=3.0, size=5)
+        np.testing.assert_allclose(sb.mass_matrix(robot, q), model.mass_matrix(params, q), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            sb.gravity_vector(robot, q), model.gravity_vector(params, q), rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            sb.coriolis_matrix(robot, q, qdot), model.coriolis_matrix(params, q, qdot), rtol=0, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            sb.bias_forces(robot, q, qdot), model.bias_forces(params, q, qdot), rtol=0, atol=1e-12
+        )
+
+
+def _assert_phases_agree(ref, sol, phases):
+    ph = sol.phases
+    for name, a, b in (
+        ("duration", ref.durations, ph.duration),
+        ("theta_start", ref.theta_start, ph.theta_start),
+        ("thetadot_start", ref.thetadot_start, ph.thetadot_start),
+        ("theta_end", ref.theta_end, ph.theta_end),
+        ("thetadot_end", ref.thetadot_end, ph.thetadot_end),
+    ):
+        np.testing.assert_allclose(a[:phases], b[:phases], rtol=0, atol=AGREE, err_msg=name)
+    np.testing.assert_allclose(ref.points[:phases], ph.points[:phases], rtol=0, atol=AGREE, err_msg="points")
+
+
+@pytest.mark.parametrize(
+    "gait_id", ["2_energy_long", "2_velocity_small", "2_velocity_medium", "2_velocity_long", "3_energy_long"]
+)
+def test_thesis_mode_matches_scipy(gait_id, thesis_entries, jax_gaits):
+    entry = next(e for e in thesis_entries if e["id"] == gait_id)
+    ref = sb.simulate_cycle(entry, impact="thesis", rtol=TOL, atol=TOL)
+    sol = _jax(jax_gaits[gait_id], SimConfig.thesis(rtol=TOL, atol=TOL))
+    assert ref.ok, f"scipy: {ref.status_name} in phase {ref.failed_phase}"
+    assert int(sol.status) == Status.OK, (
+        f"jax: {Status(int(sol.status)).name} in phase {int(sol.failed_phase)}"
+    )
+    _assert_phases_agree(ref, sol, 4)
+    assert abs(ref.total_time - float(np.sum(sol.phases.duration))) <= AGREE
+    assert abs(ref.theta_final - float(sol.theta_final)) <= AGREE
+    assert abs(ref.thetadot_final - float(sol.thetadot_final)) <= AGREE
+    np.testing.assert_allclose(ref.impact_qdot_plus, sol.impact_qdot_plus, rtol=0, atol=AGREE)
+    # The published cycle times are reproduced within 2 % (reproduction notes of the gait file).
+    assert abs(ref.total_time - entry["T_tot"]) <= 0.02 * entry["T_tot"]
+
+
+def test_rigid_mode_matches_scipy(thesis_entries, jax_gaits):
+    """Under the rigid impact 2_energy_long completes phases 1–2 and falls in phase 3 in both."""
+    gait_id = "2_energy_long"
+    entry = next(e for e in thesis_entries if e["id"] == gait_id)
+    ref = sb.simulate_cycle(entry, impact="rigid", rtol=TOL, atol=TOL)
+    sol = _jax(jax_gaits[gait_id], SimConfig(rtol=TOL, atol=TOL))
+    assert not ref.ok and int(sol.status) != Status.OK
+    assert ref.failed_phase == int(sol.failed_phase) == 3
+    assert ref.status == int(sol.status) == Status.FELL
+    _assert_phases_agree(ref, sol, 3)  # phase 3 up to the fall: its duration is the fall time
+    np.testing.assert_allclose(ref.impact_qdot_plus[0], sol.impact_qdot_plus[0], rtol=0, atol=AGREE)
+    np.testing.assert_allclose(ref.impulse[0], sol.impulse[0], rtol=0, atol=AGREE)
