@@ -133,7 +133,16 @@ def machine_info() -> dict:
         "x64": bool(jax.config.jax_enable_x64),
         "numpy": np.__version__,
         "scipy": scipy.__version__,
+        "load_average_at_start": _load_average(),
     }
+
+
+def _load_average():
+    """1/5/15-minute load averages: other processes on a 2-core machine distort every number."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def agreement(jax_out: dict, scipy_results) -> dict:
@@ -169,7 +178,8 @@ def markdown(report: dict) -> str:
         f"# Reduced-dynamics gait evaluation: JAX vs scipy ({'quick' if report['settings']['quick'] else 'full'})",
         "",
         f"Machine: {m['platform']}, {m['cpu_usable']} usable CPU cores, JAX {m['jax']} on {m['device']}, "
-        f"scipy {m['scipy']}. Tolerances rtol = atol = {report['settings']['tol']:g} on both sides, "
+        f"scipy {m['scipy']}, load average at start/end {m['load_average_at_start']} / "
+        f"{report['load_average_at_end']}. Tolerances rtol = atol = {report['settings']['tol']:g} on both sides, "
         f"thesis mode, population of perturbed `{report['settings']['base_gait']}`.",
         "",
         "| batch | JAX evals/s | JAX compile [s] | JAX value+grad /s | v+g compile [s] | v+g time / value time "
@@ -313,6 +323,8 @@ def main(argv=None) -> int:
         "jax_fraction_ok": fraction_ok,
         "jax_grad_finite_fraction": grad_finite,
         "agreement": agreement(jax_outputs[largest], scipy_cache[m_largest][1]),
+        "load_average_at_end": _load_average(),
+        "wall_seconds": time.perf_counter() - _T0,
     }
     out_path = Path(args.out)
     out_path.parent.mkdir(parents=True, exist_ok=True)

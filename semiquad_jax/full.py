@@ -91,6 +91,7 @@ class FullSolution(eqx.Module):
         duration, x_start, x_end: per phase.
         t_grid, x_grid, u_grid: samples within each phase (for plots), u after saturation.
         max_abs_torque: over the samples.
+        x_final: the state after the last switch (start of the next cycle).
     """
 
     status: jax.Array
@@ -104,6 +105,7 @@ class FullSolution(eqx.Module):
     x_grid: jax.Array
     u_grid: jax.Array
     max_abs_torque: jax.Array
+    x_final: jax.Array  # state after the last switch (after the closing impact if all succeeded)
 
 
 def nominal_start(sol: HybridSolution):
@@ -258,7 +260,7 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
                    x_grid=y_grid[:, :10], u_grid=u_grid)
         return (x_next, failed_now), log
 
-    _, log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))
+    (x_final, _), log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))
     codes = log["status"]
     failed_any = codes != Status.OK
     first = jnp.argmax(failed_any)
@@ -274,5 +276,6 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
         t_grid=log["t_grid"],
         x_grid=log["x_grid"],
         u_grid=log["u_grid"],
-        max_abs_torque=jnp.max(jnp.where(failed_any[:, None, None] & False, 0.0, jnp.abs(log["u_grid"]))),
+        max_abs_torque=jnp.max(jnp.abs(log["u_grid"])),
+        x_final=x_final,
     )

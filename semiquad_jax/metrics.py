@@ -135,6 +135,10 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     return out
 
 
+_KEEP_ON_FAILURE = ("status", "failed_phase", "T_tot", "phase_times", "periodicity_residual_theta",
+                    "periodicity_residual_thetadot", "feasible", "realisable")
+
+
 def metrics_to_json(metrics: dict) -> dict:
     """Plain-Python version of :func:`gait_metrics` for JSON output (status as text)."""
     out = {}
@@ -142,6 +146,12 @@ def metrics_to_json(metrics: dict) -> dict:
         arr = np.asarray(value)
         out[key] = arr.tolist() if arr.ndim else arr.item()
     status = int(out["status"])
+    if status != Status.OK:
+        # After a failed phase the cycle metrics describe no gait: report them as null
+        # (T_tot and phase_times still say how far the cycle got).
+        for key in out:
+            if key not in _KEEP_ON_FAILURE:
+                out[key] = None
     out["status"] = "ok" if status == Status.OK else Status(status).name.lower()
     out["failed_phase"] = int(out["failed_phase"]) or None
     out["message"] = status_message(status, out["failed_phase"] or 0)

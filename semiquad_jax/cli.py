@@ -1,0 +1,169 @@
+"""Command line: ``semiquad simulate | design | control | closedloop | demo``.
+
+The library modules have no side effects; this thin entry point parses arguments, turns on
+JAX's persistent compilation cache (compiles of 10–40 s are then paid once per machine) and
+prints readable summaries or JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+def _enable_cache() -> None:
+    import jax
+
+    cache = os.environ.get("SEMIQUAD_JAX_CACHE", str(Path.home() / ".cache" / "semiquad_jax" / "xla"))
+    try:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    except Exception:  # noqa: BLE001 - the cache is an optimisation only
+        pass
+
+
+def _load(path: str, gait_id: str | None):
+    from .gait import load_gait
+
+    try:
+        return load_gait(path, gait_id)
+    except (ValueError, KeyError, TypeError) as err:
+        raise CliError(str(err)) from None
+
+
+def _config(impact: str):
+    from .hybrid import SimConfig
+
+    return SimConfig.for_impact(impact)
+
+
+def simulate_summary(gait, impact: str = "rigid", full: bool = False) -> dict:
+    """Simulate a gait (reduced model, optionally the full model under constraint control)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .full import ConstraintPD, nominal_start, simulate_full
+    from .hybrid import simulate_reduced
+    from .metrics import gait_metrics, metrics_to_json
+
+    config = _config(impact)
+    sol = simulate_reduced(gait, config=config)
+    out = metrics_to_json(gait_metrics(sol))
+    out = {"id": gait.name, "impact": impact, "degree": gait.degree, **out}
+    if full:
+        if out["status"] != "ok":
+            out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
+        else:
+            x0 = nominal_start(sol)
+            fs = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=1)
+            final = np.asarray(fs.x_final)
+            out["full"] = {
+                "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
+                "failed_phase": int(fs.failed_phase) or None,
+                "T_tot": float(jnp.sum(fs.duration)),
+                "phase_times": np.asarray(fs.duration).tolist(),
+                "max_abs_torque": float(fs.max_abs_torque),
+                "periodicity_residual_state": (final - np.asarray(x0)).tolist(),
+                "periodicity_residual_norm": float(np.linalg.norm(final - np.asarray(x0))),
+            }
+    return out
+
+
+def _status_name(code) -> str:
+    from .hybrid import Status
+
+    return Status(int(code)).name.lower()
+
+
+def _print_summary(out: dict) -> None:
+    print(f"gait {out['id']} (degree {out['degree']}, {out['impact']} impact): {out['message']}")
+    if out["status"] != "ok":
+        print(f"  failed in phase {out['failed_phase']}: {out['status']}")
+    pt = ", ".join(f"{t:.4f}" for t in out["phase_times"])
+    rows = [
+        ("cycle time T_tot", f"{out['T_tot']:.4f} s  (phases {pt})"),
+        ("periodicity residual", f"Δθ = {out['periodicity_residual']['theta']:.3e} rad, "
+         f"Δθ̇ = {out['periodicity_residual']['thetadot']:.3e} rad/s"),
+        ("max |torque|", f"{out['max_abs_torque']:.2f} N m"),
+        ("min swing-foot clearance", f"{1000 * out['min_clearance']:.2f} mm"),
+        ("step length", f"{out['step_length']:.4f} m"),
+        ("speed / Froude", f"{out['speed']:.4f} m/s / {out['froude']:.4f}"),
+        ("cost of transport", f"{out['cost_of_transport']:.4f} (positive work)"),
+        ("∫‖τ‖²dt / d", f"{out['torque_squared_per_distance']:.1f} N² m s"),
+        ("θ̇ after impacts", ", ".join(f"{v:.4f}" for v in out["thetadot_after_impacts"]) + " rad/s"),
+        ("feasible / realisable", f"{out['feasible']} / {out['realisable']}"),
+    ]
+    for name, value in rows:
+        print(f"  {name:<26} {value}")
+    if "full" in out:
+        f = out["full"]
+        if f.get("status") == "skipped":
+            print(f"  full model: skipped ({f['reason']})")
+        else:
+            print(f"  full model (constraint PD): {f['status']}, T_tot {f['T_tot']:.4f} s, "
+                  f"max |τ| {f['max_abs_torque']:.2f} N m, |x_end − x0| {f['periodicity_residual_norm']:.3e}")
+
+
+def cmd_simulate(args) -> int:
+    gait = _load(args.file, args.id)
+    out = simulate_summary(gait, args.impact, args.full)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print_summary(out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="semiquad", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="simulate one gait cycle and print its metrics")
+    p.add_argument("file", help="gait JSON (our format or the thesis format)")
+    p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
+    p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid",
+                   help="impact model: rigid (physical, default) or thesis (velocity-preserving)")
+    p.add_argument("--full", action="store_true", help="also run the 10-state model under constraint control")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
+
+    for register in _extra_commands():
+        register(sub)
+    return parser
+
+
+def _extra_commands():
+    """Sub-commands of the design, control and demo layers (registered if importable)."""
+    registers = []
+    for module, name in (("semiquad_jax.design.cli", "register"), ("semiquad_jax.control.cli", "register"),
+                         ("semiquad_jax.demo", "register")):
+        try:
+            mod = __import__(module, fromlist=[name])
+        except ImportError:
+            continue
+        registers.append(getattr(mod, name))
+    return registers
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _enable_cache()
+    try:
+        return int(args.func(args) or 0)
+    except CliError as err:
+        print(f"semiquad {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

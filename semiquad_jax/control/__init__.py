@@ -1,0 +1,1 @@
+"""Orbital stabilisation of a nominal gait: transverse linearisation, Riccati/SDP gains, closed loop."""

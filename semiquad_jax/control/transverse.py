@@ -1,0 +1,343 @@
+"""Transverse linearisation of the hybrid orbit (thesis ch. 8, corrected in DESIGN.md §8).
+
+In phase k the full state x = (q, q̇) ∈ R¹⁰ is described relative to the nominal orbit by the
+transverse coordinates x⊥ = [I, y, ẏ] ∈ R⁹:
+
+    I = θ̇² − Y*(θ),     y = q_{2..5} − Φ_k(θ),     ẏ = q̇_{2..5} − Φ_k′(θ) θ̇,
+
+with Y*(θ) the nominal θ̇² of the phase as a function of θ (the integral of motion, eq. 38).  They
+depend on the state only: the orbit point a state is compared with is the one at the same θ
+(projection by θ within the phase, not by clock time).  With the feedback-linearising input
+u = N⁻¹(v − ℛ) (so that ÿ = v) and E(θ, θ̇, θ̈, y, ẏ, v) the passive row of M q̈ + C q̇ + G at
+q = [θ; Φ + y], ÿ = v, g_• = −∂E/∂• at y = ẏ = v = 0, the linearisation along the nominal
+motion θ*(t) is ẋ⊥ = A(t) x⊥ + B(t) v with
+
+    A = [[a11, a12, a13], [0, 0, I4], [0, 0, 0]],  B = [b1; 0; I4],
+    a11 = −2θ̇*β/α,  a12 = 2θ̇* g_y/α,  a13 = 2θ̇* g_ẏ/α,  b1 = 2θ̇* g_v/α.
+
+At each switch (θ̇ = 0 in phases 1/3, impact + relabelling after phases 2/4) the jump matrix is
+
+    J = L⁺ · DΔ · Π · [L⁻; f⁻ᵀ]⁻¹ · [I9; 0],    Π = I − f⁻mᵀ/(mᵀf⁻),
+
+with L = ∂x⊥/∂x, f⁻ the orbit velocity before the switch, m the guard gradient and Δ the switch
+map of :mod:`semiquad_jax.full` (identity, or impact ∘ relabel, plus the projection of the rates
+onto the next constraint in thesis mode).  The monodromy J4Φ4J3Φ3J2Φ2J1Φ1 decides orbital stability.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import model, reduced
+from ..gait import LIFT_PHASES, PHASE_DIRECTION, PhaseCurve
+from ..hybrid import HybridSolution, SimConfig
+from ..impact import impact_map, relabel
+from ..params import RobotParams
+
+__all__ = [
+    "TransverseModel",
+    "linearise_orbit",
+    "passive_row",
+    "linearisation",
+    "transverse_coordinates",
+    "transverse_coordinates_table",
+    "nominal_state",
+    "orbit_velocity",
+    "guard_function",
+    "switch_map",
+    "feedback_linearising_torque",
+    "jump_matrix",
+    "phase_transition",
+    "monodromy",
+    "multipliers",
+    "hermite_speed",
+    "RELABEL_SIGN",
+]
+
+RELABEL_SIGN = (0.0, 1.0, 0.0, -1.0)
+N_PERP = 9
+
+
+# ----------------------------------------------------------------------------- coordinates
+def nominal_state(curve: PhaseCurve, theta, thetadot):
+    """Full state (q, q̇) on the constraint for the reduced state (θ, θ̇)."""
+    q, dq, _ = curve.full(theta)
+    return jnp.concatenate([q, dq * thetadot])
+
+
+def orbit_velocity(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    """f = (q̇, q̈) of the nominal motion at (θ, θ̇): q̈ = q̄′θ̈ + q̄″θ̇²."""
+    thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
+    q, qd, qdd = reduced.joint_state(curve, theta, thetadot, thetaddot)
+    return jnp.concatenate([qd, qdd])
+
+
+def transverse_coordinates(params: RobotParams, curve: PhaseCurve, theta_start, thetadot_start, x):
+    """x⊥ = [I, y, ẏ] of the full state `x` in a phase whose nominal starts at (θ_start, θ̇_start).
+
+    Y*(θ) comes from the quadrature of the integral of motion (reduced.speed_profile): exact and
+    smooth in x, for linearisation and reference checks (slower than the table version)."""
+    q, qd = x[:5], x[5:]
+    phi, dphi, _ = curve(q[0])
+    y_star = reduced.speed_profile(params, curve, theta_start, thetadot_start, q[0])[0]
+    return jnp.concatenate([jnp.reshape(qd[0] ** 2 - y_star, (1,)), q[1:] - phi, qd[1:] - dphi * qd[0]])
+
+
+def hermite_speed(theta_nodes, y_nodes, slope_nodes, theta):
+    """Y*(θ) by piecewise-cubic Hermite interpolation on nodes sorted either way; outside the
+    nodes it continues linearly with the end slope (beyond a stop Y* < 0, as it should)."""
+    flip = theta_nodes[-1] < theta_nodes[0]
+    xs = jnp.where(flip, theta_nodes[::-1], theta_nodes)
+    ys = jnp.where(flip, y_nodes[::-1], y_nodes)
+    ds = jnp.where(flip, slope_nodes[::-1], slope_nodes)
+    i = jnp.clip(jnp.searchsorted(xs, theta) - 1, 0, xs.shape[0] - 2)
+    x0, x1 = xs[i], xs[i + 1]
+    h = x1 - x0
+    s = (theta - x0) / h
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    inside = h00 * ys[i] + h10 * h * ds[i] + h01 * ys[i + 1] + h11 * h * ds[i + 1]
+    below = ys[0] + ds[0] * (theta - xs[0])
+    above = ys[-1] + ds[-1] * (theta - xs[-1])
+    return jnp.where(theta < xs[0], below, jnp.where(theta > xs[-1], above, inside))
+
+
+def transverse_coordinates_table(curve: PhaseCurve, theta_nodes, y_nodes, slope_nodes, x):
+    """x⊥ as :func:`transverse_coordinates`, with Y* from a Hermite table (fast, for feedback)."""
+    q, qd = x[:5], x[5:]
+    phi, dphi, _ = curve(q[0])
+    y_star = hermite_speed(theta_nodes, y_nodes, slope_nodes, q[0])
+    return jnp.concatenate([jnp.reshape(qd[0] ** 2 - y_star, (1,)), q[1:] - phi, qd[1:] - dphi * qd[0]])
+
+
+# ----------------------------------------------------------------------------- linearisation
+def passive_row(params: RobotParams, curve: PhaseCurve, theta, thetadot, thetaddot, y, ydot, v):
+    """E = row 1 of M q̈ + C q̇ + G at q = [θ; Φ + y], q̇ = [θ̇; Φ′θ̇ + ẏ], ÿ = v."""
+    phi, dphi, ddphi = curve(theta)
+    q = jnp.concatenate([jnp.reshape(theta, (1,)), phi + y])
+    qd = jnp.concatenate([jnp.reshape(thetadot, (1,)), dphi * thetadot + ydot])
+    qdd = jnp.concatenate([jnp.reshape(thetaddot, (1,)), ddphi * thetadot**2 + dphi * thetaddot + v])
+    row = model.mass_matrix(params, q)[0] @ qdd
+    return row + model.bias_forces(params, q, qd)[0] + model.gravity_vector(params, q)[0]
+
+
+def linearisation(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    """A (9×9), B (9×4) of the transverse linearisation at the nominal (θ*, θ̇*) (DESIGN.md §8)."""
+    alpha, beta, _ = reduced.alpha_beta_gamma(params, curve, theta)
+    thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
+    zero = jnp.zeros(4)
+    g_y, g_yd, g_v = jax.grad(
+        lambda y, yd, v: -passive_row(params, curve, theta, thetadot, thetaddot, y, yd, v), argnums=(0, 1, 2)
+    )(zero, zero, zero)
+    scale = 2.0 * thetadot / alpha
+    first = jnp.concatenate([jnp.reshape(-beta * scale, (1,)), scale * g_y, scale * g_yd])
+    chain = jnp.concatenate([jnp.zeros((4, 5)), jnp.eye(4)], axis=1)
+    a = jnp.concatenate([first[None], chain, jnp.zeros((4, 9))], axis=0)
+    b = jnp.concatenate([(scale * g_v)[None], jnp.zeros((4, 4)), jnp.eye(4)], axis=0)
+    return a, b
+
+
+def feedback_linearising_torque(params: RobotParams, curve: PhaseCurve, q, qdot, v):
+    """u = N⁻¹(v − ℛ): the torques that give ÿ = v for y = q_{2..5} − Φ(θ).
+
+    With L = [−Φ′, I4]: ÿ = L q̈ − Φ″θ̇², q̈ = M⁻¹(B u − h), so N = L M⁻¹ B and
+    ℛ = −L M⁻¹ h − Φ″θ̇²."""
+    _, dphi, ddphi = curve(q[0])
+    mass = model.mass_matrix(params, q)
+    h = model.bias_forces(params, q, qdot) + model.gravity_vector(params, q)
+    ell = jnp.concatenate([-dphi[:, None], jnp.eye(4)], axis=1)
+    n_mat = ell @ jnp.linalg.solve(mass, model.input_matrix())
+    r_vec = -ell @ jnp.linalg.solve(mass, h) - ddphi * qdot[0] ** 2
+    return jnp.linalg.solve(n_mat, v - r_vec)
+
+
+# ----------------------------------------------------------------------------- switches
+def guard_function(params: RobotParams, config: SimConfig, k: int, theta_b, x, floor=0.0):
+    """The scalar whose zero ends phase k in :mod:`semiquad_jax.full` (k static, 0..3)."""
+    if LIFT_PHASES[k]:
+        return x[5]  # θ̇ = 0
+    if config.impact == "rigid":
+        return model.swing_foot_height(params, x[:5]) - floor
+    return PHASE_DIRECTION[k] * (theta_b - x[0])
+
+
+def switch_map(params: RobotParams, config: SimConfig, k: int, next_curve: PhaseCurve, x):
+    """Δ at the end of phase k (k static): identity after a stop; impact, relabelling and (thesis
+    mode) the projection of the rates onto the next constraint after an impact — as in full.py."""
+    if LIFT_PHASES[k]:
+        return x
+    q, qd = x[:5], x[5:]
+    hit = impact_map(config.impact)(params, q, qd)
+    q_new, qd_new = relabel(q, hit.qdot, RELABEL_SIGN[k])
+    if config.impact != "rigid":
+        qd_new = qd_new.at[1:].set(next_curve(q_new[0])[1] * qd_new[0])
+    return jnp.concatenate([q_new, qd_new])
+
+
+def _lift_matrix(ell, f):
+    """W = [L; fᵀ]⁻¹ [I9; 0]: state deviations with given x⊥ and no component along f."""
+    return jnp.linalg.solve(jnp.concatenate([ell, f[None]], axis=0), jnp.eye(10)[:, :N_PERP])
+
+
+class TransverseModel(eqx.Module):
+    """The transverse linearisation of one nominal cycle, sampled per phase (stacked, axis 0 = phase).
+
+    Attributes:
+        t: sample times within each phase (4, N) [s], from 0 to the phase duration.
+        theta, thetadot: nominal θ*, θ̇* at the samples (4, N).
+        y_slope: dY*/dθ at the samples (4, N) (Hermite table of Y* = θ̇*² for the feedback).
+        a, b: A(t), B(t) at the samples (4, N, 9, 9), (4, N, 9, 4).
+        duration, theta_start, thetadot_start: nominal phase data (4,).
+        points, theta_a, theta_b: the effective phase curves.
+        jumps: jump matrices J_k at the end of phase k (4, 9, 9).
+        transitions: Φ_k, the open-loop (v = 0) transition over phase k (4, 9, 9).
+    """
+
+    t: jax.Array
+    theta: jax.Array
+    thetadot: jax.Array
+    y_slope: jax.Array
+    a: jax.Array
+    b: jax.Array
+    duration: jax.Array
+    theta_start: jax.Array
+    thetadot_start: jax.Array
+    points: jax.Array
+    theta_a: jax.Array
+    theta_b: jax.Array
+    jumps: jax.Array
+    transitions: jax.Array
+
+    def curve(self, k) -> PhaseCurve:
+        return PhaseCurve(self.points[k], self.theta_a[k], self.theta_b[k])
+
+    @property
+    def samples(self) -> int:
+        return self.t.shape[1]
+
+
+def jump_matrix(params: RobotParams, config: SimConfig, sol: HybridSolution, k: int):
+    """J_k, the jump of x⊥ at the end of phase k (static 0..3) into phase k+1 (mod 4)."""
+    ph = sol.phases
+    kn = (k + 1) % 4
+    curve, next_curve = ph.curve(k), ph.curve(kn)
+    x_minus = nominal_state(curve, ph.theta_end[k], ph.thetadot_end[k])
+    f_minus = orbit_velocity(params, curve, ph.theta_end[k], ph.thetadot_end[k])
+    ell_minus = jax.jacfwd(
+        lambda x: transverse_coordinates(params, curve, ph.theta_start[k], ph.thetadot_start[k], x)
+    )(x_minus)
+    m = jax.grad(lambda x: guard_function(params, config, k, ph.theta_b[k], x))(x_minus)
+    proj = jnp.eye(10) - jnp.outer(f_minus, m) / (m @ f_minus)
+    delta = lambda x: switch_map(params, config, k, next_curve, x)  # noqa: E731
+    d_delta = jax.jacfwd(delta)(x_minus)
+    x_plus = delta(x_minus)
+    ell_plus = jax.jacfwd(
+        lambda x: transverse_coordinates(params, next_curve, ph.theta_start[kn], ph.thetadot_start[kn], x)
+    )(x_plus)
+    return ell_plus @ d_delta @ proj @ _lift_matrix(ell_minus, f_minus)
+
+
+def _phase_solve(field, y0, duration, ts, rtol):
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(field),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=duration,
+        dt0=None,
+        y0=y0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
+        max_steps=8192,
+    )
+
+
+def phase_transition(params, curve: PhaseCurve, theta_start, thetadot_start, duration, gain=None, t_gain=None,
+                     rtol: float = 1e-12):
+    """Transition matrix of ẋ⊥ = (A + B K(t)) x⊥ over [0, duration] (K = 0 by default; else K
+    linearly interpolated on `t_gain`), integrated alongside the nominal reduced motion."""
+
+    def field(t, y, args):
+        theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
+        a, b = linearisation(params, curve, theta, thetadot)
+        if gain is not None:
+            k_t = jax.vmap(jax.vmap(lambda g: jnp.interp(t, t_gain, g), in_axes=1, out_axes=1), in_axes=2,
+                           out_axes=2)(gain[None])[0]
+            a = a + b @ k_t
+        acc = reduced.theta_acceleration(params, curve, theta, thetadot)
+        return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
+
+    y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
+    sol = _phase_solve(field, y0, duration, jnp.reshape(duration, (1,)), rtol)
+    return sol.ys[-1, 2:].reshape(9, 9)
+
+
+@eqx.filter_jit
+def _phase_samples(params, curve, theta_start, thetadot_start, duration, samples: int):
+    ts = jnp.linspace(0.0, duration, samples)
+
+    def field(t, y, args):
+        return jnp.stack([y[1], reduced.theta_acceleration(params, curve, y[0], y[1])])
+
+    sol = _phase_solve(field, jnp.stack([theta_start, thetadot_start]), duration, ts, 1e-12)
+    theta, thetadot = sol.ys[:, 0], sol.ys[:, 1]
+    a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
+
+    def slope(th, yy):
+        al, be, ga = reduced.alpha_beta_gamma(params, curve, th)
+        return -2.0 * (be * yy + ga) / al
+
+    return ts, theta, thetadot, jax.vmap(slope)(theta, thetadot**2), a, b
+
+
+_phase_transition_jit = eqx.filter_jit(phase_transition)
+_jump_jit = eqx.filter_jit(jump_matrix, )
+
+
+def linearise_orbit(sol: HybridSolution, params: RobotParams | None = None, config: SimConfig | None = None,
+                    samples: int = 101) -> TransverseModel:
+    """Transverse linearisation of the nominal cycle `sol` (must have status OK).
+
+    Arguments:
+        sol: nominal reduced solution (its effective curves and timing).
+        params, config: robot parameters and the impact mode the switches use.
+        samples: sample times per phase (≥ 4) for A, B and the gain schedules.
+    """
+    params = RobotParams() if params is None else params
+    config = SimConfig() if config is None else config
+    if int(sol.status) != 0:
+        raise ValueError(f"`sol` must be a completed nominal cycle (status 0), got status {int(sol.status)}")
+    if samples < 4:
+        raise ValueError(f"`samples` must be >= 4, got {samples}")
+    ph = sol.phases
+    per_phase, trans, jumps = [], [], []
+    for k in range(4):
+        curve = ph.curve(k)
+        per_phase.append(_phase_samples(params, curve, ph.theta_start[k], ph.thetadot_start[k], ph.duration[k],
+                                        samples))
+        trans.append(_phase_transition_jit(params, curve, ph.theta_start[k], ph.thetadot_start[k], ph.duration[k]))
+        jumps.append(_jump_jit(params, config, sol, k))
+    stack = [jnp.stack(v) for v in zip(*per_phase)]
+    return TransverseModel(
+        t=stack[0], theta=stack[1], thetadot=stack[2], y_slope=stack[3], a=stack[4], b=stack[5],
+        duration=ph.duration, theta_start=ph.theta_start, thetadot_start=ph.thetadot_start,
+        points=ph.points, theta_a=ph.theta_a, theta_b=ph.theta_b,
+        jumps=jnp.stack(jumps), transitions=jnp.stack(trans),
+    )
+
+
+def monodromy(jumps, transitions):
+    """J4Φ4 J3Φ3 J2Φ2 J1Φ1 from per-phase jump and transition matrices (4, 9, 9)."""
+    out = np.eye(N_PERP)
+    for k in range(4):
+        out = np.asarray(jumps[k]) @ np.asarray(transitions[k]) @ out
+    return out
+
+
+def multipliers(matrix) -> np.ndarray:
+    """Eigenvalues of a monodromy, sorted by decreasing modulus."""
+    ev = np.linalg.eigvals(np.asarray(matrix))
+    return ev[np.argsort(-np.abs(ev))]

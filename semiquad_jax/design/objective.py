@@ -1,0 +1,223 @@
+"""Differentiable gait-design objectives: costs plus smooth penalty constraints (DESIGN.md §7).
+
+The simulator of record (:func:`~semiquad_jax.hybrid.simulate_reduced`) is differentiated
+directly: event times and the impact maps carry exact gradients, and constraint samples are
+taken on each phase's dense time grid (``SimConfig.grid`` points, end points included).
+
+Costs (``kind``):
+
+* ``"periodicity"`` — only the periodicity residual (find any periodic gait);
+* ``"energy"`` — specific cost of transport from positive work, Σ∫max(τ_i q̇_i, 0) dt /(m g d);
+* ``"torque"`` — ∫‖τ‖² dt / d [N² m s], scaled by 1/`torque_scale`;
+* ``"speed"`` — the cycle time T_tot [s];
+* a dict of weights over these names, e.g. ``{"energy": 1.0, "speed": 0.5}`` (a mix).
+
+Every cost is added to w_per·‖(θ_T − θ0, θ̇_T − θ̇0)‖² and to squared-hinge penalties
+(each zero when satisfied, C¹ across the boundary):
+
+* |τ_i| ≤ (1 − margin)·τ_max, swing-foot height > 0 between lift-off and impact, knees and hips
+  at least `joint_margin` above the floor, θ within `theta_bounds` with a margin, a free
+  configuration's step length d = `space.step_length`;
+* with ``realisable=True`` also: stance normal force > 0 and |f_t| ≤ μ f_n in single support,
+  impact impulse with I_n > 0 and |I_t| ≤ μ I_n, trailing-foot lift-off v_y ≥ 0 after both
+  impacts.
+
+A member whose cycle fails (status ≠ OK) gets `fail_penalty`·(5 − failed phase) plus a smooth
+term measuring how far the failing phase was from finishing (θ distance to the curve's end for a
+swing phase, the remaining θ̇² for a lift phase), so failures are ranked and still have
+gradients.  Inputs to every nonlinear step are cleaned with ``jnp.where``; the optimiser also
+zeroes non-finite gradient entries, so failing members never produce NaNs in a batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from .. import model, reduced
+from ..gait import LIFT_PHASES, PhaseCurve
+from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
+from ..params import RobotParams
+from .space import DesignSpace
+
+__all__ = ["ObjectiveWeights", "COST_KINDS", "make_objective", "constraint_samples", "design_sim_config"]
+
+COST_KINDS = ("periodicity", "energy", "torque", "speed")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveWeights:
+    """Weights and margins of the penalty terms (all dimensionless unless stated)."""
+
+    periodicity: float = 100.0
+    torque: float = 100.0
+    torque_margin: float = 0.02  # fraction of τ_max kept free (grid sampling is not exhaustive)
+    clearance: float = 1e5  # per m² of violation
+    clearance_margin: float = 2e-4  # [m]
+    joint_height: float = 1e4
+    joint_margin: float = 0.02  # [m]
+    theta: float = 100.0
+    theta_margin: float = 0.05  # [rad]
+    step_length: float = 1e5  # per m² (free configuration only)
+    normal_force: float = 100.0  # per (m g)²
+    normal_margin: float = 0.02  # fraction of m g
+    friction: float = 100.0  # per (m g)²
+    friction_margin: float = 0.05  # μ used in the penalty is (1 − margin) μ
+    impulse: float = 100.0  # per (N s)²
+    trailing_velocity: float = 1e5  # per (m/s)²
+    trailing_margin: float = 1e-4  # [m/s]
+    invariance: float = 0.0  # phase-1 post-impact invariance residual (full velocity periodicity)
+    fail_penalty: float = 1e3
+    torque_scale: float = 1e3  # divides ∫‖τ‖² dt / d for kind "torque"
+
+
+def design_sim_config(impact: str, rtol: float = 1e-8, grid: int = 16, **kwargs) -> SimConfig:
+    """The simulation settings used inside the optimiser (looser than the verification)."""
+    kwargs.setdefault("max_phase_time", 1.5)
+    return SimConfig.for_impact(impact, rtol=rtol, atol=rtol, grid=grid, **kwargs)
+
+
+def _hinge2(x):
+    """max(x, 0)²: zero when satisfied, C¹."""
+    return jnp.square(jnp.maximum(x, 0.0))
+
+
+def _sample(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
+    q, qd, qdd = reduced.joint_state(curve, theta, thetadot, thetaddot)
+    torque, _ = reduced.constraint_torques(params, curve, theta, thetadot, thetaddot)
+    joints = model.joint_positions(params, q)
+    force = model.stance_foot_force(params, q, qd, qdd)
+    return dict(torque=torque, foot_height=joints[5, 1], joint_height=joints[1:5, 1],
+                force_t=force[0], force_n=force[1], theta=theta)
+
+
+def constraint_samples(sol: HybridSolution, params: RobotParams) -> dict:
+    """Torques, heights and stance forces on each phase's time grid, shape (4, grid, ...)."""
+    ph = sol.phases
+
+    def one_phase(points, ta, tb, thetas, thetadots):
+        curve = PhaseCurve(points, ta, tb)
+        return jax.vmap(lambda th, thd: _sample(params, curve, th, thd))(thetas, thetadots)
+
+    return jax.vmap(one_phase)(ph.points, ph.theta_a, ph.theta_b, ph.theta_grid, ph.thetadot_grid)
+
+
+def _cost_weights(kind) -> dict:
+    if isinstance(kind, str):
+        if kind not in COST_KINDS:
+            raise ValueError(f"`kind` must be one of {COST_KINDS} or a dict of weights, got {kind!r}")
+        return {} if kind == "periodicity" else {kind: 1.0}
+    if isinstance(kind, dict):
+        bad = [k for k in kind if k not in COST_KINDS]
+        if bad:
+            raise ValueError(f"`kind` weights must be named from {COST_KINDS}, got {bad}")
+        return {k: float(v) for k, v in kind.items() if k != "periodicity"}
+    raise ValueError(f"`kind` must be a string or a dict of weights, got {kind!r}")
+
+
+def make_objective(
+    space: DesignSpace,
+    kind="energy",
+    realisable: bool = False,
+    params: RobotParams | None = None,
+    config: SimConfig | None = None,
+    weights: ObjectiveWeights | None = None,
+) -> tuple[Callable, Callable]:
+    """(loss, terms) for a design space: ``loss(z)`` a scalar, ``terms(z)`` a dict of its parts.
+
+    Both are pure, jit-, grad- and vmap-able functions of the unconstrained vector z.
+
+    Arguments:
+        space: the :class:`DesignSpace`.
+        kind: a cost name of `COST_KINDS` or a dict of weights (see the module docstring).
+        realisable: add the realisability penalties (contact forces, impulses, lift-off).
+        params: robot parameters (default Table 1).
+        config: simulation settings; must have ``grid > 0`` (default :func:`design_sim_config`).
+        weights: :class:`ObjectiveWeights`.
+    """
+    params = RobotParams() if params is None else params
+    config = design_sim_config(space.impact) if config is None else config
+    weights = ObjectiveWeights() if weights is None else weights
+    if config.grid < 4:
+        raise ValueError(f"`config.grid` must be >= 4 for constraint samples, got {config.grid}")
+    if config.impact != space.impact:
+        raise ValueError(f"`config.impact` ({config.impact!r}) differs from the space's ({space.impact!r})")
+    cost_w = _cost_weights(kind)
+    w = weights
+    mg = float(jnp.sum(params.mass)) * params.gravity
+    tau_max = params.torque_limit
+    mu = params.friction
+    lo, hi = config.theta_bounds
+    lift = jnp.array(LIFT_PHASES)
+
+    def terms(z):
+        gait = space.to_gait(z)
+        sol = simulate_reduced(gait, params, config)
+        ok = sol.status == Status.OK
+        ph = sol.phases
+        s = constraint_samples(sol, params)
+        grid = ph.t_grid.shape[1]
+        interior = jnp.zeros(grid).at[1:-1].set(1.0)
+
+        residual = jnp.where(ok, sol.periodicity_residual, 0.0)
+        x_front = model.swing_foot(params, sol.impact_q[0])[0]
+        x_hind = model.swing_foot(params, sol.impact_q[1])[0]
+        step = jnp.where(ok, x_front + x_hind, space.step_length)
+        safe_step = jnp.maximum(step, 1e-3)
+        total_time = jnp.sum(ph.duration)
+
+        costs = dict(
+            energy=jnp.sum(ph.work_positive) / (mg * safe_step),
+            torque=jnp.sum(ph.torque_squared) / safe_step / w.torque_scale,
+            speed=total_time,
+        )
+        cost = sum(weight * costs[name] for name, weight in cost_w.items()) if cost_w else jnp.zeros(())
+
+        pen = dict(
+            periodicity=w.periodicity * jnp.sum(residual**2),
+            torque=w.torque * jnp.sum(_hinge2(jnp.abs(s["torque"]) / tau_max - (1 - w.torque_margin))),
+            clearance=w.clearance * jnp.sum(interior * _hinge2(w.clearance_margin - s["foot_height"])),
+            joint_height=w.joint_height * jnp.sum(_hinge2(w.joint_margin - s["joint_height"])),
+            theta=w.theta * jnp.sum(_hinge2(lo + w.theta_margin - s["theta"]) + _hinge2(s["theta"] - hi + w.theta_margin)),
+        )
+        if space.free_configuration:
+            pen["step_length"] = w.step_length * (step - space.step_length) ** 2
+        if w.invariance:
+            pen["invariance"] = w.invariance * jnp.sum(jnp.where(ok, sol.invariance_residual[1], 0.0) ** 2)
+        if realisable:
+            fn, ft = s["force_n"] / mg, s["force_t"] / mg
+            imp_t, imp_n = sol.impulse[:, 0], sol.impulse[:, 1]
+            pen["normal_force"] = w.normal_force * jnp.sum(_hinge2(w.normal_margin - fn))
+            pen["friction"] = w.friction * jnp.sum(_hinge2(jnp.sqrt(ft**2 + 1e-12) - (1 - w.friction_margin) * mu * fn))
+            if space.impact == "rigid":
+                pen["impulse"] = w.impulse * jnp.sum(
+                    _hinge2(1e-3 - imp_n) + _hinge2(jnp.sqrt(imp_t**2 + 1e-12) - (1 - w.friction_margin) * mu * imp_n)
+                )
+            pen["trailing_velocity"] = w.trailing_velocity * jnp.sum(
+                _hinge2(w.trailing_margin - sol.trailing_foot_velocity[:, 1])
+            )
+
+        # Failure: constant by phase reached, plus a smooth distance to finishing that phase.
+        k = jnp.clip(sol.failed_phase - 1, 0, 3)
+        ta, tb, te = ph.theta_a[k], ph.theta_b[k], ph.theta_end[k]
+        width = jnp.where(jnp.abs(tb - ta) > 1e-6, tb - ta, 1.0)
+        remaining_swing = jnp.clip((tb - te) / width, -2.0, 2.0) ** 2
+        remaining_lift = jnp.clip(ph.thetadot_end[k], -20.0, 20.0) ** 2 / 10.0
+        progress = jnp.where(lift[k], remaining_lift, remaining_swing)
+        fail = w.fail_penalty * (5.0 - sol.failed_phase) + 10.0 * progress
+        total_ok = cost + sum(pen.values())
+        loss = jnp.where(ok, total_ok, fail)
+        return dict(loss=loss, cost=jnp.where(ok, cost, jnp.nan), status=sol.status,
+                    failed_phase=sol.failed_phase, step_length=step, T_tot=total_time,
+                    periodicity=jnp.max(jnp.abs(residual)),
+                    **{f"cost_{name}": value for name, value in costs.items()},
+                    **{f"penalty_{name}": value for name, value in pen.items()})
+
+    def loss(z):
+        return terms(z)["loss"]
+
+    return loss, terms
