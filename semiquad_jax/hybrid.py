@@ -192,9 +192,7 @@ class HybridSolution(eqx.Module):
 def _reduced_field(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """θ̈, torques and joint rates along the constraint (one mass-matrix evaluation)."""
     q, dq, ddq = curve.full(theta)
-    mass = model.mass_matrix(params, q)
-    bias = model.bias_forces(params, q, dq)  # C(q̄, q̄′) q̄′ ; scales with θ̇²
-    grav = model.gravity_vector(params, q)
+    mass, bias, grav = model.dynamics_terms(params, q, dq)  # bias = C(q̄, q̄′) q̄′, scales with θ̇²
     alpha = mass[0] @ dq
     beta = mass[0] @ ddq + bias[0]
     thetaddot = -(beta * thetadot**2 + grav[0]) / alpha

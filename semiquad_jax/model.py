@@ -7,7 +7,10 @@ foot.  Every matrix below comes from the two scalar energies
     T(q, q̇) = ½ Σ m_i |v_ci|² + ½ Σ I_i ȧ_i² + ½ N I_m Σ_{j=2..5} q̇_j²,    V(q) = g Σ m_i y_ci,
 
 by automatic differentiation: M = ∂²T/∂q̇², the bias C(q, q̇) q̇ = (∂(M q̇)/∂q) q̇ − ∂T/∂q,
-G = ∂V/∂q, and B = [0; I4] (eq. 18).  Kinematic typos of eqs. (1) and (19) are
+G = ∂V/∂q, and B = [0; I4] (eq. 18).  The hot path (:func:`dynamics_terms`) evaluates the same
+quantities from the link Jacobians J_i = ∂p_ci/∂q (one forward-mode Jacobian of the kinematics):
+M = Σ m_i J_iᵀJ_i + Sᵀ diag(I) S + N I_m diag(0, 1, 1, 1, 1) (S the lower-triangular ones, ȧ = S q̇),
+C q̇ = Σ m_i J_iᵀ (J̇_i q̇), G = g Σ m_i J_iᵀ e_y; the tests check it against the Hessian form.  Kinematic typos of eqs. (1) and (19) are
 corrected as in Appendix C (DESIGN.md §2).
 """
 
@@ -31,7 +34,10 @@ __all__ = [
     "potential_energy",
     "total_energy",
     "mass_matrix",
+    "mass_matrix_hessian",
+    "dynamics_terms",
     "bias_forces",
+    "bias_forces_lagrangian",
     "coriolis_matrix",
     "gravity_vector",
     "input_matrix",
@@ -109,9 +115,33 @@ def total_energy(params: RobotParams, q: Q, qdot: Q) -> Float[Array, ""]:
     return kinetic_energy(params, q, qdot) + potential_energy(params, q)
 
 
+def mass_matrix_hessian(params: RobotParams, q: Q) -> Float[Array, "5 5"]:
+    """Inertia matrix as the Hessian ∂²T/∂q̇² of the kinetic energy (reference form)."""
+    return jax.hessian(lambda qd: kinetic_energy(params, q, qd))(jnp.zeros(5))
+
+
+def dynamics_terms(params: RobotParams, q: Q, qdot: Q):
+    """(M(q), C(q, q̇) q̇, G(q)) in one pass over the link Jacobians (see module docstring)."""
+
+    def positions(q_):
+        return link_com_positions(params, q_)
+
+    def velocities(q_):
+        return jax.jvp(positions, (q_,), (qdot,))[1]
+
+    jac = jax.jacfwd(positions)(q)  # (5 links, 2, 5)
+    centripetal = jax.jvp(velocities, (q,), (qdot,))[1]  # J̇ q̇ per link, (5, 2)
+    s = jnp.tril(jnp.ones((5, 5)))
+    rotor = params.gear_ratio * params.rotor_inertia * jnp.diag(jnp.array([0.0, 1.0, 1.0, 1.0, 1.0]))
+    mass = jnp.einsum("i,iak,ial->kl", params.mass, jac, jac) + s.T @ (params.inertia[:, None] * s) + rotor
+    bias = jnp.einsum("i,iak,ia->k", params.mass, jac, centripetal)
+    grav = params.gravity * jnp.einsum("i,ik->k", params.mass, jac[:, 1, :])
+    return mass, bias, grav
+
+
 def mass_matrix(params: RobotParams, q: Q) -> Float[Array, "5 5"]:
     """Inertia matrix M(q) = ∂²T/∂q̇² (symmetric positive definite)."""
-    return jax.hessian(lambda qd: kinetic_energy(params, q, qd))(jnp.zeros(5))
+    return dynamics_terms(params, q, jnp.zeros(5))[0]
 
 
 def gravity_vector(params: RobotParams, q: Q) -> Q:
@@ -119,10 +149,15 @@ def gravity_vector(params: RobotParams, q: Q) -> Q:
     return jax.grad(lambda q_: potential_energy(params, q_))(q)
 
 
-def bias_forces(params: RobotParams, q: Q, qdot: Q) -> Q:
-    """Coriolis and centrifugal forces C(q, q̇) q̇ = (∂(M q̇)/∂q) q̇ − ∂T/∂q."""
-    momentum_rate = jax.jvp(lambda q_: mass_matrix(params, q_) @ qdot, (q,), (qdot,))[1]
+def bias_forces_lagrangian(params: RobotParams, q: Q, qdot: Q) -> Q:
+    """C(q, q̇) q̇ = (∂(M q̇)/∂q) q̇ − ∂T/∂q straight from the Lagrangian (reference form)."""
+    momentum_rate = jax.jvp(lambda q_: mass_matrix_hessian(params, q_) @ qdot, (q,), (qdot,))[1]
     return momentum_rate - jax.grad(lambda q_: kinetic_energy(params, q_, qdot))(q)
+
+
+def bias_forces(params: RobotParams, q: Q, qdot: Q) -> Q:
+    """Coriolis and centrifugal forces C(q, q̇) q̇."""
+    return dynamics_terms(params, q, qdot)[1]
 
 
 def coriolis_matrix(params: RobotParams, q: Q, qdot: Q) -> Float[Array, "5 5"]:
@@ -139,8 +174,8 @@ def input_matrix() -> Float[Array, "5 4"]:
 
 def forward_dynamics(params: RobotParams, q: Q, qdot: Q, torque: Float[Array, "4"]) -> Q:
     """Joint accelerations q̈ = M⁻¹ (B u − C q̇ − G)."""
-    rhs = input_matrix() @ torque - bias_forces(params, q, qdot) - gravity_vector(params, q)
-    return jnp.linalg.solve(mass_matrix(params, q), rhs)
+    mass, bias, grav = dynamics_terms(params, q, qdot)
+    return jnp.linalg.solve(mass, input_matrix() @ torque - bias - grav)
 
 
 def stance_foot_force(params: RobotParams, q: Q, qdot: Q, qddot: Q) -> Float[Array, "2"]:
