@@ -51,7 +51,7 @@ _MESSAGES = {
     Status.OK: "cycle completed",
     Status.NO_STOP: "lift phase never came to rest (θ̇ did not reach 0 within the phase time limit)",
     Status.NO_IMPACT: "swing phase never reached the floor (the ankle stopped, turned back or ran out of time)",
-    Status.FELL: "the robot fell (θ left its bounds)",
+    Status.FELL: "the robot fell (θ left its bounds or |θ̇| exceeded 50 rad/s)",
     Status.FOOT_THROUGH_FLOOR: "the swing foot went through the floor before the end of its curve",
     Status.SINGULAR: "the reduced dynamics became singular (α(θ) crossed zero)",
     Status.STEP_LIMIT: "the ODE solver hit its step limit",
@@ -189,6 +189,11 @@ class HybridSolution(eqx.Module):
         return jnp.stack([self.theta_final - self.theta0, self.thetadot_final - self.thetadot0])
 
 
+# A stance-ankle rate beyond this [rad/s] means the robot is falling over (the published gaits
+# stay below 5 rad/s); the event stops the phase before the solution blows up.
+_THETADOT_MAX = 50.0
+
+
 def _reduced_field(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """θ̈, torques and joint rates along the constraint (one mass-matrix evaluation)."""
     q, dq, ddq = curve.full(theta)
@@ -257,6 +262,11 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
     def terms_fn(t, y, args):
         curve = args
         thetaddot, tau, qa_dot, _ = _reduced_field(params, curve, y[0], y[1])
+        # Keep a diverging member finite (it is stopped by the events below): a NaN would
+        # reach the event root find and, under vmap, the backward pass of the whole batch.
+        finite = jnp.isfinite(thetaddot) & jnp.all(jnp.isfinite(tau))
+        thetaddot = jnp.where(finite, jnp.clip(thetaddot, -1e6, 1e6), 0.0)
+        tau = jnp.where(finite, jnp.clip(tau, -1e6, 1e6), 0.0)
         power = tau * qa_dot
         return jnp.stack(
             [y[1], thetaddot, jnp.sum(jnp.maximum(power, 0.0)), jnp.sum(jnp.abs(power)), jnp.sum(tau**2)]
@@ -300,6 +310,7 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
                 lambda t, y, args, **kw: y[0] - theta_lo,
                 lambda t, y, args, **kw: theta_hi - y[0],
                 alpha_sign,
+                lambda t, y, args, **kw: _THETADOT_MAX - jnp.abs(y[1]),
             ),
             root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
             direction=False,
@@ -328,7 +339,8 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         y_end = sol.ys[-1]
         t_end = sol.ts[-1]
         theta_e, thetadot_e = y_end[0], y_end[1]
-        at_rest, touched, low, high, singular = sol.event_mask
+        at_rest, touched, low, high, singular, runaway = sol.event_mask
+        low = low | runaway
         near_end = jnp.abs(theta_e - tb_k) <= config.touchdown_tol if rigid else True
         solver_ok = sol.result == diffrax.RESULTS.successful
         event_ok = sol.result == diffrax.RESULTS.event_occurred
