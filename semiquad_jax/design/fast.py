@@ -1,0 +1,209 @@
+"""The θ-domain fast path: one gait cycle by spectral quadrature, no ODE solver, no events.
+
+With Y = θ̇², the reduced dynamics dY/dθ = −2(βY + γ)/α is linear in Y (DESIGN.md §5), so each
+phase is solved in closed form up to quadrature.  Here the stop points of the lift phases are
+*design variables*: phase 1 is the curve over [θ0, θ*₁] with θ*₁ = θe¹ and phase 3 over
+[θ⁺, θ*₃] with θ*₃ = θe³, so every interval is known before integrating, and
+
+* phase 1 stops at θ*₁ exactly when θ̇0² = S₁(θ*₁)  — θ̇0 is *derived*, not a variable;
+* phases 2 and 4 start at rest, Y = −ψ S; they must keep Y > 0 until their impact;
+* phase 3 stops at θ*₃ when r₃ = θ̇⁺² − S₃(θ*₃) = 0 — an equality constraint;
+* periodicity: θ̇ after the closing impact equals θ̇0.
+
+Each phase is mapped to w ∈ [0, 1] with θ(w) = e + (o − e) w², e the phase's rest end and o the
+other end, so that near a stop Y ∝ w² and the time integrand dt/dw = 2|o − e| w / √Y is smooth;
+all integrals are Chebyshev–Lobatto spectral quadratures in w (cumulative integration matrix,
+Clenshaw–Curtis weights), with the time integrand's limit at the stop in closed form.  The
+column rules (continuity, C¹ at the stops, HZD impact invariance) are applied in closed form.
+The event-based :func:`~semiquad_jax.hybrid.simulate_reduced` remains the simulator of record:
+every designed gait is verified with it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpy.polynomial import chebyshev as cheb
+
+from .. import model, reduced
+from ..gait import PHASE_DIRECTION, Gait, PhaseCurve, double_support_angle
+from ..impact import impact_map, relabel
+from ..params import RobotParams
+
+__all__ = ["fast_cycle", "chebyshev_operators"]
+
+
+def chebyshev_operators(nodes: int):
+    """Chebyshev–Lobatto nodes on [0, 1], the cumulative integration matrix Q with
+    (Q f)_j ≈ ∫_0^{w_j} f dw, and the Clenshaw–Curtis weights (last row of Q)."""
+    n = nodes - 1
+    x = -np.cos(np.pi * np.arange(nodes) / n)  # ascending, −1..1
+    vinv = np.linalg.inv(cheb.chebvander(x, n))
+    q = np.empty((nodes, nodes))
+    for j in range(nodes):
+        q[:, j] = cheb.chebval(x, cheb.chebint(vinv[:, j], lbnd=-1.0))
+    w = 0.5 * (x + 1.0)
+    q = 0.5 * q  # dw = dx / 2
+    return jnp.asarray(w), jnp.asarray(q), jnp.asarray(q[-1])
+
+
+def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, ops):
+    """Solve one phase on the w grid. Returns a dict of node values and integrals."""
+    w, q, cc = ops
+    theta = rest_end + (other_end - rest_end) * w**2
+    dtheta_dw = 2.0 * (other_end - rest_end) * w
+    a, b, g = jax.vmap(lambda th: reduced.alpha_beta_gamma(params, curve, th))(theta)
+    f_beta = (b / a) * dtheta_dw
+    # Integrals from the phase start: w = 1 for a lift phase (starts at o), w = 0 for a swing.
+    cum = q @ f_beta
+    from_start = cum - cum[-1] if lift else cum
+    psi = jnp.exp(-2.0 * from_start)
+    f_src = (2.0 * g / a) / psi * dtheta_dw
+    cum_s = q @ f_src
+    source = cum_s - cum_s[-1] if lift else cum_s
+    y = psi * (y_start - source)
+    return dict(theta=theta, alpha=a, beta=b, gamma=g, psi=psi, source=source, y=y, dtheta_dw=dtheta_dw)
+
+
+def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rigid", nodes: int = 33,
+               hzd: bool = True, c1: bool = True) -> dict:
+    """One cycle of the hybrid zero dynamics in the θ domain (jit- and vmap-able).
+
+    Arguments:
+        gait: control points and the stop points θ*₁ = `theta_e1`, θ*₃ = `theta_e3`
+            (`gait.thetadot0` is ignored: it is derived).
+        impact: "rigid" or "thesis".
+        nodes: Chebyshev nodes per phase.
+        hzd, c1: the column rules (as in :class:`~semiquad_jax.gait.ColumnRules`).
+
+    Returns:
+        A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
+        phase_times, T_tot, y_min_interior (per phase, min of θ̇² inside the phase), samples
+        per phase and node (torque (4, N, 4), foot_height, joint_height, normal_force,
+        friction ratio), work_positive, torque_squared, step_length, impulse (2, 2),
+        trailing_vy (2,), invariance_residual (closing impact, 4), points (effective, (4, 4, n+1)),
+        theta_plus (after the front impact), thetadot_plus (2,).
+    """
+    params = RobotParams() if params is None else params
+    ops = chebyshev_operators(nodes)
+    w, q, cc = ops
+    impact_fn = impact_map(impact)
+    n = gait.degree
+    pts = gait.points
+    theta0 = double_support_angle(params, pts[0, :, 0])
+    stop1, stop3 = gait.theta_e1, gait.theta_e3
+    end2 = double_support_angle(params, pts[1, :, -1])
+    end4 = double_support_angle(params, pts[3, :, -1])
+    eps = 1e-12
+
+    def slope_end(p, ta, tb):  # Φ′ at the curve's end θb
+        return n * (p[:, -1] - p[:, -2]) / (tb - ta)
+
+    # Phase 1: [θ0, θ*₁]; rest end θ*₁.
+    p1 = pts[0]
+    c1_curve = PhaseCurve(p1, theta0, stop1)
+    ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops)
+    # With y_start = 0 the solution is −ψ S; the stop condition gives Y0 = S(θ*₁) (at w = 0).
+    y0 = ph1["source"][0]
+    thetadot0 = jnp.sqrt(jnp.maximum(y0, eps))
+    ph1["y"] = ph1["psi"] * (y0 - ph1["source"])
+
+    # Phase 2: [θ*₁, θ_end2], starts at rest; continuity and C¹ with phase 1's end.
+    p2 = pts[1].at[:, 0].set(p1[:, -1])
+    if c1:
+        p2 = p2.at[:, 1].set(p2[:, 0] + slope_end(p1, theta0, stop1) * (end2 - stop1) / n)
+    c2 = PhaseCurve(p2, stop1, end2)
+    ph2 = _phase(params, c2, stop1, end2, 0.0, False, ops)
+
+    # Front-foot impact at θ_end2.
+    qm, dqm, _ = c2.full(end2)
+    rate_m = -jnp.sqrt(jnp.maximum(ph2["y"][-1], eps))
+    hit1 = impact_fn(params, qm, dqm * rate_m)
+    q_new, qd_new = relabel(qm, hit1.qdot, 1.0)
+    theta_p, rate_p = q_new[0], qd_new[0]
+    safe_rate_p = jnp.where(jnp.abs(rate_p) > eps, rate_p, eps)
+
+    # Phase 3: [θ⁺, θ*₃]; continuity; HZD invariance sets its second column.
+    p3 = pts[2].at[:, 0].set(q_new[1:])
+    if hzd:
+        p3 = p3.at[:, 1].set(p3[:, 0] + (qd_new[1:] / safe_rate_p) * (stop3 - theta_p) / n)
+    c3 = PhaseCurve(p3, theta_p, stop3)
+    ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops)
+    src3 = ph3["source"][0]  # S₃(θ*₃), integral from θ⁺
+    stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
+    ph3["y"] = ph3["psi"] * (rate_p**2 - ph3["source"])
+
+    # Phase 4: [θ*₃, θ_end4], starts at rest; continuity and C¹ with phase 3's end.
+    p4 = pts[3].at[:, 0].set(p3[:, -1])
+    if c1:
+        p4 = p4.at[:, 1].set(p4[:, 0] + slope_end(p3, theta_p, stop3) * (end4 - stop3) / n)
+    c4 = PhaseCurve(p4, stop3, end4)
+    ph4 = _phase(params, c4, stop3, end4, 0.0, False, ops)
+    qm2, dqm2, _ = c4.full(end4)
+    rate_m2 = jnp.sqrt(jnp.maximum(ph4["y"][-1], eps))
+    hit2 = impact_fn(params, qm2, dqm2 * rate_m2)
+    q_fin, qd_fin = relabel(qm2, hit2.qdot, -1.0)
+    rate_final = qd_fin[0]
+    curve1_at_start = c1_curve(q_fin[0])[1]
+    invariance = qd_fin[1:] - curve1_at_start * rate_final
+
+    curves = (c1_curve, c2, c3, c4)
+    phases = (ph1, ph2, ph3, ph4)
+    rests = (stop1, stop1, stop3, stop3)
+    others = (theta0, end2, theta_p, end4)
+    times, y_int_min, samples = [], [], []
+    work_pos, tau_sq = 0.0, 0.0
+    for k in range(4):
+        ph, curve = phases[k], curves[k]
+        y = jnp.maximum(ph["y"], 0.0)
+        span = jnp.abs(others[k] - rests[k])
+        # Limit of 2|o − e| w / √Y at the stop (w → 0): Y ≈ (−2γ(e)/α(e)) (o − e) w².
+        slope0 = -2.0 * ph["gamma"][0] / ph["alpha"][0] * (others[k] - rests[k])
+        h0 = 2.0 * span / jnp.sqrt(jnp.maximum(slope0, eps))
+        h = jnp.where(w > 0, 2.0 * span * w / jnp.sqrt(jnp.maximum(y, eps)), h0)
+        times.append(cc @ h)
+        y_int_min.append(jnp.min(ph["y"][1:-1]))
+        d_k = PHASE_DIRECTION[k]
+        rate = d_k * jnp.sqrt(y)
+
+        def sample(theta, yy, rt, al, be, ga, curve=curve):
+            acc = -(be * yy + ga) / al
+            qq, qd, qdd = reduced.joint_state(curve, theta, rt, acc)
+            mass, bias, grav = model.dynamics_terms(params, qq, qd)
+            tau = (mass @ qdd + bias + grav)[1:]
+            joints = model.joint_positions(params, qq)
+            force = model.stance_foot_force(params, qq, qd, qdd)
+            dphi = curve(theta)[1]
+            return tau, joints[5, 1], jnp.min(joints[1:5, 1]), force, dphi
+
+        tau, foot, joint, force, dphi = jax.vmap(sample)(ph["theta"], y, rate, ph["alpha"], ph["beta"], ph["gamma"])
+        # Positive work: max(τ_i Φ_i′ d_k, 0) |dθ|; ∫‖τ‖² dt = ∫‖τ‖² |dθ| / √Y.
+        abs_dtheta = jnp.abs(ph["dtheta_dw"])
+        work_pos = work_pos + cc @ (jnp.sum(jnp.maximum(tau * dphi * d_k, 0.0), axis=1) * abs_dtheta)
+        tau_sq = tau_sq + cc @ (jnp.sum(tau**2, axis=1) * h)
+        samples.append(dict(torque=tau, foot_height=foot, joint_height=joint, normal_force=force[:, 1],
+                            friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9)))
+    stacked = {key: jnp.stack([s[key] for s in samples]) for key in samples[0]}
+    step = model.swing_foot(params, qm)[0] + model.swing_foot(params, qm2)[0]
+    t_tot = sum(times)
+    return dict(
+        thetadot0=thetadot0,
+        y0=y0,
+        stop_residual_3=stop_residual_3,
+        periodicity=rate_final - thetadot0,
+        theta_closure=q_fin[0] - theta0,
+        phase_times=jnp.stack(times),
+        T_tot=t_tot,
+        y_min_interior=jnp.stack(y_int_min),
+        samples=stacked,
+        work_positive=work_pos,
+        torque_squared=tau_sq,
+        step_length=step,
+        impulse=jnp.stack([hit1.impulse, hit2.impulse]),
+        trailing_vy=jnp.stack([hit1.trailing_foot_velocity[1], hit2.trailing_foot_velocity[1]]),
+        invariance_residual=invariance,
+        points=jnp.stack([p1, p2, p3, p4]),
+        theta_plus=theta_p,
+        thetadot_plus=jnp.stack([rate_p, rate_final]),
+    )
