@@ -1,0 +1,62 @@
+"""The `semiquad simulate` command: JSON keys, readable summary, one-line errors with exit code 2."""
+
+import json
+
+import pytest
+
+from semiquad_jax import cli
+
+REQUIRED_KEYS = {
+    "status", "failed_phase", "T_tot", "phase_times", "periodicity_residual", "max_abs_torque",
+    "min_clearance", "step_length", "speed", "froude", "cost_of_transport",
+    "torque_squared_per_distance", "thetadot_after_impacts",
+}
+
+
+def test_simulate_json_thesis_mode(thesis_gaits_file, capsys):
+    rc = cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert REQUIRED_KEYS <= set(out)
+    assert out["status"] == "ok" and out["failed_phase"] is None
+    assert abs(out["T_tot"] - 0.7433) / 0.7433 < 0.02  # published cycle time
+    assert set(out["periodicity_residual"]) == {"theta", "thetadot"}
+    assert abs(out["step_length"] - 0.0211) < 5e-4  # the thesis's small step
+    assert out["speed"] == pytest.approx(out["step_length"] / out["T_tot"])
+
+
+def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
+    rc = cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] != "ok"
+    assert out["failed_phase"] in (1, 2, 3, 4)
+    assert "phase" in out["message"]
+    assert out["cost_of_transport"] is None  # no gait, no cost: null, never NaN
+
+
+def test_simulate_readable_summary(thesis_gaits_file, capsys):
+    assert cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis"]) == 0
+    text = capsys.readouterr().out
+    assert "cycle completed" in text and "N m" in text
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["simulate", "/nonexistent/gait.json"], "not found"),
+        (["simulate", "{shared}", "--id", "no_such_gait"], "no gait with id"),
+    ],
+)
+def test_simulate_bad_input_exit_code_2(thesis_gaits_file, capsys, argv, needle):
+    argv = [a.replace("{shared}", str(thesis_gaits_file)) for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+
+
+def test_simulate_invalid_json_file(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert cli.main(["simulate", str(bad)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
