@@ -194,6 +194,11 @@ class HybridSolution(eqx.Module):
 _THETADOT_MAX = 50.0
 
 
+def _state_norm(error):
+    """RMS norm of the scaled error of (θ, θ̇), the first two components of the state."""
+    return jnp.sqrt(jnp.mean(error[:2] ** 2))
+
+
 def _reduced_field(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """θ̈, torques and joint rates along the constraint (one mass-matrix evaluation)."""
     q, dq, ddq = curve.full(theta)
@@ -326,8 +331,10 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
             y0=y0,
             args=curve,
             saveat=diffrax.SaveAt(t1=True, dense=config.grid > 0),
+            # Error control on (θ, θ̇) only: the work and torque integrals have kinks (max, |·|)
+            # that would otherwise force 2–4× more steps without changing the motion.
             stepsize_controller=diffrax.PIDController(
-                rtol=config.rtol, atol=config.atol, dtmax=0.05 * config.max_phase_time
+                rtol=config.rtol, atol=config.atol, dtmax=0.05 * config.max_phase_time, norm=_state_norm
             ),
             event=event,
             max_steps=config.max_steps,
@@ -383,7 +390,9 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         next_thetadot = jnp.where(lift_k, 0.0, qdot_new[0])
         next_q = jnp.where(lift_k, q_minus[1:], q_new[1:])
         next_slope = jnp.where(lift_k, dq_minus[1:], qdot_new[1:] / safe_rate)
-        failed_now = failed_now | ~jnp.all(jnp.isfinite(jnp.concatenate([next_q, next_slope, qdot_new])))
+        nonfinite = ~jnp.all(jnp.isfinite(jnp.concatenate([next_q, next_slope, qdot_new])))
+        code = jnp.where((code == Status.OK) & ~failed & nonfinite, Status.SOLVER_FAILURE, code)
+        failed_now = failed_now | nonfinite
 
         log = dict(
             points=points, theta_a=theta_s, theta_b=tb_k, duration=t_end,
