@@ -401,7 +401,7 @@ def simulate_cycle(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     method: str = "DOP853",
-    max_phase_time: float = 3.0,
+    max_phase_time: float = 2.0,
     theta_bounds: tuple[float, float] | None = None,
     touchdown_tol: float = 1e-6,
 ) -> CycleResult:
@@ -413,7 +413,8 @@ def simulate_cycle(
         impact: "rigid" (swing-foot height guard, KKT impact) or "thesis" (θ reaches θ_end,
             velocity-preserving impact).
         rtol, atol, method: solve_ivp settings.
-        max_phase_time: time limit of each phase [s] (the maximal step is 5 % of it).
+        max_phase_time: time limit of each phase [s] (the maximal step is 5 % of it); the
+            default follows semiquad_jax.hybrid.SimConfig.
         theta_bounds: (θmin, θmax); default (0, π) in rigid mode and (0, 3.5) in thesis mode.
         touchdown_tol: rigid mode: the impact must happen within this distance [rad] of θ_end.
     """

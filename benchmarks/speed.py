@@ -24,6 +24,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -109,10 +110,24 @@ def time_jax(fn, args, min_time: float, max_repeats: int):
     return compile_s, warmup_s, statistics.median(times), len(times), jax.device_get(out)
 
 
-def time_scipy(gaits, robot, tol: float):
-    start = time.perf_counter()
-    results = sb.evaluate_batch(gaits, robot, impact="thesis", rtol=tol, atol=tol)
-    return time.perf_counter() - start, results
+def time_scipy(gaits, robot, config: SimConfig, min_time: float, max_repeats: int):
+    """(median loop time s, number of timed loops, results) of the scipy loop, with the JAX
+    configuration's tolerances and limits."""
+    times: list[float] = []
+    while not times or (len(times) < max_repeats and sum(times) < min_time):
+        start = time.perf_counter()
+        results = sb.evaluate_batch(
+            gaits,
+            robot,
+            impact=config.impact,
+            rtol=config.rtol,
+            atol=config.atol,
+            max_phase_time=config.max_phase_time,
+            theta_bounds=config.theta_bounds,
+            touchdown_tol=config.touchdown_tol,
+        )
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), len(times), results
 
 
 def machine_info() -> dict:
@@ -134,6 +149,24 @@ def machine_info() -> dict:
         "numpy": np.__version__,
         "scipy": scipy.__version__,
         "load_average_at_start": _load_average(),
+    }
+
+
+def code_version() -> dict:
+    """Commit of the checkout and the package files that differ from it (others edit concurrently)."""
+
+    def git(*cmd):
+        try:
+            return subprocess.run(
+                ["git", *cmd], cwd=ROOT, capture_output=True, text=True, timeout=10
+            ).stdout.rstrip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    status = git("status", "--porcelain", "--", "semiquad_jax", "benchmarks/scipy_baseline.py")
+    return {
+        "commit": git("rev-parse", "HEAD"),
+        "modified": [line[3:] for line in status.splitlines()] if status else [],
     }
 
 
@@ -175,7 +208,7 @@ def markdown(report: dict) -> str:
     eps, comp = report["evals_per_second"], report["compile_seconds"]
     m, a = report["machine"], report["agreement"]
     lines = [
-        f"# Reduced-dynamics gait evaluation: JAX vs scipy ({'quick' if report['settings']['quick'] else 'full'})",
+        f"# Reduced-dynamics gait evaluation: JAX vs scipy ({report['settings']['mode']})",
         "",
         f"Machine: {m['platform']}, {m['cpu_usable']} usable CPU cores, JAX {m['jax']} on {m['device']}, "
         f"scipy {m['scipy']}, load average at start/end {m['load_average_at_start']} / "
@@ -224,6 +257,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tol", type=float, default=1e-10, help="rtol = atol of both solvers")
     parser.add_argument("--scipy-max", type=int, default=64, help="most members timed in the scipy loop")
+    parser.add_argument("--batches", type=int, nargs="*", default=None, help="override the batch sizes")
     parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
@@ -231,7 +265,7 @@ def main(argv=None) -> int:
 
     if not jax.config.jax_enable_x64:
         raise SystemExit("float64 is required (semiquad_jax enables jax_enable_x64 on import)")
-    batches = list(QUICK_BATCHES if args.quick else FULL_BATCHES)
+    batches = sorted(args.batches) if args.batches else list(QUICK_BATCHES if args.quick else FULL_BATCHES)
     grad_batches = args.grad_batches
     if grad_batches is None:
         grad_batches = list(QUICK_GRAD_BATCHES if args.quick else FULL_GRAD_BATCHES)
@@ -241,7 +275,7 @@ def main(argv=None) -> int:
     if base is None:
         raise SystemExit(f"no gait {args.gait!r} in {args.gaits}")
     params, config, robot = RobotParams(), SimConfig.thesis(rtol=args.tol, atol=args.tol), sb.Robot()
-    points, thetadot0 = population(base, max(FULL_BATCHES), args.scale, args.rate_scale, args.seed)
+    points, thetadot0 = population(base, max(*FULL_BATCHES, *batches), args.scale, args.rate_scale, args.seed)
     scipy_gaits = [
         sb.BaselineGait(points[i], thetadot0[i], float(base.theta_e1), float(base.theta_e3))
         for i in range(min(args.scipy_max, len(thetadot0)))
@@ -284,10 +318,10 @@ def main(argv=None) -> int:
 
         m = min(b, len(scipy_gaits))
         if m not in scipy_cache:
-            scipy_cache[m] = time_scipy(scipy_gaits[:m], robot, args.tol)
-            t, _ = scipy_cache[m]
-            progress(f"scipy      {m:5d} members: {t:8.3f} s -> {m / t:9.1f} evals/s")
-        t, _ = scipy_cache[m]
+            scipy_cache[m] = time_scipy(scipy_gaits[:m], robot, config, args.min_time, args.max_repeats)
+            t, n, _ = scipy_cache[m]
+            progress(f"scipy      {m:5d} members: {t:8.3f} s ({n} runs) -> {m / t:9.1f} evals/s")
+        t, _, _ = scipy_cache[m]
         scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
 
     ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
@@ -297,6 +331,7 @@ def main(argv=None) -> int:
     report = {
         "settings": {
             "quick": args.quick,
+            "mode": "custom" if args.batches else ("quick" if args.quick else "full"),
             "batches": batches,
             "grad_batches": grad_batches,
             "tol": args.tol,
@@ -307,11 +342,18 @@ def main(argv=None) -> int:
             "rate_scale": args.rate_scale,
             "seed": args.seed,
             "jax_solver": "diffrax Tsit5, PID controller, SimConfig.thesis defaults otherwise",
-            "scipy_solver": "solve_ivp DOP853, max_step 0.15 s, terminal events",
-            "timing": f"median of >= 1 timed runs (until {args.min_time} s or {args.max_repeats} runs) "
-            "after an AOT compile and one warm-up call",
+            "sim_config": {
+                "max_phase_time": config.max_phase_time,
+                "max_steps": config.max_steps,
+                "theta_bounds": list(config.theta_bounds),
+                "grid": config.grid,
+            },
+            "scipy_solver": "solve_ivp DOP853, max_step 5 % of max_phase_time, terminal events",
+            "timing": f"median of >= 1 timed runs (until {args.min_time} s or {args.max_repeats} runs); "
+            "JAX after an AOT compile and one warm-up call",
         },
         "machine": info,
+        "code": code_version(),
         "evals_per_second": eps,
         "compile_seconds": compile_s,
         "warmup_seconds": warmup_s,
@@ -322,7 +364,7 @@ def main(argv=None) -> int:
         "value_and_grad_time_over_value_time": vg_cost,
         "jax_fraction_ok": fraction_ok,
         "jax_grad_finite_fraction": grad_finite,
-        "agreement": agreement(jax_outputs[largest], scipy_cache[m_largest][1]),
+        "agreement": agreement(jax_outputs[largest], scipy_cache[m_largest][2]),
         "load_average_at_end": _load_average(),
         "wall_seconds": time.perf_counter() - _T0,
     }

@@ -100,7 +100,9 @@ def _check_points(points) -> np.ndarray:
             "`points` must have shape (4 phases, 4 joints, degree + 1), " f"got {arr.shape}"
         )
     if arr.shape[2] < 3:
-        raise ValueError(f"Bezier degree must be >= 2 (>= 3 columns per phase), got {arr.shape[2] - 1}")
+        raise ValueError(
+            f"`points` must have Bezier degree >= 2 (>= 3 columns per phase), got degree {arr.shape[2] - 1}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError("`points` contains non-finite values")
     return arr

@@ -348,24 +348,25 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         theta_e, thetadot_e = y_end[0], y_end[1]
         at_rest, touched, low, high, singular, runaway = sol.event_mask
         low = low | runaway
-        near_end = jnp.abs(theta_e - tb_k) <= config.touchdown_tol if rigid else True
+        near_end = jnp.abs(theta_e - tb_k) <= config.touchdown_tol if rigid else jnp.array(True)
         solver_ok = sol.result == diffrax.RESULTS.successful
         event_ok = sol.result == diffrax.RESULTS.event_occurred
         finished = solver_ok | event_ok
         success = finished & jnp.where(lift_k, at_rest, touched & near_end) & ~(low | high | singular)
         code = jnp.select(
+            # A triggered failure event decides even if its root find did not converge.
             [
                 success,
-                sol.result == diffrax.RESULTS.max_steps_reached,
-                ~finished,
                 low | high,
                 singular,
                 lift_k & touched,
-                (~lift_k) & touched,
+                (~lift_k) & touched & ~near_end,
+                sol.result == diffrax.RESULTS.max_steps_reached,
+                ~finished,
                 lift_k,
             ],
-            [Status.OK, Status.STEP_LIMIT, Status.SOLVER_FAILURE, Status.FELL, Status.SINGULAR,
-             Status.FOOT_THROUGH_FLOOR, Status.FOOT_THROUGH_FLOOR, Status.NO_STOP],
+            [Status.OK, Status.FELL, Status.SINGULAR, Status.FOOT_THROUGH_FLOOR, Status.FOOT_THROUGH_FLOOR,
+             Status.STEP_LIMIT, Status.SOLVER_FAILURE, Status.NO_STOP],
             Status.NO_IMPACT,
         )
         code = jnp.where(wrong_start, Status.NO_IMPACT, code)

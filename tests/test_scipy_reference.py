@@ -8,6 +8,7 @@ rtol = atol = 1e-12, so event times, stop angles and switch rates must agree to 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib.util
 import json
 import sys
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from semiquad_jax import model
-from semiquad_jax.gait import load_gaits
+from semiquad_jax.gait import ColumnRules, load_gaits
 from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
 from semiquad_jax.params import RobotParams
 
@@ -53,6 +54,19 @@ def thesis_entries():
 @pytest.fixture(scope="module")
 def jax_gaits():
     return {g.name: g for g in load_gaits(GAITS_FILE)}
+
+
+def _scipy(gait, config):
+    """The baseline with the JAX configuration's limits (time limit, θ bounds, touchdown)."""
+    return sb.simulate_cycle(
+        gait,
+        impact=config.impact,
+        rtol=TOL,
+        atol=TOL,
+        max_phase_time=config.max_phase_time,
+        theta_bounds=config.theta_bounds,
+        touchdown_tol=config.touchdown_tol,
+    )
 
 
 def _jax(gait, config):
@@ -108,8 +122,8 @@ def _assert_phases_agree(ref, sol, phases):
 )
 def test_thesis_mode_matches_scipy(gait_id, thesis_entries, jax_gaits):
     entry = next(e for e in thesis_entries if e["id"] == gait_id)
-    ref = sb.simulate_cycle(entry, impact="thesis", rtol=TOL, atol=TOL)
-    sol = _jax(jax_gaits[gait_id], SimConfig.thesis(rtol=TOL, atol=TOL))
+    config = SimConfig.thesis(rtol=TOL, atol=TOL)
+    ref, sol = _scipy(entry, config), _jax(jax_gaits[gait_id], config)
     assert ref.ok, f"scipy: {ref.status_name} in phase {ref.failed_phase}"
     assert int(sol.status) == Status.OK, (
         f"jax: {Status(int(sol.status)).name} in phase {int(sol.failed_phase)}"
@@ -127,11 +141,30 @@ def test_rigid_mode_matches_scipy(thesis_entries, jax_gaits):
     """Under the rigid impact 2_energy_long completes phases 1–2 and falls in phase 3 in both."""
     gait_id = "2_energy_long"
     entry = next(e for e in thesis_entries if e["id"] == gait_id)
-    ref = sb.simulate_cycle(entry, impact="rigid", rtol=TOL, atol=TOL)
-    sol = _jax(jax_gaits[gait_id], SimConfig(rtol=TOL, atol=TOL))
+    config = SimConfig(rtol=TOL, atol=TOL)
+    ref, sol = _scipy(entry, config), _jax(jax_gaits[gait_id], config)
     assert not ref.ok and int(sol.status) != Status.OK
     assert ref.failed_phase == int(sol.failed_phase) == 3
     assert ref.status == int(sol.status) == Status.FELL
     _assert_phases_agree(ref, sol, 3)  # phase 3 up to the fall: its duration is the fall time
     np.testing.assert_allclose(ref.impact_qdot_plus[0], sol.impact_qdot_plus[0], rtol=0, atol=AGREE)
     np.testing.assert_allclose(ref.impulse[0], sol.impulse[0], rtol=0, atol=AGREE)
+
+
+@pytest.mark.slow  # one more compile (the rules are static): ~12 s
+def test_rigid_mode_column_rules_match_scipy(thesis_entries, jax_gaits):
+    """C¹ at the stops and HZD impact invariance: 2_velocity_medium then runs all four phases
+    under the rigid impact and puts the hind foot through the floor in phase 4, in both."""
+    gait_id = "2_velocity_medium"
+    entry = next(e for e in thesis_entries if e["id"] == gait_id)
+    rules = ColumnRules(continuity=True, c1_at_stop=True, hzd_invariance=True)
+    gait = dataclasses.replace(jax_gaits[gait_id], rules=rules)
+    ref_gait = dataclasses.replace(sb.gait_from_mapping(entry), c1_at_stop=True, hzd_invariance=True)
+    config = SimConfig(rtol=TOL, atol=TOL)
+    ref, sol = _scipy(ref_gait, config), _jax(gait, config)
+    assert ref.failed_phase == int(sol.failed_phase) == 4
+    assert ref.status == int(sol.status) == Status.FOOT_THROUGH_FLOOR
+    _assert_phases_agree(ref, sol, 4)  # derived second columns of phases 2–4 included
+    np.testing.assert_allclose(ref.impact_qdot_plus[0], sol.impact_qdot_plus[0], rtol=0, atol=AGREE)
+    # HZD invariance: the post-impact rates lie on the phase-3 constraint.
+    np.testing.assert_allclose(sol.invariance_residual[0], 0.0, atol=1e-10)

@@ -52,6 +52,12 @@ __all__ = [
     "feedback_linearising_torque",
     "jump_matrix",
     "phase_transition",
+    "transverse_jacobian",
+    "lift_matrix",
+    "interpolate_gain",
+    "closed_loop_transitions",
+    "closed_loop_monodromy",
+    "spectral_radius",
     "monodromy",
     "multipliers",
     "hermite_speed",
@@ -220,6 +226,27 @@ class TransverseModel(eqx.Module):
         return self.t.shape[1]
 
 
+def _local_coordinates(curve: PhaseCurve, theta0, y0, slope0, x):
+    """x⊥ with Y* replaced by its tangent at θ0: the same value and Jacobian at the orbit point
+    (θ0, Y0 = θ̇*², dY*/dθ), without quadrature."""
+    q, qd = x[:5], x[5:]
+    phi, dphi, _ = curve(q[0])
+    y_star = y0 + slope0 * (q[0] - theta0)
+    return jnp.concatenate([jnp.reshape(qd[0] ** 2 - y_star, (1,)), q[1:] - phi, qd[1:] - dphi * qd[0]])
+
+
+def _speed_slope(params, curve, theta, y_star):
+    alpha, beta, gamma = reduced.alpha_beta_gamma(params, curve, theta)
+    return -2.0 * (beta * y_star + gamma) / alpha
+
+
+def transverse_jacobian(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    """L = ∂x⊥/∂x (9×10) at the orbit point (θ, θ̇) of a phase: ∂I/∂θ = −dY*/dθ = 2(βY* + γ)/α."""
+    x = nominal_state(curve, theta, thetadot)
+    slope = _speed_slope(params, curve, theta, thetadot**2)
+    return jax.jacfwd(lambda x_: _local_coordinates(curve, theta, thetadot**2, slope, x_))(x)
+
+
 def jump_matrix(params: RobotParams, config: SimConfig, sol: HybridSolution, k: int):
     """J_k, the jump of x⊥ at the end of phase k (static 0..3) into phase k+1 (mod 4)."""
     ph = sol.phases
@@ -227,18 +254,23 @@ def jump_matrix(params: RobotParams, config: SimConfig, sol: HybridSolution, k: 
     curve, next_curve = ph.curve(k), ph.curve(kn)
     x_minus = nominal_state(curve, ph.theta_end[k], ph.thetadot_end[k])
     f_minus = orbit_velocity(params, curve, ph.theta_end[k], ph.thetadot_end[k])
-    ell_minus = jax.jacfwd(
-        lambda x: transverse_coordinates(params, curve, ph.theta_start[k], ph.thetadot_start[k], x)
-    )(x_minus)
+    ell_minus = transverse_jacobian(params, curve, ph.theta_end[k], ph.thetadot_end[k])
     m = jax.grad(lambda x: guard_function(params, config, k, ph.theta_b[k], x))(x_minus)
     proj = jnp.eye(10) - jnp.outer(f_minus, m) / (m @ f_minus)
     delta = lambda x: switch_map(params, config, k, next_curve, x)  # noqa: E731
     d_delta = jax.jacfwd(delta)(x_minus)
     x_plus = delta(x_minus)
-    ell_plus = jax.jacfwd(
-        lambda x: transverse_coordinates(params, next_curve, ph.theta_start[kn], ph.thetadot_start[kn], x)
-    )(x_plus)
+    # The orbit point after the switch is the nominal start of the next phase (x_plus up to the
+    # periodicity residual of the nominal cycle when kn = 0).
+    ell_plus = transverse_jacobian(params, next_curve, x_plus[0], x_plus[5])
     return ell_plus @ d_delta @ proj @ _lift_matrix(ell_minus, f_minus)
+
+
+def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    """W = [L; fᵀ]⁻¹[I9; 0] at an orbit point: x = x* + W x⊥ has transverse coordinates x⊥
+    (to first order) and lies in the plane through x* normal to the orbit velocity."""
+    return _lift_matrix(transverse_jacobian(params, curve, theta, thetadot),
+                        orbit_velocity(params, curve, theta, thetadot))
 
 
 def _phase_solve(field, y0, duration, ts, rtol):
@@ -255,46 +287,58 @@ def _phase_solve(field, y0, duration, ts, rtol):
     )
 
 
-def phase_transition(params, curve: PhaseCurve, theta_start, thetadot_start, duration, gain=None, t_gain=None,
+def interpolate_gain(t, t_grid, gain):
+    """K(t) (4×9) linearly interpolated from samples `gain` (N, 4, 9) at `t_grid` (N,), clamped."""
+    flat = gain.reshape(gain.shape[0], -1)
+    return jax.vmap(lambda g: jnp.interp(t, t_grid, g), in_axes=1)(flat).reshape(gain.shape[1:])
+
+
+def phase_transition(params, curve: PhaseCurve, theta_start, thetadot_start, duration, ts, gain=None,
                      rtol: float = 1e-12):
-    """Transition matrix of ẋ⊥ = (A + B K(t)) x⊥ over [0, duration] (K = 0 by default; else K
-    linearly interpolated on `t_gain`), integrated alongside the nominal reduced motion."""
+    """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
+    nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
+    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`."""
 
     def field(t, y, args):
         theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
         a, b = linearisation(params, curve, theta, thetadot)
         if gain is not None:
-            k_t = jax.vmap(jax.vmap(lambda g: jnp.interp(t, t_gain, g), in_axes=1, out_axes=1), in_axes=2,
-                           out_axes=2)(gain[None])[0]
-            a = a + b @ k_t
+            a = a + b @ interpolate_gain(t, ts, gain)
         acc = reduced.theta_acceleration(params, curve, theta, thetadot)
         return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
-    sol = _phase_solve(field, y0, duration, jnp.reshape(duration, (1,)), rtol)
-    return sol.ys[-1, 2:].reshape(9, 9)
+    ys = _phase_solve(field, y0, duration, ts, rtol).ys
+    return ys[:, 0], ys[:, 1], ys[:, 2:].reshape(-1, 9, 9)
 
 
 @eqx.filter_jit
-def _phase_samples(params, curve, theta_start, thetadot_start, duration, samples: int):
+def _phase_linearisation(params, curve, theta_start, thetadot_start, duration, samples: int):
     ts = jnp.linspace(0.0, duration, samples)
-
-    def field(t, y, args):
-        return jnp.stack([y[1], reduced.theta_acceleration(params, curve, y[0], y[1])])
-
-    sol = _phase_solve(field, jnp.stack([theta_start, thetadot_start]), duration, ts, 1e-12)
-    theta, thetadot = sol.ys[:, 0], sol.ys[:, 1]
+    theta, thetadot, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts)
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
-
-    def slope(th, yy):
-        al, be, ga = reduced.alpha_beta_gamma(params, curve, th)
-        return -2.0 * (be * yy + ga) / al
-
-    return ts, theta, thetadot, jax.vmap(slope)(theta, thetadot**2), a, b
+    slope = jax.vmap(lambda th, thd: _speed_slope(params, curve, th, thd**2))(theta, thetadot)
+    return ts, theta, thetadot, slope, a, b, phi[-1]
 
 
-_phase_transition_jit = eqx.filter_jit(phase_transition)
-_jump_jit = eqx.filter_jit(jump_matrix, )
+@eqx.filter_jit
+def _all_jumps(params, config, sol):
+    return jnp.stack([jump_matrix(params, config, sol, k) for k in range(4)])
+
+
+@eqx.filter_jit
+def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
+    return phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain)[2][-1]
+
+
+def closed_loop_transitions(params, tm: TransverseModel, gains):
+    """Φ_k of ẋ⊥ = (A + B K) x⊥ per phase for gain samples `gains` (4, N, 4, 9) on tm.t."""
+    gains = jnp.asarray(gains)
+    return jnp.stack([
+        _closed_loop_phase(params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k],
+                           gains[k])
+        for k in range(4)
+    ])
 
 
 def linearise_orbit(sol: HybridSolution, params: RobotParams | None = None, config: SimConfig | None = None,
@@ -313,20 +357,26 @@ def linearise_orbit(sol: HybridSolution, params: RobotParams | None = None, conf
     if samples < 4:
         raise ValueError(f"`samples` must be >= 4, got {samples}")
     ph = sol.phases
-    per_phase, trans, jumps = [], [], []
-    for k in range(4):
-        curve = ph.curve(k)
-        per_phase.append(_phase_samples(params, curve, ph.theta_start[k], ph.thetadot_start[k], ph.duration[k],
-                                        samples))
-        trans.append(_phase_transition_jit(params, curve, ph.theta_start[k], ph.thetadot_start[k], ph.duration[k]))
-        jumps.append(_jump_jit(params, config, sol, k))
-    stack = [jnp.stack(v) for v in zip(*per_phase)]
+    per_phase = [
+        _phase_linearisation(params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], samples)
+        for k in range(4)
+    ]
+    stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
     return TransverseModel(
         t=stack[0], theta=stack[1], thetadot=stack[2], y_slope=stack[3], a=stack[4], b=stack[5],
         duration=ph.duration, theta_start=ph.theta_start, thetadot_start=ph.thetadot_start,
         points=ph.points, theta_a=ph.theta_a, theta_b=ph.theta_b,
-        jumps=jnp.stack(jumps), transitions=jnp.stack(trans),
+        jumps=_all_jumps(params, config, sol), transitions=stack[6],
     )
+
+
+def closed_loop_monodromy(params, tm: TransverseModel, gains):
+    """Monodromy of the linear hybrid closed loop with gain samples `gains` (4, N, 4, 9)."""
+    return monodromy(tm.jumps, closed_loop_transitions(params, tm, jnp.asarray(gains)))
+
+
+def spectral_radius(matrix) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(np.asarray(matrix)))))
 
 
 def monodromy(jumps, transitions):

@@ -1,0 +1,68 @@
+"""Shared helpers of the experiment scripts (argument parsing, paths, JSON, progress)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+THESIS_GAITS = SHARED / "reference" / "thesis_gaits.json"
+RIGID_GAIT = ROOT / "semiquad_jax" / "data" / "rigid_medium_deg3.json"
+
+if str(ROOT) not in sys.path:  # run as `python experiments/NAME.py` from anywhere
+    sys.path.insert(0, str(ROOT))
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true", help="a reduced study that runs in under 3 minutes")
+    p.add_argument("--out", required=True, help="output folder for figures and the JSON of numbers")
+    return p
+
+
+def setup(args) -> Path:
+    """Headless matplotlib, JAX's persistent compilation cache, the output folder."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from semiquad_jax import cli
+
+    cli._enable_cache()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+class Progress:
+    def __init__(self, name: str):
+        self.name, self.t0 = name, time.perf_counter()
+
+    def __call__(self, message: str) -> None:
+        print(f"[{self.name} {time.perf_counter() - self.t0:6.1f} s] {message}", flush=True)
+
+
+def jsonable(value):
+    """Arrays, numpy scalars and nested containers as plain Python (NaN/inf as None)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "shape") or isinstance(value, (np.generic, float, int, bool)):
+        arr = np.asarray(value)
+        if arr.ndim:
+            return [jsonable(v) for v in arr.tolist()]
+        item = arr.item()
+        if isinstance(item, float) and not np.isfinite(item):
+            return None
+        return item
+    return value
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.write_text(json.dumps(jsonable(data), indent=2) + "\n")

@@ -1,0 +1,147 @@
+"""The transverse feedback as a torque law of the full model, and closed-loop robustness runs (thesis ch. 10).
+
+:class:`TransverseFeedback` implements u = N⁻¹(v − ℛ) (ÿ = v, transverse.feedback_linearising_torque)
+with v = K(τ) x⊥, where τ is the nominal time at which the orbit of the current phase passes the
+state's θ (projection by θ, DESIGN.md §9: the real switches come earlier or later than the nominal
+ones, so clock time would be the wrong schedule) and x⊥ uses a Hermite table of Y*(θ).
+Saturation is applied by :func:`semiquad_jax.full.simulate_full`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import full
+from ..gait import PHASE_DIRECTION
+from ..hybrid import HybridSolution, SimConfig, Status
+from ..params import RobotParams
+from .transverse import (
+    TransverseModel,
+    feedback_linearising_torque,
+    interpolate_gain,
+    switch_map,
+    transverse_coordinates_table,
+)
+
+__all__ = ["TransverseFeedback", "feedback_law", "transverse_error", "run_cycles", "tolerance_sweep"]
+
+
+class TransverseFeedback(eqx.Module):
+    """v = K(τ(θ)) x⊥, u = N⁻¹(v − ℛ); arrays per phase on the transverse model's time grid.
+
+    Attributes:
+        t, theta, thetadot, y_slope: the nominal samples (4, N) (TransverseModel).
+        gain: K at the samples (4, N, 4, 9).
+    """
+
+    t: jax.Array
+    theta: jax.Array
+    thetadot: jax.Array
+    y_slope: jax.Array
+    gain: jax.Array
+
+    def projection(self, k, theta):
+        """τ(θ): nominal time within phase k at which the orbit has this θ (clamped to the phase)."""
+        d = jnp.asarray(PHASE_DIRECTION)[k]
+        return jnp.interp(d * theta, d * self.theta[k], self.t[k])
+
+    def coordinates(self, k, curve, x):
+        return transverse_coordinates_table(curve, self.theta[k], self.thetadot[k] ** 2, self.y_slope[k], x)
+
+    def __call__(self, params, k, curve, t, q, qdot, z):
+        x = jnp.concatenate([q, qdot])
+        tau = self.projection(k, q[0])
+        v = interpolate_gain(tau, self.t[k], self.gain[k]) @ self.coordinates(k, curve, x)
+        return feedback_linearising_torque(params, curve, q, qdot, v)
+
+
+def feedback_law(tm: TransverseModel, gain) -> TransverseFeedback:
+    """The torque law for gain samples `gain` (4, N, 4, 9) on `tm`'s grid."""
+    gain = jnp.asarray(gain, dtype=float)
+    if gain.shape != (4, tm.samples, 4, 9):
+        raise ValueError(f"`gain` must have shape (4, {tm.samples}, 4, 9), got {gain.shape}")
+    return TransverseFeedback(tm.t, tm.theta, tm.thetadot, tm.y_slope, gain)
+
+
+def transverse_error(tm: TransverseModel, x, k=0):
+    """x⊥ (9,) of a full state in phase k (Hermite table of Y*)."""
+    law = feedback_law(tm, jnp.zeros((4, tm.samples, 4, 9)))
+    return law.coordinates(k, tm.curve(k), x)
+
+
+def _summary(tm, params, config, res, x0):
+    """Per-run numbers (vmap-able): survived, cycles, ‖x⊥‖ at the start and after the last cycle."""
+    x_last = switch_map(params, config, 3, tm.curve(0), res.x_end[-1])
+    ok = res.status == Status.OK
+    final = jnp.where(ok, jnp.linalg.norm(transverse_error(tm, x_last)), jnp.nan)
+    return dict(survived=ok, cycles_completed=res.cycles_completed,
+                initial_error=jnp.linalg.norm(transverse_error(tm, x0)), final_error=final,
+                max_abs_torque=res.max_abs_torque, status=res.status, failed_phase=res.failed_phase)
+
+
+def run_cycles(sol: HybridSolution, tm: TransverseModel, law, params: RobotParams | None = None,
+               config: SimConfig | None = None, errors: dict | None = None, cycles: int = 3, floor=None,
+               saturate: bool = True) -> dict:
+    """Run `cycles` full-order cycles from the nominal start plus `errors` ({name: value}, names of
+    full.ERROR_NAMES); returns survived, cycles_completed, initial/final ‖x⊥‖, max |τ| and the status."""
+    params = RobotParams() if params is None else params
+    config = SimConfig() if config is None else config
+    x0 = full.perturb_state(full.nominal_start(sol), errors or {})
+    res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, floor)
+    out = _summary(tm, params, config, res, x0)
+    return {key: (bool(v) if key == "survived" else float(v) if "error" in key or "torque" in key else int(v))
+            for key, v in out.items()}
+
+
+def tolerance_sweep(sol: HybridSolution, tm: TransverseModel, laws: dict, sizes, directions=("thetadot",),
+                    params: RobotParams | None = None, config: SimConfig | None = None, cycles: int = 3,
+                    saturate: bool = True) -> dict:
+    """Survival fraction and final transverse error over error size × direction, batched by vmap.
+
+    Arguments:
+        laws: {name: torque law}, e.g. open loop full.NominalTorque(), full.ConstraintPD(), LQR, SDP.
+        sizes: error magnitudes; each is applied with both signs along each direction.
+        directions: error coordinates (full.ERROR_NAMES).
+
+    Returns:
+        A JSON-able dict: per law, per size, the survival fraction and the median final ‖x⊥‖ of the
+        survivors (None when none survived), plus the raw per-run arrays.
+    """
+    params = RobotParams() if params is None else params
+    config = SimConfig() if config is None else config
+    for d in directions:
+        if d not in full.ERROR_NAMES:
+            raise ValueError(f"unknown error direction {d!r}; allowed: {', '.join(full.ERROR_NAMES)}")
+    sizes = np.asarray(sizes, dtype=float)
+    x_nom = full.nominal_start(sol)
+    starts, labels = [], []
+    for size in sizes:
+        for d in directions:
+            for sign in (1.0, -1.0):
+                starts.append(full.perturb_state(x_nom, {d: sign * size}))
+                labels.append((float(size), d, sign))
+    x0s = jnp.stack(starts)
+    out = {"sizes": sizes.tolist(), "directions": list(directions), "cycles": cycles, "laws": {}}
+    for name, law in laws.items():
+        def one(x0, law=law):
+            res = full.simulate_full(sol, x0, law, params, config, cycles, saturate)
+            return _summary(tm, params, config, res, x0)
+
+        runs = {k: np.asarray(v) for k, v in jax.vmap(one)(x0s).items()}
+        per_size = []
+        for size in sizes:
+            sel = np.array([lab[0] == size for lab in labels])
+            alive = runs["survived"][sel]
+            finals = runs["final_error"][sel][alive]
+            per_size.append({"size": float(size), "survival": float(np.mean(alive)),
+                             "final_error_median": float(np.median(finals)) if finals.size else None})
+        out["laws"][name] = {
+            "per_size": per_size,
+            "runs": [{"size": lab[0], "direction": lab[1], "sign": lab[2], "survived": bool(runs["survived"][i]),
+                      "final_error": None if not runs["survived"][i] else float(runs["final_error"][i]),
+                      "max_abs_torque": float(runs["max_abs_torque"][i])} for i, lab in enumerate(labels)],
+        }
+    return out

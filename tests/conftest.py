@@ -1,0 +1,62 @@
+"""Shared test configuration.
+
+`semiquad_jax` is imported first: it switches JAX to float64, which must happen before any array
+exists (DESIGN.md §6).  Strict rank promotion (`jax_numpy_rank_promotion = "raise"`) is *not* set:
+the package relies on implicit rank promotion in `model.kinetic_energy` and `model.angular_momentum`
+((5, 2) link velocities/positions against a (2,) base velocity or point, so the rigid impact fails
+under it) and in `reduced.speed_profile` ((64, 1) panel half-widths times the (8,) Gauss nodes).
+
+The thesis's gaits live in the shared folder beside the checkout (`../shared/reference`); tests
+that need them are skipped, with the reason, where that folder is missing.
+"""
+
+import semiquad_jax  # noqa: F401  (first: enables float64 before any array exists)
+
+# isort: split
+import json
+from pathlib import Path
+
+import pytest
+
+from semiquad_jax.gait import load_gaits
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+THESIS_GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
+MISSING_REASON = f"shared reference gaits not found at {THESIS_GAITS_FILE} (shared/ beside main/)"
+
+
+def _thesis_gait_ids() -> list[str]:
+    if not THESIS_GAITS_FILE.exists():
+        return []
+    return [entry["id"] for entry in json.loads(THESIS_GAITS_FILE.read_text())["gaits"]]
+
+
+def pytest_generate_tests(metafunc):
+    """Parametrise every test that asks for `thesis_gait_id` over the published gaits."""
+    if "thesis_gait_id" in metafunc.fixturenames:
+        ids = _thesis_gait_ids()
+        if ids:
+            metafunc.parametrize("thesis_gait_id", ids)
+        else:
+            metafunc.parametrize(
+                "thesis_gait_id", [pytest.param(None, marks=pytest.mark.skip(reason=MISSING_REASON))]
+            )
+
+
+@pytest.fixture(scope="session")
+def thesis_gaits_file() -> Path:
+    if not THESIS_GAITS_FILE.exists():
+        pytest.skip(MISSING_REASON)
+    return THESIS_GAITS_FILE
+
+
+@pytest.fixture(scope="session")
+def thesis_entries(thesis_gaits_file) -> dict:
+    """The published entries (with `T_tot`), by id."""
+    return {entry["id"]: entry for entry in json.loads(thesis_gaits_file.read_text())["gaits"]}
+
+
+@pytest.fixture(scope="session")
+def thesis_gaits(thesis_gaits_file) -> dict:
+    """The published gaits as `Gait`s, by id."""
+    return {gait.name: gait for gait in load_gaits(thesis_gaits_file)}

@@ -1,0 +1,235 @@
+"""Transverse linearisation, Riccati/SDP gains and the closed loop (DESIGN.md §8–9).
+
+Test gait: the thesis's 2_velocity_small under the thesis-compatibility impact (the rigid-impact
+gait file semiquad_jax/data/rigid_medium_deg3.json was not there when these were written), with θ̇0
+moved to the fixed point of the reduced return map so that the orbit is periodic to ~1e-10.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from semiquad_jax import full
+from semiquad_jax.control import closed_loop as cl
+from semiquad_jax.control import riccati as ric
+from semiquad_jax.control import sdp
+from semiquad_jax.control import transverse as tr
+from semiquad_jax.gait import load_gait
+from semiquad_jax.hybrid import SimConfig, simulate_reduced
+from semiquad_jax.params import RobotParams
+
+GAITS_FILE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis_gaits.json"
+pytestmark = pytest.mark.skipif(not GAITS_FILE.exists(), reason=f"reference gaits not found at {GAITS_FILE}")
+
+FD_STEP = 1e-5
+FD_RTOL = 1e-5
+
+
+def _periodic(gait, params, config):
+    """θ̇0 at the fixed point of the reduced return map (secant iteration)."""
+    def residual(v):
+        return float(simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config).thetadot_final) - v
+
+    a, b = float(gait.thetadot0), float(gait.thetadot0) + 1e-3
+    fa, fb = residual(a), residual(b)
+    for _ in range(10):
+        if abs(fb) < 1e-12 or fb == fa:
+            break
+        a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
+        fb = residual(b)
+    return dataclasses.replace(gait, thetadot0=jnp.asarray(b))
+
+
+@pytest.fixture(scope="module")
+def setup():
+    params = RobotParams()
+    config = SimConfig.thesis(grid=0)
+    gait = _periodic(load_gait(GAITS_FILE, "2_velocity_small"), params, config)
+    sol = simulate_reduced(gait, params, config)
+    assert int(sol.status) == 0 and abs(float(sol.periodicity_residual[1])) < 1e-9
+    tm = tr.linearise_orbit(sol, params, config, samples=41)
+    return params, config, sol, tm
+
+
+@pytest.fixture(scope="module")
+def reference(setup):
+    params, _, sol, tm = setup
+    return ric.periodic_riccati(params, tm, sol.phases.theta_end, sol.phases.thetadot_end)
+
+
+def _phase_data(sol, k):
+    ph = sol.phases
+    return ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.theta_end[k], ph.thetadot_end[k]
+
+
+def _switch_fd_map(params, config, sol, k):
+    """The nonlinear map x⊥ (before the switch at the end of phase k) ↦ x⊥ (after it): lift onto the
+    plane through the orbit point normal to f⁻, flow the full model (u with ÿ = 0) to the guard —
+    forwards or backwards, RK4 over the tiny flow time with Newton on it — switch, evaluate x⊥ exactly."""
+    curve, _, _, th_e, thd_e = _phase_data(sol, k)
+    kn = (k + 1) % 4
+    next_curve, th_s1, thd_s1, _, _ = _phase_data(sol, kn)
+    x_star = tr.nominal_state(curve, th_e, thd_e)
+    w = tr.lift_matrix(params, curve, th_e, thd_e)
+
+    def field(x):
+        u = tr.feedback_linearising_torque(params, curve, x[:5], x[5:], jnp.zeros(4))
+        return full.full_dynamics(params, x, u)
+
+    def flow(x, s, steps=4):
+        h = s / steps
+
+        def rk4(_, x):
+            k1 = field(x)
+            k2 = field(x + 0.5 * h * k1)
+            k3 = field(x + 0.5 * h * k2)
+            k4 = field(x + h * k3)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        return jax.lax.fori_loop(0, steps, rk4, x)
+
+    def guard(x):
+        return tr.guard_function(params, config, k, sol.phases.theta_b[k], x)
+
+    def one(xp):
+        x = x_star + w @ xp
+
+        def newton(_, s):
+            xs = flow(x, s)
+            return s - guard(xs) / (jax.grad(guard)(xs) @ field(xs))
+
+        s = jax.lax.fori_loop(0, 8, newton, 0.0)
+        x_plus = tr.switch_map(params, config, k, next_curve, flow(x, s))
+        return tr.transverse_coordinates(params, next_curve, th_s1, thd_s1, x_plus)
+
+    return jax.jit(jax.vmap(one))
+
+
+def _central_fd(batched, n=9, h=FD_STEP):
+    steps = h * np.eye(n)
+    out = np.asarray(batched(jnp.asarray(np.concatenate([steps, -steps]))))
+    return (out[:n] - out[n:]).T / (2 * h)
+
+
+def _rel(a, b):
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+def test_jump_matrix_matches_finite_differences(setup, k):
+    params, config, sol, tm = setup
+    fd = _central_fd(_switch_fd_map(params, config, sol, k))
+    assert _rel(np.asarray(tm.jumps[k]), fd) < FD_RTOL
+
+
+def test_linearisation_formula_matches_autodiff_of_full_model(setup):
+    """A, B of DESIGN §8 against d/dx of the x⊥ rate of the full model under u = N⁻¹(v − ℛ)."""
+    params, _, sol, tm = setup
+    k, i = 1, 17
+    curve, th_s, thd_s, _, _ = _phase_data(sol, k)
+    th, thd = tm.theta[k, i], tm.thetadot[k, i]
+    x_star = tr.nominal_state(curve, th, thd)
+    w = tr.lift_matrix(params, curve, th, thd)
+
+    def rate(x, v):
+        u = tr.feedback_linearising_torque(params, curve, x[:5], x[5:], v)
+        xd = full.full_dynamics(params, x, u)
+        return jax.jvp(lambda x_: tr.transverse_coordinates(params, curve, th_s, thd_s, x_), (x,), (xd,))[1]
+
+    a_auto = jax.jacfwd(rate)(x_star, jnp.zeros(4)) @ w
+    b_auto = jax.jacfwd(rate, argnums=1)(x_star, jnp.zeros(4))
+    assert _rel(np.asarray(tm.a[k, i]), np.asarray(a_auto)) < 1e-8
+    assert _rel(np.asarray(tm.b[k, i]), np.asarray(b_auto)) < 1e-8
+
+
+@pytest.fixture(scope="module")
+def full_runs(setup):
+    """Batched full-model runs under u with ÿ = 0 (ConstraintPD with zero gains): the 18 central FD
+    perturbations of the cycle start, then a θ̇0 error of 0.01 rad/s."""
+    params, _, sol, tm = setup
+    config = SimConfig.thesis(grid=8, rtol=1e-12, atol=1e-12)
+    x_star = full.nominal_start(sol)
+    w = tr.lift_matrix(params, sol.phases.curve(0), sol.theta0, sol.thetadot0)
+    steps = FD_STEP * np.eye(9)
+    xs = [x_star + w @ jnp.asarray(d) for d in np.concatenate([steps, -steps])]
+    xs.append(full.perturb_state(x_star, {"thetadot": 0.01}))
+    law = full.ConstraintPD(kp=0.0, kd=0.0)
+    res = jax.vmap(lambda x: full.simulate_full(sol, x, law, params, config, 1, False))(jnp.stack(xs))
+    assert np.all(np.asarray(res.status) == 0)
+    return res, jnp.stack(xs)
+
+
+def test_monodromy_matches_finite_differences(setup, full_runs):
+    params, config, sol, tm = setup
+    res, _ = full_runs
+    curve0 = sol.phases.curve(0)
+
+    def after_cycle(x_end):
+        x = tr.switch_map(params, config, 3, curve0, x_end)
+        return tr.transverse_coordinates(params, curve0, sol.theta0, sol.thetadot0, x)
+
+    out = np.asarray(jax.vmap(after_cycle)(res.x_end[:18, 3]))
+    fd = (out[:9] - out[9:18]).T / (2 * FD_STEP)
+    mono = tr.monodromy(tm.jumps, tm.transitions)
+    print(f"monodromy vs FD: {_rel(mono, fd):.2e}; |multipliers| {np.round(np.abs(tr.multipliers(mono)), 5)}")
+    assert _rel(mono, fd) < FD_RTOL
+
+
+def test_linearised_transverse_coordinates_track_nonlinear(setup, full_runs):
+    """θ̇0 error 0.01 rad/s, ÿ = 0: x⊥ at the end of phase 2 (nonlinear, at the real impact) against
+    Φ2 J1 Φ1 x⊥(0); second-order terms make the relative error O(error) (seen 1e-3–1e-2)."""
+    params, _, sol, tm = setup
+    res, xs = full_runs
+    c0, th0, thd0, _, _ = _phase_data(sol, 0)
+    c1, th1, thd1, _, _ = _phase_data(sol, 1)
+    x0 = xs[18]
+    xp0 = np.asarray(tr.transverse_coordinates(params, c0, th0, thd0, x0))
+    nonlinear = np.asarray(tr.transverse_coordinates(params, c1, th1, thd1, res.x_end[18, 1]))
+    linear = np.asarray(tm.transitions[1] @ tm.jumps[0] @ tm.transitions[0]) @ xp0
+    print(f"linear vs nonlinear x⊥ after two phases: {np.linalg.norm(nonlinear - linear) / np.linalg.norm(linear):.2e}")
+    assert np.linalg.norm(nonlinear - linear) / np.linalg.norm(linear) < 2e-2
+
+
+def test_periodic_riccati_reference(setup, reference):
+    params, _, _, tm = setup
+    assert reference.residual < 1e-8
+    rho = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))
+    assert rho < 1.0
+    # The open loop is not orbitally stable (a multiplier above 1), so the feedback matters.
+    assert tr.spectral_radius(tr.monodromy(tm.jumps, tm.transitions)) > 1.0
+
+
+def test_sdp_gain_stabilises_and_polishes_to_reference(setup, reference):
+    params, _, sol, tm = setup
+    res = sdp.solve_sdp(tm, degree=4, samples=21)
+    assert res.solve_time < 60.0
+    rho_ref = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))
+    rho_sdp = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, res.gain))
+    print(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, status {res.status}, build {res.build_time:.1f} s, "
+          f"solve {res.solve_time:.1f} s; spectral radius SDP {rho_sdp:.4g}, reference {rho_ref:.4g}")
+    assert rho_sdp < 1.0
+    polished = ric.periodic_riccati(params, tm, sol.phases.theta_end, sol.phases.thetadot_end,
+                                    h_start=res.h[0, 0], max_sweeps=1)
+    rho_pol = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, polished.gain))
+    print(f"after one polishing sweep: {rho_pol:.4g}")
+    assert abs(rho_pol - rho_ref) < 1e-2
+
+
+def test_closed_loop_survives_where_open_loop_falls(setup, reference):
+    params, _, sol, tm = setup
+    config = SimConfig.thesis(grid=8)
+    errors = {"thetadot": 0.1}
+    assert params.torque_limit == 40.0
+    open_loop = cl.run_cycles(sol, tm, full.NominalTorque(), params, config, errors, cycles=3)
+    closed = cl.run_cycles(sol, tm, cl.feedback_law(tm, reference.gain), params, config, errors, cycles=3)
+    print("open loop", open_loop, "\nclosed loop", closed)
+    assert not open_loop["survived"]
+    assert closed["survived"] and closed["cycles_completed"] == 3
+    assert closed["final_error"] < closed["initial_error"]
+    assert closed["max_abs_torque"] <= 40.0 + 1e-9

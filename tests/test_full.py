@@ -1,0 +1,122 @@
+"""Full-order (10-state) simulation (full.py) against the reduced solution it is built on.
+
+Started exactly on the nominal orbit, the full model under the nominal open-loop torques, or under
+constraint-enforcing control, moves on the constraint, so θ(t) must follow the reduced solution.
+Both simulations use the same `SimConfig.thesis()` (rtol = atol = 1e-10), and their phase grids are
+both `linspace(0, duration, grid)`, so they can be compared sample by sample.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from semiquad_jax import model
+from semiquad_jax.full import ConstraintPD, NominalTorque, nominal_start, perturb_state, simulate_full
+from semiquad_jax.gait import PhaseCurve
+from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
+from semiquad_jax.params import RobotParams
+from semiquad_jax.reduced import constraint_torques
+
+PARAMS = RobotParams()
+SHARED_GAIT = "2_velocity_small"
+CONFIG = SimConfig.thesis(rtol=1e-10, atol=1e-10)
+FOLLOW = 1e-6  # agreement of θ [rad] and phase times [s] between full and reduced runs
+
+
+def to_numpy(tree):
+    return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(tree))
+
+
+@pytest.fixture(scope="module")
+def reduced_solution(thesis_gaits):
+    sol = simulate_reduced(thesis_gaits[SHARED_GAIT], config=CONFIG)
+    assert int(sol.status) == Status.OK
+    return sol
+
+
+@pytest.fixture(scope="module")
+def open_loop(reduced_solution):
+    return to_numpy(
+        simulate_full(reduced_solution, nominal_start(reduced_solution), NominalTorque(), config=CONFIG)
+    )
+
+
+@pytest.fixture(scope="module")
+def closed_loop(reduced_solution):
+    return to_numpy(
+        simulate_full(reduced_solution, nominal_start(reduced_solution), ConstraintPD(), config=CONFIG)
+    )
+
+
+def constraint_error(reduced_solution, full, k):
+    """max |q_{2..5} − Φ_k(θ)| over the samples of phase k of a full run."""
+    ph = reduced_solution.phases
+    curve = PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k])
+    x = jnp.asarray(full.x_grid[k])
+    phi = jax.vmap(lambda th: curve(th)[0])(x[:, 0])
+    return float(jnp.max(jnp.abs(x[:, 1:5] - phi)))
+
+
+def test_nominal_start_is_on_the_orbit(reduced_solution):
+    x0 = np.asarray(nominal_start(reduced_solution))
+    gait_points = np.asarray(reduced_solution.phases.points[0])
+    assert x0[0] == pytest.approx(float(reduced_solution.theta0), abs=0)
+    np.testing.assert_allclose(x0[1:5], gait_points[:, 0], atol=1e-15)
+    assert abs(float(model.swing_foot_height(PARAMS, jnp.asarray(x0[:5])))) < 1e-14  # double support
+    assert x0[5] == pytest.approx(float(reduced_solution.thetadot0), abs=0)
+
+
+def test_open_loop_follows_reduced_solution_through_phase_one(reduced_solution, open_loop):
+    ph = to_numpy(reduced_solution.phases)
+    assert int(open_loop.phase_status[0]) == Status.OK
+    assert abs(float(open_loop.duration[0]) - float(ph.duration[0])) < FOLLOW
+    assert abs(float(open_loop.x_end[0, 0]) - float(ph.theta_end[0])) < FOLLOW
+    assert abs(float(open_loop.x_end[0, 5])) < 1e-9  # phase 1 ended at rest
+    assert open_loop.x_grid.shape[1] == ph.theta_grid.shape[1]
+    np.testing.assert_allclose(open_loop.t_grid[0], ph.t_grid[0], rtol=0, atol=FOLLOW)
+    np.testing.assert_allclose(open_loop.x_grid[0, :, 0], ph.theta_grid[0], rtol=0, atol=FOLLOW)
+    np.testing.assert_allclose(open_loop.x_grid[0, :, 5], ph.thetadot_grid[0], rtol=0, atol=FOLLOW)
+    assert constraint_error(reduced_solution, open_loop, 0) < FOLLOW
+
+
+def test_open_loop_torques_are_the_nominal_ones(reduced_solution, open_loop):
+    ph = reduced_solution.phases
+    curve = ph.curve(0)
+    expected = jax.jit(jax.vmap(lambda th, thd: constraint_torques(PARAMS, curve, th, thd)[0]))(
+        ph.theta_grid[0], ph.thetadot_grid[0]
+    )
+    np.testing.assert_allclose(open_loop.u_grid[0], expected, rtol=0, atol=1e-6)
+    assert np.max(np.abs(open_loop.u_grid[0])) > 1.0
+
+
+def test_constraint_pd_completes_the_thesis_cycle(reduced_solution, closed_loop):
+    ph = to_numpy(reduced_solution.phases)
+    assert int(closed_loop.status) == Status.OK
+    assert int(closed_loop.failed_phase) == 0
+    assert int(closed_loop.cycles_completed) >= 1
+    np.testing.assert_array_equal(closed_loop.phase_status, np.zeros(4))
+    np.testing.assert_allclose(closed_loop.x_end[:, 0], ph.theta_end, rtol=0, atol=FOLLOW)
+    np.testing.assert_allclose(closed_loop.duration, ph.duration, rtol=0, atol=FOLLOW)
+    np.testing.assert_allclose(np.sum(closed_loop.duration), np.sum(ph.duration), rtol=0, atol=4 * FOLLOW)
+    for k in range(4):
+        assert constraint_error(reduced_solution, closed_loop, k) < FOLLOW, k
+        np.testing.assert_allclose(closed_loop.x_grid[k, :, 0], ph.theta_grid[k], rtol=0, atol=FOLLOW)
+    # the next phase starts where the previous one ended, in the relabelled coordinates after impacts
+    np.testing.assert_allclose(closed_loop.x_start[[1, 3]], closed_loop.x_end[[0, 2]], atol=0)
+    np.testing.assert_allclose(closed_loop.x_start[2, 0], ph.theta_start[2], atol=FOLLOW)
+    assert np.max(closed_loop.max_abs_torque) <= PARAMS.torque_limit
+
+
+def test_simulate_full_rejects_bad_arguments(reduced_solution):
+    x0 = nominal_start(reduced_solution)
+    with pytest.raises(ValueError, match="`cycles`"):
+        simulate_full(reduced_solution, x0, cycles=0, config=CONFIG)
+    with pytest.raises(ValueError, match="`floor`"):
+        simulate_full(reduced_solution, x0, cycles=1, floor=np.zeros((2, 4)), config=CONFIG)
+    with pytest.raises(ValueError, match="elbow"):
+        perturb_state(x0, {"elbow": 0.1})
+    moved = perturb_state(x0, {"thetadot": 0.05, "q2": -0.01})
+    np.testing.assert_allclose(np.asarray(moved - x0), [0, -0.01, 0, 0, 0, 0.05, 0, 0, 0, 0], atol=1e-15)

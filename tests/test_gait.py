@@ -1,0 +1,246 @@
+"""Bezier virtual constraints (bezier.py) and gaits as data (gait.py): identities, files, validation."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from semiquad_jax.bezier import bernstein, bezier
+from semiquad_jax.gait import (
+    ColumnRules,
+    Gait,
+    PhaseCurve,
+    double_support_angle,
+    load_gait,
+    load_gaits,
+    save_gait,
+)
+from semiquad_jax.params import RobotParams
+
+DEGREES = [2, 3, 4, 6]
+
+
+def random_curve(rng, degree, decreasing=False):
+    points = rng.normal(size=(4, degree + 1))
+    theta_a = rng.uniform(0.5, 2.5)
+    width = rng.uniform(0.2, 1.0) * (-1.0 if decreasing else 1.0)
+    return jnp.asarray(points), theta_a, theta_a + width
+
+
+def de_casteljau(points, s):
+    """Independent evaluation of a Bezier curve (valid for any s, also outside [0, 1])."""
+    p = np.array(points, dtype=float)
+    while p.shape[-1] > 1:
+        p = (1.0 - s) * p[..., :-1] + s * p[..., 1:]
+    return p[..., 0]
+
+
+# ------------------------------------------------------------------------------------------ Bezier
+
+
+@pytest.mark.parametrize("degree", DEGREES)
+@pytest.mark.parametrize("decreasing", [False, True], ids=["increasing", "decreasing"])
+def test_bezier_end_point_identities(degree, decreasing):
+    rng = np.random.default_rng(100 + degree + 10 * decreasing)
+    points, ta, tb = random_curve(rng, degree, decreasing)
+    p = np.asarray(points)
+    width = tb - ta
+    value_a, first_a, second_a = bezier(points, ta, tb, ta)
+    value_b, first_b, second_b = bezier(points, ta, tb, tb)
+    np.testing.assert_allclose(value_a, p[:, 0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(value_b, p[:, -1], rtol=0, atol=1e-13)
+    n = degree
+    np.testing.assert_allclose(first_a, n * (p[:, 1] - p[:, 0]) / width, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(first_b, n * (p[:, -1] - p[:, -2]) / width, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        second_a, n * (n - 1) * (p[:, 2] - 2 * p[:, 1] + p[:, 0]) / width**2, rtol=1e-12, atol=1e-11
+    )
+    np.testing.assert_allclose(
+        second_b, n * (n - 1) * (p[:, -1] - 2 * p[:, -2] + p[:, -3]) / width**2, rtol=1e-12, atol=1e-11
+    )
+
+
+@pytest.mark.parametrize("degree", DEGREES)
+def test_bezier_matches_de_casteljau_inside_and_beyond_the_interval(degree):
+    rng = np.random.default_rng(200 + degree)
+    points, ta, tb = random_curve(rng, degree)
+    for s in (-0.3, 0.0, 0.17, 0.5, 0.93, 1.0, 1.4):
+        value, _, _ = bezier(points, ta, tb, ta + s * (tb - ta))
+        np.testing.assert_allclose(value, de_casteljau(points, s), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("degree", DEGREES)
+def test_bernstein_partition_of_unity(degree):
+    for s in np.linspace(-0.5, 1.5, 9):
+        b = np.asarray(bernstein(degree, jnp.asarray(s)))
+        assert b.shape == (degree + 1,)
+        assert b.sum() == pytest.approx(1.0, abs=1e-12)
+        expected = [math.comb(degree, i) * (1 - s) ** (degree - i) * s**i for i in range(degree + 1)]
+        np.testing.assert_allclose(b, expected, rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("degree", DEGREES)
+@pytest.mark.parametrize("decreasing", [False, True], ids=["increasing", "decreasing"])
+def test_bezier_derivatives_match_finite_differences(degree, decreasing):
+    rng = np.random.default_rng(300 + degree + 10 * decreasing)
+    points, ta, tb = random_curve(rng, degree, decreasing)
+    h = 1e-5
+    for s in (-0.2, 0.0, 0.3, 0.8, 1.0, 1.2):
+        theta = ta + s * (tb - ta)
+        _, first, second = bezier(points, ta, tb, theta)
+        v_plus, d_plus, _ = bezier(points, ta, tb, theta + h)
+        v_minus, d_minus, _ = bezier(points, ta, tb, theta - h)
+        np.testing.assert_allclose(first, (v_plus - v_minus) / (2 * h), rtol=1e-7, atol=1e-7)
+        np.testing.assert_allclose(second, (d_plus - d_minus) / (2 * h), rtol=1e-7, atol=1e-6)
+        # and against automatic differentiation of the value
+        auto = jax.jacfwd(lambda t: bezier(points, ta, tb, t)[0])(jnp.asarray(theta))
+        np.testing.assert_allclose(first, auto, rtol=1e-12, atol=1e-12)
+
+
+def test_phase_curve_full_configuration():
+    rng = np.random.default_rng(400)
+    points, ta, tb = random_curve(rng, 3)
+    curve = PhaseCurve(points, jnp.asarray(ta), jnp.asarray(tb))
+    theta = 0.5 * (ta + tb)
+    q, dq, ddq = curve.full(theta)
+    phi, dphi, ddphi = curve(theta)
+    np.testing.assert_allclose(q, np.concatenate([[theta], phi]), atol=0)
+    np.testing.assert_allclose(dq, np.concatenate([[1.0], dphi]), atol=0)
+    np.testing.assert_allclose(ddq, np.concatenate([[0.0], ddphi]), atol=0)
+
+
+# ------------------------------------------------------------------------------------------- gaits
+
+
+def test_thesis_file_loads_five_gaits(thesis_gaits_file, thesis_entries):
+    gaits = load_gaits(thesis_gaits_file)
+    assert len(gaits) == 5
+    assert len({g.name for g in gaits}) == 5
+    params = RobotParams()
+    for g in gaits:
+        entry = thesis_entries[g.name]
+        assert g.degree == entry["order"]
+        for k in range(4):
+            np.testing.assert_array_equal(g.points[k], np.asarray(entry[f"P{k + 1}"]))
+        assert float(g.thetadot0) == entry["thetadot0"]
+        assert float(g.theta_e1) == entry["theta_e1"]
+        assert float(g.theta_e3) == entry["theta_e3"]
+        assert g.rules == ColumnRules(continuity=True, c1_at_stop=False, hzd_invariance=False)
+        # all published gaits start from the double-support configuration of DESIGN.md §2/§7
+        assert float(double_support_angle(params, g.points[0, :, 0])) == pytest.approx(2.2, abs=1e-12)
+
+
+def test_load_gait_by_id(thesis_gaits_file):
+    gait = load_gait(thesis_gaits_file, "2_velocity_medium")
+    assert gait.name == "2_velocity_medium"
+    assert load_gait(thesis_gaits_file).name == load_gaits(thesis_gaits_file)[0].name
+
+
+def test_load_gait_unknown_id(thesis_gaits_file):
+    with pytest.raises(ValueError, match="no_such_gait"):
+        load_gait(thesis_gaits_file, "no_such_gait")
+
+
+def test_load_gaits_bad_files(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        load_gaits(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_gaits(bad)
+    incomplete = tmp_path / "incomplete.json"
+    incomplete.write_text(json.dumps({"P1": [], "P2": [], "P3": [], "P4": []}))
+    with pytest.raises(ValueError, match="thetadot0"):
+        load_gaits(incomplete)
+
+
+def random_gait(seed: int, degree: int = 3) -> Gait:
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(4, 4, degree + 1))
+    return Gait.create(
+        points,
+        thetadot0=rng.uniform(1, 6),
+        theta_e1=rng.uniform(2, 3),
+        theta_e3=rng.uniform(0.2, 1),
+        rules=ColumnRules(continuity=True, c1_at_stop=True, hzd_invariance=True),
+        name="random_gait",
+    )
+
+
+@pytest.mark.parametrize("degree", [2, 3, 5])
+def test_save_load_round_trip_is_exact(tmp_path, degree):
+    gait = random_gait(500 + degree, degree)
+    path = tmp_path / "sub" / "gait.json"
+    save_gait(gait, path, metadata={"note": "round trip"})
+    back = load_gait(path)
+    np.testing.assert_array_equal(back.points, gait.points)
+    for field in ("thetadot0", "theta_e1", "theta_e3"):
+        assert float(getattr(back, field)) == float(getattr(gait, field))
+    assert back.rules == gait.rules
+    assert back.name == gait.name
+    assert back.degree == degree
+    assert json.loads(path.read_text())["metadata"] == {"note": "round trip"}
+
+
+def test_thesis_gaits_round_trip_through_own_format(tmp_path, thesis_gaits):
+    for name, gait in thesis_gaits.items():
+        path = tmp_path / f"{name}.json"
+        save_gait(gait, path)
+        back = load_gait(path, name)
+        np.testing.assert_array_equal(back.points, gait.points)
+        assert float(back.thetadot0) == float(gait.thetadot0)
+        assert back.rules == gait.rules
+
+
+def _good_args():
+    return dict(points=np.zeros((4, 4, 3)), thetadot0=4.0, theta_e1=2.7, theta_e3=0.5)
+
+
+@pytest.mark.parametrize(
+    "change, pattern",
+    [
+        (dict(points=np.zeros((4, 4, 2))), r"`points`.*degree|degree.*`points`"),  # degree 1 < 2
+        (dict(points=np.zeros((4, 4))), r"`points`.*shape"),
+        (dict(points=np.zeros((3, 4, 3))), r"`points`.*shape"),
+        (dict(points=np.zeros((4, 5, 3))), r"`points`.*shape"),
+        (dict(points=np.full((4, 4, 3), np.nan)), r"`points`.*non-finite"),
+        (dict(points=np.full((4, 4, 3), np.inf)), r"`points`.*non-finite"),
+        (dict(theta_e1=3.5), r"`theta_e1`"),
+        (dict(theta_e1=0.0), r"`theta_e1`"),
+        (dict(theta_e1=np.nan), r"`theta_e1`"),
+        (dict(theta_e3=-0.1), r"`theta_e3`"),
+        (dict(thetadot0=-1.0), r"`thetadot0`"),
+        (dict(thetadot0=np.inf), r"`thetadot0`"),
+        (dict(thetadot0=np.nan), r"`thetadot0`"),
+    ],
+    ids=[
+        "degree1",
+        "points2d",
+        "3phases",
+        "5joints",
+        "nan_points",
+        "inf_points",
+        "theta_e1_high",
+        "theta_e1_zero",
+        "theta_e1_nan",
+        "theta_e3_negative",
+        "thetadot0_negative",
+        "thetadot0_inf",
+        "thetadot0_nan",
+    ],
+)
+def test_gait_create_rejects_bad_input(change, pattern):
+    args = _good_args() | change
+    with pytest.raises(ValueError, match=pattern):
+        Gait.create(**args)
+
+
+def test_gait_create_accepts_good_input():
+    gait = Gait.create(**_good_args())
+    assert gait.degree == 2
+    assert gait.points.dtype == jnp.float64
