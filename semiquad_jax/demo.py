@@ -1,0 +1,159 @@
+"""`semiquad demo`: the whole pipeline end to end on built-in defaults.
+
+1. design a rigid-impact gait from random starts (``semiquad design``);
+2. verify it with the event-based simulator and in the 10-state model under constraint control;
+3. synthesise the orbitally stabilising controller (``semiquad control``: Riccati reference, SDP);
+4. run a perturbed closed-loop simulation (``semiquad closedloop``, θ̇0 error, 40 N m saturation);
+5. write the gait, a summary and the figures to the output folder.
+
+Every stage is the corresponding CLI command run in-process, so the demo shows exactly what a
+user would type; progress lines go to stderr, the last lines say where the files are.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["run_demo", "register"]
+
+BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "rigid_medium_deg3.json"
+
+
+def _say(t0, message):
+    print(f"[demo {time.perf_counter() - t0:6.1f} s] {message}", file=sys.stderr, flush=True)
+
+
+def _run_json(argv) -> tuple[int, dict | None, str]:
+    """Run a CLI command in-process with --json; returns (exit code, parsed JSON, stderr text)."""
+    from .cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    text = out.getvalue().strip().splitlines()
+    data = None
+    for line in reversed(text):
+        try:
+            data = json.loads(line)
+            break
+        except json.JSONDecodeError:
+            continue
+    return rc, data, err.getvalue()
+
+
+def _pick_gait(design_dir: Path) -> Path | None:
+    candidates = sorted(p for p in design_dir.glob("*.json") if p.name != "summary.json")
+    return candidates[0] if candidates else None
+
+
+def run_demo(out="out", starts: int = 64, quick: bool = False) -> dict:
+    """Run the demo; returns the summary dict (also written to OUT/summary.json)."""
+    import numpy as np
+
+    from . import plots
+    from .cli import simulate_summary
+    from .full import ConstraintPD, nominal_start, simulate_full
+    from .gait import load_gait
+    from .hybrid import SimConfig, simulate_reduced
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {"stages": {}}
+
+    # 1. Design.
+    _say(t0, f"1/5 designing a rigid-impact gait (degree 3, medium step, energy) from {starts} random starts …")
+    design_dir = out / "design"
+    argv = ["design", "--order", "3", "--step", "medium", "--objective", "energy", "--starts", str(starts),
+            "--seed", "0", "--impact", "rigid", "--out", str(design_dir), "--json"]
+    if quick:
+        argv.append("--quick")
+    rc, design, err = _run_json(argv)
+    summary["stages"]["design"] = {"exit_code": rc, "result": design}
+    found = _pick_gait(design_dir) if rc == 0 else None
+    if found is None:
+        if not BUNDLED_GAIT.exists():
+            raise RuntimeError(f"the design stage found no feasible gait and no bundled gait exists:\n{err}")
+        _say(t0, "   no feasible gait from these starts; using the bundled designed gait instead")
+        found = BUNDLED_GAIT
+        summary["gait_source"] = f"bundled ({BUNDLED_GAIT.name}); the search found none"
+    else:
+        summary["gait_source"] = f"designed in this run ({found.name})"
+        _say(t0, f"   found {found.name}")
+    gait_path = out / "gait.json"
+    shutil.copyfile(found, gait_path)
+
+    # 2. Verification.
+    _say(t0, "2/5 verifying with the event-based simulator and the 10-state model …")
+    gait = load_gait(gait_path)
+    verification = simulate_summary(gait, "rigid", full=True)
+    summary["stages"]["verify"] = verification
+    _say(t0, f"   reduced: {verification['message']}, T_tot {verification['T_tot']:.4f} s, "
+             f"periodicity {verification['periodicity_residual']['thetadot']:.1e}; "
+             f"full model: {verification['full'].get('status')}")
+
+    # 3. Controller.
+    _say(t0, "3/5 synthesising the controller (periodic Riccati reference and SDP) …")
+    ctrl_dir = out / "controller"
+    rc, control, err = _run_json(["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"])
+    summary["stages"]["control"] = {"exit_code": rc, "result": control, **({"error": err.strip()} if rc else {})}
+    if control:
+        _say(t0, f"   spectral radius open loop {control.get('spectral_radius_open_loop'):.4g}, "
+                 f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g}")
+
+    # 4. Perturbed closed loop.
+    _say(t0, "4/5 closed loop with θ̇0 + 0.1 rad/s, 40 N m saturation, 5 cycles …")
+    if rc == 0:
+        rc2, loop, err2 = _run_json(["closedloop", str(gait_path), "--controller", str(ctrl_dir), "--impact", "rigid",
+                                     "--error", "thetadot=0.1", "--cycles", "5", "--json"])
+        summary["stages"]["closedloop"] = {"exit_code": rc2, "result": loop, **({"error": err2.strip()} if rc2 else {})}
+        if loop:
+            _say(t0, f"   survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, transverse error "
+                     f"{loop.get('initial_transverse_error'):.3g} → {loop.get('final_transverse_error'):.3g}")
+    else:
+        summary["stages"]["closedloop"] = {"skipped": "no controller"}
+
+    # 5. Figures.
+    _say(t0, "5/5 figures …")
+    config = SimConfig()
+    sol = simulate_reduced(gait, config=config)
+    full = simulate_full(sol, nominal_start(sol), ConstraintPD(), config=config, cycles=2)
+    figures = {
+        "phase_portrait": out / "phase_portrait.png",
+        "joints": out / "joints.png",
+        "torques": out / "torques.png",
+        "animation": out / "walk.gif",
+    }
+    plots.phase_portrait([sol, full], labels=["reduced (nominal)", "full model, constraint PD"],
+                         path=figures["phase_portrait"])
+    plots.joint_trajectories(sol, full, path=figures["joints"])
+    plots.torques(sol, full, path=figures["torques"])
+    plots.stick_animation(sol, figures["animation"])
+    summary["figures"] = {k: str(v) for k, v in figures.items()}
+    summary["wall_time_s"] = time.perf_counter() - t0
+    summary["full_model_max_abs_torque"] = float(np.asarray(full.max_abs_torque))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    _say(t0, "done")
+    print(f"gait:     {gait_path}")
+    print(f"summary:  {out / 'summary.json'}")
+    print(f"figures:  {', '.join(str(v) for v in figures.values())}")
+    return summary
+
+
+def _cmd_demo(args) -> int:
+    run_demo(args.out, starts=args.starts, quick=args.quick)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run the whole pipeline end to end on built-in defaults")
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--starts", type=int, default=64, help="random starts of the gait search (default 64)")
+    p.add_argument("--quick", action="store_true", help="a smaller search (for tests)")
+    p.set_defaults(func=_cmd_demo)
