@@ -1,0 +1,101 @@
+"""Thesis ch. 10: tolerance of the closed loop to initial errors and to an uneven floor.
+
+θ̇0 errors of several sizes (both signs) from the nominal start of the polished (periodic) gait,
+batched by vmap (closed_loop.tolerance_sweep), for open loop (nominal torques), the constraint PD,
+the pointwise-LQR and the SDP transverse feedback, with 40 N m saturation: survival fraction over
+10 cycles (5 with --quick) and the median final ‖x⊥‖ of the survivors.  Then the SDP law over a
+bump/step of ±5 mm, ±1 cm, ±5 cm at the first front-foot landing (full.bump_floor).  Thesis-mode
+gait 2_velocity_small by default; in rigid mode semiquad_jax/data/rigid_medium_deg3.json if it exists.
+
+    python experiments/ch10_tolerance.py [--quick] [--gait ID] --out DIR
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from _common import RIGID_GAIT, THESIS_GAITS, Progress, parser, setup, write_json
+
+FLOORS = (0.005, -0.005, 0.01, -0.01, 0.05, -0.05)
+
+
+def study(gait, impact, quick, out, log):
+    import matplotlib.pyplot as plt
+
+    from semiquad_jax import full, plots
+    from semiquad_jax.control import closed_loop as cl
+    from semiquad_jax.control import riccati as ric
+    from semiquad_jax.control import sdp
+    from semiquad_jax.control import transverse as tr
+    from semiquad_jax.control.cli import polish_periodic
+    from semiquad_jax.hybrid import SimConfig, simulate_reduced
+    from semiquad_jax.params import RobotParams
+
+    params = RobotParams()
+    config = SimConfig.for_impact(impact, grid=0)
+    gait, _ = polish_periodic(gait, params, config)
+    sol = simulate_reduced(gait, params, config)
+    if int(sol.status) != 0:
+        return dict(gait=gait.name, impact=impact, skipped="nominal reduced cycle fails")
+    tm = tr.linearise_orbit(sol, params, config, samples=41)
+    lqr = ric.pointwise_lqr(tm)
+    res = sdp.solve_sdp(tm, degree=4, samples=21)
+    rho = {"lqr": tr.spectral_radius(tr.closed_loop_monodromy(params, tm, lqr)),
+           "sdp": tr.spectral_radius(tr.closed_loop_monodromy(params, tm, res.gain))}
+    log(f"{impact} {gait.name}: gains ready; ρ LQR {rho['lqr']:.4g}, ρ SDP {rho['sdp']:.4g} "
+        f"(SDP solve {res.solve_time:.1f} s)")
+    laws = {"open loop": full.NominalTorque(), "constraint PD": full.ConstraintPD(),
+            "pointwise LQR": cl.feedback_law(tm, lqr), "SDP": cl.feedback_law(tm, res.gain)}
+    cycles = 5 if quick else 10
+    sizes = (0.05, 0.1, 0.2, 0.4) if quick else (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7)
+    run_config = SimConfig.for_impact(impact, grid=4)
+    t0 = time.perf_counter()
+    sweep = cl.tolerance_sweep(sol, tm, laws, sizes, ("thetadot",), params, run_config, cycles=cycles)
+    log(f"{impact}: tolerance sweep of {4 * 2 * len(sizes)} runs × {cycles} cycles in {time.perf_counter() - t0:.1f} s")
+    for name, entry in sweep["laws"].items():
+        cells = ", ".join(f"{e['size']:g}: {e['survival']:.2f}"
+                          + ("" if e["final_error_median"] is None else f" ({e['final_error_median']:.2g})")
+                          for e in entry["per_size"])
+        log(f"  {name:<14} survival (median final ‖x⊥‖) per |θ̇0 error|: {cells}")
+    maps = {name: {"sizes": sweep["sizes"], "directions": sweep["directions"],
+                   "survival": [[e["survival"] for e in entry["per_size"]]]}
+            for name, entry in sweep["laws"].items()}
+    plt.close(plots.tolerance_map(maps, path=out / f"ch10_tolerance_{impact}_{gait.name}.png",
+                                  title=f"survival over {cycles} cycles, θ̇0 errors ({gait.name}, {impact} impact)"))
+    floors = []
+    floor_laws = {"SDP": laws["SDP"]} if quick else {"SDP": laws["SDP"], "constraint PD": laws["constraint PD"]}
+    for name, law in floor_laws.items():
+        for dh in FLOORS:
+            r = cl.run_cycles(sol, tm, law, params, run_config, {}, cycles=cycles, floor=full.bump_floor(dh, cycles))
+            floors.append(dict(law=name, dh=dh, **r))
+            fin = "—" if not np.isfinite(r["final_error"]) else f"{r['final_error']:.3g}"
+            log(f"  floor {dh * 100:+5.1f} cm, {name}: {'survives' if r['survived'] else 'falls'} "
+                f"({r['cycles_completed']}/{cycles} cycles), final ‖x⊥‖ {fin}, max |τ| {r['max_abs_torque']:.1f} N m")
+    return dict(gait=gait.name, impact=impact, thetadot0=float(gait.thetadot0), cycles=cycles,
+                spectral_radius=rho, sdp_solve_seconds=res.solve_time, tolerance=sweep, floor=floors,
+                floor_note=("thesis impact: the switch is at θ = θ_b, so the floor height has no effect"
+                            if impact == "thesis" else "rigid impact: the swing foot lands at the floor height"))
+
+
+def main(argv=None):
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--gait", default="2_velocity_small", help="published gait id for the thesis-mode study")
+    args = p.parse_args(argv)
+    out = setup(args)
+    log = Progress("ch10")
+    import semiquad_jax as sq
+
+    result = dict(experiment="ch10_tolerance", quick=args.quick, saturation="40 N m",
+                  studies=[study(sq.load_gait(THESIS_GAITS, args.gait), "thesis", args.quick, out, log)])
+    if RIGID_GAIT.exists():
+        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid", args.quick, out, log))
+    else:
+        log(f"rigid study skipped: {RIGID_GAIT} not found")
+        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
+    write_json(out / "ch10_tolerance.json", result)
+    log(f"wrote {out / 'ch10_tolerance.json'}")
+
+
+if __name__ == "__main__":
+    main()

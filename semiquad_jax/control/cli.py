@@ -1,0 +1,352 @@
+"""Sub-commands ``semiquad control`` and ``semiquad closedloop`` (registered by semiquad_jax.cli).
+
+``control GAIT.json --out CTRL``: polish θ̇0 of the gait to the fixed point of the reduced return
+map, linearise the orbit transversally, compute the open-loop multipliers, the periodic Riccati
+reference, the SDP gain (plus one polishing sweep), a constant gain and the pointwise LQR, check
+each gain's closed-loop spectral radius and write CTRL/controller.json (everything needed to rebuild
+the transverse model and the TransverseFeedback laws) and CTRL/summary.txt.
+
+``closedloop GAIT.json --controller CTRL``: run the full model under one of those laws (or the
+constraint PD / open loop) from the nominal start plus errors, optionally over a bump in the floor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "polish_periodic", "build_controller", "load_controller", "cmd_control", "cmd_closedloop",
+           "parse_errors", "LAWS"]
+
+FORMAT = "semiquad_jax.controller/1"
+LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
+_TM_FIELDS = ("t", "theta", "thetadot", "y_slope", "a", "b", "duration", "theta_start", "thetadot_start",
+              "points", "theta_a", "theta_b", "jumps", "transitions")
+
+
+def _cli_error():
+    """semiquad_jax.cli.CliError (that of __main__ when run as ``python -m semiquad_jax.cli``)."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    if spec is not None and spec.name == "semiquad_jax.cli" and hasattr(main, "CliError"):
+        return main.CliError
+    from ..cli import CliError
+
+    return CliError
+
+
+def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
+    """θ̇0 moved to the fixed point of the reduced return map θ̇0 ↦ θ̇(end of cycle) by secant
+    iteration; returns (gait, |residual|)."""
+    import jax.numpy as jnp
+
+    from ..hybrid import simulate_reduced
+
+    def residual(v):
+        sol = simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
+        if int(sol.status) != 0:
+            return np.nan
+        return float(sol.thetadot_final) - v
+
+    a, b = float(gait.thetadot0), float(gait.thetadot0) + 1e-3
+    fa, fb = residual(a), residual(b)
+    if not (np.isfinite(fa) and np.isfinite(fb)):
+        raise _cli_error()(f"gait {gait.name!r}: the nominal reduced cycle fails near θ̇0 = {a:.6g} rad/s")
+    for _ in range(iterations):
+        if abs(fb) < tol or fb == fa:
+            break
+        a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
+        fb = residual(b)
+        if not np.isfinite(fb):
+            raise _cli_error()(f"gait {gait.name!r}: polishing θ̇0 left the region where the cycle completes")
+    if abs(fa) < abs(fb) and np.isfinite(fa):  # keep the better of the last two
+        b, fb = a, fa
+    return dataclasses.replace(gait, thetadot0=jnp.asarray(b)), abs(fb)
+
+
+def _rho(params, tm, gain):
+    from . import transverse as tr
+
+    return tr.spectral_radius(tr.closed_loop_monodromy(params, tm, gain))
+
+
+def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int = 21,
+                     log=None) -> dict:
+    """Everything `semiquad control` computes, as (JSON-able summary, controller data, model, solution)."""
+    import jax.numpy as jnp
+
+    from ..hybrid import SimConfig, simulate_reduced
+    from ..params import RobotParams
+    from . import riccati as ric
+    from . import sdp
+    from . import transverse as tr
+
+    log = log or (lambda msg: None)
+    params = RobotParams()
+    config = SimConfig.for_impact(impact, grid=0)
+    theta_dot_input = float(gait.thetadot0)
+    t0 = time.perf_counter()
+    gait, res_abs = polish_periodic(gait, params, config)
+    log(f"θ̇0 polished {theta_dot_input:.8f} → {float(gait.thetadot0):.10f} rad/s (|residual| {res_abs:.2e})")
+    sol = simulate_reduced(gait, params, config)
+    if int(sol.status) != 0:
+        raise _cli_error()(f"gait {gait.name!r}: the polished reduced cycle fails (status {int(sol.status)})")
+    t_polish = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tm = tr.linearise_orbit(sol, params, config, samples=samples)
+    mono = tr.monodromy(tm.jumps, tm.transitions)
+    t_lin = time.perf_counter() - t0
+    log(f"linearised ({samples} samples/phase) in {t_lin:.1f} s")
+    ph = sol.phases
+    t0 = time.perf_counter()
+    reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
+    t_ref = time.perf_counter() - t0
+    log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
+    try:
+        res = sdp.solve_sdp(tm, degree=sdp_degree, samples=sdp_samples)
+    except Exception as err:  # noqa: BLE001 - a solver failure is reported, not fatal
+        raise _cli_error()(f"SDP solve failed: {err}") from None
+    log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
+    t0 = time.perf_counter()
+    polished = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
+                                    max_sweeps=1)
+    t_pol = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    constant = ric.constant_gain(tm)
+    t_const = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    lqr = ric.pointwise_lqr(tm)
+    t_lqr = time.perf_counter() - t0
+    gains = {"sdp": np.asarray(res.gain), "sdp_polished": np.asarray(polished.gain),
+             "reference": np.asarray(reference.gain), "lqr": np.asarray(lqr), "constant": np.asarray(constant)}
+    rho = {name: _rho(params, tm, g) for name, g in gains.items()}
+    rho_open = tr.spectral_radius(mono)
+    mults = tr.multipliers(mono)
+    w = ric.Weights()
+    summary = {
+        "id": gait.name, "impact": impact,
+        "thetadot0_input": theta_dot_input, "thetadot0": float(gait.thetadot0),
+        "periodicity_residual_thetadot": res_abs, "samples_per_phase": samples,
+        "multipliers_open_loop": [[float(m.real), float(m.imag)] for m in mults],
+        "multipliers_open_loop_abs": [float(abs(m)) for m in mults],
+        "spectral_radius_open_loop": rho_open,
+        "spectral_radius_reference": rho["reference"],
+        "spectral_radius_sdp": rho["sdp"],
+        "spectral_radius_sdp_polished": rho["sdp_polished"],
+        "spectral_radius_lqr": rho["lqr"],
+        "spectral_radius_constant": rho["constant"],
+        "closed_loop_multipliers_abs": {
+            name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
+            for name, g in gains.items()},
+        "riccati_sweeps": reference.sweeps, "riccati_residual": reference.residual,
+        "sdp_polished_residual": polished.residual,
+        "sdp_status": res.status, "sdp_objective": float(res.objective),
+        "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones),
+        "sdp_degree": sdp_degree, "sdp_lmi_samples": sdp_samples,
+        "sdp_build_seconds": float(res.build_time), "sdp_solve_seconds": float(res.solve_time),
+        "seconds": {"polish": t_polish, "linearise": t_lin, "reference": t_ref, "sdp_build": float(res.build_time),
+                    "sdp_solve": float(res.solve_time), "sdp_polish_sweep": t_pol, "constant": t_const,
+                    "lqr": t_lqr},
+    }
+    data = {
+        "format": FORMAT, "id": gait.name, "impact": impact, "thetadot0": float(gait.thetadot0),
+        "gait": gait.to_dict(),
+        "weights": {"q": np.asarray(w.q).tolist(), "r": np.asarray(w.r).tolist(),
+                    "q_jump": np.asarray(w.q_jump).tolist()},
+        "transverse_model": {f: np.asarray(getattr(tm, f)).tolist() for f in _TM_FIELDS},
+        "gains": {name: g.tolist() for name, g in gains.items()},
+        "sdp": {"coefficients": np.asarray(res.coefficients).tolist(), "degree": sdp_degree},
+        "h": {"reference": np.asarray(reference.h).tolist(), "sdp": np.asarray(res.h).tolist(),
+              "sdp_polished": np.asarray(polished.h).tolist()},
+        "summary": summary,
+    }
+    return summary, data, tm, sol, gains
+
+
+def _summary_text(s: dict) -> str:
+    lines = [f"controller for gait {s['id']} ({s['impact']} impact)",
+             f"  θ̇0 {s['thetadot0_input']:.8f} → {s['thetadot0']:.10f} rad/s (periodicity residual "
+             f"{s['periodicity_residual_thetadot']:.2e})",
+             "  open-loop |multipliers|: " + ", ".join(f"{m:.4g}" for m in s["multipliers_open_loop_abs"]),
+             "  closed-loop spectral radius:"]
+    for name, key in (("open loop", "open_loop"), ("reference (periodic Riccati)", "reference"),
+                      ("SDP", "sdp"), ("SDP + 1 polishing sweep", "sdp_polished"), ("pointwise LQR", "lqr"),
+                      ("constant gain", "constant")):
+        lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
+    sec = s["seconds"]
+    lines += [f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",
+              f"  SDP: {s['sdp_variables']} variables, {s['sdp_cones']} PSD cones (degree {s['sdp_degree']}, "
+              f"{s['sdp_lmi_samples']} LMI samples/phase), {s['sdp_status']}, build {s['sdp_build_seconds']:.1f} s, "
+              f"solve {s['sdp_solve_seconds']:.1f} s; polish sweep residual {s['sdp_polished_residual']:.2e} "
+              f"({sec['sdp_polish_sweep']:.1f} s)",
+              f"  linearisation {sec['linearise']:.1f} s, pointwise LQR {sec['lqr']:.2f} s, constant {sec['constant']:.3f} s"]
+    return "\n".join(lines)
+
+
+def cmd_control(args) -> int:
+    from ..cli import _load
+
+    gait = _load(args.file, args.id)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise _cli_error()(f"--out {out} exists and is not a directory")
+    if args.samples < 4:
+        raise _cli_error()(f"--samples must be >= 4, got {args.samples}")
+    log = (lambda msg: None) if args.json else (lambda msg: print(msg, flush=True))
+    summary, data, *_ = build_controller(gait, args.impact, samples=args.samples, log=log)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "controller.json").write_text(json.dumps(data))
+    text = _summary_text(summary)
+    (out / "summary.txt").write_text(text + "\n")
+    summary["controller"] = str(out / "controller.json")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(text)
+        print(f"wrote {out / 'controller.json'} and {out / 'summary.txt'}")
+    return 0
+
+
+def load_controller(path):
+    """(data dict, TransverseModel, gains {name: (4, N, 4, 9)}) from a CTRL directory or controller.json."""
+    import jax.numpy as jnp
+
+    from .transverse import TransverseModel
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "controller.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise _cli_error()(f"cannot read controller {path}: {err}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise _cli_error()(f"{path} is not a controller file ({FORMAT})")
+    tm = TransverseModel(**{f: jnp.asarray(data["transverse_model"][f], dtype=float) for f in _TM_FIELDS})
+    gains = {name: np.asarray(g, dtype=float) for name, g in data["gains"].items()}
+    return data, tm, gains
+
+
+def parse_errors(items) -> dict:
+    """{name: value} from NAME=VALUE strings; CliError on unknown names or malformed values."""
+    from ..full import ERROR_NAMES
+
+    errors = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep:
+            raise _cli_error()(f"--error {item!r}: expected NAME=VALUE")
+        if name not in ERROR_NAMES:
+            raise _cli_error()(f"--error {item!r}: unknown name {name!r}; allowed: {', '.join(ERROR_NAMES)}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise _cli_error()(f"--error {item!r}: {value!r} is not a number") from None
+        if not np.isfinite(v):
+            raise _cli_error()(f"--error {item!r}: the value must be finite")
+        errors[name] = errors.get(name, 0.0) + v
+    return errors
+
+
+def make_law(name: str, tm, gains):
+    from .. import full
+    from .closed_loop import feedback_law
+
+    if name == "pd":
+        return full.ConstraintPD()
+    if name == "open":
+        return full.NominalTorque()
+    if name not in gains:
+        raise _cli_error()(f"the controller has no {name!r} gain")
+    return feedback_law(tm, gains[name])
+
+
+def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3):
+    """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
+    import jax.numpy as jnp
+
+    from .. import full
+    from ..hybrid import SimConfig, simulate_reduced
+    from ..params import RobotParams
+    from .closed_loop import run_cycles
+
+    params = RobotParams()
+    impact = data["impact"]
+    gait = dataclasses.replace(gait, thetadot0=jnp.asarray(float(data["thetadot0"])))
+    sol = simulate_reduced(gait, params, SimConfig.for_impact(impact, grid=0))
+    if int(sol.status) != 0:
+        raise _cli_error()(f"gait {gait.name!r}: the nominal reduced cycle fails (status {int(sol.status)})")
+    if not np.allclose(np.asarray(sol.phases.duration), np.asarray(tm.duration), rtol=1e-6, atol=1e-9):
+        raise _cli_error()("the gait does not match the controller (phase durations differ); "
+                           "was the controller computed for this gait and impact mode?")
+    floor = None if floor_dh is None else full.bump_floor(float(floor_dh), cycles)
+    law = make_law(law_name, tm, gains)
+    config = SimConfig.for_impact(impact, grid=8)
+    return run_cycles(sol, tm, law, params, config, errors or {}, cycles=cycles, floor=floor, saturate=True)
+
+
+def cmd_closedloop(args) -> int:
+    from ..cli import _load
+    from ..hybrid import Status
+
+    if args.cycles < 1:
+        raise _cli_error()(f"--cycles must be >= 1, got {args.cycles}")
+    errors = parse_errors(args.error)
+    if args.floor is not None and not (np.isfinite(args.floor) and abs(args.floor) < 0.5):
+        raise _cli_error()(f"--floor must be a finite height below 0.5 m in magnitude, got {args.floor}")
+    data, tm, gains = load_controller(args.controller)
+    if args.impact is not None and args.impact != data["impact"]:
+        raise _cli_error()(f"--impact {args.impact} differs from the controller's impact mode {data['impact']}")
+    gait = _load(args.file, args.id if args.id is not None else data["id"])
+    t0 = time.perf_counter()
+    r = closedloop_run(gait, data, tm, gains, args.law, errors, args.floor, args.cycles)
+    out = {"id": gait.name, "impact": data["impact"], "law": args.law, "errors": errors, "floor": args.floor,
+           "cycles": args.cycles, "survived": r["survived"], "cycles_completed": r["cycles_completed"],
+           "initial_transverse_error": r["initial_error"],
+           "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
+           "max_abs_torque": r["max_abs_torque"], "status": Status(r["status"]).name.lower(),
+           "failed_phase": r["failed_phase"] or None, "seconds": time.perf_counter() - t0}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        err = ", ".join(f"{k}={v:+g}" for k, v in errors.items()) or "none"
+        fin = "—" if out["final_transverse_error"] is None else f"{out['final_transverse_error']:.4g}"
+        print(f"gait {gait.name} ({data['impact']} impact), law {args.law}, errors {err}"
+              + (f", floor bump {args.floor:+g} m" if args.floor is not None else ""))
+        print(f"  {'survived' if out['survived'] else 'FELL'}: {out['cycles_completed']}/{args.cycles} cycles"
+              + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})"))
+        print(f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
+              f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("control", help="transverse linearisation and orbital-stabilising gains for a gait")
+    p.add_argument("file", help="gait JSON (our format or the thesis format)")
+    p.add_argument("--out", required=True, help="controller directory to write (controller.json, summary.txt)")
+    p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
+    p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid", help="impact model (default rigid)")
+    p.add_argument("--samples", type=int, default=41, help="samples per phase of the transverse model")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_control)
+
+    p = sub.add_parser("closedloop", help="full-model run of a gait under a controller from `semiquad control`")
+    p.add_argument("file", help="gait JSON")
+    p.add_argument("--controller", required=True, help="controller directory (or its controller.json)")
+    p.add_argument("--id", default=None, help="gait id (default: the controller's)")
+    p.add_argument("--impact", choices=("rigid", "thesis"), default=None,
+                   help="impact model (default and only allowed value: the controller's)")
+    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    p.add_argument("--error", action="append", metavar="NAME=VALUE",
+                   help="initial-state error, NAME in theta, q2..q5, thetadot, dq2..dq5 (repeatable)")
+    p.add_argument("--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing")
+    p.add_argument("--cycles", type=int, required=True, help="number of cycles")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_closedloop)

@@ -1,0 +1,58 @@
+"""`semiquad control` and `semiquad closedloop` on the thesis gait 2_velocity_small (thesis impact)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from semiquad_jax import cli
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
+pytestmark = pytest.mark.skipif(not GAITS_FILE.exists(), reason=f"reference gaits not found at {GAITS_FILE}")
+
+
+def _json(capsys, argv):
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    return tmp_path_factory.mktemp("ctrl") / "CTRL"
+
+
+def test_control_writes_controller(controller, capsys):
+    out = _json(capsys, ["control", str(GAITS_FILE), "--id", "2_velocity_small", "--impact", "thesis",
+                         "--out", str(controller), "--json"])
+    assert (controller / "controller.json").is_file() and (controller / "summary.txt").is_file()
+    assert out["spectral_radius_open_loop"] > 1.0
+    assert out["spectral_radius_reference"] < 1.0
+    assert out["spectral_radius_sdp"] < 1.0
+    assert out["sdp_solve_seconds"] > 0 and out["sdp_variables"] > 0 and out["sdp_cones"] > 0
+    for key in ("spectral_radius_lqr", "spectral_radius_constant", "spectral_radius_sdp_polished"):
+        assert key in out
+    data = json.loads((controller / "controller.json").read_text())
+    assert set(data["gains"]) >= {"sdp", "reference", "lqr", "constant"}
+
+
+def test_closedloop_reduces_transverse_error(controller, capsys):
+    if not (controller / "controller.json").exists():
+        pytest.skip("control did not write the controller")
+    out = _json(capsys, ["closedloop", str(GAITS_FILE), "--controller", str(controller), "--law", "sdp",
+                         "--error", "thetadot=0.1", "--cycles", "3", "--json"])
+    assert out["survived"] and out["cycles_completed"] == 3
+    assert out["final_transverse_error"] < out["initial_transverse_error"]
+    assert out["max_abs_torque"] <= 40.0 + 1e-9
+
+
+@pytest.mark.parametrize("bad", ["foo=0.1", "thetadot=abc", "thetadot"])
+def test_closedloop_rejects_bad_error(controller, capsys, bad):
+    code = cli.main(["closedloop", str(GAITS_FILE), "--controller", str(controller), "--error", bad,
+                     "--cycles", "1"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("semiquad closedloop: error:") and len(err.splitlines()) == 1
