@@ -20,9 +20,9 @@ __all__ = ["bernstein", "bezier", "bezier_derivative_points"]
 
 def bernstein(degree: int, s: Float[Array, ""]) -> Float[Array, " n+1"]:
     """Bernstein basis values b_i(s) = C(n, i) (1 − s)^(n−i) s^i, i = 0..n."""
-    i = jnp.arange(degree + 1)
-    binom = jnp.asarray([math.comb(degree, k) for k in range(degree + 1)], dtype=jnp.float64)
-    return binom * (1.0 - s) ** (degree - i) * s**i
+    # Python-int powers (lax.integer_pow): an array exponent would give NaN derivatives at
+    # s = 0 and s = 1 (0 · 0⁻¹), exactly where every phase starts and ends.
+    return jnp.stack([math.comb(degree, k) * (1.0 - s) ** (degree - k) * s**k for k in range(degree + 1)])
 
 
 def bezier_derivative_points(points: Float[Array, "... n+1"]) -> Float[Array, "... n"]:

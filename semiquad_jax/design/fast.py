@@ -21,6 +21,8 @@ every designed gait is verified with it.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,6 +34,28 @@ from ..impact import impact_map, relabel
 from ..params import RobotParams
 
 __all__ = ["fast_cycle", "chebyshev_operators"]
+
+
+def _bernstein(degree: int, s):
+    """Bernstein basis with Python-int powers: `bezier.bernstein` uses s**i with an integer
+    *array* i, whose derivative at s = 0 or 1 is 0·∞ = NaN; the fast path evaluates exactly there."""
+    binom = [math.comb(degree, k) for k in range(degree + 1)]
+    return jnp.stack([binom[k] * (1.0 - s) ** (degree - k) * s**k for k in range(degree + 1)])
+
+
+class _Curve(PhaseCurve):
+    """A :class:`PhaseCurve` whose evaluation has finite derivatives at the interval ends."""
+
+    __slots__ = ()
+
+    def __call__(self, theta):
+        p = self.points
+        n = p.shape[-1] - 1
+        width = self.theta_b - self.theta_a
+        s = (theta - self.theta_a) / width
+        d1 = n * (p[:, 1:] - p[:, :-1])
+        d2 = (n - 1) * (d1[:, 1:] - d1[:, :-1])
+        return p @ _bernstein(n, s), (d1 @ _bernstein(n - 1, s)) / width, (d2 @ _bernstein(n - 2, s)) / width**2
 
 
 def chebyshev_operators(nodes: int):
@@ -58,7 +82,9 @@ def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, 
     # Integrals from the phase start: w = 1 for a lift phase (starts at o), w = 0 for a swing.
     cum = q @ f_beta
     from_start = cum - cum[-1] if lift else cum
-    psi = jnp.exp(-2.0 * from_start)
+    # Clipped exponent: only reached near a singular α (|∫β/α| is O(1) on sensible curves);
+    # keeps far-off batch members finite.
+    psi = jnp.exp(jnp.clip(-2.0 * from_start, -60.0, 60.0))
     f_src = (2.0 * g / a) / psi * dtheta_dw
     cum_s = q @ f_src
     source = cum_s - cum_s[-1] if lift else cum_s
@@ -81,7 +107,8 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
         A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
         phase_times, T_tot, y_min_interior (per phase, min of θ̇² inside the phase), samples
         per phase and node (torque (4, N, 4), foot_height, joint_height, normal_force,
-        friction ratio), work_positive, torque_squared, step_length, impulse (2, 2),
+        tangential_force, friction ratio, theta, y = θ̇²; node w = 0 is the phase's rest end),
+        nodes_w (N,), theta0, work_positive, torque_squared, step_length, impulse (2, 2),
         trailing_vy (2,), invariance_residual (closing impact, 4), points (effective, (4, 4, n+1)),
         theta_plus (after the front impact), thetadot_plus (2,).
     """
@@ -102,7 +129,7 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
 
     # Phase 1: [θ0, θ*₁]; rest end θ*₁.
     p1 = pts[0]
-    c1_curve = PhaseCurve(p1, theta0, stop1)
+    c1_curve = _Curve(p1, theta0, stop1)
     ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops)
     # With y_start = 0 the solution is −ψ S; the stop condition gives Y0 = S(θ*₁) (at w = 0).
     y0 = ph1["source"][0]
@@ -113,7 +140,7 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
     p2 = pts[1].at[:, 0].set(p1[:, -1])
     if c1:
         p2 = p2.at[:, 1].set(p2[:, 0] + slope_end(p1, theta0, stop1) * (end2 - stop1) / n)
-    c2 = PhaseCurve(p2, stop1, end2)
+    c2 = _Curve(p2, stop1, end2)
     ph2 = _phase(params, c2, stop1, end2, 0.0, False, ops)
 
     # Front-foot impact at θ_end2.
@@ -128,7 +155,7 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
     p3 = pts[2].at[:, 0].set(q_new[1:])
     if hzd:
         p3 = p3.at[:, 1].set(p3[:, 0] + (qd_new[1:] / safe_rate_p) * (stop3 - theta_p) / n)
-    c3 = PhaseCurve(p3, theta_p, stop3)
+    c3 = _Curve(p3, theta_p, stop3)
     ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops)
     src3 = ph3["source"][0]  # S₃(θ*₃), integral from θ⁺
     stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
@@ -138,7 +165,7 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
     p4 = pts[3].at[:, 0].set(p3[:, -1])
     if c1:
         p4 = p4.at[:, 1].set(p4[:, 0] + slope_end(p3, theta_p, stop3) * (end4 - stop3) / n)
-    c4 = PhaseCurve(p4, stop3, end4)
+    c4 = _Curve(p4, stop3, end4)
     ph4 = _phase(params, c4, stop3, end4, 0.0, False, ops)
     qm2, dqm2, _ = c4.full(end4)
     rate_m2 = jnp.sqrt(jnp.maximum(ph4["y"][-1], eps))
@@ -165,7 +192,11 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
         times.append(cc @ h)
         y_int_min.append(jnp.min(ph["y"][1:-1]))
         d_k = PHASE_DIRECTION[k]
-        rate = d_k * jnp.sqrt(y)
+        # θ̇ = 0 at the rest node w = 0 by construction; a safe square root elsewhere (√ at 0 has
+        # an infinite derivative).
+        y = y.at[0].set(0.0)
+        pos = y > 0
+        rate = d_k * jnp.where(pos, jnp.sqrt(jnp.where(pos, y, 1.0)), 0.0)
 
         def sample(theta, yy, rt, al, be, ga, curve=curve):
             acc = -(be * yy + ga) / al
@@ -183,7 +214,9 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
         work_pos = work_pos + cc @ (jnp.sum(jnp.maximum(tau * dphi * d_k, 0.0), axis=1) * abs_dtheta)
         tau_sq = tau_sq + cc @ (jnp.sum(tau**2, axis=1) * h)
         samples.append(dict(torque=tau, foot_height=foot, joint_height=joint, normal_force=force[:, 1],
-                            friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9)))
+                            tangential_force=force[:, 0],
+                            friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
+                            theta=ph["theta"], y=ph["y"]))
     stacked = {key: jnp.stack([s[key] for s in samples]) for key in samples[0]}
     step = model.swing_foot(params, qm)[0] + model.swing_foot(params, qm2)[0]
     t_tot = sum(times)
@@ -205,5 +238,7 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
         invariance_residual=invariance,
         points=jnp.stack([p1, p2, p3, p4]),
         theta_plus=theta_p,
+        theta0=theta0,
+        nodes_w=w,
         thetadot_plus=jnp.stack([rate_p, rate_final]),
     )

@@ -1,23 +1,22 @@
-"""Batched multi-start gait design: vmap-ed optax optimisation, polish, verification, ranking.
+"""Batched multi-start gait design on the θ-domain fast path, verified by the simulator of record.
 
-Pipeline of :func:`design` (DESIGN.md §1):
+Pipeline of :func:`design`:
 
-1. K random starts ``space.random_start`` (vmap over keys).
-2. Adam on the smooth objective of :mod:`.objective`, all starts at once (``jit(vmap(...))``,
-   run in chunks of `chunk` steps so progress can be printed); the best iterate of every member
-   is kept (Adam is not monotone).  Optionally L-BFGS (optax, zoom line search) afterwards.
-   Non-finite losses or gradients of a member are replaced (loss → large, gradient → 0), so one
-   failing member never poisons the batch.
-3. Polish of the `polish` best members: damped minimum-norm Gauss–Newton on the periodicity
-   residual r = (θ_T − θ0, θ̇_T − θ̇0) at verification tolerances,
-   Δz = −Jᵀ(JJᵀ + λI)⁻¹ r, until ‖r‖∞ < `polish_tol` (default 1e-11).
-4. Verification of every member with ``simulate_reduced`` (rtol 1e-10, grid 48) and
-   :func:`~semiquad_jax.metrics.gait_metrics`: `feasible` and `realisable` come from there.
-5. De-duplication (same cost and cycle time to 1e-6 relative), ranking (feasible first, then by
-   cost), a JSON-able result dict; optionally the best gaits are saved with ``gait.save_gait``.
-
-With more than one JAX device, the batch axis is sharded over them (``jax.sharding``); K is then
-rounded up to a multiple of the device count.
+1. K random starts ``space.random_start`` (vmap over keys); optionally screen·K drawn and the K
+   with the lowest loss kept.
+2. Adam (optax) on the smooth fast-path objective (:func:`.objective.make_objective`), all starts
+   at once under jit(vmap), in chunks of `chunk` steps; the best iterate of every member is kept.
+   Non-finite losses / gradients are replaced (loss → large, gradient → 0).  Optionally L-BFGS.
+3. Polish of the `polish` best members: damped minimum-norm Gauss–Newton on the fast path's
+   equality residuals r(z) = [periodicity, stop_residual_3], Δz = −Jᵀ(JJᵀ + λI)⁻¹ r with
+   backtracking, until ‖r‖∞ < `polish_tol` (1e-12).
+4. Verification with the simulator of record: the gait (effective points, derived θ̇0, θ*₁, θ*₃)
+   is run by ``simulate_reduced`` at rtol = atol = 1e-12 and scored by
+   :func:`~semiquad_jax.metrics.gait_metrics`; a member whose simulator residual is small but
+   above the feasibility tolerance gets up to 3 secant steps on θ̇0 of the simulator residual.
+   `feasible` and `realisable` come from the simulator.
+5. De-duplication, ranking (realisable, feasible, then cost), a JSON-able result dict; optionally
+   the best gaits are saved with ``gait.save_gait``.
 """
 
 from __future__ import annotations
@@ -34,30 +33,32 @@ import numpy as np
 import optax
 
 from .. import metrics
-from ..gait import save_gait
-from ..hybrid import SimConfig, Status, simulate_reduced
+from ..gait import Gait, save_gait
+from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
-from .objective import ObjectiveWeights, design_sim_config, make_objective
+from .fast import fast_cycle
+from .objective import ObjectiveWeights, fast_gait, make_objective
 from .space import DesignSpace
 
-__all__ = ["design", "polish_periodicity", "verify", "DesignSettings"]
+__all__ = ["design", "polish_periodicity", "verify", "DesignSettings", "verify_config"]
 
-_BIG = 1e6
+_BIG = 50.0
 
 
 @dataclasses.dataclass(frozen=True)
 class DesignSettings:
     """Optimiser settings of :func:`design`."""
 
-    steps: int = 200  # Adam steps
-    learning_rate: float = 0.05
+    steps: int = 300  # Adam steps
+    learning_rate: float = 0.03
     lbfgs_steps: int = 0
-    chunk: int = 10
-    polish: int = 8  # how many of the best members are polished
-    polish_iterations: int = 12
-    polish_tol: float = 1e-11
-    rtol: float = 1e-8  # optimiser simulation tolerance
-    grid: int = 16  # constraint samples per phase in the optimiser
+    chunk: int = 25
+    polish: int = 32  # how many of the best members are polished and verified
+    polish_iterations: int = 20
+    polish_tol: float = 1e-12
+    screen: int = 1  # draw screen·K random starts, keep the K with the lowest loss
+    nodes: int = 33  # Chebyshev nodes per phase of the fast path
+    secant_steps: int = 3
 
 
 def _log(verbose, t0, message):
@@ -71,35 +72,25 @@ def _sanitise(loss, grad):
     return jnp.where(bad, _BIG, loss), grad
 
 
-def _shard(x):
-    """Shard the leading (batch) axis over all devices when there are several."""
-    devices = jax.devices()
-    if len(devices) < 2:
-        return x
-    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    spec = jax.sharding.PartitionSpec("batch")
-    return jax.device_put(x, jax.sharding.NamedSharding(mesh, spec))
-
-
 def _adam_runner(loss_fn, learning_rate, chunk):
     opt = optax.adam(learning_rate)
-    vg = jax.value_and_grad(loss_fn)
+    vg = jax.vmap(jax.value_and_grad(loss_fn))
 
-    def member(z, state, best_z, best_loss):
-        def step(carry, _):
-            z, state, best_z, best_loss = carry
-            loss, grad = _sanitise(*vg(z))
-            better = loss < best_loss
-            best_z = jnp.where(better, z, best_z)
-            best_loss = jnp.where(better, loss, best_loss)
-            updates, state = opt.update(grad, state, z)
-            z = jnp.clip(optax.apply_updates(z, updates), -12.0, 12.0)
-            return (z, state, best_z, best_loss), loss
+    def batch_step(carry, _):
+        z, state, best_z, best_loss = carry
+        loss, grad = jax.vmap(_sanitise)(*vg(z))
+        better = loss < best_loss
+        best_z = jnp.where(better[:, None], z, best_z)
+        best_loss = jnp.where(better, loss, best_loss)
+        updates, state = jax.vmap(opt.update)(grad, state, z)
+        z_new = jnp.clip(optax.apply_updates(z, updates), -12.0, 12.0)
+        return (z_new, state, best_z, best_loss), None
 
-        (z, state, best_z, best_loss), losses = jax.lax.scan(step, (z, state, best_z, best_loss), None, chunk)
-        return z, state, best_z, best_loss
+    def run(z, state, best_z, best_loss):
+        carry, _ = jax.lax.scan(batch_step, (z, state, best_z, best_loss), None, chunk)
+        return carry
 
-    return opt, jax.jit(jax.vmap(member))
+    return opt, jax.jit(run)
 
 
 def _lbfgs_runner(loss_fn, steps):
@@ -124,65 +115,133 @@ def _lbfgs_runner(loss_fn, steps):
     return jax.jit(jax.vmap(member))
 
 
-def polish_periodicity(space: DesignSpace, zs, params=None, config=None, iterations=12, tol=1e-11,
-                       damping=1e-12):
-    """Damped minimum-norm Gauss–Newton on the periodicity residual, per member (vmap).
-
-    Returns (z, residual ∞-norm, status) after `iterations` steps; a step that fails the cycle or
-    increases the residual is halved (up to 4 times) and otherwise rejected.
-    """
-    params = RobotParams() if params is None else params
-    config = SimConfig.for_impact(space.impact, grid=0) if config is None else config
+def _fast_residual(space, params, nodes):
+    rules = space.rules
 
     def residual(z):
-        sol = simulate_reduced(space.to_gait(z), params, config)
-        ok = sol.status == Status.OK
-        return jnp.where(ok, sol.periodicity_residual, 0.0), ok
+        f = fast_cycle(space.to_gait(z), params, space.impact, nodes, rules.hzd_invariance, rules.c1_at_stop)
+        r = jnp.stack([f["periodicity"], f["stop_residual_3"]])
+        return jnp.where(jnp.isfinite(r), r, 1e3)
+
+    return residual
+
+
+def polish_periodicity(space: DesignSpace, zs, params=None, iterations=20, tol=1e-12, damping=1e-14,
+                       nodes: int = 33):
+    """Damped minimum-norm Gauss–Newton on the fast path's [periodicity, stop_residual_3], per
+    member (vmap).  A step that increases the residual is halved (up to 6 times) and otherwise
+    rejected.  Returns (z, residual ∞-norm)."""
+    params = RobotParams() if params is None else params
+    residual = _fast_residual(space, params, nodes)
 
     def member(z):
         def body(carry, _):
-            z, r, ok = carry
-            jac = jax.jacrev(lambda z_: residual(z_)[0])(z)
+            z, r = carry
+            jac = jax.jacfwd(residual)(z)
             jac = jnp.where(jnp.isfinite(jac), jac, 0.0)
             gram = jac @ jac.T + damping * jnp.eye(2)
             dz = -jac.T @ jnp.linalg.solve(gram, r)
             dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
+            # Cap the step: the linearisation is only local.
+            dz = dz * jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(dz)), 1e-30))
             norm = jnp.max(jnp.abs(r))
 
             def try_step(c, scale):
                 z_best, r_best, n_best, done = c
                 z_try = z + scale * dz
-                r_try, ok_try = residual(z_try)
+                r_try = residual(z_try)
                 n_try = jnp.max(jnp.abs(r_try))
-                accept = (~done) & ok_try & (n_try < n_best)
+                accept = (~done) & (n_try < n_best)
                 return (jnp.where(accept, z_try, z_best), jnp.where(accept, r_try, r_best),
                         jnp.where(accept, n_try, n_best), done | accept), None
 
             converged = norm < tol
             (z_new, r_new, _, _), _ = jax.lax.scan(
-                try_step, (z, r, jnp.where(converged, -1.0, norm), converged), jnp.array([1.0, 0.5, 0.25, 0.125])
-            )
-            return (z_new, r_new, ok), None
+                try_step, (z, r, jnp.where(converged, -1.0, norm), converged), 0.5 ** jnp.arange(7.0))
+            return (z_new, r_new), None
 
-        r0, ok0 = residual(z)
-        (z, r, ok), _ = jax.lax.scan(body, (z, r0, ok0), None, iterations)
-        return z, jnp.where(ok, jnp.max(jnp.abs(r)), jnp.inf)
+        (z, r), _ = jax.lax.scan(body, (z, residual(z)), None, iterations)
+        return z, jnp.max(jnp.abs(r))
 
     return jax.jit(jax.vmap(member))(zs)
 
 
-def verify(space: DesignSpace, zs, params=None, config=None) -> dict:
-    """``simulate_reduced`` (rtol 1e-10, grid 48 by default) and ``gait_metrics`` of every member."""
-    params = RobotParams() if params is None else params
-    config = SimConfig.for_impact(space.impact) if config is None else config
+def verify_config(impact: str, **kwargs) -> SimConfig:
+    """The simulator settings of the verification (rtol = atol = 1e-12)."""
+    kwargs.setdefault("rtol", 1e-12)
+    kwargs.setdefault("atol", 1e-12)
+    kwargs.setdefault("max_steps", 8192)
+    return SimConfig.for_impact(impact, **kwargs)
+
+
+def _gait_batch(space, zs, params, nodes):
+    """Simulator-ready gaits of a batch: (points, θ̇0, θe¹, θe³) arrays."""
 
     def member(z):
-        sol = simulate_reduced(space.to_gait(z), params, config)
-        out = metrics.gait_metrics(sol, params)
-        out["points"] = sol.phases.points
-        return out
+        g = fast_gait(space, z, params=params, nodes=nodes)
+        return g.points, g.thetadot0, g.theta_e1, g.theta_e3
 
     return jax.jit(jax.vmap(member))(zs)
+
+
+def verify(space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3,
+           thetadot0=None) -> dict:
+    """Simulator-of-record metrics of every member (see the module docstring).
+
+    Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
+    verified gait) and ``secant_steps_used``.
+    """
+    params = RobotParams() if params is None else params
+    config = verify_config(space.impact) if config is None else config
+    pts, td0, e1, e3 = _gait_batch(space, zs, params, nodes)
+    if thetadot0 is not None:
+        td0 = jnp.asarray(thetadot0)
+    rules = space.rules
+
+    def member(p, t, a, b):
+        sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
+        return metrics.gait_metrics(sol, params)
+
+    run = jax.jit(jax.vmap(member))
+    met = jax.device_get(run(pts, td0, e1, e3))
+    td0 = np.array(td0, dtype=float)
+    used = np.zeros(len(td0), int)
+    # Secant on θ̇0 of the simulator's θ̇ residual for nearly periodic members.
+    res = np.abs(np.asarray(met["periodicity_residual_thetadot"]))
+    ok = np.asarray(met["status"]) == 0
+    todo = ok & (res >= metrics.FEASIBILITY_TOL) & (res < 1e-5)
+    if secant_steps and np.any(todo):
+        r0 = np.asarray(met["periodicity_residual_thetadot"], dtype=float)
+        t_prev, r_prev = td0.copy(), r0.copy()
+        t_cur = td0 + np.where(todo, 1e-7, 0.0)
+        for _ in range(secant_steps):
+            m2 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+            r_cur = np.asarray(m2["periodicity_residual_thetadot"], dtype=float)
+            denom = r_cur - r_prev
+            good = todo & (np.asarray(m2["status"]) == 0) & (np.abs(denom) > 0)
+            t_next = np.where(good, t_cur - r_cur * (t_cur - t_prev) / np.where(good, denom, 1.0), t_cur)
+            t_prev, r_prev, t_cur = t_cur, r_cur, t_next
+            used += good
+        m3 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+        n_old = np.max(np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0)
+        n_new = np.max(np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0)
+        take = todo & (np.asarray(m3["status"]) == 0) & (n_new < n_old)
+        met = {k: np.where(take.reshape((-1,) + (1,) * (np.ndim(met[k]) - 1)), m3[k], met[k]) for k in met}
+        td0 = np.where(take, t_cur, td0)
+    met["points"] = np.asarray(pts)
+    met["thetadot0"] = td0
+    met["theta_e1"] = np.asarray(e1)
+    met["theta_e3"] = np.asarray(e3)
+    met["secant_steps_used"] = used
+    return met
+
+
+def _violation(terms_row: dict) -> tuple[float, str]:
+    pens = {k[len("penalty_"):]: float(v) for k, v in terms_row.items() if k.startswith("penalty_")}
+    if not pens:
+        return 0.0, ""
+    name = max(pens, key=pens.get)
+    return sum(pens.values()), name
 
 
 def design(
@@ -198,21 +257,15 @@ def design(
     save_dir=None,
     save_best: int = 1,
     verbose: bool = True,
+    command: str | None = None,
 ) -> dict:
     """Multi-start gait design (see the module docstring for the pipeline).
 
-    Arguments:
-        space: the :class:`DesignSpace`.
-        objective_kind: cost name or dict of weights (:mod:`.objective`).
-        starts: number K of random starts (≥ 1).
-        seed: PRNG seed of the starts.
-        steps: Adam steps (overrides `settings.steps`).
-        realisable: add the realisability penalties.
-        save_dir: if given, the `save_best` best feasible gaits (realisable first) are saved there.
-
     Returns:
-        A JSON-able dict: settings, timings, counts (feasible, realisable, ok), evaluations/s and
-        `results` (de-duplicated, ranked; each with metrics and the physical parameters).
+        A JSON-able dict: settings, timings, counts (ok, feasible, realisable in the simulator),
+        evaluations/s, `results` (the verified members, de-duplicated, ranked; each with its
+        simulator metrics, fast-path terms and the gait), `best_violation` / `binding` (the
+        smallest total penalty among the starts and its largest term) and `saved` paths.
 
     Raises:
         ValueError: `starts` < 1 or `steps` < 0.
@@ -226,16 +279,23 @@ def design(
         raise ValueError(f"`steps` must be >= 0, got {settings.steps}")
     params = RobotParams() if params is None else params
     t0 = time.perf_counter()
-    ndev = len(jax.devices())
-    starts = int(math.ceil(int(starts) / ndev) * ndev)
+    starts = int(starts)
     chunk = max(1, min(settings.chunk, settings.steps)) if settings.steps else 1
     n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
 
-    config = design_sim_config(space.impact, rtol=settings.rtol, grid=settings.grid)
-    loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, config, weights)
-    keys = jax.random.split(jax.random.PRNGKey(seed), starts)
-    z = _shard(jax.vmap(space.random_start)(keys))
+    loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
     timings, evals = {}, 0
+    keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
+    z = jax.vmap(space.random_start)(keys)
+    batch_loss = jax.jit(jax.vmap(loss_fn))
+    if settings.screen > 1:
+        t_s = time.perf_counter()
+        screen_loss = np.asarray(batch_loss(z))
+        keep = np.argsort(np.where(np.isfinite(screen_loss), screen_loss, np.inf))[:starts]
+        z = z[keep]
+        timings["screen_evaluations"] = len(keys)
+        timings["screen_s"] = time.perf_counter() - t_s
+        _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
 
     opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk)
     state = jax.vmap(opt.init)(z)
@@ -249,97 +309,113 @@ def design(
             timings["adam_first_chunk_s"] = time.perf_counter() - t_c
         bl = np.asarray(best_loss)
         _log(verbose, t0, f"adam {min((i + 1) * chunk, settings.steps)}/{settings.steps}: best {np.min(bl):.4g}, "
-             f"median {np.median(bl):.4g}, members < 100: {int(np.sum(bl < 100))}/{starts}")
+             f"median {np.median(bl):.4g}")
+    if n_chunks:  # the last iterate too
+        last = np.asarray(batch_loss(z))
+        better = last < np.asarray(best_loss)
+        best_z = jnp.where(better[:, None], z, best_z)
+        best_loss = jnp.where(better, last, best_loss)
+    else:
+        best_loss = batch_loss(best_z)
     if settings.lbfgs_steps:
         run_lbfgs = _lbfgs_runner(loss_fn, settings.lbfgs_steps)
         z_l, _ = jax.block_until_ready(run_lbfgs(best_z))
-        loss_l = jax.jit(jax.vmap(loss_fn))(z_l)
+        loss_l = batch_loss(z_l)
         better = np.asarray(loss_l < best_loss)
         best_z = jnp.where(better[:, None], z_l, best_z)
         best_loss = jnp.where(better, loss_l, best_loss)
         evals += starts * settings.lbfgs_steps
         _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss)):.4g}")
     timings["optimise_s"] = time.perf_counter() - t_opt
+    timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get("adam_first_chunk_s", 0.0)
 
-    # Polish the best members to periodicity at verification tolerances.
+    # Polish the best members (fast path) and verify them with the simulator of record.
     t_pol = time.perf_counter()
-    order = np.argsort(np.asarray(best_loss))
+    order = np.argsort(np.where(np.isfinite(np.asarray(best_loss)), np.asarray(best_loss), np.inf))
     n_pol = min(settings.polish, starts)
-    if n_pol:
-        idx = order[:n_pol]
-        z_pol, res_pol = polish_periodicity(space, best_z[idx], params, iterations=settings.polish_iterations,
-                                            tol=settings.polish_tol)
-        best_z = best_z.at[idx].set(z_pol)
-        _log(verbose, t0, f"polished {n_pol}: periodicity residuals {np.array2string(np.asarray(res_pol), precision=2)}")
+    idx = order[:n_pol]
+    z_pol, res_pol = polish_periodicity(space, best_z[idx], params, iterations=settings.polish_iterations,
+                                        tol=settings.polish_tol, nodes=settings.nodes)
+    res_pol = np.asarray(res_pol)
     timings["polish_s"] = time.perf_counter() - t_pol
+    _log(verbose, t0, f"polished {n_pol}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}")
 
     t_ver = time.perf_counter()
-    met = jax.device_get(verify(space, best_z, params))
+    met = verify(space, z_pol, params, nodes=settings.nodes, secant_steps=settings.secant_steps)
     timings["verify_s"] = time.perf_counter() - t_ver
+    terms_pol = jax.device_get(jax.jit(jax.vmap(terms_fn))(z_pol))
+    terms_all = jax.device_get(jax.jit(jax.vmap(terms_fn))(best_z))
     timings["total_s"] = time.perf_counter() - t0
-    _log(verbose, t0, f"verified: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
-         f"realisable {int(np.sum(met['realisable']))} of {starts}")
+    _log(verbose, t0, f"verified {n_pol}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
+         f"realisable {int(np.sum(met['realisable']))}")
 
-    cost_key = {"energy": "cost_of_transport", "speed": "T_tot", "torque": "torque_squared_per_distance",
-                "periodicity": "T_tot"}.get(objective_kind if isinstance(objective_kind, str) else "", None)
-    final_loss = np.asarray(best_loss)
-    x_all = np.asarray(jax.vmap(space.to_physical)(best_z))
+    cost_key = {"energy": "cost_of_transport", "speed": "T_tot", "torque": "torque_squared_per_distance"}.get(
+        objective_kind if isinstance(objective_kind, str) else "", None)
     records = []
-    for i in range(starts):
-        m = {k: met[k][i] for k in met if k != "points"}
+    for j, i in enumerate(idx):
+        m = {k: met[k][j] for k in met if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")}
         mj = metrics.metrics_to_json(m)
-        rec = dict(start=i, loss=float(final_loss[i]) if np.isfinite(final_loss[i]) else None,
-                   feasible=bool(m["feasible"]), realisable=bool(m["realisable"]),
-                   cost=mj.get(cost_key) if cost_key else float(final_loss[i]), metrics=mj,
-                   x=x_all[i].tolist(), z=np.asarray(best_z[i]).tolist())
-        records.append(rec)
+        tj = {k: float(np.asarray(v[j])) for k, v in terms_pol.items() if np.ndim(v[j]) == 0}
+        viol, binding = _violation(tj)
+        cost = mj.get(cost_key) if cost_key else tj["cost"]
+        records.append(dict(
+            start=int(i), loss=float(tj["loss"]), fast_residual=float(res_pol[j]),
+            feasible=bool(m["feasible"]), realisable=bool(m["realisable"]),
+            cost=cost, fast_cost=tj["cost"], penalty_total=viol, binding=binding, metrics=mj,
+            fast_terms=tj, secant_steps=int(met["secant_steps_used"][j]),
+            gait=dict(points=np.asarray(met["points"][j]).tolist(), thetadot0=float(met["thetadot0"][j]),
+                      theta_e1=float(met["theta_e1"][j]), theta_e3=float(met["theta_e3"][j])),
+            z=np.asarray(z_pol[j]).tolist()))
 
-    def rank_key(r):
-        return (not r["realisable"], not r["feasible"], r["metrics"]["status"] != "ok",
-                r["cost"] if r["cost"] is not None and math.isfinite(r["cost"]) else math.inf)
+    def key(r):
+        c = r["cost"] if r["cost"] is not None and np.isfinite(r["cost"]) else np.inf
+        return (not r["realisable"], not r["feasible"], c if r["feasible"] else r["penalty_total"])
 
-    records.sort(key=rank_key)
+    records.sort(key=key)
     unique = []
     for r in records:
         dup = any(
             r["feasible"] == u["feasible"] and r["cost"] is not None and u["cost"] is not None
             and abs(r["cost"] - u["cost"]) <= 1e-6 * max(1.0, abs(u["cost"]))
             and abs(r["metrics"]["T_tot"] - u["metrics"]["T_tot"]) <= 1e-6 * max(1.0, u["metrics"]["T_tot"])
-            for u in unique
-        )
+            for u in unique)
         if not dup:
             unique.append(r)
 
+    # Best violation over all starts (before polish), and which constraint binds there.
+    totals = []
+    for i in range(starts):
+        row = {k: float(np.asarray(v[i])) for k, v in terms_all.items() if np.ndim(v[i]) == 0}
+        totals.append((*_violation(row), i))
+    best_violation, binding, _ = min(totals, key=lambda t: t[0] if np.isfinite(t[0]) else np.inf)
+
     saved = []
     if save_dir is not None:
+        Path(save_dir).mkdir(parents=True, exist_ok=True)
         for r in [u for u in unique if u["feasible"]][:save_best]:
-            gait = space.to_gait(jnp.asarray(r["z"]), name=f"{space.impact}_{space.step_name}_deg{space.degree}_{r['start']}")
-            pts = met["points"][r["start"]]
-            gait = dataclasses.replace(gait, points=jnp.asarray(pts))
-            path = Path(save_dir) / f"{gait.name}.json"
-            save_gait(gait, path, metadata=dict(space=space.describe(), objective=str(objective_kind),
-                                                seed=seed, metrics=r["metrics"]))
+            name = f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
+            path = Path(save_dir) / f"{name}.json"
+            save_gait(gait_of_record(space, r, name), path,
+                      metadata=dict(space=space.describe(), objective=str(objective_kind), seed=seed,
+                                    realisable_penalties=realisable, metrics=r["metrics"], command=command,
+                                    verified_with="simulate_reduced rtol=atol=1e-12"))
             saved.append(str(path))
 
-    total_evals_rate = evals / max(timings["optimise_s"], 1e-9)
-    counts = dict(
-        starts=starts,
-        ok=int(np.sum(met["status"] == 0)),
-        feasible=int(np.sum(met["feasible"])),
-        realisable=int(np.sum(met["realisable"])),
-        unique_feasible=sum(u["feasible"] for u in unique),
-    )
+    opt_s = timings["optimise_excluding_first_chunk_s"] if n_chunks > 1 else timings["optimise_s"]
+    opt_evals = evals - (starts * chunk if n_chunks > 1 else 0)
+    counts = dict(starts=starts, polished=n_pol, fast_residual_converged=int(np.sum(res_pol < 1e-12)),
+                  ok=int(np.sum(met["status"] == 0)), feasible=int(np.sum(met["feasible"])),
+                  realisable=int(np.sum(met["realisable"])), unique_feasible=sum(u["feasible"] for u in unique))
     return dict(
         space=space.describe(),
         objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
-        realisable_penalties=realisable,
-        seed=seed,
-        settings=dataclasses.asdict(settings),
-        devices=[str(d) for d in jax.devices()],
-        counts=counts,
-        evaluations=evals,
-        value_and_grad_per_s=total_evals_rate,
-        timings=timings,
-        results=unique,
-        saved=saved,
-    )
+        realisable_penalties=realisable, seed=seed, settings=dataclasses.asdict(settings),
+        devices=[str(d) for d in jax.devices()], counts=counts, evaluations=evals,
+        value_and_grad_per_s=opt_evals / max(opt_s, 1e-9), timings=timings,
+        best_violation=best_violation, binding=binding, results=unique, saved=saved, command=command)
+
+
+def gait_of_record(space: DesignSpace, record: dict, name: str = "") -> Gait:
+    """The verified gait of a result record."""
+    g = record["gait"]
+    return Gait(jnp.asarray(g["points"]), g["thetadot0"], g["theta_e1"], g["theta_e3"], space.rules, name)

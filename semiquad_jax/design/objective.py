@@ -1,5 +1,22 @@
 """Differentiable gait-design objectives: costs plus smooth penalty constraints (DESIGN.md §7).
 
+:func:`make_objective` (the default) evaluates the cycle with the θ-domain fast path
+:func:`~semiquad_jax.design.fast.fast_cycle`: no ODE solver, no events, smooth in z everywhere.
+The stop points θ*₁, θ*₃ are design variables, θ̇0 is derived (the z entry of θ̇0 is ignored),
+and the cycle's conditions become penalties:
+
+* equalities, weighted squares: periodicity (θ̇ after the closing impact − θ̇0) and the phase-3
+  stop residual r₃ (phase 3 stops exactly at θ*₃);
+* no early stop: Y/w² ≥ `speed_margin` at every node w > 0 of every phase (Y = θ̇², w = 0 the
+  phase's rest end, where Y ∝ w²), and Y0 = θ̇0² ≥ `speed_margin`;
+* swing-foot clearance h/(1 − w²) ≥ `clearance_margin` at every node but w = 1 (lift-off or
+  impact, where h = 0 by construction), so the foot also leaves / meets the floor transversally;
+* the rest as in :func:`make_sim_objective` (torque limit, knees/hips, θ bounds, step length of a
+  free configuration, realisability extras), sampled on the Chebyshev nodes.
+
+:func:`make_sim_objective` is the earlier objective that differentiates the simulator of record
+directly (event based; random starts rarely complete a cycle with it).
+
 The simulator of record (:func:`~semiquad_jax.hybrid.simulate_reduced`) is differentiated
 directly: event times and the impact maps carry exact gradients, and constraint samples are
 taken on each phase's dense time grid (``SimConfig.grid`` points, end points included).
@@ -22,28 +39,32 @@ Every cost is added to w_per·‖(θ_T − θ0, θ̇_T − θ̇0)‖² and to sq
   impact impulse with I_n > 0 and |I_t| ≤ μ I_n, trailing-foot lift-off v_y ≥ 0 after both
   impacts.
 
-A member whose cycle fails (status ≠ OK) gets `fail_penalty`·(5 − failed phase) plus a smooth
-term measuring how far the failing phase was from finishing (θ distance to the curve's end for a
-swing phase, the remaining θ̇² for a lift phase), so failures are ranked and still have
-gradients.  Inputs to every nonlinear step are cleaned with ``jnp.where``; the optimiser also
+A member whose cycle fails (status ≠ OK) gets `fail_penalty`·(5 − failed phase) plus a term
+measuring how far the failing phase was from finishing (θ distance to the curve's end for a
+swing phase, the remaining θ̇² for a lift phase), so failures are ranked; this failure value has
+zero gradient (stop_gradient): backpropagating into a failed phase's event root find crashed
+its adjoint linear solve.  The optimiser keeps the best iterate, so a step into failure is
+undone and Adam's momentum carries the member on.  Inputs to every nonlinear step are cleaned with ``jnp.where``; the optimiser also
 zeroes non-finite gradient entries, so failing members never produce NaNs in a batch.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
 from .. import model, reduced
-from ..gait import LIFT_PHASES, PhaseCurve
+from ..gait import LIFT_PHASES, Gait, PhaseCurve
 from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
 from ..params import RobotParams
+from .fast import fast_cycle
 from .space import DesignSpace
 
-__all__ = ["ObjectiveWeights", "COST_KINDS", "make_objective", "constraint_samples", "design_sim_config"]
+__all__ = ["ObjectiveWeights", "COST_KINDS", "make_objective", "make_sim_objective", "constraint_samples",
+           "design_sim_config", "fast_gait"]
 
 COST_KINDS = ("periodicity", "energy", "torque", "speed")
 
@@ -72,11 +93,18 @@ class ObjectiveWeights:
     invariance: float = 0.0  # phase-1 post-impact invariance residual (full velocity periodicity)
     fail_penalty: float = 1e3
     torque_scale: float = 1e3  # divides ∫‖τ‖² dt / d for kind "torque"
+    stop: float = 100.0  # fast path: phase-3 stop residual² (relative)
+    speed: float = 100.0  # fast path: per (rad/s)⁴ of Y/w² below `speed_margin`
+    speed_margin: float = 0.02  # [rad²/s²]
+    ordering: float = 100.0  # fast path: θ*₁ > θ0, θ*₃ < θ⁺ (free configuration)
 
 
 def design_sim_config(impact: str, rtol: float = 1e-8, grid: int = 16, **kwargs) -> SimConfig:
     """The simulation settings used inside the optimiser (looser than the verification)."""
     kwargs.setdefault("max_phase_time", 1.5)
+    # Members that need thousands of steps are failing anyway (near-singular α); a low cap keeps
+    # them from slowing the whole batch.
+    kwargs.setdefault("max_steps", 256)
     return SimConfig.for_impact(impact, rtol=rtol, atol=rtol, grid=grid, **kwargs)
 
 
@@ -119,7 +147,7 @@ def _cost_weights(kind) -> dict:
     raise ValueError(f"`kind` must be a string or a dict of weights, got {kind!r}")
 
 
-def make_objective(
+def make_sim_objective(
     space: DesignSpace,
     kind="energy",
     realisable: bool = False,
@@ -156,8 +184,14 @@ def make_objective(
 
     def terms(z):
         gait = space.to_gait(z)
-        sol = simulate_reduced(gait, params, config)
-        ok = sol.status == Status.OK
+        raw = simulate_reduced(gait, params, config)
+        ok = raw.status == Status.OK
+        # A failed member's outputs may be garbage with non-finite derivatives; the select of
+        # `where` stops every cotangent into the simulator for it (a NaN cotangent would crash
+        # the backward pass of the event root find), stop_gradient keeps its forward values.
+        sol = jax.tree_util.tree_map(
+            lambda v: jnp.where(ok, v, jax.lax.stop_gradient(v)) if jnp.issubdtype(v.dtype, jnp.floating) else v, raw
+        )
         ph = sol.phases
         s = constraint_samples(sol, params)
         grid = ph.t_grid.shape[1]
@@ -203,17 +237,122 @@ def make_objective(
 
         # Failure: constant by phase reached, plus a smooth distance to finishing that phase.
         k = jnp.clip(sol.failed_phase - 1, 0, 3)
-        ta, tb, te = ph.theta_a[k], ph.theta_b[k], ph.theta_end[k]
+
+        # The progress term is ranked but not differentiated: backpropagating into a failed
+        # phase (an event root find on a bad state) crashed the linear solve of its adjoint.
+        def clean(v):
+            return jax.lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0))
+
+        ta, tb, te = clean(raw.phases.theta_a[k]), clean(raw.phases.theta_b[k]), clean(raw.phases.theta_end[k])
         width = jnp.where(jnp.abs(tb - ta) > 1e-6, tb - ta, 1.0)
         remaining_swing = jnp.clip((tb - te) / width, -2.0, 2.0) ** 2
-        remaining_lift = jnp.clip(ph.thetadot_end[k], -20.0, 20.0) ** 2 / 10.0
+        remaining_lift = jnp.clip(clean(raw.phases.thetadot_end[k]), -20.0, 20.0) ** 2 / 10.0
         progress = jnp.where(lift[k], remaining_lift, remaining_swing)
-        fail = w.fail_penalty * (5.0 - sol.failed_phase) + 10.0 * progress
+        fail = w.fail_penalty * (5.0 - raw.failed_phase) + 10.0 * progress
         total_ok = cost + sum(pen.values())
+        ok = ok & jnp.isfinite(total_ok)
         loss = jnp.where(ok, total_ok, fail)
         return dict(loss=loss, cost=jnp.where(ok, cost, jnp.nan), status=sol.status,
                     failed_phase=sol.failed_phase, step_length=step, T_tot=total_time,
                     periodicity=jnp.max(jnp.abs(residual)),
+                    **{f"cost_{name}": value for name, value in costs.items()},
+                    **{f"penalty_{name}": value for name, value in pen.items()})
+
+    def loss(z):
+        return terms(z)["loss"]
+
+    return loss, terms
+
+
+def fast_gait(space: DesignSpace, z, fast: dict | None = None, params: RobotParams | None = None,
+              nodes: int = 33, name: str = "") -> Gait:
+    """The simulator-ready gait of z: effective control points and the derived θ̇0 of the fast path."""
+    gait = space.to_gait(z, name)
+    if fast is None:
+        fast = fast_cycle(gait, params, space.impact, nodes, space.rules.hzd_invariance, space.rules.c1_at_stop)
+    return Gait(fast["points"], fast["thetadot0"], gait.theta_e1, gait.theta_e3, space.rules, name)
+
+
+def make_objective(
+    space: DesignSpace,
+    kind="energy",
+    realisable: bool = False,
+    params: RobotParams | None = None,
+    weights: ObjectiveWeights | None = None,
+    nodes: int = 33,
+    theta_bounds: tuple[float, float] | None = None,
+) -> tuple[Callable, Callable]:
+    """(loss, terms) of the fast path: ``loss(z)`` a scalar, ``terms(z)`` a dict of its parts.
+
+    Pure, jit-, grad- and vmap-able functions of z; smooth everywhere (see the module docstring).
+    `theta_bounds` default to the simulator's (``SimConfig.for_impact(space.impact)``).
+    """
+    params = RobotParams() if params is None else params
+    weights = ObjectiveWeights() if weights is None else weights
+    if theta_bounds is None:
+        theta_bounds = SimConfig.for_impact(space.impact).theta_bounds
+    cost_w = _cost_weights(kind)
+    w = weights
+    mg = float(jnp.sum(params.mass)) * params.gravity
+    tau_max = params.torque_limit
+    mu = params.friction
+    lo, hi = theta_bounds
+    rules = space.rules
+
+    def terms(z):
+        gait = space.to_gait(z)
+        f = fast_cycle(gait, params, space.impact, nodes, rules.hzd_invariance, rules.c1_at_stop)
+        s = f["samples"]
+        wn = f["nodes_w"]
+        not_rest = wn > 0
+        not_end = wn < 1
+        step = f["step_length"]
+        safe_step = jnp.maximum(step, 1e-3)
+        t_tot = jnp.minimum(f["T_tot"], 20.0)
+        costs = dict(
+            energy=f["work_positive"] / (mg * safe_step),
+            torque=f["torque_squared"] / safe_step / w.torque_scale,
+            speed=t_tot,
+        )
+        cost = sum(weight * costs[name] for name, weight in cost_w.items()) if cost_w else jnp.zeros(())
+        y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
+        clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
+        theta = s["theta"]
+        pen = dict(
+            periodicity=w.periodicity * (f["periodicity"] ** 2 + f["theta_closure"] ** 2),
+            stop=w.stop * f["stop_residual_3"] ** 2,
+            speed=w.speed * (jnp.sum(not_rest * _hinge2(w.speed_margin - y_ratio)) + _hinge2(w.speed_margin - f["y0"])),
+            torque=w.torque * jnp.sum(_hinge2(jnp.abs(s["torque"]) / tau_max - (1 - w.torque_margin))),
+            clearance=w.clearance * jnp.sum(not_end * _hinge2(w.clearance_margin - clear)),
+            joint_height=w.joint_height * jnp.sum(_hinge2(w.joint_margin - s["joint_height"])),
+            theta=w.theta * jnp.sum(_hinge2(lo + w.theta_margin - theta) + _hinge2(theta - hi + w.theta_margin)),
+            ordering=w.ordering * (_hinge2(f["theta0"] + 0.02 - gait.theta_e1)
+                                   + _hinge2(gait.theta_e3 - f["theta_plus"] + 0.02)),
+        )
+        if space.free_configuration:
+            pen["step_length"] = w.step_length * (step - space.step_length) ** 2
+        if w.invariance:
+            pen["invariance"] = w.invariance * jnp.sum(f["invariance_residual"] ** 2)
+        if realisable:
+            fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
+            imp_t, imp_n = f["impulse"][:, 0], f["impulse"][:, 1]
+            pen["normal_force"] = w.normal_force * jnp.sum(_hinge2(w.normal_margin - fn))
+            pen["friction"] = w.friction * jnp.sum(_hinge2(jnp.sqrt(ft**2 + 1e-12) - (1 - w.friction_margin) * mu * fn))
+            if space.impact == "rigid":
+                pen["impulse"] = w.impulse * jnp.sum(
+                    _hinge2(1e-3 - imp_n) + _hinge2(jnp.sqrt(imp_t**2 + 1e-12) - (1 - w.friction_margin) * mu * imp_n)
+                )
+            pen["trailing_velocity"] = w.trailing_velocity * jnp.sum(_hinge2(w.trailing_margin - f["trailing_vy"]))
+        total = cost + sum(pen.values())
+        finite = jnp.isfinite(total)
+        # log(1 + ·): monotone, so the minimiser is unchanged, but far-off members (penalties up
+        # to 1e100 near a singular α) get gradients of sensible size.
+        loss = jnp.where(finite, jnp.log1p(jnp.maximum(jnp.where(finite, total, 0.0), 0.0)), 50.0)
+        return dict(loss=loss, cost=cost, step_length=step, T_tot=f["T_tot"], thetadot0=f["thetadot0"],
+                    periodicity=jnp.abs(f["periodicity"]), stop_residual_3=jnp.abs(f["stop_residual_3"]),
+                    max_abs_torque=jnp.max(jnp.abs(s["torque"])),
+                    min_speed_ratio=jnp.min(jnp.where(not_rest, y_ratio, jnp.inf)),
+                    min_clearance=jnp.min(jnp.where(not_end, clear, jnp.inf)),
                     **{f"cost_{name}": value for name, value in costs.items()},
                     **{f"penalty_{name}": value for name, value in pen.items()})
 

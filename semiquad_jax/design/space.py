@@ -6,7 +6,7 @@ Free parameters (in this order), for Bezier degree n and the column rules of DES
 ====================  ===========================================  =====================
 block                 control points                               count
 ====================  ===========================================  =====================
-θ̇0, θe¹, θe³          scalars                                      3
+θ̇0, θe¹, θe³          scalars (θ̇0 unused by the fast path: derived)  3
 P1                    columns 1..n (column 0 = start configuration) 4n
 P2                    columns 1..n−1, or 2..n−1 with ``c1``         4(n−1) / 4(n−2)
                       (column n = front-impact configuration)
@@ -30,12 +30,13 @@ starts and optimiser steps can never leave the bounds or produce NaN.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
 from ..gait import ColumnRules, Gait, double_support_angle
 from ..impact import IMPACT_MODES
@@ -58,7 +59,7 @@ STEP_LENGTHS = {"small": 0.0211, "medium": 0.0636, "long": 0.0925}
 # use the relabelled box (q ↦ −reverse(q)).  Wide enough to hold every published gait.
 _JOINT_BOX_12 = np.array([[-2.8, -0.3], [-1.8, 0.6], [-1.8, 0.6], [-2.8, 0.2]])
 _CONFIG_HALF_WIDTH = 0.35  # box half-width [rad] of a free start / front-impact configuration
-_THETADOT0_BOX = (1.0, 9.0)
+_THETADOT0_BOX = (0.5, 6.0)
 _THETA_E1_BOX = (2.3, 3.1)
 _THETA_E3_BOX = (0.05, 0.95)
 
@@ -137,12 +138,21 @@ class DesignSpace:
         self._blocks = blocks
         box12 = _JOINT_BOX_12
         box34 = np.stack([-box12[::-1, 1], -box12[::-1, 0]], axis=1)
-        # Phase 3 runs from θ⁺ (double support at the relabelled front-impact configuration)
-        # down past θe³, so θe³ must stay below θ⁺.
+        # Stop points (design variables of the fast path, DESIGN.md §5): phase 1 rises from θ0
+        # (double support at the start configuration) to θ*₁ < π − 0.1; phase 3 falls from θ⁺
+        # (double support at the relabelled front-impact configuration) to θ*₃ > 0.1.  With a free
+        # configuration the boxes widen by the configuration box and the objective penalises
+        # θ*₁ ≤ θ0, θ*₃ ≥ θ⁺.
+        theta0 = _double_support_angle(start)
         theta_plus = _double_support_angle(_relabel_joints(front))
-        e3_hi = min(_THETA_E3_BOX[1], theta_plus - (0.1 + (_CONFIG_HALF_WIDTH if self.free_configuration else 0.0)))
-        lo = [_THETADOT0_BOX[0], _THETA_E1_BOX[0], _THETA_E3_BOX[0]]
-        hi = [_THETADOT0_BOX[1], _THETA_E1_BOX[1], e3_hi]
+        widen = 0.3 if self.free_configuration else 0.0
+        e1_hi = (math.pi - 0.1) if impact == "rigid" else 3.4
+        e1_lo = min(theta0 + 0.02 - widen, e1_hi - 0.1)
+        e3_lo = 0.1
+        e3_hi = max(theta_plus - 0.02 + widen, e3_lo + 0.1)
+        self.theta0, self.theta_plus = theta0, theta_plus
+        lo = [_THETADOT0_BOX[0], e1_lo, e3_lo]
+        hi = [_THETADOT0_BOX[1], e1_hi, e3_hi]
         names = ["thetadot0", "theta_e1", "theta_e3"]
         for b in blocks:
             box = box12 if b.phase < 2 else box34
@@ -176,18 +186,18 @@ class DesignSpace:
                     rules=self.rules._asdict(), count=self.count())
 
     # ------------------------------------------------------------------ transforms
-    def to_physical(self, z: Float[Array, " p"]) -> Float[Array, " p"]:
+    def to_physical(self, z: Array) -> Array:
         """x = lo + (hi − lo)·σ(z): the box transform (finite for every finite z)."""
         return self.lower + (self.upper - self.lower) * jax.nn.sigmoid(z)
 
-    def from_physical(self, x, margin: float = 1e-9) -> Float[Array, " p"]:
+    def from_physical(self, x, margin: float = 1e-9) -> Array:
         """The inverse box transform (x is clipped into the open box first)."""
         x = jnp.asarray(x)
         u = (x - self.lower) / (self.upper - self.lower)
         u = jnp.clip(u, margin, 1 - margin)
         return jnp.log(u) - jnp.log1p(-u)
 
-    def physical_to_gait(self, x: Float[Array, " p"], name: str = "") -> Gait:
+    def physical_to_gait(self, x: Array, name: str = "") -> Gait:
         """The gait of physical parameters x (traceable; derived columns are placeholders)."""
         n = self.degree
         npts = len(self._blocks)
@@ -200,7 +210,7 @@ class DesignSpace:
             points = points.at[k, :, 0].set(points[k - 1, :, -1] if k != 2 else _relabel_joints(points[1, :, -1]))
         return Gait(points, x[0], x[1], x[2], self.rules, name)
 
-    def to_gait(self, z: Float[Array, " p"], name: str = "") -> Gait:
+    def to_gait(self, z: Array, name: str = "") -> Gait:
         """The gait of an unconstrained vector z (traceable, vmap-able)."""
         return self.physical_to_gait(self.to_physical(z), name)
 
@@ -216,16 +226,16 @@ class DesignSpace:
             x.extend(pts[1, :, -1].tolist())
         return np.array(x)
 
-    def from_gait(self, gait: Gait) -> Float[Array, " p"]:
+    def from_gait(self, gait: Gait) -> Array:
         """Unconstrained z of a gait (values outside the box are clipped into it)."""
         return self.from_physical(self.gait_to_physical(gait))
 
     # ------------------------------------------------------------------ random starts
-    def random_start(self, key, spread: float = 0.25) -> Float[Array, " p"]:
+    def random_start(self, key, spread: float = 0.1) -> Array:
         """A random z: each phase a straight line between its end configurations plus Gaussian
         noise (std `spread` rad) on the interior columns; the unknown stop configurations are
         the front-impact configuration (phase 1) or its relabelled image (phase 3) plus noise;
-        θ̇0, θe¹, θe³ uniform in the middle of their boxes.  Traceable (vmap over keys)."""
+        θ̇0 uniform in the 10–40 % part of its box, θe¹, θe³ in the middle of theirs.  Traceable (vmap over keys)."""
         n = self.degree
         k_scal, k_stop, k_noise, k_cfg = jax.random.split(key, 4)
         start = jnp.asarray(self._template[0, :, 0])
@@ -242,7 +252,9 @@ class DesignSpace:
         interior = jnp.zeros(n + 1).at[1:n].set(1.0)
         points = lines + spread * interior * jax.random.normal(k_noise, lines.shape)
         lo, hi = np.asarray(self.lower[:3]), np.asarray(self.upper[:3])
-        u = jax.random.uniform(k_scal, (3,), minval=0.25, maxval=0.75)
+        # θ̇0 from the lower part of its box: fast starts mostly fall over in phase 1.
+        # θ*₁, θ*₃ uniform over (most of) their boxes.
+        u = jax.random.uniform(k_scal, (3,), minval=jnp.array([0.1, 0.05, 0.05]), maxval=jnp.array([0.4, 0.95, 0.95]))
         scalars = lo + (hi - lo) * u
         x = jnp.concatenate([scalars, points[self._free_index]])
         if self.free_configuration:
