@@ -47,12 +47,7 @@ def _run_json(argv) -> tuple[int, dict | None, str]:
     return rc, data, err.getvalue()
 
 
-def _pick_gait(design_dir: Path) -> Path | None:
-    candidates = sorted(p for p in design_dir.glob("*.json") if p.name != "summary.json")
-    return candidates[0] if candidates else None
-
-
-def run_demo(out="out", starts: int = 64, quick: bool = False) -> dict:
+def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False) -> dict:
     """Run the demo; returns the summary dict (also written to OUT/summary.json)."""
     import numpy as np
 
@@ -71,12 +66,13 @@ def run_demo(out="out", starts: int = 64, quick: bool = False) -> dict:
     _say(t0, f"1/5 designing a rigid-impact gait (degree 3, medium step, energy) from {starts} random starts …")
     design_dir = out / "design"
     argv = ["design", "--order", "3", "--step", "medium", "--objective", "energy", "--starts", str(starts),
-            "--seed", "0", "--impact", "rigid", "--out", str(design_dir), "--json"]
+            "--seed", "0", "--impact", "rigid", "--out", str(design_dir), "--steps", str(steps)]
     if quick:
         argv.append("--quick")
     rc, design, err = _run_json(argv)
     summary["stages"]["design"] = {"exit_code": rc, "result": design}
-    found = _pick_gait(design_dir) if rc == 0 else None
+    saved = (design or {}).get("saved") or []
+    found = Path(saved[0]) if rc == 0 and saved else None
     if found is None:
         if not BUNDLED_GAIT.exists():
             raise RuntimeError(f"the design stage found no feasible gait and no bundled gait exists:\n{err}")
@@ -147,7 +143,11 @@ def run_demo(out="out", starts: int = 64, quick: bool = False) -> dict:
 
 
 def _cmd_demo(args) -> int:
-    run_demo(args.out, starts=args.starts, quick=args.quick)
+    if args.starts < 1 or args.steps < 1:
+        from .cli import CliError
+
+        raise CliError(f"--starts and --steps must be >= 1, got {args.starts}, {args.steps}")
+    run_demo(args.out, starts=args.starts, steps=args.steps, quick=args.quick)
     return 0
 
 
@@ -155,5 +155,6 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole pipeline end to end on built-in defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--starts", type=int, default=64, help="random starts of the gait search (default 64)")
+    p.add_argument("--steps", type=int, default=300, help="Adam steps of the gait search (default 300)")
     p.add_argument("--quick", action="store_true", help="a smaller search (for tests)")
     p.set_defaults(func=_cmd_demo)
