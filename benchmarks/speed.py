@@ -94,6 +94,22 @@ def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
     return value, value_and_grad
 
 
+def theta_domain_functions(base: Gait, params: RobotParams):
+    """The θ-domain fast path (design/fast.py: spectral quadrature, no ODE solver), batched:
+    (evaluation, value-and-gradient of T_tot + periodicity²).  The lift curves end at θe¹/θe³ and
+    θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost."""
+    from semiquad_jax.design.fast import fast_cycle
+
+    def evaluate(points, thetadot0):
+        gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
+        out = fast_cycle(gait, params, impact="thesis", hzd=False, c1=False)
+        return out["T_tot"] + out["periodicity"] ** 2
+
+    value = jax.jit(jax.vmap(evaluate))
+    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(evaluate)))
+    return value, value_and_grad
+
+
 def time_jax(fn, args, min_time: float, max_repeats: int):
     """(compile s, warm-up s, median run s, number of timed runs, output)."""
     start = time.perf_counter()
@@ -324,7 +340,22 @@ def main(argv=None) -> int:
         t, _, _ = scipy_cache[m]
         scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
 
+    # The θ-domain fast path (used by the gait optimiser), same population and batches.
+    fast_value, fast_grad = theta_domain_functions(base, params)
+    eps["jax_theta_domain"], eps["jax_theta_domain_value_and_grad"] = {}, {}
+    compile_s["jax_theta_domain"] = {}
+    for b in batches:
+        k = str(b)
+        batch_args = (jnp.asarray(points[:b]), jnp.asarray(thetadot0[:b]))
+        c, _, r, n, _ = time_jax(fast_value, batch_args, args.min_time, args.max_repeats)
+        compile_s["jax_theta_domain"][k], eps["jax_theta_domain"][k] = c, b / r
+        _, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
+        eps["jax_theta_domain_value_and_grad"][k] = b / rg
+        progress(f"θ-domain   batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
+                 f"value+grad {b / rg:9.1f} /s")
+
     ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
+    ratio_fast = {k: eps["jax_theta_domain"][k] / eps["scipy"][k] for k in eps["jax_theta_domain"]}
     vg_cost = {k: run_s["jax_value_and_grad"][k] / run_s["jax"][k] for k in run_s["jax_value_and_grad"]}
     largest = batches[-1]
     m_largest = scipy_members[str(largest)]
@@ -361,6 +392,8 @@ def main(argv=None) -> int:
         "scipy_members_measured": scipy_members,
         "ratio_jax_over_scipy": ratio[str(largest)],
         "ratio_jax_over_scipy_by_batch": ratio,
+        "ratio_theta_domain_over_scipy": ratio_fast[str(largest)],
+        "ratio_theta_domain_over_scipy_by_batch": ratio_fast,
         "value_and_grad_time_over_value_time": vg_cost,
         "jax_fraction_ok": fraction_ok,
         "jax_grad_finite_fraction": grad_finite,
@@ -372,6 +405,15 @@ def main(argv=None) -> int:
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(report, indent=2) + "\n")
     table = markdown(report)
+    table += (
+        "\nθ-domain fast path (design/fast.py, spectral quadrature, no ODE solver; the optimiser's path):\n\n"
+        "| batch | evals/s | value+grad /s | compile [s] | ratio to scipy |\n|---:|---:|---:|---:|---:|\n"
+        + "".join(
+            f"| {k} | {eps['jax_theta_domain'][k]:.1f} | {eps['jax_theta_domain_value_and_grad'][k]:.1f} | "
+            f"{compile_s['jax_theta_domain'][k]:.1f} | {ratio_fast[k]:.1f} |\n"
+            for k in eps["jax_theta_domain"]
+        )
+    )
     out_path.with_suffix(".md").write_text(table)
     print(table)
     progress(f"wrote {out_path} and {out_path.with_suffix('.md')}")

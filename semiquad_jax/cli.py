@@ -41,9 +41,11 @@ def _load(path: str, gait_id: str | None):
 
 
 def _config(impact: str):
+    """The simulator of record for verification: tight tolerances, so that the 1e-9 periodicity
+    test of a feasible gait measures the gait, not the solver."""
     from .hybrid import SimConfig
 
-    return SimConfig.for_impact(impact)
+    return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12)
 
 
 def simulate_summary(gait, impact: str = "rigid", full: bool = False) -> dict:

@@ -30,11 +30,11 @@ def _say(t0, message):
 
 
 def _run_json(argv) -> tuple[int, dict | None, str]:
-    """Run a CLI command in-process with --json; returns (exit code, parsed JSON, stderr text)."""
+    """Run a CLI command in-process; returns (exit code, its last JSON line parsed, error note)."""
     from .cli import main
 
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):  # progress and errors still reach stderr
         rc = main(argv)
     text = out.getvalue().strip().splitlines()
     data = None
@@ -44,7 +44,7 @@ def _run_json(argv) -> tuple[int, dict | None, str]:
             break
         except json.JSONDecodeError:
             continue
-    return rc, data, err.getvalue()
+    return rc, data, "" if rc == 0 else f"`semiquad {argv[0]}` exited with code {rc} (see the messages above)"
 
 
 def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False) -> dict:

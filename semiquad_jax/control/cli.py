@@ -108,10 +108,18 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
     t_ref = time.perf_counter() - t0
     log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
-    try:
-        res = sdp.solve_sdp(tm, degree=sdp_degree, samples=sdp_samples)
-    except Exception as err:  # noqa: BLE001 - a solver failure is reported, not fatal
-        raise _cli_error()(f"SDP solve failed: {err}") from None
+    # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
+    attempts = [(sdp_degree, sdp_samples), (sdp_degree + 1, sdp_samples + 10), (max(2, sdp_degree - 1), sdp_samples)]
+    failures = []
+    for sdp_degree, sdp_samples in attempts:
+        try:
+            res = sdp.solve_sdp(tm, degree=sdp_degree, samples=sdp_samples)
+            break
+        except Exception as err:  # noqa: BLE001 - a solver failure is reported, then retried
+            failures.append(f"degree {sdp_degree}, {sdp_samples} samples: {err}")
+            log(f"SDP failed ({failures[-1]}); retrying")
+    else:
+        raise _cli_error()("SDP solve failed: " + "; ".join(failures)) from None
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
     polished = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
@@ -148,7 +156,7 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
         "sdp_polished_residual": polished.residual,
         "sdp_status": res.status, "sdp_objective": float(res.objective),
         "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones),
-        "sdp_degree": sdp_degree, "sdp_lmi_samples": sdp_samples,
+        "sdp_degree": sdp_degree, "sdp_lmi_samples": sdp_samples, "sdp_failed_attempts": failures,
         "sdp_build_seconds": float(res.build_time), "sdp_solve_seconds": float(res.solve_time),
         "seconds": {"polish": t_polish, "linearise": t_lin, "reference": t_ref, "sdp_build": float(res.build_time),
                     "sdp_solve": float(res.solve_time), "sdp_polish_sweep": t_pol, "constant": t_const,
