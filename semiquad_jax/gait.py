@@ -84,7 +84,7 @@ class PhaseCurve(NamedTuple):
         )
 
 
-def double_support_angle(params, joints: Float[Array, "4"]) -> Float[Array, ""]:
+def double_support_angle(params, joints: Float[Array, 4]) -> Float[Array, ""]:
     """The stance-ankle angle θ ∈ [0, π) that puts the swing foot on the floor for fixed
     actuated joint angles q_{2..5} = `joints` (the chord from foot to foot is then level)."""
     c = jnp.concatenate([jnp.zeros(1), jnp.cumsum(joints)])
@@ -131,7 +131,7 @@ class Gait(eqx.Module):
         return self.points.shape[-1] - 1
 
     @classmethod
-    def create(cls, points, thetadot0, theta_e1, theta_e3, rules=ColumnRules(), name="gait") -> "Gait":
+    def create(cls, points, thetadot0, theta_e1, theta_e3, rules=ColumnRules(), name="gait") -> Gait:
         """Build a gait from user data, validating it (a ValueError names the bad argument)."""
         arr = _check_points(points)
         for label, value, lo, hi in (
@@ -161,7 +161,7 @@ class Gait(eqx.Module):
         }
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Gait":
+    def from_dict(cls, data: dict) -> Gait:
         """Read our own format or one entry of the thesis format (keys P1..P4)."""
         if "phases" in data:
             points = [ph["control_points"] for ph in sorted(data["phases"], key=lambda p: p["phase"])]

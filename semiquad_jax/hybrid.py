@@ -98,13 +98,13 @@ class SimConfig(eqx.Module):
     touchdown_tol: float = eqx.field(static=True, default=1e-6)
 
     @classmethod
-    def thesis(cls, **kwargs) -> "SimConfig":
+    def thesis(cls, **kwargs) -> SimConfig:
         """The thesis-compatibility setting: velocity-preserving impact, θ allowed past π."""
         kwargs.setdefault("theta_bounds", (0.0, 3.5))
         return cls(impact="thesis", **kwargs)
 
     @classmethod
-    def for_impact(cls, impact: str, **kwargs) -> "SimConfig":
+    def for_impact(cls, impact: str, **kwargs) -> SimConfig:
         """`SimConfig.thesis()` for "thesis", the physical default otherwise."""
         return cls.thesis(**kwargs) if impact == "thesis" else cls(impact=impact, **kwargs)
 

@@ -51,9 +51,9 @@ class ImpactResult(NamedTuple):
         impulse: impulse (tangential, normal) [N s] on the landing foot.
     """
 
-    qdot: Float[Array, "5"]
-    trailing_foot_velocity: Float[Array, "2"]
-    impulse: Float[Array, "2"]
+    qdot: Float[Array, 5]
+    trailing_foot_velocity: Float[Array, 2]
+    impulse: Float[Array, 2]
 
 
 def _extended_mass_matrix(params: RobotParams, q) -> Float[Array, "7 7"]:

@@ -72,7 +72,7 @@ def link_com_positions(params: RobotParams, q: Q) -> Float[Array, "5 2"]:
     return joints[:5] + offset[:, None] * _directions(q)
 
 
-def swing_foot(params: RobotParams, q: Q) -> Float[Array, "2"]:
+def swing_foot(params: RobotParams, q: Q) -> Float[Array, 2]:
     """Swing-foot tip position (x, y) [m] relative to the stance foot (eq. 19, corrected)."""
     return jnp.sum(params.length[:, None] * _directions(q), axis=0)
 
@@ -82,12 +82,12 @@ def swing_foot_height(params: RobotParams, q: Q) -> Float[Array, ""]:
     return swing_foot(params, q)[1]
 
 
-def swing_foot_velocity(params: RobotParams, q: Q, qdot: Q) -> Float[Array, "2"]:
+def swing_foot_velocity(params: RobotParams, q: Q, qdot: Q) -> Float[Array, 2]:
     """Swing-foot tip velocity [m/s]."""
     return jax.jvp(lambda q_: swing_foot(params, q_), (q,), (qdot,))[1]
 
 
-def com_position(params: RobotParams, q: Q) -> Float[Array, "2"]:
+def com_position(params: RobotParams, q: Q) -> Float[Array, 2]:
     """Centre of mass of the whole robot [m]."""
     return params.mass @ link_com_positions(params, q) / jnp.sum(params.mass)
 
@@ -172,13 +172,13 @@ def input_matrix() -> Float[Array, "5 4"]:
     return jnp.concatenate([jnp.zeros((1, 4)), jnp.eye(4)], axis=0)
 
 
-def forward_dynamics(params: RobotParams, q: Q, qdot: Q, torque: Float[Array, "4"]) -> Q:
+def forward_dynamics(params: RobotParams, q: Q, qdot: Q, torque: Float[Array, 4]) -> Q:
     """Joint accelerations q̈ = M⁻¹ (B u − C q̇ − G)."""
     mass, bias, grav = dynamics_terms(params, q, qdot)
     return jnp.linalg.solve(mass, input_matrix() @ torque - bias - grav)
 
 
-def stance_foot_force(params: RobotParams, q: Q, qdot: Q, qddot: Q) -> Float[Array, "2"]:
+def stance_foot_force(params: RobotParams, q: Q, qdot: Q, qddot: Q) -> Float[Array, 2]:
     """Ground reaction force (tangential, normal) [N] on the stance foot: m_tot (p̈_c + g e_y)."""
 
     def com_velocity(q_, qd_):

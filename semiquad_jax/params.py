@@ -51,10 +51,10 @@ class RobotParams(eqx.Module):
         friction: Coulomb friction coefficient μ at the feet, > 0.
     """
 
-    mass: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.40, 3.21, 6.618, 3.21, 0.40))
-    length: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.15, 0.15, 0.375, 0.15, 0.15))
-    com: Float[Array, "5"] = eqx.field(converter=_to_array, default=(0.083, 0.139, 0.1875, 0.139, 0.083))
-    inertia: Float[Array, "5"] = eqx.field(
+    mass: Float[Array, 5] = eqx.field(converter=_to_array, default=(0.40, 3.21, 6.618, 3.21, 0.40))
+    length: Float[Array, 5] = eqx.field(converter=_to_array, default=(0.15, 0.15, 0.375, 0.15, 0.15))
+    com: Float[Array, 5] = eqx.field(converter=_to_array, default=(0.083, 0.139, 0.1875, 0.139, 0.083))
+    inertia: Float[Array, 5] = eqx.field(
         converter=_to_array, default=(0.0034, 0.0043, 0.3157, 0.0043, 0.0034)
     )
     gravity: float = 9.81

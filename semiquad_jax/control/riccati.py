@@ -132,7 +132,7 @@ def periodic_riccati(params, tm: TransverseModel, theta_end, thetadot_end, weigh
     jumps = np.asarray(tm.jumps)
     residual = np.inf
     hs = [None] * 4
-    for sweep in range(1, max_sweeps + 1):
+    for sweep in range(1, max_sweeps + 1):  # noqa: B007 (the count is returned)
         h0_old = h_next
         for k in (3, 2, 1, 0):
             h_end = jumps[k].T @ np.asarray(h_next) @ jumps[k] + np.asarray(qj)
