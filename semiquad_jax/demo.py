@@ -101,17 +101,22 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     summary["stages"]["control"] = {"exit_code": rc, "result": control, **({"error": err.strip()} if rc else {})}
     if control:
         _say(t0, f"   spectral radius open loop {control.get('spectral_radius_open_loop'):.4g}, "
-                 f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g}")
+                 f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g} "
+                 f"({control.get('spectral_radius_sdp_polished'):.4g} after one polishing sweep)")
 
     # 4. Perturbed closed loop.
-    _say(t0, "4/5 closed loop with θ̇0 + 0.1 rad/s, 40 N m saturation, 5 cycles …")
+    # The SDP gain where it is verified stabilising, else the periodic Riccati reference.
+    law = "sdp" if control and control.get("spectral_radius_sdp", 2.0) < 1.0 else "reference"
+    _say(t0, f"4/5 closed loop ({law} law) with θ̇0 + 0.1 rad/s, 40 N m saturation, 5 cycles …")
     if rc == 0:
         rc2, loop, err2 = _run_json(["closedloop", str(gait_path), "--controller", str(ctrl_dir), "--impact", "rigid",
-                                     "--error", "thetadot=0.1", "--cycles", "5", "--json"])
+                                     "--law", law, "--error", "thetadot=0.1", "--cycles", "5", "--json"])
         summary["stages"]["closedloop"] = {"exit_code": rc2, "result": loop, **({"error": err2.strip()} if rc2 else {})}
         if loop:
+            final = loop.get("final_transverse_error")
+            ending = f"{final:.3g}" if final is not None else f"none ({loop.get('status')} in phase {loop.get('failed_phase')})"
             _say(t0, f"   survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, transverse error "
-                     f"{loop.get('initial_transverse_error'):.3g} → {loop.get('final_transverse_error'):.3g}")
+                     f"{loop.get('initial_transverse_error'):.3g} → {ending}")
     else:
         summary["stages"]["closedloop"] = {"skipped": "no controller"}
 
