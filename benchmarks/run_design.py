@@ -10,6 +10,7 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
+from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--degree", type=int, default=3)
@@ -23,6 +24,9 @@ ap.add_argument("--polish", type=int, default=32)
 ap.add_argument("--lr", type=float, default=0.03)
 ap.add_argument("--screen", type=int, default=1)
 ap.add_argument("--realisable", action="store_true")
+ap.add_argument("--torque-margin", type=float, default=None, help="fraction of 40 N m kept free for control")
+ap.add_argument("--invariance", type=float, default=None, help="weight of the closing-impact invariance residual")
+ap.add_argument("--clearance-margin", type=float, default=None, help="swing-foot clearance kept free [m]")
 ap.add_argument("--out", required=True)
 ap.add_argument("--save-dir", default=None)
 ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
@@ -30,7 +34,10 @@ a = ap.parse_args()
 jax.config.update("jax_compilation_cache_dir", a.cache)
 step = a.step if a.step in ("small", "medium", "long") else float(a.step)
 space = DesignSpace(a.degree, step, a.impact)
+overrides = {k: v for k, v in (("torque_margin", a.torque_margin), ("invariance", a.invariance),
+                               ("clearance_margin", a.clearance_margin)) if v is not None}
 res = design(space, a.objective, starts=a.starts, seed=a.seed, realisable=a.realisable,
+             weights=ObjectiveWeights(**overrides) if overrides else None,
              settings=DesignSettings(steps=a.steps, polish=a.polish, learning_rate=a.lr, screen=a.screen),
              save_dir=a.save_dir, command=" ".join(sys.argv))
 Path(a.out).parent.mkdir(parents=True, exist_ok=True)

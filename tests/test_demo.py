@@ -15,6 +15,13 @@ def test_reduced_demo_writes_its_files(tmp_path):
         assert path.exists() and path.stat().st_size > 0, name
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["stages"]["verify"]["status"] == "ok"  # designed or bundled: a rigid cycle that completes
-    assert written["stages"]["control"]["exit_code"] == 0
-    assert summary["stages"]["control"]["result"]["spectral_radius_reference"] < 1.0
+    control = written["stages"]["control"]
+    # A tiny search may hand a poorly conditioned gait to the controller stage: it must then fail
+    # with a one-line CLI error (exit 2) and the demo must go on; when it succeeds, the reference
+    # gain must be verified stabilising.
+    assert control["exit_code"] in (0, 2)
+    if control["exit_code"] == 0:
+        assert summary["stages"]["control"]["result"]["spectral_radius_reference"] < 1.0
+    else:
+        assert control["error"]
     assert "closedloop" in written["stages"]

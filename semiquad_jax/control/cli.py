@@ -105,7 +105,11 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     log(f"linearised ({samples} samples/phase) in {t_lin:.1f} s")
     ph = sol.phases
     t0 = time.perf_counter()
-    reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
+    try:
+        reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
+    except Exception as err:  # noqa: BLE001 - e.g. the solver's step limit on a stiff, nearly singular orbit
+        first = str(err).strip().splitlines()[-1] if str(err).strip() else err.__class__.__name__
+        raise _cli_error()(f"periodic Riccati sweep failed on gait {gait.name!r}: {first}") from None
     t_ref = time.perf_counter() - t0
     log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
     # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
