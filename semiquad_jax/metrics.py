@@ -16,14 +16,14 @@ from .gait import PhaseCurve
 from .hybrid import HybridSolution, Status, status_message
 from .params import RobotParams
 
-__all__ = ["trajectory", "gait_metrics", "metrics_to_json", "FEASIBILITY_TOL"]
+__all__ = ["phase_samples", "trajectory", "gait_metrics", "metrics_to_json", "FEASIBILITY_TOL"]
 
 # Periodicity tolerance of a *feasible* gait (issue: periodic to 1e-9).
 FEASIBILITY_TOL = 1e-9
 
 
-def _phase_samples(params: RobotParams, curve: PhaseCurve, theta, thetadot):
-    """Quantities at one sample of one phase."""
+def phase_samples(params: RobotParams, curve: PhaseCurve, theta, thetadot):
+    """Quantities at one reduced state (θ, θ̇) of one phase: q, q̇, torques, heights, stance forces."""
     thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
     q, qd, qdd = reduced.joint_state(curve, theta, thetadot, thetaddot)
     torque, _ = reduced.constraint_torques(params, curve, theta, thetadot, thetaddot)
@@ -35,6 +35,8 @@ def _phase_samples(params: RobotParams, curve: PhaseCurve, theta, thetadot):
         torque=torque,
         foot_height=joints[5, 1],
         joint_height=jnp.min(joints[1:5, 1]),
+        joint_heights=joints[1:5, 1],
+        tangential_force=force[0],
         normal_force=force[1],
         friction_ratio=jnp.abs(force[0]) / jnp.maximum(force[1], 1e-12),
         thetaddot=thetaddot,
@@ -52,7 +54,7 @@ def trajectory(sol: HybridSolution, params: RobotParams | None = None) -> dict:
 
     def one_phase(points, ta, tb, thetas, thetadots):
         curve = PhaseCurve(points, ta, tb)
-        return jax.vmap(lambda th, thd: _phase_samples(params, curve, th, thd))(thetas, thetadots)
+        return jax.vmap(lambda th, thd: phase_samples(params, curve, th, thd))(thetas, thetadots)
 
     out = jax.vmap(one_phase)(ph.points, ph.theta_a, ph.theta_b, ph.theta_grid, ph.thetadot_grid)
     offsets = jnp.concatenate([jnp.zeros(1), jnp.cumsum(ph.duration)[:-1]])

@@ -56,7 +56,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from .. import model, reduced
+from .. import metrics, model
 from ..gait import LIFT_PHASES, Gait, PhaseCurve
 from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
 from ..params import RobotParams
@@ -114,13 +114,10 @@ def _hinge2(x):
 
 
 def _sample(params: RobotParams, curve: PhaseCurve, theta, thetadot):
-    thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
-    q, qd, qdd = reduced.joint_state(curve, theta, thetadot, thetaddot)
-    torque, _ = reduced.constraint_torques(params, curve, theta, thetadot, thetaddot)
-    joints = model.joint_positions(params, q)
-    force = model.stance_foot_force(params, q, qd, qdd)
-    return dict(torque=torque, foot_height=joints[5, 1], joint_height=joints[1:5, 1],
-                force_t=force[0], force_n=force[1], theta=theta)
+    """The constraint quantities of :func:`metrics.phase_samples`, under the penalties' names."""
+    s = metrics.phase_samples(params, curve, theta, thetadot)
+    return dict(torque=s["torque"], foot_height=s["foot_height"], joint_height=s["joint_heights"],
+                force_t=s["tangential_force"], force_n=s["normal_force"], theta=theta)
 
 
 def constraint_samples(sol: HybridSolution, params: RobotParams) -> dict:
