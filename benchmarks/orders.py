@@ -27,15 +27,17 @@ if str(ROOT) not in sys.path:
 import jax  # noqa: E402
 
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
+from semiquad_jax.gait import atomic_write_text  # noqa: E402
 
 
-def run(args) -> dict:
+def run(args, out: Path | None = None) -> dict:
     if args.quick:
         degrees, steps, objectives, impacts, starts, n_steps = [2, 3], ["medium"], ["energy"], ["rigid"], 8, 20
     else:
-        degrees, steps, objectives, impacts = [2, 3, 4, 5, 6], ["small", "medium", "long"], ["energy", "speed"], [
-            "rigid", "thesis"]
+        degrees, steps, objectives, impacts = args.degrees, args.step_lengths, args.objectives, args.impacts
         starts, n_steps = args.starts, args.steps
+    settings = dict(quick=args.quick, starts=starts, steps=n_steps, seed=args.seed, degrees=degrees,
+                    step_lengths=steps, objectives=objectives, impacts=impacts)
     rows = []
     for degree, step, objective, impact in itertools.product(degrees, steps, objectives, impacts):
         t0 = time.perf_counter()
@@ -51,23 +53,38 @@ def run(args) -> dict:
                    best_T_tot=best_t["metrics"]["T_tot"] if best_t else None,
                    max_abs_torque=best_cot["metrics"]["max_abs_torque"] if best_cot else None,
                    wall_s=time.perf_counter() - t0, value_and_grad_per_s=res["value_and_grad_per_s"])
+        if not feas:
+            row.update(best_violation=res["best_violation"], binding=res["binding"])
         rows.append(row)
         print(json.dumps(row), flush=True)
-    return dict(settings=dict(quick=args.quick, starts=starts, steps=n_steps, seed=args.seed),
-                devices=[str(d) for d in jax.devices()], rows=rows)
+        if out is not None:  # partial results survive an interruption
+            _write(out, dict(settings=settings, devices=[str(d) for d in jax.devices()], rows=rows, complete=False))
+    return dict(settings=settings, devices=[str(d) for d in jax.devices()], rows=rows, complete=True)
+
+
+def _write(out: Path, result: dict) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
+    atomic_write_text(out.with_suffix(".md"), markdown(result))
 
 
 def markdown(result: dict) -> str:
-    head = "| degree | step | objective | impact | feasible/K | realisable | best CoT | best T_tot [s] | max abs τ [N m] | wall [s] |"
-    lines = [head, "|" + "---|" * 10]
+    head = ("| degree | step | objective | impact | feasible/K | realisable | best CoT | best T_tot [s] | "
+            "max abs τ [N m] | wall [s] | binding (none feasible) |")
+    lines = [head, "|" + "---|" * 11]
 
     def fmt(v, spec=".4g"):
         return "—" if v is None else format(v, spec)
 
     for r in result["rows"]:
+        binding = f"{r['binding']} ({r['best_violation']:.3g})" if r.get("binding") else ""
         lines.append(f"| {r['degree']} | {r['step']} | {r['objective']} | {r['impact']} | {r['feasible']}/{r['starts']} | "
                      f"{r['realisable']} | {fmt(r['best_cost_of_transport'])} | {fmt(r['best_T_tot'])} | "
-                     f"{fmt(r['max_abs_torque'])} | {r['wall_s']:.0f} |")
+                     f"{fmt(r['max_abs_torque'])} | {r['wall_s']:.0f} | {binding} |")
+    s = result["settings"]
+    lines.append("")
+    lines.append(f"K = {s['starts']} random starts, {s['steps']} Adam steps, seed {s['seed']}; "
+                 f"devices {', '.join(result['devices'])}{'' if result.get('complete', True) else ' (partial)'}")
     return "\n".join(lines) + "\n"
 
 
@@ -77,16 +94,18 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=64)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--degrees", type=int, nargs="+", default=[2, 3, 4, 5, 6])
+    ap.add_argument("--step-lengths", nargs="+", default=["small", "medium", "long"])
+    ap.add_argument("--objectives", nargs="+", default=["energy", "speed"])
+    ap.add_argument("--impacts", nargs="+", default=["rigid", "thesis"])
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "orders.json"))
     args = ap.parse_args(argv)
     jax.config.update("jax_compilation_cache_dir", args.cache)
-    result = run(args)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1) + "\n")
-    out.with_suffix(".md").write_text(markdown(result))
+    result = run(args, out)
+    _write(out, result)
     print(markdown(result))
 
 

@@ -27,6 +27,8 @@ ap.add_argument("--realisable", action="store_true")
 ap.add_argument("--torque-margin", type=float, default=None, help="fraction of 40 N m kept free for control")
 ap.add_argument("--invariance", type=float, default=None, help="weight of the closing-impact invariance residual")
 ap.add_argument("--clearance-margin", type=float, default=None, help="swing-foot clearance kept free [m]")
+ap.add_argument("--trailing-margin", type=float, default=None, help="trailing-foot lift-off velocity kept [m/s]")
+ap.add_argument("--objective-weights", default=None, help="JSON dict of cost weights (a mixed objective)")
 ap.add_argument("--out", required=True)
 ap.add_argument("--save-dir", default=None)
 ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
@@ -35,8 +37,9 @@ jax.config.update("jax_compilation_cache_dir", a.cache)
 step = a.step if a.step in ("small", "medium", "long") else float(a.step)
 space = DesignSpace(a.degree, step, a.impact)
 overrides = {k: v for k, v in (("torque_margin", a.torque_margin), ("invariance", a.invariance),
-                               ("clearance_margin", a.clearance_margin)) if v is not None}
-res = design(space, a.objective, starts=a.starts, seed=a.seed, realisable=a.realisable,
+                               ("clearance_margin", a.clearance_margin), ("trailing_margin", a.trailing_margin))
+             if v is not None}
+res = design(space, json.loads(a.objective_weights) if a.objective_weights else a.objective, starts=a.starts, seed=a.seed, realisable=a.realisable,
              weights=ObjectiveWeights(**overrides) if overrides else None,
              settings=DesignSettings(steps=a.steps, polish=a.polish, learning_rate=a.lr, screen=a.screen),
              save_dir=a.save_dir, command=" ".join(sys.argv))

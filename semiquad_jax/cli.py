@@ -48,8 +48,9 @@ def _config(impact: str):
     return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12)
 
 
-def simulate_summary(gait, impact: str = "rigid", full: bool = False) -> dict:
-    """Simulate a gait (reduced model, optionally the full model under constraint control)."""
+def simulate_summary(gait, impact: str = "rigid", full: bool = False, cycles: int = 1) -> dict:
+    """Simulate a gait (reduced model; optionally the full model under constraint control for
+    `cycles` cycles from the nominal start, with the 10-state periodicity residual of each cycle)."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -66,16 +67,22 @@ def simulate_summary(gait, impact: str = "rigid", full: bool = False) -> dict:
             out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
         else:
             x0 = nominal_start(sol)
-            fs = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=1)
+            fs = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=cycles)
             final = np.asarray(fs.x_final)
+            # State at the start of every completed cycle (after its closing impact).
+            starts = np.asarray(fs.x_start)[4::4]
+            per_cycle = [float(np.linalg.norm(x - np.asarray(x0))) for x in starts] + [float(np.linalg.norm(final - np.asarray(x0)))]
             out["full"] = {
                 "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
                 "failed_phase": int(fs.failed_phase) or None,
-                "T_tot": float(jnp.sum(fs.duration)),
+                "cycles": int(cycles),
+                "cycles_completed": int(fs.cycles_completed),
+                "T_tot": float(jnp.sum(fs.duration[:4])),
                 "phase_times": np.asarray(fs.duration).tolist(),
                 "max_abs_torque": float(fs.max_abs_torque),
                 "periodicity_residual_state": (final - np.asarray(x0)).tolist(),
                 "periodicity_residual_norm": float(np.linalg.norm(final - np.asarray(x0))),
+                "periodicity_residual_norm_per_cycle": per_cycle[: int(fs.cycles_completed)],
             }
     return out
 
@@ -89,19 +96,29 @@ def _status_name(code) -> str:
 def _print_summary(out: dict) -> None:
     print(f"gait {out['id']} (degree {out['degree']}, {out['impact']} impact): {out['message']}")
     if out["status"] != "ok":
-        print(f"  failed in phase {out['failed_phase']}: {out['status']}")
-    pt = ", ".join(f"{t:.4f}" for t in out["phase_times"])
+        print(f"  failed in phase {out['failed_phase']}: {out['status']} (metrics of a failed cycle are not reported)")
+
+    def num(key, spec, scale=1.0):
+        v = out.get(key)
+        return "—" if v is None else format(scale * v, spec)
+
+    def seq(key):
+        v = out.get(key)
+        return "—" if v is None else ", ".join(f"{t:.4f}" for t in v)
+
+    per = out.get("periodicity_residual") or {}
     rows = [
-        ("cycle time T_tot", f"{out['T_tot']:.4f} s  (phases {pt})"),
-        ("periodicity residual", f"Δθ = {out['periodicity_residual']['theta']:.3e} rad, "
-         f"Δθ̇ = {out['periodicity_residual']['thetadot']:.3e} rad/s"),
-        ("max |torque|", f"{out['max_abs_torque']:.2f} N m"),
-        ("min swing-foot clearance", f"{1000 * out['min_clearance']:.2f} mm"),
-        ("step length", f"{out['step_length']:.4f} m"),
-        ("speed / Froude", f"{out['speed']:.4f} m/s / {out['froude']:.4f}"),
-        ("cost of transport", f"{out['cost_of_transport']:.4f} (positive work)"),
-        ("∫‖τ‖²dt / d", f"{out['torque_squared_per_distance']:.1f} N² m s"),
-        ("θ̇ after impacts", ", ".join(f"{v:.4f}" for v in out["thetadot_after_impacts"]) + " rad/s"),
+        ("cycle time T_tot", f"{num('T_tot', '.4f')} s  (phases {seq('phase_times')})"),
+        ("periodicity residual", f"Δθ = {per.get('theta', float('nan')):.3e} rad, "
+         f"Δθ̇ = {per.get('thetadot', float('nan')):.3e} rad/s"),
+        ("max |torque|", f"{num('max_abs_torque', '.2f')} N m"),
+        ("min swing-foot clearance", f"{num('min_clearance', '.2f', 1000.0)} mm"),
+        ("step length", f"{num('step_length', '.4f')} m"),
+        ("speed / Froude", f"{num('speed', '.4f')} m/s / {num('froude', '.4f')}"),
+        ("cost of transport", f"{num('cost_of_transport', '.4f')} (positive work)"),
+        ("∫‖τ‖²dt / d", f"{num('torque_squared_per_distance', '.1f')} N² m s"),
+        ("θ̇ after impacts", f"{seq('thetadot_after_impacts')} rad/s"),
+        ("impact invariance residual", f"{num('invariance_residual', '.3e')} rad/s (0: HZD-invariant)"),
         ("feasible / realisable", f"{out['feasible']} / {out['realisable']}"),
     ]
     for name, value in rows:
@@ -111,13 +128,16 @@ def _print_summary(out: dict) -> None:
         if f.get("status") == "skipped":
             print(f"  full model: skipped ({f['reason']})")
         else:
-            print(f"  full model (constraint PD): {f['status']}, T_tot {f['T_tot']:.4f} s, "
-                  f"max |τ| {f['max_abs_torque']:.2f} N m, |x_end − x0| {f['periodicity_residual_norm']:.3e}")
+            per = ", ".join(f"{v:.2e}" for v in f["periodicity_residual_norm_per_cycle"])
+            print(f"  full model (constraint PD): {f['status']}, {f['cycles_completed']}/{f['cycles']} cycles, "
+                  f"T_tot {f['T_tot']:.4f} s, max |τ| {f['max_abs_torque']:.2f} N m, |x − x0| after each cycle: {per}")
 
 
 def cmd_simulate(args) -> int:
     gait = _load(args.file, args.id)
-    out = simulate_summary(gait, args.impact, args.full)
+    if args.cycles < 1:
+        raise CliError(f"--cycles must be >= 1, got {args.cycles}")
+    out = simulate_summary(gait, args.impact, args.full, args.cycles)
     if args.json:
         print(json.dumps(out))
     else:
@@ -135,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid",
                    help="impact model: rigid (physical, default) or thesis (velocity-preserving)")
     p.add_argument("--full", action="store_true", help="also run the 10-state model under constraint control")
+    p.add_argument("--cycles", type=int, default=3, help="cycles of the --full run (default 3)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_simulate)
 

@@ -41,6 +41,13 @@ def test_simulate_readable_summary(thesis_gaits_file, capsys):
     assert "cycle completed" in text and "N m" in text
 
 
+def test_simulate_readable_summary_of_a_failing_gait(thesis_gaits_file, capsys):
+    """A failing gait's text summary names the phase and leaves unknown metrics blank."""
+    assert cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small"]) == 0
+    text = capsys.readouterr().out
+    assert "failed in phase 3" in text and "— N m" in text
+
+
 @pytest.mark.parametrize(
     "argv, needle",
     [

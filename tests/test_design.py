@@ -38,7 +38,8 @@ DATA = Path(__file__).resolve().parents[1] / "semiquad_jax" / "data"
 @pytest.mark.parametrize("step", ["medium", 0.06])
 def test_count_and_round_trip(degree, impact_mode, step):
     space = DesignSpace(degree, step, impact_mode)
-    expected = 16 * degree - (17 if impact_mode == "rigid" else 13) + (8 if step == 0.06 else 0)
+    closing = 4 if impact_mode == "rigid" and degree >= 3 else 0  # P1's second column (hzd_closing)
+    expected = 16 * degree - (17 if impact_mode == "rigid" else 13) - closing + (8 if step == 0.06 else 0)
     assert space.count() == expected == len(space.names)
     z = space.random_start(jax.random.PRNGKey(degree))
     x = space.to_physical(z)
@@ -51,6 +52,31 @@ def test_count_and_round_trip(degree, impact_mode, step):
     # The cycle closes: the hind-impact configuration is the relabelled start.
     pts = np.asarray(gait.points)
     np.testing.assert_allclose(pts[3, :, -1], -pts[0, ::-1, 0])
+
+
+@pytest.mark.parametrize("degree", [3, 5])
+def test_closing_impact_invariance_rule(degree):
+    """P1's second column from the impact geometry alone (closing_impact_direction) puts the
+    rates after the closing impact — computed by the fast path from the actual pre-impact speed —
+    on the phase-1 constraint, for random gaits; degree 2 refuses the rule."""
+    space = DesignSpace(degree, "medium", "rigid")
+    assert space.hzd_closing
+    zs = jax.vmap(space.random_start)(jax.random.split(jax.random.PRNGKey(degree), 6))
+    out = jax.device_get(jax.jit(jax.vmap(lambda z: space.cycle(space.to_gait(z))))(zs))
+    rates = np.abs(out["thetadot_plus"][:, 1])
+    residual = np.max(np.abs(out["invariance_residual"]), axis=1)
+    moving = rates > 1e-3  # members whose phase 4 reaches the impact with a speed
+    assert np.sum(moving) >= 3
+    assert np.all(residual[moving] <= 1e-9 * np.maximum(1.0, rates[moving])), residual
+    # Without the rule the same points are not invariant (the test can fail).
+    plain = DesignSpace(degree, "medium", "rigid", hzd_closing=False)
+    zp = jax.vmap(plain.random_start)(jax.random.split(jax.random.PRNGKey(degree), 6))
+    off = jax.device_get(jax.jit(jax.vmap(lambda z: plain.cycle(plain.to_gait(z))))(zp))
+    off_moving = np.abs(off["thetadot_plus"][:, 1]) > 1e-3
+    assert np.sum(off_moving) >= 3
+    assert np.min(np.max(np.abs(off["invariance_residual"][off_moving]), axis=1)) > 1e-3
+    with pytest.raises(ValueError, match="hzd_closing"):
+        DesignSpace(2, "medium", "rigid", hzd_closing=True)
 
 
 def test_box_transform_never_leaves_bounds():
@@ -148,6 +174,28 @@ def test_saved_gait_is_periodic_and_fast_path_agrees():
     np.testing.assert_allclose(cot, float(met["cost_of_transport"]), rtol=2e-3)  # kinks of max(τq̇, 0)
 
 
+def test_saved_gait_is_an_orbit_of_the_full_model():
+    """Both impacts of the bundled rigid gait are HZD-invariant, so its reduced orbit is an exact
+    orbit of the 10-state model under constraint-enforcing control: three full cycles from the
+    nominal start return to it (all 10 states) to 1e-8, and the simulator's invariance residual
+    of both impacts is at solver precision.  (A gait without the closing rule leaves the orbit at
+    the first closing impact by its invariance residual, 0.4–10 rad/s in earlier designs.)"""
+    from semiquad_jax.full import ConstraintPD, nominal_start, simulate_full
+
+    gait = load_gait(DATA / "rigid_medium_deg3.json")
+    config = verify_config("rigid")
+    sol = simulate_reduced(gait, config=config)
+    assert int(sol.status) == Status.OK
+    assert float(jnp.max(jnp.abs(sol.invariance_residual))) < 1e-8
+    x0 = nominal_start(sol)
+    fs = jax.device_get(simulate_full(sol, x0, ConstraintPD(), config=config, cycles=3))
+    assert int(fs.status) == Status.OK and int(fs.cycles_completed) == 3
+    for cycle in (1, 2):
+        assert np.max(np.abs(fs.x_start[4 * cycle] - np.asarray(x0))) < 1e-8, cycle
+    assert np.max(np.abs(fs.x_final - np.asarray(x0))) < 1e-8
+    assert float(fs.max_abs_torque) <= RobotParams().torque_limit
+
+
 @pytest.mark.slow
 def test_tiny_multistart_runs_without_nan(tmp_path):
     space = DesignSpace(2, "medium", "rigid")
@@ -172,3 +220,24 @@ def test_polish_reaches_fast_residual_tolerance():
     z = z + 1e-3 * jax.random.normal(jax.random.PRNGKey(2), z.shape)
     _, res = polish_periodicity(space, z[None], iterations=12)
     assert float(res[0]) < 1e-12
+
+
+def test_warm_start_maps_the_relaxed_space_by_name():
+    """The closing warm start runs without the rule and maps into the rule space by parameter
+    name: every shared parameter keeps its physical value, P1's second column is dropped."""
+    from semiquad_jax.design.continuation import closing_warm_start, to_space
+
+    rule = DesignSpace(3, "medium", "rigid")
+    relaxed = DesignSpace(3, "medium", "rigid", hzd_closing=False)
+    assert set(relaxed.names) - set(rule.names) == {f"P1[q{j},1]" for j in range(2, 6)}
+    z = jax.vmap(relaxed.random_start)(jax.random.split(jax.random.PRNGKey(4), 3))
+    mapped = to_space(relaxed, rule, z)
+    x_rel, x_rule = np.asarray(jax.vmap(relaxed.to_physical)(z)), np.asarray(jax.vmap(rule.to_physical)(mapped))
+    for i, name in enumerate(rule.names):
+        np.testing.assert_allclose(x_rule[:, i], x_rel[:, relaxed.names.index(name)], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="lacks"):
+        to_space(rule, relaxed, mapped)
+    with pytest.raises(ValueError, match="hzd_closing"):
+        closing_warm_start(relaxed, jax.random.split(jax.random.PRNGKey(0), 2))
+    with pytest.raises(ValueError, match="schedule"):
+        closing_warm_start(rule, jax.random.split(jax.random.PRNGKey(0), 2), schedule=())

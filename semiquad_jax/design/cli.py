@@ -5,8 +5,11 @@
 
 Writes to --out: the best gaits (gait JSON, simulator-verified; realisable ones first),
 ``summary.json`` (success rate, best metrics, wall time, evaluations/s; with nothing feasible the
-best violation and the binding constraint) and ``phase_portrait.png`` of the best gait
-(simulator of record, default grid).
+best violation and the binding constraint), ``phase_portrait.png`` of the best gait
+(simulator of record, default grid) and ``checkpoint.npz`` (or --checkpoint FILE), the optimiser
+state after every Adam chunk.  After an interruption the same command with ``--resume``
+continues from the checkpoint; a checkpoint of another run (other space, objective, seed, starts
+or settings) is refused with exit code 2.
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ def register(sub) -> None:
     p.add_argument("--save", type=int, default=3, help="how many feasible gaits to save (default 3)")
     p.add_argument("--quick", action="store_true", help="a fast smoke run (few starts and steps)")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--checkpoint", default=None, metavar="FILE",
+                   help="checkpoint written after every Adam chunk (default OUT/checkpoint.npz)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the checkpoint if it exists (it must come from the same command)")
     p.set_defaults(func=cmd_design)
 
 
@@ -70,16 +77,15 @@ def _space(args):
 def cmd_design(args) -> int:
 
     from .. import plots
+    from ..cli import CliError
     from ..hybrid import simulate_reduced
-    from .multistart import DesignSettings, design, gait_of_record, verify_config
+    from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
 
     space = _space(args)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        from ..cli import CliError
-
         raise CliError(f"cannot create --out {args.out}: {err}") from None
     starts = min(args.starts, 8) if args.quick else args.starts
     steps = args.steps if args.steps is not None else (40 if args.quick else 600)
@@ -87,9 +93,14 @@ def cmd_design(args) -> int:
                               polish_iterations=8 if args.quick else 20)
     t0 = time.perf_counter()
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
-    res = design(space, _OBJECTIVES[args.objective], starts=starts, seed=args.seed, realisable=args.realisable,
-                 settings=settings, save_dir=out, save_best=args.save, verbose=True,
-                 command=command or f"semiquad design {vars(args)}")
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
+    try:
+        res = design(space, _OBJECTIVES[args.objective], starts=starts, seed=args.seed, realisable=args.realisable,
+                     settings=settings, save_dir=out, save_best=args.save, verbose=True,
+                     command=command or f"semiquad design {vars(args)}", checkpoint=checkpoint,
+                     resume=args.resume)
+    except CheckpointError as err:
+        raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
     wall = time.perf_counter() - t0
     feas = [r for r in res["results"] if r["feasible"]]
     best = feas[0] if feas else (res["results"][0] if res["results"] else None)
@@ -101,7 +112,7 @@ def cmd_design(args) -> int:
         wall_s=wall, value_and_grad_per_s=res["value_and_grad_per_s"], timings=res["timings"],
         best=None if best is None else dict(feasible=best["feasible"], realisable=best["realisable"],
                                             cost=best["cost"], metrics=best["metrics"]),
-        saved=res["saved"],
+        saved=res["saved"], devices=res["sharding"]["devices"], checkpoint=res["checkpoint"],
     )
     if not feas:
         bv = list(res["results"])

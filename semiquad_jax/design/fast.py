@@ -33,7 +33,7 @@ from ..gait import PHASE_DIRECTION, Gait, PhaseCurve, double_support_angle
 from ..impact import impact_map, relabel
 from ..params import RobotParams
 
-__all__ = ["fast_cycle", "chebyshev_operators"]
+__all__ = ["fast_cycle", "chebyshev_operators", "closing_impact_direction"]
 
 
 def _bernstein(degree: int, s):
@@ -92,8 +92,37 @@ def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, 
     return dict(theta=theta, alpha=a, beta=b, gamma=g, psi=psi, source=source, y=y, dtheta_dw=dtheta_dw)
 
 
+def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
+    """Post-impact rate direction of the closing (hind-foot) impact, from geometry alone.
+
+    The reduced pre-impact rates are q̇⁻ = Φ4′(θ_end4) θ̇⁻ and both impact maps are linear in
+    q̇⁻, so the post-impact direction q̇⁺_{2..5}/θ̇⁺ depends only on the impact configuration
+    P4[:, n] and on Φ4′(θ_end4) = n (P4[:, n] − P4[:, n−1]) / (θ_end4 − θ*₃), not on the speed.
+    Phase 1 starts on the constraint (HZD invariance of the closing impact) when
+    Φ1′(θ0) = n (P1[:, 1] − P1[:, 0]) / (θ*₁ − θ0) equals it: closed form in P1[:, 1].  For
+    degree ≥ 3, P4's last two columns do not depend on P1 (P4's second column is the C¹ image of
+    P3's end), so the rule is explicit; for degree 2 they do (a cycle of rules) and the residual
+    is left to the optimiser as a penalty.
+
+    Arguments:
+        p4: phase-4 control points (4, n+1) (the last two columns are used); stop3: θ*₃.
+
+    Returns:
+        (direction q̇⁺_{2..5}/θ̇⁺ (4,), rate ratio θ̇⁺/θ̇⁻).
+    """
+    n = p4.shape[-1] - 1
+    end4 = double_support_angle(params, p4[:, -1])
+    slope4 = n * (p4[:, -1] - p4[:, -2]) / (end4 - stop3)
+    q_minus = jnp.concatenate([jnp.reshape(end4, (1,)), p4[:, -1]])
+    dq_minus = jnp.concatenate([jnp.ones(1), slope4])
+    hit = impact_map(impact)(params, q_minus, dq_minus)
+    _, qd_plus = relabel(q_minus, hit.qdot, -1.0)
+    rate = jnp.where(jnp.abs(qd_plus[0]) > 1e-12, qd_plus[0], 1e-12)
+    return qd_plus[1:] / rate, qd_plus[0]
+
+
 def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rigid", nodes: int = 33,
-               hzd: bool = True, c1: bool = True) -> dict:
+               hzd: bool = True, c1: bool = True, hzd_closing: bool = False) -> dict:
     """One cycle of the hybrid zero dynamics in the θ domain (jit- and vmap-able).
 
     Arguments:
@@ -102,6 +131,9 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
         impact: "rigid" or "thesis".
         nodes: Chebyshev nodes per phase.
         hzd, c1: the column rules (as in :class:`~semiquad_jax.gait.ColumnRules`).
+        hzd_closing: also make the closing impact invariant by setting P1's second column
+            (:func:`closing_impact_direction`; degree ≥ 3 only).  The simulator does not
+            derive this column: the gait stores it (`points` of the result).
 
     Returns:
         A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
@@ -129,6 +161,11 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
 
     # Phase 1: [θ0, θ*₁]; rest end θ*₁.
     p1 = pts[0]
+    if hzd_closing:
+        if n < 3:
+            raise ValueError(f"`hzd_closing` needs degree >= 3 (degree 2 couples P1 and P4), got degree {n}")
+        direction, _ = closing_impact_direction(params, pts[3], stop3, impact)
+        p1 = p1.at[:, 1].set(p1[:, 0] + direction * (stop1 - theta0) / n)
     c1_curve = _Curve(p1, theta0, stop1)
     ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops)
     # With y_start = 0 the solution is −ψ S; the stop condition gives Y0 = S(θ*₁) (at w = 0).

@@ -2,7 +2,10 @@
 
 Pipeline of :func:`design`:
 
-1. K random starts ``space.random_start`` (vmap over keys); optionally screen·K drawn and the K
+1. K random starts ``space.random_start`` (vmap over keys); in a space with the closing-impact
+   rule they are first optimised with the rule relaxed into a penalty
+   (:func:`.continuation.closing_warm_start`, ``closing_warmup`` steps, not checkpointed);
+   otherwise optionally screen·K drawn and the K
    with the lowest loss kept.
 2. Adam (optax) on the smooth fast-path objective (:func:`.objective.make_objective`), all starts
    at once under jit(vmap), in chunks of `chunk` steps; the best iterate of every member is kept.
@@ -17,32 +20,51 @@ Pipeline of :func:`design`:
    `feasible` and `realisable` come from the simulator.
 5. De-duplication, ranking (realisable, feasible, then cost), a JSON-able result dict; optionally
    the best gaits are saved with ``gait.save_gait``.
+
+Several devices: with more than one JAX device (``len(jax.devices()) > 1``) the batch of starts
+of steps 2 (z, the Adam state, the best iterate and its loss, and the L-BFGS batch) is sharded
+over all devices along its leading axis (a one-axis ``Mesh`` named ``"batch"``,
+``NamedSharding(mesh, PartitionSpec("batch"))``).  K is padded up to a multiple of the device
+count by repeating members 0, 1, …; the copies are dropped before the polish, which, like the
+verification, runs on the default device.  Members are independent (vmap), so the result is that
+of one device, to rounding.
+
+Checkpoints: with `checkpoint` set, :func:`design` writes the optimiser state after every Adam
+chunk (atomically) and with ``resume=True`` continues from it; see :func:`design`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import math
+import os
 import sys
+import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .. import metrics
 from ..gait import Gait, save_gait
 from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
-from .fast import fast_cycle
+from .continuation import closing_warm_start
 from .objective import ObjectiveWeights, fast_gait, make_objective
 from .space import DesignSpace
 
-__all__ = ["design", "polish_periodicity", "verify", "DesignSettings", "verify_config"]
+__all__ = ["design", "polish_periodicity", "verify", "DesignSettings", "verify_config", "CheckpointError",
+           "DesignInterrupted", "load_checkpoint"]
 
 _BIG = 50.0
+_CHECKPOINT_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,11 +81,30 @@ class DesignSettings:
     screen: int = 1  # draw screen·K random starts, keep the K with the lowest loss
     nodes: int = 33  # Chebyshev nodes per phase of the fast path
     secant_steps: int = 3
+    # Rigid spaces with the closing-impact rule: Adam steps on the relaxed problem first (the
+    # invariance as a penalty of each weight in turn, see .continuation), then `steps` in the
+    # rule space.  None = as many as `steps`; 0 = start directly in the rule space.
+    closing_warmup: int | None = None
+    closing_schedule: tuple = (10.0,)
 
 
 def _log(verbose, t0, message):
     if verbose:
         print(f"[design {time.perf_counter() - t0:7.1f} s] {message}", file=sys.stderr, flush=True)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be read, or that belongs to another run."""
+
+
+class DesignInterrupted(RuntimeError):
+    """Raised by :func:`design` after Adam chunk `stop_after_chunks` (a hook that simulates an
+    interruption, for tests); the checkpoint, if any, holds the state at `chunk`."""
+
+    def __init__(self, chunk: int, n_chunks: int, checkpoint):
+        super().__init__(f"design stopped after Adam chunk {chunk}/{n_chunks}"
+                         + (f"; checkpoint {checkpoint}" if checkpoint is not None else ""))
+        self.chunk, self.n_chunks, self.checkpoint = chunk, n_chunks, checkpoint
 
 
 def _sanitise(loss, grad):
@@ -72,7 +113,9 @@ def _sanitise(loss, grad):
     return jnp.where(bad, _BIG, loss), grad
 
 
-def _adam_runner(loss_fn, learning_rate, chunk):
+def _adam_runner(loss_fn, learning_rate, chunk, sharding=None):
+    """(optimiser, jitted chunk of Adam steps); with `sharding` every argument and result is
+    placed with it (the batch axis sharded)."""
     opt = optax.adam(learning_rate)
     vg = jax.vmap(jax.value_and_grad(loss_fn))
 
@@ -90,7 +133,121 @@ def _adam_runner(loss_fn, learning_rate, chunk):
         carry, _ = jax.lax.scan(batch_step, (z, state, best_z, best_loss), None, chunk)
         return carry
 
-    return opt, jax.jit(run)
+    if sharding is None:
+        return opt, jax.jit(run)
+    return opt, jax.jit(run, in_shardings=(sharding,) * 4, out_shardings=sharding)
+
+
+# ---------------------------------------------------------------------------- devices
+def _batch_sharding(devices):
+    """NamedSharding of the leading (batch) axis over `devices`; None for a single device."""
+    if len(devices) < 2:
+        return None
+    return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
+
+
+def _pad_batch(tree, size: int):
+    """Every leaf padded along axis 0 to `size` rows by repeating rows 0, 1, … ."""
+
+    def pad(x):
+        k = x.shape[0]
+        return x if k == size else jnp.concatenate([x, x[np.arange(size - k) % k]])
+
+    return jax.tree_util.tree_map(pad, tree)
+
+
+def _placement(x) -> dict:
+    """Where the rows of a batch array live: devices and rows per shard."""
+    shards = sorted(x.addressable_shards, key=lambda s: s.index[0].start or 0)
+    return dict(shard_rows=[int(s.data.shape[0]) for s in shards], shard_devices=[str(s.device) for s in shards])
+
+
+# ---------------------------------------------------------------------------- checkpoints
+def _jsonable(x):
+    return json.loads(json.dumps(x, sort_keys=True, default=lambda v: np.asarray(v).tolist()))
+
+
+def _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings) -> dict:
+    """What a checkpoint must match to be resumed: `fingerprint` (design space and objective),
+    seed, starts and settings (all JSON-able)."""
+    weights = ObjectiveWeights() if weights is None else weights
+    objective = dict(kind=objective_kind if isinstance(objective_kind, str | dict) else repr(objective_kind),
+                     realisable=bool(realisable), weights=dataclasses.asdict(weights),
+                     params={f.name: getattr(params, f.name) for f in dataclasses.fields(params)})
+    return _jsonable(dict(fingerprint=dict(space=space.describe(), objective=objective), seed=int(seed),
+                          starts=int(starts), settings=dataclasses.asdict(settings)))
+
+
+def _differences(saved, now, prefix="") -> list[str]:
+    if isinstance(saved, dict) and isinstance(now, dict):
+        out = []
+        for k in sorted(set(saved) | set(now)):
+            name = f"{prefix}.{k}" if prefix else str(k)
+            if k not in saved or k not in now:
+                out.append(f"{name} ({'only in the checkpoint' if k in saved else 'not in the checkpoint'})")
+            else:
+                out += _differences(saved[k], now[k], name)
+        return out
+    if saved == now:
+        return []
+
+    def short(v):
+        t = json.dumps(v)
+        return t if len(t) <= 60 else t[:57] + "..."
+
+    return [f"{prefix} (checkpoint {short(saved)}, now {short(now)})"]
+
+
+def _save_checkpoint(path: Path, identity: dict, chunk: int, n_chunks: int, starts: int, z, state, best_z,
+                     best_loss) -> None:
+    """Write the optimiser state after `chunk` Adam chunks to `path` atomically (a temporary file
+    in the same folder, then ``os.replace``).  Batch arrays are stored without the padding rows."""
+    leaves = jax.tree_util.tree_leaves(state)
+    arrays = dict(
+        version=np.array(_CHECKPOINT_VERSION), chunk=np.array(chunk), n_chunks=np.array(n_chunks),
+        seed=np.array(identity["seed"]), starts=np.array(identity["starts"]),
+        settings=np.array(json.dumps(identity["settings"], sort_keys=True)),
+        fingerprint=np.array(json.dumps(identity["fingerprint"], sort_keys=True)),
+        z=np.asarray(z)[:starts], best_z=np.asarray(best_z)[:starts], best_loss=np.asarray(best_loss)[:starts],
+        adam_leaves=np.array(len(leaves)),
+        **{f"adam_{i}": np.asarray(leaf)[:starts] for i, leaf in enumerate(leaves)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def load_checkpoint(path) -> dict:
+    """The contents of a :func:`design` checkpoint: ``chunk``, ``n_chunks`` (ints), ``z``,
+    ``best_z``, ``best_loss``, ``adam_leaves`` (list, the leaves of the optax Adam state, batch
+    axis first) as numpy arrays, and ``identity`` (dict: fingerprint, seed, starts, settings).
+
+    Raises:
+        CheckpointError: the file cannot be read or is not a checkpoint of this version.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+        if int(data["version"]) != _CHECKPOINT_VERSION:
+            raise CheckpointError(f"checkpoint {path} has version {int(data['version'])}, "
+                                  f"expected {_CHECKPOINT_VERSION}")
+        return dict(
+            chunk=int(data["chunk"]), n_chunks=int(data["n_chunks"]), z=data["z"], best_z=data["best_z"],
+            best_loss=data["best_loss"], adam_leaves=[data[f"adam_{i}"] for i in range(int(data["adam_leaves"]))],
+            identity=dict(fingerprint=json.loads(str(data["fingerprint"])), seed=int(data["seed"]),
+                          starts=int(data["starts"]), settings=json.loads(str(data["settings"]))))
+    except CheckpointError:
+        raise
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise CheckpointError(f"cannot read checkpoint {path}: {err}") from None
 
 
 def _lbfgs_runner(loss_fn, steps):
@@ -116,10 +273,9 @@ def _lbfgs_runner(loss_fn, steps):
 
 
 def _fast_residual(space, params, nodes):
-    rules = space.rules
 
     def residual(z):
-        f = fast_cycle(space.to_gait(z), params, space.impact, nodes, rules.hzd_invariance, rules.c1_at_stop)
+        f = space.cycle(space.to_gait(z), params, nodes)
         r = jnp.stack([f["periodicity"], f["stop_residual_3"]])
         return jnp.where(jnp.isfinite(r), r, 1e3)
 
@@ -258,17 +414,44 @@ def design(
     save_best: int = 1,
     verbose: bool = True,
     command: str | None = None,
+    checkpoint=None,
+    resume: bool = False,
+    stop_after_chunks: int | None = None,
 ) -> dict:
     """Multi-start gait design (see the module docstring for the pipeline).
+
+    Arguments:
+        checkpoint: a file (``.npz``) to which the optimiser state is written after every Adam
+            chunk, atomically: the number of chunks done, z, best_z, best_loss and the leaves of
+            the Adam state (batch axis first, without padding rows), the seed, starts, settings
+            and a fingerprint (``space.describe()``, the objective kind, realisable flag,
+            weights and robot parameters, as JSON).  None (default): no checkpoint.  The file
+            is kept after the run; resuming from a finished checkpoint skips the Adam steps.
+        resume: continue from `checkpoint` if it exists (the random starts, screening and the
+            chunks already done are skipped; the result equals that of an uninterrupted run);
+            a missing file starts afresh, with a note on stderr.  The checkpoint may come from a
+            run on another number of devices.
+        stop_after_chunks: a test hook that simulates an interruption: after Adam chunk
+            `stop_after_chunks` (counted from the start of the run, resumed chunks included)
+            has been checkpointed, raise :class:`DesignInterrupted` if chunks remain.
 
     Returns:
         A JSON-able dict: settings, timings, counts (ok, feasible, realisable in the simulator),
         evaluations/s, `results` (the verified members, de-duplicated, ranked; each with its
         simulator metrics, fast-path terms and the gait), `best_violation` / `binding` (the
-        smallest total penalty among the starts and its largest term) and `saved` paths.
+        smallest total penalty among the starts and its largest term), `best_loss` (the best
+        fast-path loss of every start after Adam / L-BFGS, before the polish), `devices` (all
+        JAX devices), `sharding` (num_devices, devices and spec of the batch sharding,
+        padded_starts, and the rows per shard and their devices of the optimised batch),
+        `checkpoint` (path, resumed_from_chunk, chunks; None without a checkpoint) and `saved`
+        paths.  `evaluations` and the timings count this call only.
 
     Raises:
-        ValueError: `starts` < 1 or `steps` < 0.
+        ValueError: `starts` < 1, `steps` < 0, `resume` without `checkpoint` or
+            `stop_after_chunks` < 1.
+        CheckpointError (a ValueError): with `resume`, a checkpoint that cannot be read or does
+            not match this run (the message names every differing entry).
+        DesignInterrupted: see `stop_after_chunks`.
     """
     settings = DesignSettings() if settings is None else settings
     if steps is not None:
@@ -277,39 +460,99 @@ def design(
         raise ValueError(f"`starts` must be >= 1, got {starts}")
     if settings.steps < 0 or settings.lbfgs_steps < 0:
         raise ValueError(f"`steps` must be >= 0, got {settings.steps}")
+    if resume and checkpoint is None:
+        raise ValueError("`resume` needs a `checkpoint` path")
+    if stop_after_chunks is not None and int(stop_after_chunks) < 1:
+        raise ValueError(f"`stop_after_chunks` must be >= 1 or None, got {stop_after_chunks}")
     params = RobotParams() if params is None else params
     t0 = time.perf_counter()
     starts = int(starts)
     chunk = max(1, min(settings.chunk, settings.steps)) if settings.steps else 1
     n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
+    ckpt_path = None if checkpoint is None else Path(checkpoint)
+    identity = _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
+    saved_state = None
+    if resume:
+        if ckpt_path.exists():
+            saved_state = load_checkpoint(ckpt_path)
+            diff = _differences(saved_state["identity"], identity)
+            if diff:
+                raise CheckpointError(f"checkpoint {ckpt_path} does not match this run: " + "; ".join(diff))
+            want = (starts, space.count())
+            if saved_state["z"].shape != want or saved_state["chunk"] > n_chunks:
+                raise CheckpointError(f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
+                                      f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {want}, "
+                                      f"{n_chunks} chunks")
+        else:
+            print(f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True)
 
     loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
     timings, evals = {}, 0
-    keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
-    z = jax.vmap(space.random_start)(keys)
     batch_loss = jax.jit(jax.vmap(loss_fn))
-    if settings.screen > 1:
-        t_s = time.perf_counter()
-        screen_loss = np.asarray(batch_loss(z))
-        keep = np.argsort(np.where(np.isfinite(screen_loss), screen_loss, np.inf))[:starts]
-        z = z[keep]
-        timings["screen_evaluations"] = len(keys)
-        timings["screen_s"] = time.perf_counter() - t_s
-        _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
+    if saved_state is None:
+        keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
+        z = jax.vmap(space.random_start)(keys)
+        warm_steps = settings.steps if settings.closing_warmup is None else settings.closing_warmup
+        if space.hzd_closing and warm_steps > 0:
+            t_w = time.perf_counter()
+            z, warm = closing_warm_start(space, keys[:starts], objective_kind, realisable, params, weights,
+                                         warm_steps, settings.closing_schedule, settings.learning_rate,
+                                         chunk, settings.nodes, verbose)
+            timings["closing_warmup_s"] = time.perf_counter() - t_w
+            timings["closing_warmup"] = warm
+            timings["closing_warmup_evaluations"] = starts * warm["steps_per_stage"] * len(warm["stages"])
+        elif settings.screen > 1:
+            t_s = time.perf_counter()
+            screen_loss = np.asarray(batch_loss(z))
+            keep = np.argsort(np.where(np.isfinite(screen_loss), screen_loss, np.inf))[:starts]
+            z = z[keep]
+            timings["screen_evaluations"] = len(keys)
+            timings["screen_s"] = time.perf_counter() - t_s
+            _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
 
-    opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk)
-    state = jax.vmap(opt.init)(z)
-    best_z, best_loss = z, jnp.full((starts,), jnp.inf)
+    # The batch over the devices (padded to a multiple of their number), or as is on one device.
+    devices = jax.devices()
+    sharding = _batch_sharding(devices)
+    padded = starts if sharding is None else -(-starts // len(devices)) * len(devices)
+    opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding)
+    if saved_state is None:
+        start_chunk = 0
+        state = jax.vmap(opt.init)(z)
+        best_z, best_loss = z, jnp.full((starts,), jnp.inf, dtype=z.dtype)  # not weak: one compile
+    else:
+        start_chunk = saved_state["chunk"]
+        z = jnp.asarray(saved_state["z"])
+        treedef = jax.tree_util.tree_structure(jax.vmap(opt.init)(z))
+        if treedef.num_leaves != len(saved_state["adam_leaves"]):
+            raise CheckpointError(f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
+                                  f"expected {treedef.num_leaves}")
+        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in saved_state["adam_leaves"]])
+        best_z, best_loss = jnp.asarray(saved_state["best_z"]), jnp.asarray(saved_state["best_loss"])
+        _log(verbose, t0, f"resumed from {ckpt_path} at chunk {start_chunk}/{n_chunks}")
+    if sharding is not None:
+        z, state, best_z, best_loss = jax.device_put(_pad_batch((z, state, best_z, best_loss), padded), sharding)
+        _log(verbose, t0, f"batch of {starts} starts sharded over {len(devices)} devices"
+             + (f" (padded to {padded})" if padded > starts else ""))
     t_opt = time.perf_counter()
-    for i in range(n_chunks):
+    t_ckpt = 0.0
+    for i in range(start_chunk, n_chunks):
         t_c = time.perf_counter()
         z, state, best_z, best_loss = jax.block_until_ready(adam_chunk(z, state, best_z, best_loss))
         evals += starts * chunk
-        if i == 0:
+        if i == start_chunk:
             timings["adam_first_chunk_s"] = time.perf_counter() - t_c
-        bl = np.asarray(best_loss)
+        bl = np.asarray(best_loss)[:starts]
         _log(verbose, t0, f"adam {min((i + 1) * chunk, settings.steps)}/{settings.steps}: best {np.min(bl):.4g}, "
              f"median {np.median(bl):.4g}")
+        if ckpt_path is not None:
+            t_w = time.perf_counter()
+            _save_checkpoint(ckpt_path, identity, i + 1, n_chunks, starts, z, state, best_z, best_loss)
+            t_ckpt += time.perf_counter() - t_w
+        if stop_after_chunks is not None and i + 1 >= stop_after_chunks and i + 1 < n_chunks:
+            raise DesignInterrupted(i + 1, n_chunks, ckpt_path)
+    if ckpt_path is not None:
+        timings["checkpoint_s"] = t_ckpt
+    placement = _placement(z)
     if n_chunks:  # the last iterate too
         last = np.asarray(batch_loss(z))
         better = last < np.asarray(best_loss)
@@ -325,7 +568,9 @@ def design(
         best_z = jnp.where(better[:, None], z_l, best_z)
         best_loss = jnp.where(better, loss_l, best_loss)
         evals += starts * settings.lbfgs_steps
-        _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss)):.4g}")
+        _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}")
+    if sharding is not None:  # drop the padding; the rest runs on the default device
+        best_z, best_loss = jnp.asarray(np.asarray(best_z)[:starts]), jnp.asarray(np.asarray(best_loss)[:starts])
     timings["optimise_s"] = time.perf_counter() - t_opt
     timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get("adam_first_chunk_s", 0.0)
 
@@ -401,8 +646,9 @@ def design(
                                     verified_with="simulate_reduced rtol=atol=1e-12"))
             saved.append(str(path))
 
-    opt_s = timings["optimise_excluding_first_chunk_s"] if n_chunks > 1 else timings["optimise_s"]
-    opt_evals = evals - (starts * chunk if n_chunks > 1 else 0)
+    chunks_run = n_chunks - start_chunk
+    opt_s = timings["optimise_excluding_first_chunk_s"] if chunks_run > 1 else timings["optimise_s"]
+    opt_evals = evals - (starts * chunk if chunks_run > 1 else 0)
     counts = dict(starts=starts, polished=n_pol, fast_residual_converged=int(np.sum(res_pol < 1e-12)),
                   ok=int(np.sum(met["status"] == 0)), feasible=int(np.sum(met["feasible"])),
                   realisable=int(np.sum(met["realisable"])), unique_feasible=sum(u["feasible"] for u in unique))
@@ -410,8 +656,14 @@ def design(
         space=space.describe(),
         objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
         realisable_penalties=realisable, seed=seed, settings=dataclasses.asdict(settings),
-        devices=[str(d) for d in jax.devices()], counts=counts, evaluations=evals,
+        devices=[str(d) for d in jax.devices()],
+        sharding=dict(num_devices=len(devices), devices=[str(d) for d in devices],
+                      spec=None if sharding is None else str(sharding.spec), padded_starts=padded, **placement),
+        checkpoint=None if ckpt_path is None else dict(path=str(ckpt_path), resumed_from_chunk=start_chunk
+                                                       if saved_state is not None else None, chunks=n_chunks),
+        counts=counts, evaluations=evals,
         value_and_grad_per_s=opt_evals / max(opt_s, 1e-9), timings=timings,
+        best_loss=[float(v) if np.isfinite(v) else None for v in np.asarray(best_loss)],
         best_violation=best_violation, binding=binding, results=unique, saved=saved, command=command)
 
 

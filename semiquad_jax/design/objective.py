@@ -60,7 +60,6 @@ from .. import metrics, model
 from ..gait import LIFT_PHASES, Gait, PhaseCurve
 from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
 from ..params import RobotParams
-from .fast import fast_cycle
 from .space import DesignSpace
 
 __all__ = ["ObjectiveWeights", "COST_KINDS", "make_objective", "make_sim_objective", "constraint_samples",
@@ -97,6 +96,8 @@ class ObjectiveWeights:
     speed: float = 100.0  # fast path: per (rad/s)⁴ of Y/w² below `speed_margin`
     speed_margin: float = 0.02  # [rad²/s²]
     ordering: float = 100.0  # fast path: θ*₁ > θ0, θ*₃ < θ⁺ (free configuration)
+    max_cycle_time: float | None = None  # fast path: T_tot ≤ this [s] (e.g. "no slower than a reference")
+    cycle_time: float = 1e3  # per s² of T_tot above `max_cycle_time`
 
 
 def design_sim_config(impact: str, rtol: float = 1e-8, grid: int = 16, **kwargs) -> SimConfig:
@@ -266,7 +267,7 @@ def fast_gait(space: DesignSpace, z, fast: dict | None = None, params: RobotPara
     """The simulator-ready gait of z: effective control points and the derived θ̇0 of the fast path."""
     gait = space.to_gait(z, name)
     if fast is None:
-        fast = fast_cycle(gait, params, space.impact, nodes, space.rules.hzd_invariance, space.rules.c1_at_stop)
+        fast = space.cycle(gait, params, nodes)
     return Gait(fast["points"], fast["thetadot0"], gait.theta_e1, gait.theta_e3, space.rules, name)
 
 
@@ -294,11 +295,10 @@ def make_objective(
     tau_max = params.torque_limit
     mu = params.friction
     lo, hi = theta_bounds
-    rules = space.rules
 
     def terms(z):
         gait = space.to_gait(z)
-        f = fast_cycle(gait, params, space.impact, nodes, rules.hzd_invariance, rules.c1_at_stop)
+        f = space.cycle(gait, params, nodes)
         s = f["samples"]
         wn = f["nodes_w"]
         not_rest = wn > 0
@@ -330,6 +330,8 @@ def make_objective(
             pen["step_length"] = w.step_length * (step - space.step_length) ** 2
         if w.invariance:
             pen["invariance"] = w.invariance * jnp.sum(f["invariance_residual"] ** 2)
+        if w.max_cycle_time is not None:
+            pen["cycle_time"] = w.cycle_time * _hinge2(f["T_tot"] - w.max_cycle_time)
         if realisable:
             fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
             imp_t, imp_n = f["impulse"][:, 0], f["impulse"][:, 1]

@@ -7,7 +7,8 @@ Free parameters (in this order), for Bezier degree n and the column rules of DES
 block                 control points                               count
 ====================  ===========================================  =====================
 θ̇0, θe¹, θe³          scalars (θ̇0 unused by the fast path: derived)  3
-P1                    columns 1..n (column 0 = start configuration) 4n
+P1                    columns 1..n, or 2..n with ``hzd_closing``    4n / 4(n−1)
+                      (column 0 = start configuration)
 P2                    columns 1..n−1, or 2..n−1 with ``c1``         4(n−1) / 4(n−2)
                       (column n = front-impact configuration)
 P3                    columns 1..n, or 2..n with ``hzd``            4n / 4(n−1)
@@ -18,10 +19,15 @@ start, front config   only with a free configuration (`step` given 8
                       is the relabelled start so the cycle closes
 ====================  ===========================================  =====================
 
-So with the defaults (``c1`` on; ``hzd`` on in rigid mode, off in thesis mode):
-rigid 16n − 17 (n = 2: 15, 3: 31, 4: 47, 5: 63, 6: 79), thesis 16n − 13 (n = 3: 35), plus 8 with
-a free configuration.  The first columns of P2–P4, the second columns of P2/P4 (``c1``) and of P3
-(``hzd``) are derived by the simulator at run time; here they hold placeholders.
+So with the defaults (``c1`` on; ``hzd`` on in rigid mode, off in thesis mode; ``hzd_closing``
+on in rigid mode for n ≥ 3): rigid 16n − 21 for n ≥ 3 (3: 27, 4: 43, 5: 59, 6: 75) and 15 for
+n = 2, thesis 16n − 13 (n = 3: 35), plus 8 with a free configuration.  The first columns of P2–P4,
+the second columns of P2/P4 (``c1``) and of P3 (``hzd``) are derived by the simulator at run time;
+here they hold placeholders.  P1's second column (``hzd_closing``: the closing hind-foot impact
+lands on the phase-1 constraint, :func:`~semiquad_jax.design.fast.closing_impact_direction`)
+depends on θ*₃, which the simulator only knows at the end of phase 3, so it is derived by the
+fast path and *stored* in the gait.  With both impacts invariant, the reduced orbit is an exact
+orbit of the full model under constraint-enforcing control.
 
 Each physical parameter x lies in a box [lo, hi] and is reached from an unconstrained z by
 x = lo + (hi − lo)·σ(z) (σ the logistic function), so any real vector is a valid gait: random
@@ -89,6 +95,8 @@ class DesignSpace:
             constraint of the objective.
         impact: "rigid" (default) or "thesis".
         hzd: HZD impact invariance of phase 3 (default: on in rigid mode, off in thesis mode).
+        hzd_closing: HZD invariance of the closing impact through P1's second column (default:
+            on with ``hzd`` for degree ≥ 3; degree 2 cannot have it as a rule).
         c1: C¹ continuity at the θ̇ = 0 switches (default on).
 
     Raises:
@@ -96,7 +104,7 @@ class DesignSpace:
     """
 
     def __init__(self, degree: int = 3, step="medium", impact: str = "rigid", hzd: bool | None = None,
-                 c1: bool = True):
+                 c1: bool = True, hzd_closing: bool | None = None):
         if not isinstance(degree, int | np.integer) or degree < 2:
             raise ValueError(f"`degree` must be an integer >= 2, got {degree!r}")
         if impact not in IMPACT_MODES:
@@ -117,6 +125,11 @@ class DesignSpace:
         self.rules = ColumnRules(continuity=True, c1_at_stop=bool(c1),
                                  hzd_invariance=(impact == "rigid") if hzd is None else bool(hzd))
         n = self.degree
+        if hzd_closing is None:
+            hzd_closing = self.rules.hzd_invariance and n >= 3
+        if hzd_closing and n < 3:
+            raise ValueError(f"`hzd_closing` needs degree >= 3, got degree {n}")
+        self.hzd_closing = bool(hzd_closing)
         start = np.array(START_CONFIGURATION)
         template = np.zeros((4, 4, n + 1))
         template[0, :, 0] = start
@@ -126,7 +139,7 @@ class DesignSpace:
         self._template = template
 
         first_free = {
-            0: 1,
+            0: 2 if self.hzd_closing else 1,
             1: 2 if self.rules.c1_at_stop else 1,
             2: 2 if self.rules.hzd_invariance else 1,
             3: 2 if self.rules.c1_at_stop else 1,
@@ -183,7 +196,14 @@ class DesignSpace:
         """A JSON-able summary of the space."""
         return dict(degree=self.degree, step=self.step_name, step_length=self.step_length,
                     free_configuration=self.free_configuration, impact=self.impact,
-                    rules=self.rules._asdict(), count=self.count())
+                    rules=self.rules._asdict(), hzd_closing=self.hzd_closing, count=self.count())
+
+    def cycle(self, gait: Gait, params: RobotParams | None = None, nodes: int = 33) -> dict:
+        """:func:`~semiquad_jax.design.fast.fast_cycle` of a gait of this space, with its rules."""
+        from .fast import fast_cycle
+
+        return fast_cycle(gait, params, self.impact, nodes, self.rules.hzd_invariance, self.rules.c1_at_stop,
+                          self.hzd_closing)
 
     # ------------------------------------------------------------------ transforms
     def to_physical(self, z: Array) -> Array:

@@ -1,0 +1,252 @@
+"""Tests of the multi-start driver's infrastructure: the batch of starts sharded over several JAX
+devices (CPU devices forced in a subprocess), and checkpoint / resume of the Adam phase.
+
+Compiles dominate: every design run here uses one design space and one set of settings (one
+compiled configuration per batch size), and the runs share a module-scoped uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+from jax.sharding import PartitionSpec
+
+import semiquad_jax  # noqa: F401  (float64)
+from semiquad_jax import cli
+from semiquad_jax.design import DesignSettings, DesignSpace, design, multistart
+from semiquad_jax.design.multistart import CheckpointError, DesignInterrupted, load_checkpoint
+
+# Compiles dominate the run time of these tests; reuse them across runs.
+CACHE = "/tmp/semiquad_jax_cache"
+jax.config.update("jax_compilation_cache_dir", CACHE)
+
+SETTINGS = DesignSettings(steps=6, chunk=2, polish=2, polish_iterations=2)  # 3 Adam chunks
+STARTS, SEED = 4, 0
+RESULT_KEYS = ("start", "loss", "fast_residual", "z")
+
+
+def _space(degree: int = 3) -> DesignSpace:
+    return DesignSpace(degree, "medium", "rigid")
+
+
+def _run(**kwargs):
+    """design() of the shared configuration; returns (result, stderr)."""
+    kwargs = dict(dict(objective_kind="energy", starts=STARTS, seed=SEED, settings=SETTINGS, verbose=True), **kwargs)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        res = design(kwargs.pop("space", None) or _space(), **kwargs)
+    return res, err.getvalue()
+
+
+def _assert_same_results(a: dict, b: dict, rtol: float):
+    np.testing.assert_allclose(np.array(a["best_loss"], float), np.array(b["best_loss"], float), rtol=rtol, atol=0)
+    assert [r["start"] for r in a["results"]] == [r["start"] for r in b["results"]]
+    for ra, rb in zip(a["results"], b["results"], strict=True):
+        np.testing.assert_allclose(ra["loss"], rb["loss"], rtol=rtol, atol=0)
+        np.testing.assert_allclose(ra["z"], rb["z"], rtol=rtol, atol=rtol)
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """An uninterrupted run, checkpointing; asked to resume from a checkpoint that does not exist."""
+    path = tmp_path_factory.mktemp("straight") / "run" / "checkpoint.npz"
+    res, err = _run(checkpoint=path, resume=True)
+    return res, err, path
+
+
+# ---------------------------------------------------------------------------- checkpoints
+def test_missing_checkpoint_starts_afresh_and_is_written(straight):
+    res, err, path = straight
+    assert f"no checkpoint at {path}; starting afresh" in err
+    assert res["checkpoint"] == dict(path=str(path), resumed_from_chunk=None, chunks=3)
+    assert res["evaluations"] == STARTS * 6
+    assert sorted(p.name for p in path.parent.iterdir()) == ["checkpoint.npz"]  # no temporary files left
+    ck = load_checkpoint(path)
+    assert (ck["chunk"], ck["n_chunks"]) == (3, 3)
+    n = _space().count()
+    assert ck["z"].shape == ck["best_z"].shape == (STARTS, n) and ck["best_loss"].shape == (STARTS,)
+    assert all(leaf.shape[0] == STARTS for leaf in ck["adam_leaves"])  # count, mu, nu
+    assert len(ck["adam_leaves"]) == 3
+    assert ck["identity"]["seed"] == SEED and ck["identity"]["starts"] == STARTS
+    assert ck["identity"]["settings"] == json.loads(json.dumps(dataclasses.asdict(SETTINGS)))  # tuples become lists
+    assert ck["identity"]["fingerprint"]["space"]["degree"] == 3
+    assert ck["identity"]["fingerprint"]["objective"]["kind"] == "energy"
+    # The checkpoint's best losses are those of the Adam steps; the result adds the last iterate.
+    assert np.all(np.array(res["best_loss"]) <= ck["best_loss"])
+    json.dumps(res)
+
+
+def test_resume_after_interruption_matches_straight_run(straight, tmp_path):
+    ref, _, _ = straight
+    path = tmp_path / "checkpoint.npz"
+    with pytest.raises(DesignInterrupted) as info:
+        _run(checkpoint=path, stop_after_chunks=1, verbose=False)
+    assert (info.value.chunk, info.value.n_chunks, info.value.checkpoint) == (1, 3, path)
+    ck = load_checkpoint(path)
+    assert ck["chunk"] == 1 and np.all(np.isfinite(ck["best_loss"]))
+
+    res, err = _run(checkpoint=path, resume=True)
+    assert f"resumed from {path} at chunk 1/3" in err
+    assert res["checkpoint"]["resumed_from_chunk"] == 1
+    assert res["evaluations"] == STARTS * 4  # two of the three chunks ran in this call
+    assert load_checkpoint(path)["chunk"] == 3
+    _assert_same_results(res, ref, rtol=1e-10)
+
+
+def test_mismatching_checkpoint_is_refused(straight):
+    _, _, path = straight
+    before = path.read_bytes()
+    cases = [
+        (dict(seed=1), r"seed \(checkpoint 0, now 1\)"),
+        (dict(starts=5), r"starts \(checkpoint 4, now 5\)"),
+        (dict(space=_space(4)), r"space\.degree \(checkpoint 3, now 4\)"),
+        (dict(objective_kind="speed"), r"objective\.kind"),
+        (dict(realisable=True), r"objective\.realisable"),
+        (dict(settings=dataclasses.replace(SETTINGS, learning_rate=0.01)), r"settings\.learning_rate"),
+    ]
+    for kwargs, needle in cases:
+        with pytest.raises(CheckpointError, match=needle):
+            _run(checkpoint=path, resume=True, **kwargs)
+    assert issubclass(CheckpointError, ValueError)
+    assert path.read_bytes() == before  # refused before anything was written
+
+
+def test_bad_checkpoint_arguments(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot read checkpoint"):
+        _run(checkpoint=bad, resume=True)
+    with pytest.raises(ValueError, match="resume"):
+        _run(resume=True)
+    with pytest.raises(ValueError, match="stop_after_chunks"):
+        _run(checkpoint=bad, stop_after_chunks=0)
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    """A write that fails half-way leaves the previous checkpoint intact and no temporary file."""
+    path = tmp_path / "ck.npz"
+    identity = dict(fingerprint={"space": {}}, seed=0, starts=2, settings={})
+    z = np.arange(6.0).reshape(3, 2)  # padded to 3 rows: the third is dropped
+    state = (np.zeros(3, np.int32), z, z)
+    multistart._save_checkpoint(path, identity, 1, 2, 2, z, state, z, np.ones(3))
+    ck = load_checkpoint(path)
+    assert ck["chunk"] == 1 and ck["z"].shape == (2, 2) and [x.shape for x in ck["adam_leaves"]] == [(2,), (2, 2), (2, 2)]
+
+    def broken(f, **arrays):
+        f.write(b"half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(multistart.np, "savez", broken)
+    with pytest.raises(OSError, match="disk full"):
+        multistart._save_checkpoint(path, identity, 2, 2, 2, z, state, z, np.ones(3))
+    assert load_checkpoint(path)["chunk"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["ck.npz"]
+
+
+# ---------------------------------------------------------------------------- devices
+def test_one_device_is_not_sharded(straight):
+    res, _, _ = straight
+    if len(jax.devices()) != 1:
+        pytest.skip("this process has several devices")
+    sh = res["sharding"]
+    assert sh["num_devices"] == 1 and sh["spec"] is None and sh["padded_starts"] == STARTS
+    assert sh["shard_rows"] == [STARTS] and sh["devices"] == res["devices"]
+
+
+_SHARDED_SCRIPT = """
+import json, sys
+import semiquad_jax
+import jax
+jax.config.update("jax_compilation_cache_dir", {cache!r})
+from semiquad_jax.design import DesignSettings, DesignSpace, design
+from semiquad_jax.design.multistart import DesignInterrupted
+settings = DesignSettings(**json.loads({settings!r}))
+space = DesignSpace(3, "medium", "rigid")
+res = design(space, "energy", starts={starts}, seed={seed}, settings=settings, verbose=False)
+try:  # 3 starts on 2 devices: padded to 4; interrupted after the first chunk
+    design(space, "energy", starts=3, seed={seed}, settings=settings, verbose=False, checkpoint=sys.argv[1],
+           stop_after_chunks=1)
+except DesignInterrupted:
+    pass
+print("RESULT " + json.dumps(dict(devices=[str(d) for d in jax.devices()], res=res)))
+"""
+
+
+def test_sharded_batch_matches_one_device(straight, tmp_path):
+    """With two (forced) CPU devices the batch is sharded two ways, and the result equals that of
+    one device; an odd batch is padded and the padding is dropped from the checkpoint."""
+    ref, _, _ = straight
+    if jax.default_backend() != "cpu" or len(jax.devices()) != 1:
+        pytest.skip("the reference run must be on one CPU device")
+    script = _SHARDED_SCRIPT.format(cache=CACHE, settings=json.dumps(dataclasses.asdict(SETTINGS)), starts=STARTS,
+                                    seed=SEED)
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
+    odd = tmp_path / "odd.npz"
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(script), str(odd)], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    res = out["res"]
+    assert len(out["devices"]) == 2 and res["sharding"]["num_devices"] == 2
+    assert res["sharding"]["spec"] == str(PartitionSpec("batch"))
+    assert res["sharding"]["shard_rows"] == [2, 2]  # the optimised batch, as it came out of the Adam chunks
+    assert sorted(res["sharding"]["shard_devices"]) == sorted(out["devices"])
+    _assert_same_results(res, ref, rtol=1e-8)
+
+    # The odd batch against one device, after the first chunk.
+    one = tmp_path / "odd_one.npz"
+    with pytest.raises(DesignInterrupted):
+        _run(starts=3, checkpoint=one, stop_after_chunks=1, verbose=False)
+    a, b = load_checkpoint(odd), load_checkpoint(one)
+    assert a["z"].shape == (3, _space().count()) and a["identity"] == b["identity"]
+    for key in ("z", "best_z", "best_loss"):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-8, atol=1e-12)
+    # Adam's moments are gradients (and their squares), which differ by rounding (~1e-8) between
+    # batch layouts; a member mixed up or lost would differ at O(1).
+    count, mu, nu = a["adam_leaves"]
+    np.testing.assert_array_equal(count, b["adam_leaves"][0])
+    np.testing.assert_allclose(mu, b["adam_leaves"][1], rtol=1e-6, atol=1e-6 * np.max(np.abs(mu)))
+    np.testing.assert_allclose(nu, b["adam_leaves"][2], rtol=1e-6, atol=1e-6 * np.max(np.abs(nu)))
+
+
+# ---------------------------------------------------------------------------- command line
+def _fake_design(calls, error=None):
+    def fake(space, objective_kind, **kwargs):
+        calls.append(kwargs)
+        if error is not None:
+            raise error
+        counts = dict(starts=kwargs["starts"], feasible=0, realisable=0)
+        return dict(space=space.describe(), counts=counts, results=[], value_and_grad_per_s=0.0, timings={},
+                    saved=[], best_violation=1.0, binding="torque", sharding=dict(devices=["cpu"]),
+                    checkpoint=dict(path=str(kwargs["checkpoint"]), resumed_from_chunk=None, chunks=1))
+
+    return fake
+
+
+def test_cli_checkpoint_options(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_enable_cache", lambda: None)
+    calls = []
+    monkeypatch.setattr(multistart, "design", _fake_design(calls))
+    out = tmp_path / "out"
+    assert cli.main(["design", "--quick", "--out", str(out)]) == 0
+    assert calls[-1]["checkpoint"] == out / "checkpoint.npz" and calls[-1]["resume"] is False
+    assert json.loads((out / "summary.json").read_text())["checkpoint"]["path"] == str(out / "checkpoint.npz")
+    assert cli.main(["design", "--quick", "--out", str(out), "--checkpoint", str(tmp_path / "c.npz"), "--resume"]) == 0
+    assert calls[-1]["checkpoint"] == tmp_path / "c.npz" and calls[-1]["resume"] is True
+    capsys.readouterr()
+
+    monkeypatch.setattr(multistart, "design", _fake_design(calls, CheckpointError("checkpoint x does not match")))
+    assert cli.main(["design", "--quick", "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "does not match" in err and "without --resume" in err and len(err.splitlines()) == 1
