@@ -26,7 +26,9 @@ if str(ROOT) not in sys.path:
 
 import jax  # noqa: E402
 
+from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
+from semiquad_jax.design.multistart import gait_of_record  # noqa: E402
 from semiquad_jax.gait import atomic_write_text  # noqa: E402
 
 
@@ -41,7 +43,8 @@ def run(args, out: Path | None = None) -> dict:
     rows = []
     for degree, step, objective, impact in itertools.product(degrees, steps, objectives, impacts):
         t0 = time.perf_counter()
-        res = design(DesignSpace(degree, step, impact), objective, starts=starts, seed=args.seed,
+        space = DesignSpace(degree, step, impact)
+        res = design(space, objective, starts=starts, seed=args.seed,
                      settings=DesignSettings(steps=n_steps, polish=min(8, starts)), verbose=args.verbose)
         feas = [r for r in res["results"] if r["feasible"]]
         best_cot = min(feas, key=lambda r: r["metrics"]["cost_of_transport"], default=None)
@@ -55,6 +58,14 @@ def run(args, out: Path | None = None) -> dict:
                    wall_s=time.perf_counter() - t0, value_and_grad_per_s=res["value_and_grad_per_s"])
         if not feas:
             row.update(best_violation=res["best_violation"], binding=res["binding"])
+        else:  # the best gait through `semiquad simulate --full` (reduced and 10-state model)
+            best = best_cot if objective == "energy" else best_t
+            check = simulate_summary(gait_of_record(space, best, "best"), impact, full=True, cycles=2)
+            fm = check["full"]
+            row.update(simulate_feasible=check["feasible"], full_status=fm.get("status"),
+                       full_cycles=fm.get("cycles_completed"),
+                       full_residual_per_cycle=fm.get("periodicity_residual_norm_per_cycle"),
+                       invariance_residual=check["invariance_residual"])
         rows.append(row)
         print(json.dumps(row), flush=True)
         if out is not None:  # partial results survive an interruption
@@ -70,17 +81,21 @@ def _write(out: Path, result: dict) -> None:
 
 def markdown(result: dict) -> str:
     head = ("| degree | step | objective | impact | feasible/K | realisable | best CoT | best T_tot [s] | "
-            "max abs τ [N m] | wall [s] | binding (none feasible) |")
-    lines = [head, "|" + "---|" * 11]
+            "max abs τ [N m] | full model, 2 cycles (‖Δx‖ per cycle) | wall [s] | binding (none feasible) |")
+    lines = [head, "|" + "---|" * 12]
 
     def fmt(v, spec=".4g"):
         return "—" if v is None else format(v, spec)
 
     for r in result["rows"]:
         binding = f"{r['binding']} ({r['best_violation']:.3g})" if r.get("binding") else ""
+        full = "—"
+        if r.get("full_status"):
+            per = ", ".join(f"{v:.0e}" for v in r.get("full_residual_per_cycle") or [])
+            full = f"{r['full_status']} ({per})"
         lines.append(f"| {r['degree']} | {r['step']} | {r['objective']} | {r['impact']} | {r['feasible']}/{r['starts']} | "
                      f"{r['realisable']} | {fmt(r['best_cost_of_transport'])} | {fmt(r['best_T_tot'])} | "
-                     f"{fmt(r['max_abs_torque'])} | {r['wall_s']:.0f} | {binding} |")
+                     f"{fmt(r['max_abs_torque'])} | {full} | {r['wall_s']:.0f} | {binding} |")
     s = result["settings"]
     lines.append("")
     lines.append(f"K = {s['starts']} random starts, {s['steps']} Adam steps, seed {s['seed']}; "

@@ -51,7 +51,7 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
     t0 = time.perf_counter()
     published = simulate_summary(gait, "thesis")
     kind = "energy" if entry["objective"] == "energy" else "speed"
-    space = DesignSpace(int(entry["order"]), entry["step"], "thesis")
+    space = DesignSpace(int(entry["order"]), entry["step"], "thesis", c1=not args.no_c1)
     weights = None
     if kind == "energy" and published["T_tot"] is not None:
         weights = ObjectiveWeights(max_cycle_time=0.999 * published["T_tot"])
@@ -59,7 +59,7 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
     res = design(space, kind, starts=args.starts, seed=args.seed, settings=settings, weights=weights,
                  save_dir=out_dir / entry["id"], save_best=1, verbose=args.verbose,
                  command=" ".join(sys.argv))
-    row = dict(id=entry["id"], degree=space.degree, step=space.step_name, objective=kind,
+    row = dict(id=entry["id"], degree=space.degree, step=space.step_name, objective=kind, c1=space.rules.c1_at_stop,
                published=_pick(published), starts=res["counts"]["starts"], feasible=res["counts"]["feasible"],
                design_wall_s=res["timings"]["total_s"])
     if res["saved"]:
@@ -79,16 +79,16 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
 
 
 def markdown(result: dict) -> str:
-    lines = ["| published gait | objective | published CoT | ours CoT | published T_tot [s] | ours T_tot [s] | "
+    lines = ["| published gait | objective | C¹ rule | published CoT | ours CoT | published T_tot [s] | ours T_tot [s] | "
              "published max abs τ [N m] | ours max abs τ [N m] | ours better | feasible/K |",
-             "|" + "---|" * 10]
+             "|" + "---|" * 11]
 
     def fmt(v):
         return "—" if v is None else f"{v:.4g}"
 
     for r in result["rows"]:
         p, d = r["published"], r["designed"] or {}
-        lines.append(f"| {r['id']} | {r['objective']} | {fmt(p['cost_of_transport'])} | {fmt(d.get('cost_of_transport'))} | "
+        lines.append(f"| {r['id']} | {r['objective']} | {'yes' if r.get('c1', True) else 'no'} | {fmt(p['cost_of_transport'])} | {fmt(d.get('cost_of_transport'))} | "
                      f"{fmt(p['T_tot'])} | {fmt(d.get('T_tot'))} | {fmt(p['max_abs_torque'])} | "
                      f"{fmt(d.get('max_abs_torque'))} | {'yes' if r['better'] else 'no'} | {r['feasible']}/{r['starts']} |")
     lines.append("")
@@ -103,6 +103,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gaits", default=str(SHARED))
+    ap.add_argument("--ids", nargs="+", default=None, help="only these published gaits")
+    ap.add_argument("--no-c1", action="store_true",
+                    help="no C¹ rule at the θ̇ = 0 switches (the published gaits' own freedom)")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "thesis_comparison.json"))
@@ -112,6 +115,12 @@ def main(argv=None):
     jax.config.update("jax_compilation_cache_dir", args.cache)
     entries = json.loads(Path(args.gaits).read_text())["gaits"]
     gaits = load_gaits(args.gaits)
+    if args.ids:
+        unknown = set(args.ids) - {e["id"] for e in entries}
+        if unknown:
+            ap.error(f"--ids: unknown gaits {sorted(unknown)}")
+        keep = [i for i, e in enumerate(entries) if e["id"] in args.ids]
+        entries, gaits = [entries[i] for i in keep], [gaits[i] for i in keep]
     if args.quick:
         entries, gaits = entries[:2], gaits[:2]
     out = Path(args.out)

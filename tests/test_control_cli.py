@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from semiquad_jax import cli
@@ -47,6 +48,7 @@ def test_closedloop_reduces_transverse_error(controller, capsys):
     assert out["survived"] and out["cycles_completed"] == 3
     assert out["final_transverse_error"] < out["initial_transverse_error"]
     assert out["max_abs_torque"] <= 40.0 + 1e-9
+    assert np.isfinite(out["initial_swing_foot_vy"])
 
 
 @pytest.mark.parametrize("bad", ["foo=0.1", "thetadot=abc", "thetadot"])

@@ -194,6 +194,12 @@ def test_saved_gait_is_an_orbit_of_the_full_model():
         assert np.max(np.abs(fs.x_start[4 * cycle] - np.asarray(x0))) < 1e-8, cycle
     assert np.max(np.abs(fs.x_final - np.asarray(x0))) < 1e-8
     assert float(fs.max_abs_torque) <= RobotParams().torque_limit
+    # The lifting foot's velocity at the nominal start is the impact map's trailing-foot velocity
+    # after the closing impact (two independent paths), and with the thesis's hind-impact
+    # configuration it points down (DESIGN.md §7: no realisable gait there).
+    vy = float(model.swing_foot_velocity(RobotParams(), x0[:5], x0[5:])[1])
+    np.testing.assert_allclose(vy, float(sol.trailing_foot_velocity[1, 1]), rtol=1e-8, atol=1e-12)
+    assert vy < 0
 
 
 @pytest.mark.slow

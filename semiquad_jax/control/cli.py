@@ -76,9 +76,27 @@ def _rho(params, tm, gain):
     return tr.spectral_radius(tr.closed_loop_monodromy(params, tm, gain))
 
 
-def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int = 21,
-                     log=None) -> dict:
-    """Everything `semiquad control` computes, as (JSON-able summary, controller data, model, solution)."""
+def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int | None = None,
+                     log=None, sdp_basis: str = "bspline", sdp_functions: int = 12, sdp_grading: float = 3.0,
+                     dense_factor: int = 10):
+    """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
+
+    Arguments:
+        gait, impact: the gait and the impact mode ("rigid" or "thesis").
+        samples: samples per phase of the transverse model (and of the gain schedules).
+        sdp_basis: "bspline" (default: `sdp_functions` cubic B-splines per phase, knots and
+            `sdp_samples` LMI times graded towards the phase ends with tanh stretching `sdp_grading`,
+            H ⪰ 0 on the coefficients) or "legendre" (degree `sdp_degree`, LMIs at `sdp_samples` of
+            the model's samples, H ⪰ 0 there: the thesis's SDP).  On 2_velocity_small (thesis impact)
+            the raw B-spline gain's spectral radius is 0.0086 against the reference's 0.0092; the
+            Legendre one's 0.134.
+        dense_factor: the residual and LMI checks run on a grid this many times denser than the
+            SDP's LMI sample times.
+        log: callable for progress lines.
+
+    Raises:
+        CliError: when the orbit cannot be polished, or the Riccati sweep or every SDP attempt fails.
+    """
     import jax.numpy as jnp
 
     from ..hybrid import SimConfig, simulate_reduced
@@ -112,19 +130,42 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
         raise _cli_error()(f"periodic Riccati sweep failed on gait {gait.name!r}: {first}") from None
     t_ref = time.perf_counter() - t0
     log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
+    if sdp_basis not in ("bspline", "legendre"):
+        raise _cli_error()(f"SDP basis must be 'bspline' or 'legendre', got {sdp_basis!r}")
+    spline = sdp_basis == "bspline"
+    sdp_samples = 21 if sdp_samples is None else int(sdp_samples)
     # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
-    attempts = [(sdp_degree, sdp_samples), (sdp_degree + 1, sdp_samples + 10), (max(2, sdp_degree - 1), sdp_samples)]
+    size = sdp_functions if spline else sdp_degree
+    attempts = [(size, sdp_samples), (size + (2 if spline else 1), sdp_samples + 10),
+                (max(6 if spline else 2, size - (2 if spline else 1)), sdp_samples)]
     failures = []
-    for sdp_degree, sdp_samples in attempts:
+    for size, sdp_samples in attempts:
         try:
-            res = sdp.solve_sdp(tm, degree=sdp_degree, samples=sdp_samples)
+            if spline:
+                # A, B once on the check grid; the LMI times are every dense_factor-th point of it.
+                times = np.asarray(tm.duration)[:, None] * sdp.graded_times(sdp_samples, sdp_grading)[None]
+                dense_ab = ric.sample_linearisation(params, tm, ric.dense_times(times, dense_factor))
+                # Direct Clarabel: through cvxpy this basis ends in an inexact status that cvxpy
+                # rejects (solve_sdp's `backend`); the Legendre basis goes through cvxpy.
+                res = sdp.solve_sdp(tm, basis=sdp.spline_basis(size, 3, sdp_grading), positive="coefficients",
+                                    lmi_samples=(times, *(v[:, ::dense_factor] for v in dense_ab)),
+                                    backend="clarabel")
+            else:
+                dense_ab = None
+                res = sdp.solve_sdp(tm, degree=size, samples=sdp_samples)
             break
         except Exception as err:  # noqa: BLE001 - a solver failure is reported, then retried
-            failures.append(f"degree {sdp_degree}, {sdp_samples} samples: {err}")
+            failures.append(f"{'functions' if spline else 'degree'} {size}, {sdp_samples} samples: {err}")
             log(f"SDP failed ({failures[-1]}); retrying")
     else:
         raise _cli_error()("SDP solve failed: " + "; ".join(failures)) from None
+    sdp_degree = res.basis.degree
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
+    t0 = time.perf_counter()
+    check = sdp.dense_check(params, tm, ph.theta_end, ph.thetadot_end, reference, res, factor=dense_factor,
+                            linearisation=dense_ab)
+    t_dense = time.perf_counter() - t0
+    log(f"dense check ({check.times.shape[1]} points/phase) in {t_dense:.1f} s")
     t0 = time.perf_counter()
     polished = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
                                     max_sweeps=1)
@@ -159,12 +200,15 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
         "riccati_sweeps": reference.sweeps, "riccati_residual": reference.residual,
         "sdp_polished_residual": polished.residual,
         "sdp_status": res.status, "sdp_objective": float(res.objective),
-        "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones),
+        "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones), "sdp_iterations": int(res.iterations),
+        "sdp_basis": res.basis.kind, "sdp_basis_functions": int(res.basis.size),
+        "sdp_grading": float(sdp_grading) if spline else 0.0,
         "sdp_degree": sdp_degree, "sdp_lmi_samples": sdp_samples, "sdp_failed_attempts": failures,
         "sdp_build_seconds": float(res.build_time), "sdp_solve_seconds": float(res.solve_time),
+        **_dense_summary(check, dense_factor),
         "seconds": {"polish": t_polish, "linearise": t_lin, "reference": t_ref, "sdp_build": float(res.build_time),
                     "sdp_solve": float(res.solve_time), "sdp_polish_sweep": t_pol, "constant": t_const,
-                    "lqr": t_lqr},
+                    "lqr": t_lqr, "dense_check": t_dense},
     }
     data = {
         "format": FORMAT, "id": gait.name, "impact": impact, "thetadot0": float(gait.thetadot0),
@@ -173,12 +217,49 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
                     "q_jump": np.asarray(w.q_jump).tolist()},
         "transverse_model": {f: np.asarray(getattr(tm, f)).tolist() for f in _TM_FIELDS},
         "gains": {name: g.tolist() for name, g in gains.items()},
-        "sdp": {"coefficients": np.asarray(res.coefficients).tolist(), "degree": sdp_degree},
+        "sdp": {"coefficients": np.asarray(res.coefficients).tolist(), "degree": sdp_degree, "basis": res.basis.kind,
+                "knots": list(res.basis.knots), "sample_times": np.asarray(res.sample_times).tolist()},
         "h": {"reference": np.asarray(reference.h).tolist(), "sdp": np.asarray(res.h).tolist(),
               "sdp_polished": np.asarray(polished.h).tolist()},
         "summary": summary,
     }
     return summary, data, tm, sol, gains
+
+
+RESIDUAL_NORMALISATION = "|F|_F / (|dH/dt|_F + |A'H + HA|_F + |HBR^-1B'H|_F + |Q|_F), F = dH/dt + A'H + HA - HBR^-1B'H + Q"
+LMI_VIOLATION_TOL = 1e-6
+
+
+def _dense_summary(check, factor: int) -> dict:
+    """The JSON keys of a sdp.DenseCheck: maxima of the residuals, minima of the LMI eigenvalues
+    (overall and per phase), and the fraction of grid points where an LMI is violated by more than
+    LMI_VIOLATION_TOL relative to its norm."""
+    def per_phase(v, fn):
+        return [float(fn(row)) for row in v]
+
+    return {
+        "dense_grid_factor": int(factor), "dense_grid_points_per_phase": int(check.times.shape[1]),
+        "riccati_residual_normalisation": RESIDUAL_NORMALISATION,
+        "riccati_residual_reference_dense": float(np.max(check.residual_reference)),
+        "riccati_residual_reference_dense_median": float(np.median(check.residual_reference)),
+        "riccati_residual_reference_dense_per_phase": per_phase(check.residual_reference, np.max),
+        "riccati_residual_sdp_dense": float(np.max(check.residual_sdp)),
+        "riccati_residual_sdp_dense_median": float(np.median(check.residual_sdp)),
+        "riccati_residual_sdp_dense_per_phase": per_phase(check.residual_sdp, np.max),
+        "lmi_min_eigenvalue_dense": float(np.min(check.lmi_min_eigenvalue)),
+        "lmi_min_eigenvalue_dense_per_phase": per_phase(check.lmi_min_eigenvalue, np.min),
+        "lmi_min_eigenvalue_dense_relative": float(np.min(check.lmi_min_eigenvalue_relative)),
+        "lmi_violated_fraction_dense": float(np.mean(check.lmi_min_eigenvalue_relative < -LMI_VIOLATION_TOL)),
+        "lmi_min_eigenvalue_samples": float(np.min(check.lmi_min_eigenvalue_samples)),
+        "lmi_min_eigenvalue_samples_relative": float(np.min(check.lmi_min_eigenvalue_samples_relative)),
+        "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue],
+    }
+
+
+def _basis_text(s: dict) -> str:
+    if s.get("sdp_basis", "legendre") == "legendre":
+        return f"Legendre degree {s['sdp_degree']}"
+    return f"{s['sdp_basis_functions']} cubic B-splines/phase, grading {s['sdp_grading']:g}"
 
 
 def _summary_text(s: dict) -> str:
@@ -193,11 +274,24 @@ def _summary_text(s: dict) -> str:
         lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
     sec = s["seconds"]
     lines += [f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",
-              f"  SDP: {s['sdp_variables']} variables, {s['sdp_cones']} PSD cones (degree {s['sdp_degree']}, "
+              f"  SDP: {s['sdp_variables']} variables, {s['sdp_cones']} PSD cones ({_basis_text(s)}, "
               f"{s['sdp_lmi_samples']} LMI samples/phase), {s['sdp_status']}, build {s['sdp_build_seconds']:.1f} s, "
               f"solve {s['sdp_solve_seconds']:.1f} s; polish sweep residual {s['sdp_polished_residual']:.2e} "
               f"({sec['sdp_polish_sweep']:.1f} s)",
               f"  linearisation {sec['linearise']:.1f} s, pointwise LQR {sec['lqr']:.2f} s, constant {sec['constant']:.3f} s"]
+    if "riccati_residual_reference_dense" in s:
+        lines += [
+            f"  dense check ({s['dense_grid_factor']}x the SDP's LMI samples, {s['dense_grid_points_per_phase']} points/phase, "
+            f"{sec.get('dense_check', 0.0):.1f} s):",
+            f"    Riccati residual, max (median): reference {s['riccati_residual_reference_dense']:.2e} "
+            f"({s['riccati_residual_reference_dense_median']:.1e}), SDP {s['riccati_residual_sdp_dense']:.2e} "
+            f"({s['riccati_residual_sdp_dense_median']:.1e})",
+            f"      normalised as {s['riccati_residual_normalisation']}",
+            f"    SDP LMI min eigenvalue: at the samples {s['lmi_min_eigenvalue_samples']:.3g} (relative "
+            f"{s['lmi_min_eigenvalue_samples_relative']:.1e}), dense {s['lmi_min_eigenvalue_dense']:.3g} (relative "
+            f"{s['lmi_min_eigenvalue_dense_relative']:.1e}; violated at {100 * s['lmi_violated_fraction_dense']:.0f}% "
+            "of points)",
+            "    jump LMI min eigenvalues: " + ", ".join(f"{v:.3g}" for v in s["jump_lmi_min_eigenvalue"])]
     return "\n".join(lines)
 
 
@@ -211,7 +305,20 @@ def cmd_control(args) -> int:
     if args.samples < 4:
         raise _cli_error()(f"--samples must be >= 4, got {args.samples}")
     log = (lambda msg: None) if args.json else (lambda msg: print(msg, flush=True))
-    summary, data, *_ = build_controller(gait, args.impact, samples=args.samples, log=log)
+    if args.sdp_functions < 4:
+        raise _cli_error()(f"--sdp-functions must be >= 4, got {args.sdp_functions}")
+    if args.sdp_degree < 1:
+        raise _cli_error()(f"--sdp-degree must be >= 1, got {args.sdp_degree}")
+    if not (np.isfinite(args.sdp_grading) and 0.0 <= args.sdp_grading <= 6.0):
+        raise _cli_error()(f"--sdp-grading must be in [0, 6], got {args.sdp_grading}")
+    if args.sdp_samples is not None:
+        low, high = ((args.sdp_functions, 1000) if args.sdp_basis == "bspline" else (args.sdp_degree + 1, args.samples))
+        if not low <= args.sdp_samples <= high:
+            raise _cli_error()(f"--sdp-samples must be in [{low}, {high}] for the {args.sdp_basis} basis, "
+                               f"got {args.sdp_samples}")
+    summary, data, *_ = build_controller(gait, args.impact, samples=args.samples, log=log, sdp_basis=args.sdp_basis,
+                                         sdp_functions=args.sdp_functions, sdp_degree=args.sdp_degree,
+                                         sdp_samples=args.sdp_samples, sdp_grading=args.sdp_grading)
     out.mkdir(parents=True, exist_ok=True)
     (out / "controller.json").write_text(json.dumps(data))
     text = _summary_text(summary)
@@ -324,7 +431,8 @@ def cmd_closedloop(args) -> int:
            "initial_transverse_error": r["initial_error"],
            "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
            "max_abs_torque": r["max_abs_torque"], "status": Status(r["status"]).name.lower(),
-           "failed_phase": r["failed_phase"] or None, "seconds": time.perf_counter() - t0}
+           "failed_phase": r["failed_phase"] or None, "initial_swing_foot_vy": r["initial_swing_foot_vy"],
+           "seconds": time.perf_counter() - t0}
     if args.json:
         print(json.dumps(out))
     else:
@@ -336,6 +444,9 @@ def cmd_closedloop(args) -> int:
               + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})"))
         print(f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
               f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)")
+        if out["initial_swing_foot_vy"] < 0:
+            print(f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
+                  "the law has to reverse that at once (the model has no double-support phase)")
     return 0
 
 
@@ -346,6 +457,14 @@ def register(sub) -> None:
     p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
     p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid", help="impact model (default rigid)")
     p.add_argument("--samples", type=int, default=41, help="samples per phase of the transverse model")
+    p.add_argument("--sdp-basis", choices=("bspline", "legendre"), default="bspline",
+                   help="basis of H per phase in the SDP (default bspline; legendre is the thesis's)")
+    p.add_argument("--sdp-functions", type=int, default=12, help="B-splines per phase (default 12)")
+    p.add_argument("--sdp-degree", type=int, default=4, help="Legendre degree (default 4)")
+    p.add_argument("--sdp-samples", type=int, default=None,
+                   help="LMI sample times per phase (default 21; graded for bspline)")
+    p.add_argument("--sdp-grading", type=float, default=3.0,
+                   help="tanh stretching of the B-spline knots and LMI times towards the phase ends (default 3)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_control)
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import full
+from .. import full, model
 from ..gait import PHASE_DIRECTION
 from ..hybrid import HybridSolution, SimConfig, Status
 from ..params import RobotParams
@@ -73,13 +73,17 @@ def transverse_error(tm: TransverseModel, x, k=0):
 
 
 def _summary(tm, params, config, res, x0):
-    """Per-run numbers (vmap-able): survived, cycles, ‖x⊥‖ at the start and after the last cycle."""
+    """Per-run numbers (vmap-able): survived, cycles, ‖x⊥‖ at the start and after the last cycle,
+    and the lifting foot's vertical velocity at the start (negative: the foot starts moving into
+    the floor, and the torque law has to reverse it within the first instants — the model has no
+    double-support phase to absorb it)."""
     x_last = switch_map(params, config, 3, tm.curve(0), res.x_end[-1])
     ok = res.status == Status.OK
     final = jnp.where(ok, jnp.linalg.norm(transverse_error(tm, x_last)), jnp.nan)
     return dict(survived=ok, cycles_completed=res.cycles_completed,
                 initial_error=jnp.linalg.norm(transverse_error(tm, x0)), final_error=final,
-                max_abs_torque=res.max_abs_torque, status=res.status, failed_phase=res.failed_phase)
+                max_abs_torque=res.max_abs_torque, status=res.status, failed_phase=res.failed_phase,
+                initial_swing_foot_vy=model.swing_foot_velocity(params, x0[:5], x0[5:])[1])
 
 
 def run_cycles(sol: HybridSolution, tm: TransverseModel, law, params: RobotParams | None = None,
@@ -92,7 +96,8 @@ def run_cycles(sol: HybridSolution, tm: TransverseModel, law, params: RobotParam
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, floor)
     out = _summary(tm, params, config, res, x0)
-    return {key: (bool(v) if key == "survived" else float(v) if "error" in key or "torque" in key else int(v))
+    return {key: (bool(v) if key == "survived" else float(v) if "error" in key or "torque" in key or "vy" in key
+                  else int(v))
             for key, v in out.items()}
 
 

@@ -11,6 +11,11 @@ as an array (4 phases, N samples, 4, 9), v = K(t) x⊥; between samples they are
       −Ḣ = AᵀH + HA + Q − H B R⁻¹ Bᵀ H   in each phase,   H_k(T_k) = J_kᵀ H_{k+1}(0) J_k + Q_J,
 
   solved by backward sweeps over the cycle until H(0) is periodic; K = −R⁻¹BᵀH.
+
+Checks of a solution between the samples: :func:`sample_linearisation` gives A(t), B(t) at any times,
+:func:`dense_times` a grid finer than given sample times, :func:`reference_on_grid` the reference H and
+Ḣ there (re-integrated from its converged end values) and :func:`riccati_residual` the relative residual
+of the differential equation for any (H, Ḣ).
 """
 
 from __future__ import annotations
@@ -19,16 +24,17 @@ from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 import scipy.signal
 
 from .. import reduced
-from .transverse import N_PERP, TransverseModel, linearisation
+from .transverse import N_PERP, TransverseModel, linearisation, phase_transition
 
 __all__ = ["Weights", "RiccatiSolution", "constant_gain", "pointwise_lqr", "periodic_riccati", "riccati_gain",
-           "backward_phase"]
+           "backward_phase", "sample_linearisation", "dense_times", "reference_on_grid", "riccati_residual"]
 
 
 class Weights(NamedTuple):
@@ -92,9 +98,12 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
 
 
 @eqx.filter_jit
-def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol=1e-10):
+def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol=1e-10,
+                   derivative: bool = False):
     """Integrate the Riccati differential equation of one phase backwards from H(T) = `h_end`;
-    returns H at the times `ts` (increasing, from 0 to T)."""
+    returns H at the times `ts` (increasing, from 0 to T), and with `derivative` also Ḣ there, the
+    time derivative of the solver's dense (Dopri8) interpolant — not the right-hand side, so that
+    the residual of the equation measures the solution, not the formula it was integrated with."""
     r_inv = jnp.linalg.inv(r)
 
     def field(s, y, args):  # s = T − t
@@ -109,11 +118,16 @@ def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, 
     y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), h_end.ravel()])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field), diffrax.Dopri8(), t0=0.0, t1=duration, dt0=None, y0=y0,
-        saveat=diffrax.SaveAt(ts=(duration - ts)[::-1]),
+        saveat=diffrax.SaveAt(ts=(duration - ts)[::-1], dense=derivative),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
         max_steps=16384,
     )
-    return sol.ys[::-1, 2:].reshape(-1, 9, 9)
+    h = sol.ys[::-1, 2:].reshape(-1, 9, 9)
+    if not derivative:
+        return h
+    # s = T − t, so dH/dt = −dH/ds.
+    hdot = -jax.vmap(sol.derivative)(duration - ts)[:, 2:].reshape(-1, 9, 9)
+    return h, 0.5 * (hdot + jnp.swapaxes(hdot, -1, -2))
 
 
 def periodic_riccati(params, tm: TransverseModel, theta_end, thetadot_end, weights: Weights = Weights(),
@@ -146,3 +160,102 @@ def periodic_riccati(params, tm: TransverseModel, theta_end, thetadot_end, weigh
             break
     h = np.stack([np.asarray(v) for v in hs])
     return RiccatiSolution(h=h, gain=riccati_gain(np.asarray(tm.b), h, weights.r), sweeps=sweep, residual=residual)
+
+
+@eqx.filter_jit
+def _phase_samples(params, curve, theta_start, thetadot_start, duration, ts):
+    theta, thetadot, _ = phase_transition(params, curve, theta_start, thetadot_start, duration, ts)
+    a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
+    return theta, thetadot, a, b
+
+
+def sample_linearisation(params, tm: TransverseModel, times):
+    """A(t), B(t) of the transverse linearisation at arbitrary times within each phase.
+
+    Arguments:
+        params: robot parameters.
+        tm: transverse model (its phase curves, starts and durations).
+        times: (4, N) times in each phase, in [0, T_k], increasing (the same N for each phase).
+
+    Returns:
+        (a, b): (4, N, 9, 9) and (4, N, 9, 4), at θ*(t), θ̇*(t) of the nominal motion integrated
+        forwards from the phase start (as in transverse.linearise_orbit).
+
+    Raises:
+        ValueError: if `times` is not (4, N) with N ≥ 2, increasing and within the phases.
+    """
+    times = np.asarray(times, dtype=float)
+    durations = np.asarray(tm.duration)
+    if times.ndim != 2 or times.shape[0] != 4 or times.shape[1] < 2:
+        raise ValueError(f"`times` must have shape (4, N) with N >= 2, got {times.shape}")
+    tol = 1e-12 * durations
+    if np.any(np.diff(times, axis=1) <= 0) or np.any(times[:, 0] < -tol) or np.any(times[:, -1] > durations + tol):
+        raise ValueError("`times` must increase within each phase and lie in [0, T_k]")
+    out = [_phase_samples(params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k],
+                          jnp.asarray(np.clip(times[k], 0.0, durations[k]))) for k in range(4)]
+    return np.stack([np.asarray(o[2]) for o in out]), np.stack([np.asarray(o[3]) for o in out])
+
+
+def dense_times(times, factor: int = 10) -> np.ndarray:
+    """Each interval between consecutive `times` (…, N) cut into `factor` equal parts: (…, factor(N−1)+1),
+    containing the original times."""
+    times = np.asarray(times, dtype=float)
+    if factor < 1:
+        raise ValueError(f"`factor` must be >= 1, got {factor}")
+    frac = np.arange(factor) / factor
+    inner = (times[..., :-1, None] + frac * np.diff(times, axis=-1)[..., None]).reshape(*times.shape[:-1], -1)
+    return np.concatenate([inner, times[..., -1:]], axis=-1)
+
+
+def reference_on_grid(params, tm: TransverseModel, theta_end, thetadot_end, solution: RiccatiSolution, times,
+                      weights: Weights = Weights(), rtol: float = 1e-10):
+    """The periodic Riccati reference H and Ḣ at arbitrary times: each phase re-integrated backwards
+    from its converged end value H_k(T_k) = J_kᵀ H_{k+1}(0) J_k + Q_J.
+
+    Arguments:
+        params, tm, theta_end, thetadot_end: as for :func:`periodic_riccati`.
+        solution: its converged result.
+        times: (4, N) times per phase in [0, T_k], increasing.
+        weights: the weights `solution` was computed with.
+        rtol: tolerance of the integration.
+
+    Returns:
+        (h, hdot), each (4, N, 9, 9); Ḣ is the derivative of the solver's interpolant.
+    """
+    q, r, qj = (np.asarray(w, dtype=float) for w in weights)
+    jumps = np.asarray(tm.jumps)
+    h0 = np.asarray(solution.h)[:, 0]
+    hs, hdots = [], []
+    for k in range(4):
+        h_end = jumps[k].T @ h0[(k + 1) % 4] @ jumps[k] + qj
+        h, hdot = backward_phase(params, tm.curve(k), theta_end[k], thetadot_end[k], tm.duration[k],
+                                 jnp.asarray(times[k], dtype=float), jnp.asarray(h_end), jnp.asarray(q), jnp.asarray(r),
+                                 rtol, derivative=True)
+        hs.append(np.asarray(h))
+        hdots.append(np.asarray(hdot))
+    return np.stack(hs), np.stack(hdots)
+
+
+def riccati_residual(a, b, h, hdot, weights: Weights = Weights()) -> np.ndarray:
+    """Relative residual of the Riccati differential equation at each sample.
+
+    With F = Ḣ + AᵀH + HA − HBR⁻¹BᵀH + Q, the value is
+    ‖F‖_F / (‖Ḣ‖_F + ‖AᵀH + HA‖_F + ‖HBR⁻¹BᵀH‖_F + ‖Q‖_F): the residual against the sizes of the
+    terms it balances (dimensionless, independent of the scale of Q and R, 0 for an exact solution
+    and at most 1 by the triangle inequality).
+
+    Arguments:
+        a, b: A(t), B(t) (…, 9, 9), (…, 9, 4).
+        h, hdot: H(t), Ḣ(t) (…, 9, 9) at the same samples.
+        weights: Q and R.
+
+    Returns:
+        The relative residual (…).
+    """
+    q, r = np.asarray(weights.q, dtype=float), np.asarray(weights.r, dtype=float)
+    a, b, h, hdot = (np.asarray(v, dtype=float) for v in (a, b, h, hdot))
+    lin = np.swapaxes(a, -1, -2) @ h + h @ a
+    hb = h @ b
+    quad = hb @ np.linalg.solve(r, np.swapaxes(hb, -1, -2))
+    norm = lambda m: np.linalg.norm(m, axis=(-2, -1))  # noqa: E731
+    return norm(hdot + lin - quad + q) / (norm(hdot) + norm(lin) + norm(quad) + norm(q))
