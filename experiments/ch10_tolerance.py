@@ -2,7 +2,8 @@
 
 θ̇0 errors of several sizes (both signs) from the nominal start of the polished (periodic) gait,
 batched by vmap (closed_loop.tolerance_sweep), for open loop (nominal torques), the constraint PD,
-the pointwise-LQR and the SDP transverse feedback, with 40 N m saturation: survival fraction over
+the pointwise-LQR, the SDP and the periodic Riccati transverse feedback (the gains of
+``semiquad control``), with 40 N m saturation: survival fraction over
 10 cycles (5 with --quick) and the median final ‖x⊥‖ of the survivors.  Then the SDP law over a
 bump/step of ±5 mm, ±1 cm, ±5 cm at the first front-foot landing (full.bump_floor).  Thesis-mode
 gait 2_velocity_small by default; in rigid mode semiquad_jax/data/rigid_medium_deg3.json if it exists.
@@ -12,6 +13,7 @@ gait 2_velocity_small by default; in rigid mode semiquad_jax/data/rigid_medium_d
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -25,28 +27,20 @@ def study(gait, impact, quick, out, log):
 
     from semiquad_jax import full, plots
     from semiquad_jax.control import closed_loop as cl
-    from semiquad_jax.control import riccati as ric
-    from semiquad_jax.control import sdp
-    from semiquad_jax.control import transverse as tr
-    from semiquad_jax.control.cli import polish_periodic
-    from semiquad_jax.hybrid import SimConfig, simulate_reduced
+    from semiquad_jax.control.cli import build_controller
+    from semiquad_jax.hybrid import SimConfig
     from semiquad_jax.params import RobotParams
 
     params = RobotParams()
-    config = SimConfig.for_impact(impact, grid=0)
-    gait, _ = polish_periodic(gait, params, config)
-    sol = simulate_reduced(gait, params, config)
-    if int(sol.status) != 0:
-        return dict(gait=gait.name, impact=impact, skipped="nominal reduced cycle fails")
-    tm = tr.linearise_orbit(sol, params, config, samples=41)
-    lqr = ric.pointwise_lqr(tm)
-    res = sdp.solve_sdp(tm, degree=4, samples=21)
-    rho = {"lqr": tr.spectral_radius(tr.closed_loop_monodromy(params, tm, lqr)),
-           "sdp": tr.spectral_radius(tr.closed_loop_monodromy(params, tm, res.gain))}
-    log(f"{impact} {gait.name}: gains ready; ρ LQR {rho['lqr']:.4g}, ρ SDP {rho['sdp']:.4g} "
-        f"(SDP solve {res.solve_time:.1f} s)")
+    # The gains of `semiquad control` (graded B-spline SDP, periodic Riccati reference, LQR).
+    summary, _, tm, sol, gains = build_controller(gait, impact, samples=41, log=log)
+    gait = dataclasses.replace(gait, thetadot0=summary["thetadot0"])
+    rho = {name: summary[f"spectral_radius_{name}"] for name in ("lqr", "sdp", "reference")}
+    log(f"{impact} {gait.name}: gains ready; ρ LQR {rho['lqr']:.4g}, ρ SDP {rho['sdp']:.4g}, "
+        f"ρ Riccati {rho['reference']:.4g} (SDP solve {summary['sdp_solve_seconds']:.1f} s)")
     laws = {"open loop": full.NominalTorque(), "constraint PD": full.ConstraintPD(),
-            "pointwise LQR": cl.feedback_law(tm, lqr), "SDP": cl.feedback_law(tm, res.gain)}
+            "pointwise LQR": cl.feedback_law(tm, gains["lqr"]), "SDP": cl.feedback_law(tm, gains["sdp"]),
+            "Riccati reference": cl.feedback_law(tm, gains["reference"])}
     cycles = 5 if quick else 10
     sizes = (0.05, 0.1, 0.2, 0.4) if quick else (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7)
     run_config = SimConfig.for_impact(impact, grid=4)
@@ -73,7 +67,7 @@ def study(gait, impact, quick, out, log):
             log(f"  floor {dh * 100:+5.1f} cm, {name}: {'survives' if r['survived'] else 'falls'} "
                 f"({r['cycles_completed']}/{cycles} cycles), final ‖x⊥‖ {fin}, max |τ| {r['max_abs_torque']:.1f} N m")
     return dict(gait=gait.name, impact=impact, thetadot0=float(gait.thetadot0), cycles=cycles,
-                spectral_radius=rho, sdp_solve_seconds=res.solve_time, tolerance=sweep, floor=floors,
+                spectral_radius=rho, sdp_solve_seconds=summary["sdp_solve_seconds"], tolerance=sweep, floor=floors,
                 floor_note=("thesis impact: the switch is at θ = θ_b, so the floor height has no effect"
                             if impact == "thesis" else "rigid impact: the swing foot lands at the floor height"))
 
