@@ -15,7 +15,7 @@ the designed gait semiquad_jax/data/rigid_medium_deg3.json if it exists.
 from __future__ import annotations
 
 import numpy as np
-from _common import RIGID_GAIT, THESIS_GAITS, Progress, parser, setup, write_json
+from _common import Progress, parser, run_studies, setup
 
 THETADOT_ERRORS = (0.02, 0.05, 0.2, 0.7)
 CONSTRAINT_ERRORS = ((0.01, 0.055), (0.02, 0.11))
@@ -111,22 +111,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch07")
-    import semiquad_jax as sq
-
     cycles = args.cycles or (2 if args.quick else 3)
-    result = dict(
-        experiment="ch07_open_loop", quick=args.quick, law="NominalTorque (saturated at 40 N m)", studies=[]
-    )
-    result["studies"].append(
-        study(sq.load_gait(THESIS_GAITS, args.gait), "thesis", cycles, args.quick, out, log)
-    )
-    if RIGID_GAIT.exists():
-        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid", cycles, args.quick, out, log))
-    else:
-        log(f"rigid study skipped: {RIGID_GAIT} not found")
-        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
-    write_json(out / "ch07_open_loop.json", result)
-    log(f"wrote {out / 'ch07_open_loop.json'}")
+    run_studies("ch07_open_loop", lambda gait, impact: study(gait, impact, cycles, args.quick, out, log), args.gait,
+                out, log, quick=args.quick, law="NominalTorque (saturated at 40 N m)")
 
 
 if __name__ == "__main__":

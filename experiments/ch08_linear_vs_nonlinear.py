@@ -13,7 +13,7 @@ polished to the fixed point of the reduced return map.  Thesis-mode gait: a publ
 from __future__ import annotations
 
 import numpy as np
-from _common import RIGID_GAIT, THESIS_GAITS, Progress, parser, setup, write_json
+from _common import Progress, parser, run_studies, setup
 
 LABELS = ["I"] + [f"y{j}" for j in range(2, 6)] + [f"ẏ{j}" for j in range(2, 6)]
 
@@ -89,19 +89,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch08")
-    import semiquad_jax as sq
-
     errors = (0.01,) if args.quick else (0.01, 0.05)
     grid = 24 if args.quick else 64
-    result = dict(experiment="ch08_linear_vs_nonlinear", quick=args.quick, law="ÿ = 0 (v = 0), unsaturated",
-                  studies=[study(sq.load_gait(THESIS_GAITS, args.gait), "thesis", errors, grid, out, log)])
-    if RIGID_GAIT.exists():
-        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid", errors, grid, out, log))
-    else:
-        log(f"rigid study skipped: {RIGID_GAIT} not found")
-        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
-    write_json(out / "ch08_linear_vs_nonlinear.json", result)
-    log(f"wrote {out / 'ch08_linear_vs_nonlinear.json'}")
+    run_studies("ch08_linear_vs_nonlinear", lambda gait, impact: study(gait, impact, errors, grid, out, log), args.gait,
+                out, log, quick=args.quick, law="ÿ = 0 (v = 0), unsaturated")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ semiquad_jax/data/rigid_medium_deg3.json if it exists.
 from __future__ import annotations
 
 import numpy as np
-from _common import RIGID_GAIT, THESIS_GAITS, Progress, parser, setup, write_json
+from _common import Progress, parser, run_studies, setup
 
 LAW_LABELS = {"constant": "constant gain", "lqr": "pointwise LQR", "reference": "periodic Riccati",
               "sdp": "SDP", "sdp_polished": "SDP + 1 sweep"}
@@ -87,17 +87,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch09")
-    import semiquad_jax as sq
-
-    result = dict(experiment="ch09_controllers", quick=args.quick,
-                  studies=[study(sq.load_gait(THESIS_GAITS, args.gait), "thesis", args.quick, out, log)])
-    if RIGID_GAIT.exists():
-        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid", args.quick, out, log))
-    else:
-        log(f"rigid study skipped: {RIGID_GAIT} not found")
-        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
-    write_json(out / "ch09_controllers.json", result)
-    log(f"wrote {out / 'ch09_controllers.json'}")
+    run_studies("ch09_controllers", lambda gait, impact: study(gait, impact, args.quick, out, log), args.gait,
+                out, log, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import dataclasses
 import time
 
 import numpy as np
-from _common import RIGID_GAIT, THESIS_GAITS, Progress, parser, setup, write_json
+from _common import Progress, parser, run_studies, setup
 
 FLOORS = (0.005, -0.005, 0.01, -0.01, 0.05, -0.05)
 
@@ -78,17 +78,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch10")
-    import semiquad_jax as sq
-
-    result = dict(experiment="ch10_tolerance", quick=args.quick, saturation="40 N m",
-                  studies=[study(sq.load_gait(THESIS_GAITS, args.gait), "thesis", args.quick, out, log)])
-    if RIGID_GAIT.exists():
-        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid", args.quick, out, log))
-    else:
-        log(f"rigid study skipped: {RIGID_GAIT} not found")
-        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
-    write_json(out / "ch10_tolerance.json", result)
-    log(f"wrote {out / 'ch10_tolerance.json'}")
+    run_studies("ch10_tolerance", lambda gait, impact: study(gait, impact, args.quick, out, log), args.gait,
+                out, log, quick=args.quick, saturation="40 N m")
 
 
 if __name__ == "__main__":

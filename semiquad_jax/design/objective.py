@@ -114,6 +114,25 @@ def _hinge2(x):
     return jnp.square(jnp.maximum(x, 0.0))
 
 
+def _realisability_penalties(w: ObjectiveWeights, mg: float, mu: float, impact: str, normal_force,
+                             tangential_force, impulse, trailing_vy) -> dict:
+    """Squared-hinge penalties of realisability (shared by both objectives): stance normal force
+    ≥ margin·m g and |f_t| ≤ (1 − margin) μ f_n at the samples; in rigid mode impulses with I_n > 0
+    inside the friction cone; trailing-foot lift-off v_y ≥ margin after both impacts."""
+    fn, ft = normal_force / mg, tangential_force / mg
+    imp_t, imp_n = impulse[:, 0], impulse[:, 1]
+    pen = dict(
+        normal_force=w.normal_force * jnp.sum(_hinge2(w.normal_margin - fn)),
+        friction=w.friction * jnp.sum(_hinge2(jnp.sqrt(ft**2 + 1e-12) - (1 - w.friction_margin) * mu * fn)),
+    )
+    if impact == "rigid":
+        pen["impulse"] = w.impulse * jnp.sum(
+            _hinge2(1e-3 - imp_n) + _hinge2(jnp.sqrt(imp_t**2 + 1e-12) - (1 - w.friction_margin) * mu * imp_n)
+        )
+    pen["trailing_velocity"] = w.trailing_velocity * jnp.sum(_hinge2(w.trailing_margin - trailing_vy))
+    return pen
+
+
 def _sample(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """The constraint quantities of :func:`metrics.phase_samples`, under the penalties' names."""
     s = metrics.phase_samples(params, curve, theta, thetadot)
@@ -221,17 +240,8 @@ def make_sim_objective(
         if w.invariance:
             pen["invariance"] = w.invariance * jnp.sum(jnp.where(ok, sol.invariance_residual[1], 0.0) ** 2)
         if realisable:
-            fn, ft = s["force_n"] / mg, s["force_t"] / mg
-            imp_t, imp_n = sol.impulse[:, 0], sol.impulse[:, 1]
-            pen["normal_force"] = w.normal_force * jnp.sum(_hinge2(w.normal_margin - fn))
-            pen["friction"] = w.friction * jnp.sum(_hinge2(jnp.sqrt(ft**2 + 1e-12) - (1 - w.friction_margin) * mu * fn))
-            if space.impact == "rigid":
-                pen["impulse"] = w.impulse * jnp.sum(
-                    _hinge2(1e-3 - imp_n) + _hinge2(jnp.sqrt(imp_t**2 + 1e-12) - (1 - w.friction_margin) * mu * imp_n)
-                )
-            pen["trailing_velocity"] = w.trailing_velocity * jnp.sum(
-                _hinge2(w.trailing_margin - sol.trailing_foot_velocity[:, 1])
-            )
+            pen.update(_realisability_penalties(w, mg, mu, space.impact, s["force_n"], s["force_t"], sol.impulse,
+                                                sol.trailing_foot_velocity[:, 1]))
 
         # Failure: constant by phase reached, plus a smooth distance to finishing that phase.
         k = jnp.clip(sol.failed_phase - 1, 0, 3)
@@ -333,15 +343,8 @@ def make_objective(
         if w.max_cycle_time is not None:
             pen["cycle_time"] = w.cycle_time * _hinge2(f["T_tot"] - w.max_cycle_time)
         if realisable:
-            fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
-            imp_t, imp_n = f["impulse"][:, 0], f["impulse"][:, 1]
-            pen["normal_force"] = w.normal_force * jnp.sum(_hinge2(w.normal_margin - fn))
-            pen["friction"] = w.friction * jnp.sum(_hinge2(jnp.sqrt(ft**2 + 1e-12) - (1 - w.friction_margin) * mu * fn))
-            if space.impact == "rigid":
-                pen["impulse"] = w.impulse * jnp.sum(
-                    _hinge2(1e-3 - imp_n) + _hinge2(jnp.sqrt(imp_t**2 + 1e-12) - (1 - w.friction_margin) * mu * imp_n)
-                )
-            pen["trailing_velocity"] = w.trailing_velocity * jnp.sum(_hinge2(w.trailing_margin - f["trailing_vy"]))
+            pen.update(_realisability_penalties(w, mg, mu, space.impact, s["normal_force"], s["tangential_force"],
+                                                f["impulse"], f["trailing_vy"]))
         total = cost + sum(pen.values())
         finite = jnp.isfinite(total)
         # log(1 + ·): monotone, so the minimiser is unchanged, but far-off members (penalties up
