@@ -28,6 +28,8 @@ ap.add_argument("--torque-margin", type=float, default=None, help="fraction of 4
 ap.add_argument("--invariance", type=float, default=None, help="weight of the closing-impact invariance residual")
 ap.add_argument("--clearance-margin", type=float, default=None, help="swing-foot clearance kept free [m]")
 ap.add_argument("--trailing-margin", type=float, default=None, help="trailing-foot lift-off velocity kept [m/s]")
+ap.add_argument("--lift-off-margin", type=float, default=None,
+                help="trailing-foot lift-off velocity kept [m/s] without --realisable")
 ap.add_argument("--objective-weights", default=None, help="JSON dict of cost weights (a mixed objective)")
 ap.add_argument("--out", required=True)
 ap.add_argument("--save-dir", default=None)
@@ -37,7 +39,8 @@ jax.config.update("jax_compilation_cache_dir", a.cache)
 step = a.step if a.step in ("small", "medium", "long") else float(a.step)
 space = DesignSpace(a.degree, step, a.impact)
 overrides = {k: v for k, v in (("torque_margin", a.torque_margin), ("invariance", a.invariance),
-                               ("clearance_margin", a.clearance_margin), ("trailing_margin", a.trailing_margin))
+                               ("clearance_margin", a.clearance_margin), ("trailing_margin", a.trailing_margin),
+                               ("lift_off_margin", a.lift_off_margin))
              if v is not None}
 res = design(space, json.loads(a.objective_weights) if a.objective_weights else a.objective, starts=a.starts, seed=a.seed, realisable=a.realisable,
              weights=ObjectiveWeights(**overrides) if overrides else None,

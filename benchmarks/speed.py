@@ -220,6 +220,18 @@ def agreement(jax_out: dict, scipy_results) -> dict:
     }
 
 
+def sdp_vs_size(base: Gait, quick: bool) -> dict:
+    """The SDP's build and solve time over (M, N) on `base` (thesis impact), with the sweep's time:
+    the study of benchmarks/sdp_vs_sweep.py (its quick or full grid)."""
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)
+    import sdp_vs_sweep as svs
+
+    progress("SDP against its size (benchmarks/sdp_vs_sweep.py study)")
+    return svs.study("thesis", base, "thesis", svs.QUICK_GRID if quick else svs.FULL_GRID)
+
+
 def markdown(report: dict) -> str:
     eps, comp = report["evals_per_second"], report["compile_seconds"]
     m, a = report["machine"], report["agreement"]
@@ -277,6 +289,8 @@ def main(argv=None) -> int:
     parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
+    parser.add_argument("--no-sdp", action="store_true",
+                        help="skip the SDP solve time against its size (M basis functions, N LMI times)")
     args = parser.parse_args(argv)
 
     if not jax.config.jax_enable_x64:
@@ -401,6 +415,9 @@ def main(argv=None) -> int:
         "load_average_at_end": _load_average(),
         "wall_seconds": time.perf_counter() - _T0,
     }
+    if not args.no_sdp:
+        report["sdp_vs_size"] = sdp_vs_size(base, args.quick)
+    report["wall_seconds"] = time.perf_counter() - _T0
     out_path = Path(args.out)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(report, indent=2) + "\n")
@@ -414,6 +431,22 @@ def main(argv=None) -> int:
             for k in eps["jax_theta_domain"]
         )
     )
+    if "sdp_vs_size" in report:
+        sv = report["sdp_vs_size"]
+        sweep = sv["riccati_sweep"]
+        table += (
+            f"\nSDP (Clarabel) solve time against its size on `{sv['gait']}` ({sv['impact']} impact; cubic "
+            "B-splines, graded; benchmarks/sdp_vs_sweep.py has the accuracy columns), against the periodic "
+            f"Riccati sweep: {sweep['sweeps']} sweeps, warm {sweep['seconds_warm']:.1f} s, ρ {sweep['spectral_radius']:.4g}:\n\n"
+            "| basis | M | N | unknowns | PSD cones | build [s] | solve [s] | solve / warm sweep | ρ raw SDP |\n"
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+            + "".join(
+                f"| {r['basis']} | {r['functions']} | {r['lmi_samples']} | {r['variables']} | {r['psd_cones']} | "
+                f"{r['build_seconds']:.2f} | {r['solve_seconds']:.1f} | {r['solve_seconds'] / sweep['seconds_warm']:.1f} | "
+                f"{r['spectral_radius']:.4g} |\n"
+                for r in sv["sdp"] if "error" not in r
+            )
+        )
     out_path.with_suffix(".md").write_text(table)
     print(table)
     progress(f"wrote {out_path} and {out_path.with_suffix('.md')}")

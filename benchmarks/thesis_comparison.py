@@ -56,12 +56,17 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
     if kind == "energy" and published["T_tot"] is not None:
         weights = ObjectiveWeights(max_cycle_time=0.999 * published["T_tot"])
     settings = DesignSettings(steps=args.steps, polish=min(16, args.starts))
+    # --seed-published: the published gait replaces one random start (a local improvement of
+    # the published design; with the C¹ rule its second columns of P2/P4 are re-derived).
     res = design(space, kind, starts=args.starts, seed=args.seed, settings=settings, weights=weights,
                  save_dir=out_dir / entry["id"], save_best=1, verbose=args.verbose,
-                 command=" ".join(sys.argv))
+                 command=" ".join(sys.argv), seed_gaits=[gait] if args.seed_published else None)
     row = dict(id=entry["id"], degree=space.degree, step=space.step_name, objective=kind, c1=space.rules.c1_at_stop,
                published=_pick(published), starts=res["counts"]["starts"], feasible=res["counts"]["feasible"],
-               design_wall_s=res["timings"]["total_s"])
+               design_wall_s=res["timings"]["total_s"], seeded_with_published=bool(args.seed_published))
+    if res["saved"]:
+        best = next(r for r in res["results"] if r["feasible"])
+        row["best_from_published_seed"] = bool(best.get("seeded"))
     if res["saved"]:
         designed = simulate_summary(load_gait(res["saved"][0]), "thesis")
         row["designed"] = _pick(designed)
@@ -90,7 +95,8 @@ def markdown(result: dict) -> str:
         p, d = r["published"], r["designed"] or {}
         lines.append(f"| {r['id']} | {r['objective']} | {'yes' if r.get('c1', True) else 'no'} | {fmt(p['cost_of_transport'])} | {fmt(d.get('cost_of_transport'))} | "
                      f"{fmt(p['T_tot'])} | {fmt(d.get('T_tot'))} | {fmt(p['max_abs_torque'])} | "
-                     f"{fmt(d.get('max_abs_torque'))} | {'yes' if r['better'] else 'no'} | {r['feasible']}/{r['starts']} |")
+                     f"{fmt(d.get('max_abs_torque'))} | {'yes' if r['better'] else 'no'} | {r['feasible']}/{r['starts']}"
+                     f"{' (best from the published seed)' if r.get('best_from_published_seed') else ''} |")
     lines.append("")
     lines.append(f"Machine: {result['machine']}; {result['settings']}")
     return "\n".join(lines) + "\n"
@@ -106,6 +112,8 @@ def main(argv=None):
     ap.add_argument("--ids", nargs="+", default=None, help="only these published gaits")
     ap.add_argument("--no-c1", action="store_true",
                     help="no C¹ rule at the θ̇ = 0 switches (the published gaits' own freedom)")
+    ap.add_argument("--seed-published", action="store_true",
+                    help="the published gait replaces one random start (reported per row)")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "thesis_comparison.json"))
@@ -131,7 +139,8 @@ def main(argv=None):
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     result = dict(machine=f"{platform.platform()}, {os.cpu_count()} CPUs, {jax.devices()[0].platform}",
-                  settings=dict(starts=args.starts, steps=args.steps, seed=args.seed, quick=args.quick),
+                  settings=dict(starts=args.starts, steps=args.steps, seed=args.seed, quick=args.quick,
+                                seed_published=args.seed_published, c1=not args.no_c1),
                   rows=rows)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1, default=float) + "\n")

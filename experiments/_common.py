@@ -68,19 +68,23 @@ def write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(jsonable(data), indent=2) + "\n")
 
 
-def run_studies(name: str, study, thesis_gait: str, out: Path, log, **meta) -> dict:
-    """The thesis-mode study on the published gait `thesis_gait`, then the rigid-mode study on the
-    bundled designed gait (skipped with a note when it is missing); writes OUT/NAME.json.
+def run_studies(name: str, study, thesis_gait: str, out: Path, log, rigid_gait=None, thesis: bool = True,
+                **meta) -> dict:
+    """The thesis-mode study on the published gait `thesis_gait`, then the rigid-mode study on
+    `rigid_gait` (default the bundled designed gait; skipped with a note when it is missing);
+    writes OUT/NAME.json.  ``thesis=False`` runs the rigid-mode study only.
 
     `study(gait, impact)` returns the JSON-able dict of one study; `meta` goes into the result."""
     import semiquad_jax as sq
 
-    result = dict(experiment=name, **meta, studies=[study(sq.load_gait(THESIS_GAITS, thesis_gait), "thesis")])
-    if RIGID_GAIT.exists():
-        result["studies"].append(study(sq.load_gait(RIGID_GAIT), "rigid"))
+    rigid = RIGID_GAIT if rigid_gait is None else Path(rigid_gait)
+    result = dict(experiment=name, **meta, rigid_gait=str(rigid),
+                  studies=[study(sq.load_gait(THESIS_GAITS, thesis_gait), "thesis")] if thesis else [])
+    if rigid.exists():
+        result["studies"].append(study(sq.load_gait(rigid), "rigid"))
     else:
-        log(f"rigid study skipped: {RIGID_GAIT} not found")
-        result["rigid_skipped"] = f"{RIGID_GAIT.name} not found"
+        log(f"rigid study skipped: {rigid} not found")
+        result["rigid_skipped"] = f"{rigid.name} not found"
     write_json(out / f"{name}.json", result)
     log(f"wrote {out / f'{name}.json'}")
     return result

@@ -2,8 +2,8 @@
 
 For the polished (periodic) gait: the open-loop multipliers, and for each gain schedule the
 closed-loop spectral radius of the linear hybrid monodromy; the SDP's size (variables, PSD cones)
-and Clarabel solve time (degree 4, plus degrees 2 and 6 without --quick), and the SDP after one
-polishing sweep of the periodic Riccati equation.  Figures: the I-column of K(t) (the gain on the
+and Clarabel solve time (degree 4, plus degrees 2 and 6 without --quick), and the SDP after two
+polishing sweeps of the periodic Riccati equation.  Figures: the I-column of K(t) (the gain on the
 integral-of-motion error) per output over the cycle for each law, and tr H(t) of the reference
 against the SDP.  Thesis-mode gait 2_velocity_small by default; in rigid mode
 semiquad_jax/data/rigid_medium_deg3.json if it exists.
@@ -17,7 +17,7 @@ import numpy as np
 from _common import Progress, parser, run_studies, setup
 
 LAW_LABELS = {"constant": "constant gain", "lqr": "pointwise LQR", "reference": "periodic Riccati",
-              "sdp": "SDP", "sdp_polished": "SDP + 1 sweep"}
+              "sdp": "SDP", "sdp_polished": "SDP + 2 sweeps"}
 
 
 def study(gait, impact, quick, out, log):

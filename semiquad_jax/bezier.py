@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["bernstein", "bezier", "bezier_derivative_points"]
+__all__ = ["bernstein", "bezier", "bezier_derivative_points", "elevate"]
 
 
 def bernstein(degree: int, s: Float[Array, ""]) -> Float[Array, " n+1"]:
@@ -29,6 +29,26 @@ def bezier_derivative_points(points: Float[Array, "... n+1"]) -> Float[Array, ".
     """Control points of d/ds of a Bezier curve: n (P_{i+1} − P_i)."""
     degree = points.shape[-1] - 1
     return degree * (points[..., 1:] - points[..., :-1])
+
+
+def elevate(points: Float[Array, "... n+1"], degree: int) -> Float[Array, "... m+1"]:
+    """Control points of the same curve written with degree `degree` ≥ n (exact degree elevation).
+
+    One step n → n + 1: Q_i = (i/(n+1)) P_{i−1} + (1 − i/(n+1)) P_i, i = 0..n+1; the curve, and
+    so every derivative, is unchanged.  Each new point is a convex combination of old ones.
+
+    Raises:
+        ValueError: `degree` below the curve's degree.
+    """
+    n = points.shape[-1] - 1
+    if int(degree) < n:
+        raise ValueError(f"`degree` must be >= the curve's degree {n}, got {degree}")
+    p = jnp.asarray(points)
+    for m in range(n, int(degree)):  # m → m + 1
+        a = jnp.arange(1, m + 1) / (m + 1)
+        inner = a * p[..., :-1] + (1.0 - a) * p[..., 1:]
+        p = jnp.concatenate([p[..., :1], inner, p[..., -1:]], axis=-1)
+    return p
 
 
 def bezier(

@@ -102,7 +102,8 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     if control:
         _say(t0, f"   spectral radius open loop {control.get('spectral_radius_open_loop'):.4g}, "
                  f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g} "
-                 f"({control.get('spectral_radius_sdp_polished'):.4g} after one polishing sweep)")
+                 f"({control.get('spectral_radius_sdp_polished'):.4g} after {control.get('sdp_polish_sweeps', 1)} polishing "
+                 "sweeps)")
 
     # 4. Perturbed closed loop.
     # The SDP gain where it is verified stabilising, else the periodic Riccati reference.

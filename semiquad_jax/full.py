@@ -24,7 +24,7 @@ import optimistix as optx
 from . import model
 from .gait import LIFT_PHASES, PHASE_DIRECTION, PhaseCurve
 from .hybrid import HybridSolution, SimConfig, Status, _reduced_field
-from .impact import impact_map, relabel
+from .impact import impact_map, lift_off_contact, relabel
 from .params import RobotParams
 
 __all__ = [
@@ -92,6 +92,8 @@ class FullSolution(eqx.Module):
         t_grid, x_grid, u_grid: samples within each phase (for plots), u after saturation.
         max_abs_torque: over the samples.
         x_final: the state after the last switch (start of the next cycle).
+        contact_impulses: per phase, the lifting-foot contact impulse at its start [N s]
+            (zero unless ``lift_off_contact`` acted).
     """
 
     status: jax.Array
@@ -106,6 +108,7 @@ class FullSolution(eqx.Module):
     u_grid: jax.Array
     max_abs_torque: jax.Array
     x_final: jax.Array  # state after the last switch (after the closing impact if all succeeded)
+    contact_impulses: jax.Array
 
 
 def nominal_start(sol: HybridSolution):
@@ -144,6 +147,7 @@ def simulate_full(
     cycles: int = 1,
     saturate: bool = True,
     floor=None,
+    lift_off_contact: bool = False,
 ) -> FullSolution:
     """Simulate the full hybrid model for `cycles` cycles from state `x0`.
 
@@ -155,6 +159,11 @@ def simulate_full(
         cycles: number of cycles, ≥ 1.
         saturate: clip torques to ±params.torque_limit.
         floor: floor heights under the swing foot, shape (cycles, 4) [m] (default flat).
+        lift_off_contact: at the start of every lift phase (the initial state and after each
+            impact), a lifting foot whose velocity points into the floor is stopped by an
+            inelastic contact impulse (:func:`~semiquad_jax.impact.lift_off_contact`) instead
+            of going through it; `contact_impulses` records the impulses.  Off by default (the
+            single-foot impact model, in which such a start fails as FOOT_THROUGH_FLOOR).
     """
     if int(cycles) < 1:
         raise ValueError(f"`cycles` must be >= 1, got {cycles}")
@@ -163,11 +172,12 @@ def simulate_full(
     floor = jnp.zeros((cycles, 4)) if floor is None else jnp.asarray(floor, dtype=float)
     if floor.shape != (cycles, 4):
         raise ValueError(f"`floor` must have shape (cycles, 4) = ({cycles}, 4), got {floor.shape}")
-    return _simulate_full(sol, jnp.asarray(x0, dtype=float), law, params, config, int(cycles), bool(saturate), floor)
+    return _simulate_full(sol, jnp.asarray(x0, dtype=float), law, params, config, int(cycles), bool(saturate), floor,
+                          bool(lift_off_contact))
 
 
 @eqx.filter_jit
-def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
+def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contact):
     theta_lo, theta_hi = config.theta_bounds
     impact_fn = impact_map(config.impact)
     rigid = config.impact == "rigid"
@@ -194,6 +204,12 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
         cycle = i // 4
         curve = PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k])
         lift_k, d_k, floor_k = lift_all[k], dir_all[k], floor[cycle, k]
+        impulse = jnp.zeros(2)
+        if contact:  # a lifting foot moving into the floor is stopped there (static option)
+            qd_c, imp_c, acts = lift_off_contact(params, x[:5], x[5:])
+            use = lift_k & acts & ~failed
+            x = jnp.where(use, jnp.concatenate([x[:5], qd_c]), x)
+            impulse = jnp.where(use, imp_c, 0.0)
 
         def guard(t, y, args, **kw):
             height = model.swing_foot_height(params, y[:5]) - floor_k
@@ -257,7 +273,7 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
         failed_now = failed | (code != Status.OK) | ~jnp.all(jnp.isfinite(x_next))
         x_next = jnp.where(failed_now, x0, x_next)
         log = dict(duration=t_end, x_start=x, x_end=x_end, status=code, t_grid=t_grid,
-                   x_grid=y_grid[:, :10], u_grid=u_grid)
+                   x_grid=y_grid[:, :10], u_grid=u_grid, contact_impulse=impulse)
         return (x_next, failed_now), log
 
     (x_final, _), log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))
@@ -278,4 +294,5 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor):
         u_grid=log["u_grid"],
         max_abs_torque=jnp.max(jnp.abs(log["u_grid"])),
         x_final=x_final,
+        contact_impulses=log["contact_impulse"],
     )

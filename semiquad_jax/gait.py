@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .bezier import bezier
+from .bezier import bezier, elevate
 
 __all__ = [
     "ColumnRules",
@@ -129,6 +129,22 @@ class Gait(eqx.Module):
     @property
     def degree(self) -> int:
         return self.points.shape[-1] - 1
+
+    def elevated(self, degree: int) -> Gait:
+        """The same gait with every phase curve written with Bezier degree `degree` ≥ its own
+        (exact degree elevation, :func:`~semiquad_jax.bezier.elevate`): every joint curve, its
+        derivatives, and so the whole reduced orbit are unchanged.  The stored points should be
+        the effective ones (as :func:`save_gait` writes a designed gait): a column the rules
+        derive at run time is re-derived from the elevated points, which for the C¹ and HZD
+        rules gives the same curve only if the stored column already satisfied the rule.
+
+        Raises:
+            ValueError: `degree` below the gait's degree.
+        """
+        if int(degree) < self.degree:
+            raise ValueError(f"`degree` must be >= the gait's degree {self.degree}, got {degree}")
+        return Gait(elevate(self.points, int(degree)), self.thetadot0, self.theta_e1, self.theta_e3, self.rules,
+                    self.name)
 
     @classmethod
     def create(cls, points, thetadot0, theta_e1, theta_e3, rules=ColumnRules(), name="gait") -> Gait:

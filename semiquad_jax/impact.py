@@ -31,6 +31,7 @@ from .params import RobotParams
 
 __all__ = [
     "ImpactResult",
+    "lift_off_contact",
     "rigid_impact",
     "thesis_impact",
     "impact_map",
@@ -86,6 +87,34 @@ def thesis_impact(params: RobotParams, q, qdot) -> ImpactResult:
         trailing_foot_velocity=-model.swing_foot_velocity(params, q, qdot),
         impulse=jnp.zeros(2),
     )
+
+
+def lift_off_contact(params: RobotParams, q, qdot):
+    """Resolve a lifting foot that would move into the floor (v_y < 0 at lift-off).
+
+    At the start of a lift phase the swing foot is on the floor.  If its velocity points into the
+    floor, a rigid floor stops it with an inelastic impulse I at that foot (stance foot fixed):
+    q̇⁺ = q̇ + M⁻¹JᵀI.  No slip (J q̇⁺ = 0, both components) where that impulse lies in the
+    friction cone (I_n > 0, |I_t| ≤ μ I_n); otherwise only the normal velocity is stopped
+    (I_t = 0, a frictionless contact; I_n > 0 always).  The kinetic energy drops by that of the
+    velocity jump; the torque law then lifts the foot.  With v_y ≥ 0 the rates are unchanged.
+    The single-foot impact models (:func:`rigid_impact`) assume the trailing foot lifts off; this
+    is the complementary case of the rigid contact, applied once at the phase start (the model has
+    no double-support phase).
+
+    Returns:
+        (q̇⁺, the swing-foot impulse (tangential, normal) [N s], whether the contact acted).
+    """
+    j_swing = jax.jacfwd(lambda q_: model.swing_foot(params, q_))(q)
+    m = model.mass_matrix(params, q)
+    m_inv_jt = jnp.linalg.solve(m, j_swing.T)
+    v = j_swing @ qdot
+    stick = -jnp.linalg.solve(j_swing @ m_inv_jt, v)
+    normal = jnp.stack([0.0, -v[1] / (j_swing[1] @ m_inv_jt[:, 1])])
+    in_cone = (stick[1] > 0) & (jnp.abs(stick[0]) <= params.friction * stick[1])
+    impulse = jnp.where(in_cone, stick, normal)
+    acts = v[1] < 0.0
+    return jnp.where(acts, qdot + m_inv_jt @ impulse, qdot), jnp.where(acts, impulse, 0.0), acts
 
 
 def impact_map(mode: str):

@@ -36,6 +36,10 @@ def test_control_writes_controller(controller, capsys):
     assert out["sdp_solve_seconds"] > 0 and out["sdp_variables"] > 0 and out["sdp_cones"] > 0
     for key in ("spectral_radius_lqr", "spectral_radius_constant", "spectral_radius_sdp_polished"):
         assert key in out
+    # The targets: raw SDP within 1e-2 of the reference, polished (2 sweeps) within 1e-3.
+    assert out["sdp_polish_sweeps"] == 2
+    assert abs(out["spectral_radius_sdp"] - out["spectral_radius_reference"]) < 1e-2
+    assert abs(out["spectral_radius_sdp_polished"] - out["spectral_radius_reference"]) < 1e-3
     data = json.loads((controller / "controller.json").read_text())
     assert set(data["gains"]) >= {"sdp", "reference", "lqr", "constant"}
 

@@ -96,6 +96,25 @@ def test_bad_arguments():
         DesignSpace(3, "medium", "soft")
     with pytest.raises(ValueError, match="kind"):
         make_objective(DesignSpace(3), "beauty")
+    with pytest.raises(ValueError, match="`front` must be 4 finite"):
+        DesignSpace(3, "medium", front=(0.1, 0.2))
+    with pytest.raises(ValueError, match="`front` needs a named `step`"):
+        DesignSpace(3, 0.05, front=(-1.5, -0.75, -0.75, -1.5))
+
+
+def test_custom_front_configuration_space():
+    """A space with another fixed front-impact configuration (the step continuation's stages):
+    with the thesis's configurations it reproduces the published step lengths (thesis Table 2
+    values in STEP_LENGTHS, 4 digits) and the named spaces' parameter boxes."""
+    from semiquad_jax.design.space import STEP_CONFIGURATIONS, STEP_LENGTHS
+
+    for name, front in STEP_CONFIGURATIONS.items():
+        custom = DesignSpace(3, "medium", front=front)
+        named = DesignSpace(3, name)
+        assert custom.step_name == "custom" and custom.describe()["front"] == list(front)
+        assert abs(custom.step_length - STEP_LENGTHS[name]) < 1e-4, name
+        np.testing.assert_array_equal(custom.lower, named.lower)
+        np.testing.assert_array_equal(custom.upper, named.upper)
 
 
 def test_no_realisable_gait_with_thesis_configurations():
@@ -247,3 +266,24 @@ def test_warm_start_maps_the_relaxed_space_by_name():
         closing_warm_start(relaxed, jax.random.split(jax.random.PRNGKey(0), 2))
     with pytest.raises(ValueError, match="schedule"):
         closing_warm_start(rule, jax.random.split(jax.random.PRNGKey(0), 2), schedule=())
+
+
+@pytest.mark.parametrize("degree", [4, 5])
+def test_elevated_seed_is_the_same_gait_at_higher_degree(degree):
+    """The bundled degree-3 gait, elevated and packed as a seed of a degree-n space (closing rule
+    included), is the same cycle on the fast path: θ̇0, phase times, positive work and the
+    equality residuals agree to rounding, and no parameter was clipped by the boxes."""
+    from semiquad_jax.design.multistart import seed_starts
+
+    gait = load_gait(DATA / "rigid_medium_deg3.json")
+    base = DesignSpace(3, "medium", "rigid")
+    ref = jax.device_get(base.cycle(base.to_gait(base.from_gait(gait))))
+    space = DesignSpace(degree, "medium", "rigid")
+    z, info = seed_starts(space, [gait])
+    assert info["count"] == 1 and info["degrees"] == [3] and info["max_clip"] < 1e-12
+    got = jax.device_get(space.cycle(space.to_gait(z[0])))
+    for key in ("thetadot0", "phase_times", "work_positive", "T_tot"):
+        np.testing.assert_allclose(got[key], ref[key], rtol=1e-10, atol=1e-12)
+    assert abs(float(got["periodicity"])) < 1e-9 and abs(float(got["stop_residual_3"])) < 1e-9
+    with pytest.raises(ValueError, match="degree 5 > the space's 4"):
+        seed_starts(DesignSpace(4, "medium", "rigid"), [gait.elevated(5)])

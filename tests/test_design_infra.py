@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -35,7 +36,9 @@ STARTS, SEED = 4, 0
 RESULT_KEYS = ("start", "loss", "fast_residual", "z")
 
 
-def _space(degree: int = 3) -> DesignSpace:
+def _space(degree: int = 2) -> DesignSpace:
+    # Degree 2: no closing-impact rule, so no warm-start stage to compile (the infrastructure
+    # under test is the same for every space).
     return DesignSpace(degree, "medium", "rigid")
 
 
@@ -79,7 +82,7 @@ def test_missing_checkpoint_starts_afresh_and_is_written(straight):
     assert len(ck["adam_leaves"]) == 3
     assert ck["identity"]["seed"] == SEED and ck["identity"]["starts"] == STARTS
     assert ck["identity"]["settings"] == json.loads(json.dumps(dataclasses.asdict(SETTINGS)))  # tuples become lists
-    assert ck["identity"]["fingerprint"]["space"]["degree"] == 3
+    assert ck["identity"]["fingerprint"]["space"]["degree"] == 2
     assert ck["identity"]["fingerprint"]["objective"]["kind"] == "energy"
     # The checkpoint's best losses are those of the Adam steps; the result adds the last iterate.
     assert np.all(np.array(res["best_loss"]) <= ck["best_loss"])
@@ -109,7 +112,7 @@ def test_mismatching_checkpoint_is_refused(straight):
     cases = [
         (dict(seed=1), r"seed \(checkpoint 0, now 1\)"),
         (dict(starts=5), r"starts \(checkpoint 4, now 5\)"),
-        (dict(space=_space(4)), r"space\.degree \(checkpoint 3, now 4\)"),
+        (dict(space=_space(4)), r"space\.degree \(checkpoint 2, now 4\)"),
         (dict(objective_kind="speed"), r"objective\.kind"),
         (dict(realisable=True), r"objective\.realisable"),
         (dict(settings=dataclasses.replace(SETTINGS, learning_rate=0.01)), r"settings\.learning_rate"),
@@ -171,7 +174,7 @@ jax.config.update("jax_compilation_cache_dir", {cache!r})
 from semiquad_jax.design import DesignSettings, DesignSpace, design
 from semiquad_jax.design.multistart import DesignInterrupted
 settings = DesignSettings(**json.loads({settings!r}))
-space = DesignSpace(3, "medium", "rigid")
+space = DesignSpace(2, "medium", "rigid")
 res = design(space, "energy", starts={starts}, seed={seed}, settings=settings, verbose=False)
 try:  # 3 starts on 2 devices: padded to 4; interrupted after the first chunk
     design(space, "energy", starts=3, seed={seed}, settings=settings, verbose=False, checkpoint=sys.argv[1],
@@ -250,3 +253,68 @@ def test_cli_checkpoint_options(tmp_path, monkeypatch, capsys):
     assert cli.main(["design", "--quick", "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
     assert "does not match" in err and "without --resume" in err and len(err.splitlines()) == 1
+
+
+def test_cli_seed_gait_option(tmp_path, monkeypatch, capsys):
+    """--seed-gait loads the gaits and hands them to design(); a gait above --order or a missing
+    file is a one-line error (exit code 2) before any design work."""
+    monkeypatch.setattr(cli, "_enable_cache", lambda: None)
+    calls = []
+    monkeypatch.setattr(multistart, "design", _fake_design(calls))
+    bundled = str(Path(semiquad_jax.__file__).parent / "data" / "rigid_medium_deg3.json")
+    out = str(tmp_path / "out")
+    assert cli.main(["design", "--quick", "--order", "4", "--out", out, "--seed-gait", bundled]) == 0
+    (seed,) = calls[-1]["seed_gaits"]
+    assert seed.degree == 3
+    capsys.readouterr()
+    n = len(calls)
+    assert cli.main(["design", "--quick", "--order", "2", "--out", out, "--seed-gait", bundled]) == 2
+    assert "above --order 2" in capsys.readouterr().err
+    assert cli.main(["design", "--quick", "--out", out, "--seed-gait", str(tmp_path / "none.json")]) == 2
+    err = capsys.readouterr().err
+    assert "--seed-gait" in err and "not found" in err
+    assert len(calls) == n
+
+
+# ---------------------------------------------------------------------------- continuation
+def _fake_stage_design(feasible_at, seen):
+    """A stand-in for design() whose one member is feasible where `feasible_at(λ)` says, λ being
+    the last one the stage function saw; the member is the bundled gait."""
+    from semiquad_jax.gait import load_gait
+
+    g = load_gait(Path(semiquad_jax.__file__).parent / "data" / "rigid_medium_deg3.json")
+    record = dict(gait=dict(points=np.asarray(g.points).tolist(), thetadot0=float(g.thetadot0),
+                            theta_e1=float(g.theta_e1), theta_e3=float(g.theta_e3)),
+                  realisable=False, seeded=True, cost=1.0, metrics=dict(max_abs_torque=30.0))
+
+    def fake(space, objective_kind, **kwargs):
+        assert len(kwargs["seed_gaits"]) == 1
+        return dict(results=[dict(record, feasible=bool(feasible_at(seen[-1])))], binding="torque")
+
+    return fake
+
+
+def test_continuation_stages_and_refinement(monkeypatch):
+    """Stages at k/stages; a failing stage is split in two, and after max_refinements failures in
+    a row the continuation stops and says where."""
+    from semiquad_jax.design.continuation import continuation
+
+    seen = []
+
+    def stage(lam):
+        seen.append(lam)
+        return _space(3), None
+
+    monkeypatch.setattr(multistart, "design", _fake_stage_design(lambda lam: True, seen))
+    res = continuation(object(), stage, stages=4, verbose=False)
+    assert res["success"] and res["failed_at"] is None
+    assert [r["lam"] for r in res["stages"]] == [0.25, 0.5, 0.75, 1.0] and res["gait"] is not None
+
+    seen.clear()
+    monkeypatch.setattr(multistart, "design", _fake_stage_design(lambda lam: lam <= 0.6, seen))
+    res = continuation(object(), stage, stages=4, max_refinements=2, verbose=False)
+    assert not res["success"] and res["gait"] is None and res["failed_at"] > 0.6
+    ok = [r["lam"] for r in res["stages"] if r["feasible"]]
+    assert ok == sorted(ok) and max(ok) <= 0.6 and ok[:2] == [0.25, 0.5]
+    assert [r["lam"] for r in res["stages"]][2:4] == [0.75, 0.625]  # the failing stage split in two
+    assert all(r["binding"] == "torque" for r in res["stages"] if not r["feasible"])

@@ -120,3 +120,27 @@ def test_simulate_full_rejects_bad_arguments(reduced_solution):
         perturb_state(x0, {"elbow": 0.1})
     moved = perturb_state(x0, {"thetadot": 0.05, "q2": -0.01})
     np.testing.assert_allclose(np.asarray(moved - x0), [0, -0.01, 0, 0, 0, 0.05, 0, 0, 0, 0], atol=1e-15)
+
+
+def test_lift_off_contact_catches_a_foot_moving_into_the_floor():
+    """Rigid mode, the bundled gait with θ̇0 − 0.1 rad/s: the lifting foot starts moving down at
+    ≈ −4 cm/s.  With `lift_off_contact` the floor stops it at the start (the logged phase-1 start
+    is the initial state after the impulse of impact.lift_off_contact, foot at rest vertically),
+    and phase 1 then completes under constraint PD."""
+    from pathlib import Path
+
+    from semiquad_jax.gait import load_gait
+    from semiquad_jax.impact import lift_off_contact
+
+    gait = load_gait(Path(__file__).resolve().parents[1] / "semiquad_jax" / "data" / "rigid_medium_deg3.json")
+    config = SimConfig.for_impact("rigid", grid=4)
+    sol = simulate_reduced(gait, config=config)
+    x0 = perturb_state(nominal_start(sol), {"thetadot": -0.1})
+    assert float(model.swing_foot_velocity(PARAMS, x0[:5], x0[5:])[1]) < -0.03
+    res = to_numpy(simulate_full(sol, x0, ConstraintPD(), config=config, lift_off_contact=True))
+    qd, impulse, acts = lift_off_contact(PARAMS, x0[:5], x0[5:])
+    assert bool(acts) and float(impulse[1]) > 0
+    np.testing.assert_allclose(res.x_start[0], np.concatenate([x0[:5], qd]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.contact_impulses[0], impulse, rtol=1e-10, atol=1e-14)
+    assert abs(float(model.swing_foot_velocity(PARAMS, res.x_start[0][:5], res.x_start[0][5:])[1])) < 1e-12
+    assert res.phase_status[0] == Status.OK

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from semiquad_jax.bezier import bernstein, bezier
+from semiquad_jax.bezier import bernstein, bezier, elevate
 from semiquad_jax.gait import (
     ColumnRules,
     Gait,
@@ -100,6 +100,22 @@ def test_bezier_derivatives_match_finite_differences(degree, decreasing):
         # and against automatic differentiation of the value
         auto = jax.jacfwd(lambda t: bezier(points, ta, tb, t)[0])(jnp.asarray(theta))
         np.testing.assert_allclose(first, auto, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("degree, target", [(2, 3), (3, 5), (4, 4)])
+def test_degree_elevation_keeps_the_curve(degree, target):
+    """Elevated control points give the same value and θ-derivatives everywhere (also beyond the
+    interval), keep the end points, and each new point lies in the convex hull of the old ones."""
+    pts = jax.random.normal(jax.random.PRNGKey(degree), (4, degree + 1))
+    up = elevate(pts, target)
+    assert up.shape == (4, target + 1)
+    np.testing.assert_array_equal(up[:, [0, -1]], pts[:, [0, -1]])
+    for theta in (-0.3, 0.2, 0.77, 1.1, 1.6):
+        for a, b in zip(bezier(pts, 1.1, 0.2, theta), bezier(up, 1.1, 0.2, theta), strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    assert np.all(up.min(-1) >= pts.min(-1) - 1e-15) and np.all(up.max(-1) <= pts.max(-1) + 1e-15)
+    with pytest.raises(ValueError, match="degree"):
+        elevate(up, target - 1)
 
 
 def test_phase_curve_full_configuration():

@@ -15,7 +15,14 @@ import pytest
 
 from semiquad_jax import model
 from semiquad_jax.gait import double_support_angle
-from semiquad_jax.impact import impact_map, relabel, relabel_matrix, rigid_impact, thesis_impact
+from semiquad_jax.impact import (
+    impact_map,
+    lift_off_contact,
+    relabel,
+    relabel_matrix,
+    rigid_impact,
+    thesis_impact,
+)
 from semiquad_jax.params import RobotParams
 
 PARAMS = RobotParams()
@@ -195,3 +202,34 @@ def test_relabelled_post_impact_state_is_the_same_motion(rigid_cases):
         )
         l_pinned = model.angular_momentum(PARAMS, q_new, qd_new, jnp.zeros(2))
         assert float(l_pinned) == pytest.approx(float(l_unpinned), rel=1e-11, abs=1e-13)
+
+
+def test_lift_off_contact_stops_a_foot_moving_into_the_floor():
+    """A lifting foot moving down is stopped by an inelastic impulse at it: afterwards its normal
+    velocity is zero (and, where the no-slip impulse lies in the friction cone, its tangential
+    one too), the floor pushes (normal impulse > 0, inside the cone), the generalised impulse is
+    Jᵀ I, and the kinetic energy lost is that of the velocity jump (Carnot); a foot moving up is
+    left alone."""
+    q, qdot = pre_impact_states(5, n=16)
+    qd_plus, impulse, acts = jax.vmap(lambda a, b: lift_off_contact(PARAMS, a, b))(q, qdot)
+    v_before = np.asarray(jax.vmap(lambda a, b: model.swing_foot_velocity(PARAMS, a, b))(q, qdot))
+    v_after = np.asarray(jax.vmap(lambda a, b: model.swing_foot_velocity(PARAMS, a, b))(q, qd_plus))
+    acts = np.asarray(acts)
+    assert acts.any() and (~acts).any()
+    np.testing.assert_array_equal(acts, v_before[:, 1] < 0)
+    np.testing.assert_allclose(v_after[acts, 1], 0.0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(qd_plus)[~acts], np.asarray(qdot)[~acts])
+    imp = np.asarray(impulse)
+    assert np.all(imp[acts, 1] > 0) and np.all(np.abs(imp[acts, 0]) <= PARAMS.friction * imp[acts, 1])
+    assert np.all(imp[~acts] == 0)
+    sticking = acts & (imp[:, 0] != 0)
+    assert sticking.any() and (acts & ~sticking).any()  # both cases occur among these states
+    np.testing.assert_allclose(v_after[sticking], 0.0, atol=1e-12)
+    for i in np.flatnonzero(acts):
+        m = model.mass_matrix(PARAMS, q[i])
+        jac = jax.jacfwd(lambda x: model.swing_foot(PARAMS, x))(q[i])
+        np.testing.assert_allclose(m @ (qd_plus[i] - qdot[i]), jac.T @ impulse[i], rtol=1e-10, atol=1e-10)
+        def t(v, qi=q[i]):
+            return float(model.kinetic_energy(PARAMS, qi, v))
+
+        np.testing.assert_allclose(t(qdot[i]) - t(qd_plus[i]), t(qdot[i] - qd_plus[i]), rtol=1e-9)

@@ -78,7 +78,7 @@ def _rho(params, tm, gain):
 
 def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int | None = None,
                      log=None, sdp_basis: str = "bspline", sdp_functions: int = 12, sdp_grading: float = 3.0,
-                     dense_factor: int = 10):
+                     dense_factor: int = 10, polish_sweeps: int = 2):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
     Arguments:
@@ -92,6 +92,9 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
             Legendre one's 0.134.
         dense_factor: the residual and LMI checks run on a grid this many times denser than the
             SDP's LMI sample times.
+        polish_sweeps: backward Riccati sweeps (with the jump updates) from the SDP's H at the
+            cycle end, giving the "sdp_polished" gain.  On the bundled rigid gait one sweep leaves
+            the spectral radius 4e-3 above the reference's, two 1e-5.
         log: callable for progress lines.
 
     Raises:
@@ -167,8 +170,10 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     t_dense = time.perf_counter() - t0
     log(f"dense check ({check.times.shape[1]} points/phase) in {t_dense:.1f} s")
     t0 = time.perf_counter()
+    if int(polish_sweeps) < 1:
+        raise _cli_error()(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
     polished = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
-                                    max_sweeps=1)
+                                    max_sweeps=int(polish_sweeps))
     t_pol = time.perf_counter() - t0
     t0 = time.perf_counter()
     constant = ric.constant_gain(tm)
@@ -198,7 +203,7 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
             name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
             for name, g in gains.items()},
         "riccati_sweeps": reference.sweeps, "riccati_residual": reference.residual,
-        "sdp_polished_residual": polished.residual,
+        "sdp_polished_residual": polished.residual, "sdp_polish_sweeps": int(polish_sweeps),
         "sdp_status": res.status, "sdp_objective": float(res.objective),
         "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones), "sdp_iterations": int(res.iterations),
         "sdp_basis": res.basis.kind, "sdp_basis_functions": int(res.basis.size),
@@ -269,7 +274,7 @@ def _summary_text(s: dict) -> str:
              "  open-loop |multipliers|: " + ", ".join(f"{m:.4g}" for m in s["multipliers_open_loop_abs"]),
              "  closed-loop spectral radius:"]
     for name, key in (("open loop", "open_loop"), ("reference (periodic Riccati)", "reference"),
-                      ("SDP", "sdp"), ("SDP + 1 polishing sweep", "sdp_polished"), ("pointwise LQR", "lqr"),
+                      ("SDP", "sdp"), (f"SDP + {s.get('sdp_polish_sweeps', 1)} polishing sweep(s)", "sdp_polished"), ("pointwise LQR", "lqr"),
                       ("constant gain", "constant")):
         lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
     sec = s["seconds"]
@@ -318,7 +323,8 @@ def cmd_control(args) -> int:
                                f"got {args.sdp_samples}")
     summary, data, *_ = build_controller(gait, args.impact, samples=args.samples, log=log, sdp_basis=args.sdp_basis,
                                          sdp_functions=args.sdp_functions, sdp_degree=args.sdp_degree,
-                                         sdp_samples=args.sdp_samples, sdp_grading=args.sdp_grading)
+                                         sdp_samples=args.sdp_samples, sdp_grading=args.sdp_grading,
+                                         polish_sweeps=args.polish_sweeps)
     out.mkdir(parents=True, exist_ok=True)
     (out / "controller.json").write_text(json.dumps(data))
     text = _summary_text(summary)
@@ -387,7 +393,8 @@ def make_law(name: str, tm, gains):
     return feedback_law(tm, gains[name])
 
 
-def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3):
+def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3,
+                   lift_off_contact=False):
     """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
     import jax.numpy as jnp
 
@@ -408,7 +415,8 @@ def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), cycles)
     law = make_law(law_name, tm, gains)
     config = SimConfig.for_impact(impact, grid=8)
-    return run_cycles(sol, tm, law, params, config, errors or {}, cycles=cycles, floor=floor, saturate=True)
+    return run_cycles(sol, tm, law, params, config, errors or {}, cycles=cycles, floor=floor, saturate=True,
+                      lift_off_contact=lift_off_contact)
 
 
 def cmd_closedloop(args) -> int:
@@ -425,13 +433,14 @@ def cmd_closedloop(args) -> int:
         raise _cli_error()(f"--impact {args.impact} differs from the controller's impact mode {data['impact']}")
     gait = _load(args.file, args.id if args.id is not None else data["id"])
     t0 = time.perf_counter()
-    r = closedloop_run(gait, data, tm, gains, args.law, errors, args.floor, args.cycles)
+    r = closedloop_run(gait, data, tm, gains, args.law, errors, args.floor, args.cycles, args.lift_off_contact)
     out = {"id": gait.name, "impact": data["impact"], "law": args.law, "errors": errors, "floor": args.floor,
            "cycles": args.cycles, "survived": r["survived"], "cycles_completed": r["cycles_completed"],
            "initial_transverse_error": r["initial_error"],
            "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
            "max_abs_torque": r["max_abs_torque"], "status": Status(r["status"]).name.lower(),
            "failed_phase": r["failed_phase"] or None, "initial_swing_foot_vy": r["initial_swing_foot_vy"],
+           "lift_off_contact": bool(args.lift_off_contact), "max_contact_impulse": r["max_contact_impulse"],
            "seconds": time.perf_counter() - t0}
     if args.json:
         print(json.dumps(out))
@@ -444,9 +453,12 @@ def cmd_closedloop(args) -> int:
               + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})"))
         print(f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
               f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)")
-        if out["initial_swing_foot_vy"] < 0:
+        if out["initial_swing_foot_vy"] < 0 and not args.lift_off_contact:
             print(f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
-                  "the law has to reverse that at once (the model has no double-support phase)")
+                  "the law has to reverse that at once (the model has no double-support phase; "
+                  "--lift-off-contact lets the floor stop it)")
+        if args.lift_off_contact:
+            print(f"  lift-off contact: largest impulse {out['max_contact_impulse']:.3g} N s")
     return 0
 
 
@@ -465,6 +477,8 @@ def register(sub) -> None:
                    help="LMI sample times per phase (default 21; graded for bspline)")
     p.add_argument("--sdp-grading", type=float, default=3.0,
                    help="tanh stretching of the B-spline knots and LMI times towards the phase ends (default 3)")
+    p.add_argument("--polish-sweeps", type=int, default=2,
+                   help="Riccati sweeps from the SDP solution for the polished gain (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_control)
 
@@ -478,6 +492,9 @@ def register(sub) -> None:
     p.add_argument("--error", action="append", metavar="NAME=VALUE",
                    help="initial-state error, NAME in theta, q2..q5, thetadot, dq2..dq5 (repeatable)")
     p.add_argument("--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing")
+    p.add_argument("--lift-off-contact", action="store_true",
+                   help="a lifting foot that starts moving into the floor is stopped by an inelastic contact "
+                        "impulse (rigid floor) instead of failing")
     p.add_argument("--cycles", type=int, required=True, help="number of cycles")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_closedloop)

@@ -45,6 +45,9 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--checkpoint", default=None, metavar="FILE",
                    help="checkpoint written after every Adam chunk (default OUT/checkpoint.npz)")
+    p.add_argument("--seed-gait", action="append", default=[], metavar="GAIT.json",
+                   help="a gait (degree <= --order, e.g. one this command saved) that replaces one random "
+                        "start, elevated to --order with the same curves; repeatable")
     p.add_argument("--resume", action="store_true",
                    help="continue from the checkpoint if it exists (it must come from the same command)")
     p.set_defaults(func=cmd_design)
@@ -78,6 +81,7 @@ def cmd_design(args) -> int:
 
     from .. import plots
     from ..cli import CliError
+    from ..gait import load_gaits
     from ..hybrid import simulate_reduced
     from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
 
@@ -94,11 +98,22 @@ def cmd_design(args) -> int:
     t0 = time.perf_counter()
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
+    seed_gaits = []
+    for path in args.seed_gait:
+        try:
+            seed_gaits.extend(load_gaits(path))
+        except ValueError as err:
+            raise CliError(f"--seed-gait {path}: {err}") from None
+    bad = [g.name for g in seed_gaits if g.degree > space.degree]
+    if bad:
+        raise CliError(f"--seed-gait: gaits {bad} have a degree above --order {space.degree}")
+    if len(seed_gaits) > starts:
+        raise CliError(f"--seed-gait gives {len(seed_gaits)} gaits, more than --starts {starts}")
     try:
         res = design(space, _OBJECTIVES[args.objective], starts=starts, seed=args.seed, realisable=args.realisable,
                      settings=settings, save_dir=out, save_best=args.save, verbose=True,
                      command=command or f"semiquad design {vars(args)}", checkpoint=checkpoint,
-                     resume=args.resume)
+                     resume=args.resume, seed_gaits=seed_gaits or None)
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
     wall = time.perf_counter() - t0

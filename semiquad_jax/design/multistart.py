@@ -60,7 +60,7 @@ from .continuation import closing_warm_start
 from .objective import ObjectiveWeights, fast_gait, make_objective
 from .space import DesignSpace
 
-__all__ = ["design", "polish_periodicity", "verify", "DesignSettings", "verify_config", "CheckpointError",
+__all__ = ["design", "seed_starts", "polish_periodicity", "verify", "DesignSettings", "verify_config", "CheckpointError",
            "DesignInterrupted", "load_checkpoint"]
 
 _BIG = 50.0
@@ -86,6 +86,9 @@ class DesignSettings:
     # rule space.  None = as many as `steps`; 0 = start directly in the rule space.
     closing_warmup: int | None = None
     closing_schedule: tuple = (10.0,)
+    # Adam step size of the members that start from `seed_gaits` (a local refinement: at the
+    # random starts' 0.03 the first steps left the seeds' basin and the best iterate stayed the seed).
+    seed_learning_rate: float = 0.003
 
 
 def _log(verbose, t0, message):
@@ -113,11 +116,13 @@ def _sanitise(loss, grad):
     return jnp.where(bad, _BIG, loss), grad
 
 
-def _adam_runner(loss_fn, learning_rate, chunk, sharding=None):
+def _adam_runner(loss_fn, learning_rate, chunk, sharding=None, member_scale=None):
     """(optimiser, jitted chunk of Adam steps); with `sharding` every argument and result is
-    placed with it (the batch axis sharded)."""
+    placed with it (the batch axis sharded).  `member_scale` (one factor per batch row, padding
+    included) scales each member's steps, e.g. smaller steps for seeded members."""
     opt = optax.adam(learning_rate)
     vg = jax.vmap(jax.value_and_grad(loss_fn))
+    scale = None if member_scale is None else jnp.asarray(member_scale, dtype=float)[:, None]
 
     def batch_step(carry, _):
         z, state, best_z, best_loss = carry
@@ -126,6 +131,8 @@ def _adam_runner(loss_fn, learning_rate, chunk, sharding=None):
         best_z = jnp.where(better[:, None], z, best_z)
         best_loss = jnp.where(better, loss, best_loss)
         updates, state = jax.vmap(opt.update)(grad, state, z)
+        if scale is not None:
+            updates = updates * scale
         z_new = jnp.clip(optax.apply_updates(z, updates), -12.0, 12.0)
         return (z_new, state, best_z, best_loss), None
 
@@ -417,6 +424,7 @@ def design(
     checkpoint=None,
     resume: bool = False,
     stop_after_chunks: int | None = None,
+    seed_gaits=None,
 ) -> dict:
     """Multi-start gait design (see the module docstring for the pipeline).
 
@@ -431,6 +439,12 @@ def design(
             chunks already done are skipped; the result equals that of an uninterrupted run);
             a missing file starts afresh, with a note on stderr.  The checkpoint may come from a
             run on another number of devices.
+        seed_gaits: gaits (degree ≤ the space's) that replace the first random starts, after
+            the warm start / screening: each is elevated to the space's degree
+            (:meth:`~semiquad_jax.gait.Gait.elevated`, the same curves) and packed with
+            ``space.from_gait`` (values outside the boxes are clipped; the result reports by
+            how much).  Use the effective points of a designed gait (as saved).  Records of these
+            members have ``seeded: true``.
         stop_after_chunks: a test hook that simulates an interruption: after Adam chunk
             `stop_after_chunks` (counted from the start of the run, resumed chunks included)
             has been checkpointed, raise :class:`DesignInterrupted` if chunks remain.
@@ -471,6 +485,12 @@ def design(
     n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
     ckpt_path = None if checkpoint is None else Path(checkpoint)
     identity = _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
+    seed_info = None
+    if seed_gaits:
+        z_seed, seed_info = seed_starts(space, seed_gaits)
+        if len(seed_gaits) > starts:
+            raise ValueError(f"`seed_gaits` has {len(seed_gaits)} gaits, more than `starts` ({starts})")
+        identity["seed_gaits"] = seed_info["fingerprint"]
     saved_state = None
     if resume:
         if ckpt_path.exists():
@@ -509,12 +529,20 @@ def design(
             timings["screen_evaluations"] = len(keys)
             timings["screen_s"] = time.perf_counter() - t_s
             _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
+        if seed_info is not None:
+            z = z.at[:len(z_seed)].set(z_seed)
+            _log(verbose, t0, f"{len(z_seed)} seed gaits replace the first random starts "
+                 f"(largest box clip {seed_info['max_clip']:.2g})")
 
     # The batch over the devices (padded to a multiple of their number), or as is on one device.
     devices = jax.devices()
     sharding = _batch_sharding(devices)
     padded = starts if sharding is None else -(-starts // len(devices)) * len(devices)
-    opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding)
+    member_scale = None
+    if seed_info is not None:  # seeded members refine with smaller steps (padding rows copy rows 0, 1, …)
+        rows = np.concatenate([np.arange(starts), np.arange(padded - starts) % starts])
+        member_scale = np.where(rows < seed_info["count"], settings.seed_learning_rate / settings.learning_rate, 1.0)
+    opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding, member_scale)
     if saved_state is None:
         start_chunk = 0
         state = jax.vmap(opt.init)(z)
@@ -604,7 +632,8 @@ def design(
         viol, binding = _violation(tj)
         cost = mj.get(cost_key) if cost_key else tj["cost"]
         records.append(dict(
-            start=int(i), loss=float(tj["loss"]), fast_residual=float(res_pol[j]),
+            start=int(i), seeded=bool(seed_info is not None and i < seed_info["count"]), loss=float(tj["loss"]),
+            fast_residual=float(res_pol[j]),
             feasible=bool(m["feasible"]), realisable=bool(m["realisable"]),
             cost=cost, fast_cost=tj["cost"], penalty_total=viol, binding=binding, metrics=mj,
             fast_terms=tj, secant_steps=int(met["secant_steps_used"][j]),
@@ -652,6 +681,10 @@ def design(
     counts = dict(starts=starts, polished=n_pol, fast_residual_converged=int(np.sum(res_pol < 1e-12)),
                   ok=int(np.sum(met["status"] == 0)), feasible=int(np.sum(met["feasible"])),
                   realisable=int(np.sum(met["realisable"])), unique_feasible=sum(u["feasible"] for u in unique))
+    if seed_info is not None:  # success from the random starts alone, apart from the seeded members
+        seeded = np.asarray(idx) < seed_info["count"]
+        counts.update(seeded=seed_info["count"], feasible_seeded=int(np.sum(met["feasible"] & seeded)),
+                      feasible_random=int(np.sum(met["feasible"] & ~seeded)))
     return dict(
         space=space.describe(),
         objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
@@ -661,10 +694,35 @@ def design(
                       spec=None if sharding is None else str(sharding.spec), padded_starts=padded, **placement),
         checkpoint=None if ckpt_path is None else dict(path=str(ckpt_path), resumed_from_chunk=start_chunk
                                                        if saved_state is not None else None, chunks=n_chunks),
-        counts=counts, evaluations=evals,
+        counts=counts, evaluations=evals, seed_gaits=seed_info,
         value_and_grad_per_s=opt_evals / max(opt_s, 1e-9), timings=timings,
         best_loss=[float(v) if np.isfinite(v) else None for v in np.asarray(best_loss)],
         best_violation=best_violation, binding=binding, results=unique, saved=saved, command=command)
+
+
+def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
+    """Unconstrained vectors of `space` for `gaits` (elevated to its degree), and a JSON-able
+    info dict: ``count``, ``degrees`` (of the given gaits), ``clip`` (per gait, the largest
+    change of a physical parameter by the box clipping; 0 when every parameter is inside its
+    box), ``max_clip`` and a ``fingerprint`` (rounded parameters, for checkpoints).
+
+    Raises:
+        ValueError: a gait of higher degree than the space.
+    """
+    zs, clips, degrees = [], [], []
+    for g in gaits:
+        if g.degree > space.degree:
+            raise ValueError(f"`seed_gaits` entry {g.name!r} has degree {g.degree} > the space's {space.degree}")
+        degrees.append(int(g.degree))
+        ge = g.elevated(space.degree)
+        x = space.gait_to_physical(ge)
+        z = space.from_gait(ge)
+        clips.append(float(np.max(np.abs(np.asarray(space.to_physical(z)) - x))))
+        zs.append(z)
+    z = jnp.stack(zs)
+    info = dict(count=len(zs), degrees=degrees, clip=clips, max_clip=max(clips),
+                fingerprint=np.round(np.asarray(jax.vmap(space.to_physical)(z)), 10).tolist())
+    return z, info
 
 
 def gait_of_record(space: DesignSpace, record: dict, name: str = "") -> Gait:

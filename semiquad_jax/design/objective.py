@@ -89,6 +89,10 @@ class ObjectiveWeights:
     impulse: float = 100.0  # per (N s)²
     trailing_velocity: float = 1e5  # per (m/s)²
     trailing_margin: float = 1e-4  # [m/s]
+    # Fast path: trailing-foot lift-off v_y ≥ this [m/s] after both impacts even without
+    # `realisable` (a margin against rate errors that would push the lifting foot down), weighted
+    # by `trailing_velocity`; None = off.
+    lift_off_margin: float | None = None
     invariance: float = 0.0  # phase-1 post-impact invariance residual (full velocity periodicity)
     fail_penalty: float = 1e3
     torque_scale: float = 1e3  # divides ∫‖τ‖² dt / d for kind "torque"
@@ -345,6 +349,8 @@ def make_objective(
         if realisable:
             pen.update(_realisability_penalties(w, mg, mu, space.impact, s["normal_force"], s["tangential_force"],
                                                 f["impulse"], f["trailing_vy"]))
+        if w.lift_off_margin is not None:
+            pen["lift_off"] = w.trailing_velocity * jnp.sum(_hinge2(w.lift_off_margin - f["trailing_vy"]))
         total = cost + sum(pen.values())
         finite = jnp.isfinite(total)
         # log(1 + ·): monotone, so the minimiser is unchanged, but far-off members (penalties up

@@ -70,6 +70,22 @@ _THETA_E1_BOX = (2.3, 3.1)
 _THETA_E3_BOX = (0.05, 0.95)
 
 
+def _step_length(start, front) -> float:
+    """Step length d [m] of a cycle with these fixed configurations: the swing foot's horizontal
+    displacement at the front impact plus that at the hind impact (whose configuration is the
+    relabelled start), as the fast path and ``metrics`` measure it."""
+    from .. import model
+
+    params = RobotParams()
+
+    def foot_x(joints):
+        joints = jnp.asarray(joints)
+        q = jnp.concatenate([double_support_angle(params, joints)[None], joints])
+        return float(model.swing_foot(params, q)[0])
+
+    return foot_x(front) + foot_x(_relabel_joints(np.asarray(start)))
+
+
 def _relabel_joints(q):
     """q2..q5 in the other leg's coordinates (the joint part of F²⁻³ / F⁴⁻¹)."""
     return -q[..., ::-1]
@@ -98,13 +114,17 @@ class DesignSpace:
         hzd_closing: HZD invariance of the closing impact through P1's second column (default:
             on with ``hzd`` for degree ≥ 3; degree 2 cannot have it as a rule).
         c1: C¹ continuity at the θ̇ = 0 switches (default on).
+        front: a fixed front-impact configuration (q2..q5 [rad]) in place of the thesis's one
+            for `step` (which must then be a name); the space is named "custom" and its
+            `step_length` is that of the geometry.  Used by the step-length continuation
+            (:mod:`.homotopy`).
 
     Raises:
         ValueError: a bad degree, step or impact mode.
     """
 
     def __init__(self, degree: int = 3, step="medium", impact: str = "rigid", hzd: bool | None = None,
-                 c1: bool = True, hzd_closing: bool | None = None):
+                 c1: bool = True, hzd_closing: bool | None = None, front=None):
         if not isinstance(degree, int | np.integer) or degree < 2:
             raise ValueError(f"`degree` must be an integer >= 2, got {degree!r}")
         if impact not in IMPACT_MODES:
@@ -113,8 +133,17 @@ class DesignSpace:
             if step not in STEP_CONFIGURATIONS:
                 raise ValueError(f"`step` must be one of {tuple(STEP_CONFIGURATIONS)} or a length > 0 m, got {step!r}")
             self.step_name, self.step_length, self.free_configuration = step, STEP_LENGTHS[step], False
-            front = np.array(STEP_CONFIGURATIONS[step])
+            if front is None:
+                front = np.array(STEP_CONFIGURATIONS[step])
+            else:
+                front = np.asarray(front, dtype=float)
+                if front.shape != (4,) or not np.all(np.isfinite(front)):
+                    raise ValueError(f"`front` must be 4 finite joint angles q2..q5 [rad], got {front!r}")
+                self.step_name = "custom"
+                self.step_length = float(_step_length(start=np.array(START_CONFIGURATION), front=front))
         else:
+            if front is not None:
+                raise ValueError("`front` needs a named `step` (a free configuration has its own front)")
             d = float(step)
             if not (np.isfinite(d) and 0 < d < 0.5):
                 raise ValueError(f"`step` length must be in (0, 0.5) m, got {step!r}")
@@ -195,6 +224,7 @@ class DesignSpace:
     def describe(self) -> dict:
         """A JSON-able summary of the space."""
         return dict(degree=self.degree, step=self.step_name, step_length=self.step_length,
+                    front=np.asarray(self._template[1, :, self.degree]).tolist(),
                     free_configuration=self.free_configuration, impact=self.impact,
                     rules=self.rules._asdict(), hzd_closing=self.hzd_closing, count=self.count())
 
