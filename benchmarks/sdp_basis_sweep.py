@@ -42,12 +42,13 @@ def parse_config(text: str) -> tuple[int, int, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gait", required=True)
+    ap.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
     ap.add_argument("--impact", choices=("rigid", "thesis"), default="rigid")
     ap.add_argument("--configs", nargs="+", type=parse_config, required=True, metavar="M:N:GRADING")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     params, config = RobotParams(), SimConfig.for_impact(args.impact, grid=0)
-    gait, _ = polish_periodic(load_gait(args.gait), params, config)
+    gait, _ = polish_periodic(load_gait(args.gait, args.id), params, config)
     sol = simulate_reduced(gait, params, config)
     tm = tr.linearise_orbit(sol, params, config, samples=41)
     ph = sol.phases
@@ -75,7 +76,7 @@ def main(argv=None) -> int:
                          ref=rho_ref, solve_seconds=res.solve_time, seconds=time.perf_counter() - t0))
         print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
-    atomic_write_text(out, json.dumps(dict(gait=args.gait, impact=args.impact, reference=rho_ref, rows=rows,
+    atomic_write_text(out, json.dumps(dict(gait=args.gait, id=gait.name, impact=args.impact, reference=rho_ref, rows=rows,
                                            command=" ".join(sys.argv)), indent=1) + "\n")
     return 0
 

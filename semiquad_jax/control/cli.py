@@ -25,6 +25,11 @@ __all__ = ["register", "polish_periodic", "build_controller", "load_controller",
 
 FORMAT = "semiquad_jax.controller/1"
 LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+# B-spline grading of the SDP by impact mode (benchmarks/sdp_basis_sweep.py): raw SDP spectral
+# radius against the reference's with 12 functions, 21 LMI times — thesis gait 2_velocity_small:
+# graded 3 → |Δρ| 6e-4, uniform 9.9e-3; rigid bundled gait: graded 3 → 0.10, uniform 8.2e-3;
+# rigid demo gait: graded 3 → 0.20, uniform 4.2e-3.
+DEFAULT_GRADING = {"thesis": 3.0, "rigid": 0.0}
 GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
 _TM_FIELDS = ("t", "theta", "thetadot", "y_slope", "a", "b", "duration", "theta_start", "thetadot_start",
               "points", "theta_a", "theta_b", "jumps", "transitions")
@@ -77,7 +82,7 @@ def _rho(params, tm, gain):
 
 
 def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int | None = None,
-                     log=None, sdp_basis: str = "bspline", sdp_functions: int = 12, sdp_grading: float = 3.0,
+                     log=None, sdp_basis: str = "bspline", sdp_functions: int = 12, sdp_grading: float | None = None,
                      dense_factor: int = 10, polish_sweeps: int = 2):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
@@ -85,7 +90,9 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
         gait, impact: the gait and the impact mode ("rigid" or "thesis").
         samples: samples per phase of the transverse model (and of the gain schedules).
         sdp_basis: "bspline" (default: `sdp_functions` cubic B-splines per phase, knots and
-            `sdp_samples` LMI times graded towards the phase ends with tanh stretching `sdp_grading`,
+            `sdp_samples` LMI times graded towards the phase ends with tanh stretching `sdp_grading`
+            (default by impact mode, `DEFAULT_GRADING`: 3 in thesis mode, whose H has boundary
+            layers at the phase ends, 0 = uniform in rigid mode, where H grows inside phases 2 and 4),
             H ⪰ 0 on the coefficients) or "legendre" (degree `sdp_degree`, LMIs at `sdp_samples` of
             the model's samples, H ⪰ 0 there: the thesis's SDP).  On 2_velocity_small (thesis impact)
             the raw B-spline gain's spectral radius is 0.0086 against the reference's 0.0092; the
@@ -135,6 +142,7 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
     if sdp_basis not in ("bspline", "legendre"):
         raise _cli_error()(f"SDP basis must be 'bspline' or 'legendre', got {sdp_basis!r}")
+    sdp_grading = DEFAULT_GRADING[impact] if sdp_grading is None else float(sdp_grading)
     spline = sdp_basis == "bspline"
     sdp_samples = 21 if sdp_samples is None else int(sdp_samples)
     # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
@@ -314,7 +322,7 @@ def cmd_control(args) -> int:
         raise _cli_error()(f"--sdp-functions must be >= 4, got {args.sdp_functions}")
     if args.sdp_degree < 1:
         raise _cli_error()(f"--sdp-degree must be >= 1, got {args.sdp_degree}")
-    if not (np.isfinite(args.sdp_grading) and 0.0 <= args.sdp_grading <= 6.0):
+    if args.sdp_grading is not None and not (np.isfinite(args.sdp_grading) and 0.0 <= args.sdp_grading <= 6.0):
         raise _cli_error()(f"--sdp-grading must be in [0, 6], got {args.sdp_grading}")
     if args.sdp_samples is not None:
         low, high = ((args.sdp_functions, 1000) if args.sdp_basis == "bspline" else (args.sdp_degree + 1, args.samples))
@@ -475,8 +483,9 @@ def register(sub) -> None:
     p.add_argument("--sdp-degree", type=int, default=4, help="Legendre degree (default 4)")
     p.add_argument("--sdp-samples", type=int, default=None,
                    help="LMI sample times per phase (default 21; graded for bspline)")
-    p.add_argument("--sdp-grading", type=float, default=3.0,
-                   help="tanh stretching of the B-spline knots and LMI times towards the phase ends (default 3)")
+    p.add_argument("--sdp-grading", type=float, default=None,
+                   help="tanh stretching of the B-spline knots and LMI times towards the phase ends "
+                        "(default 3 in thesis mode, 0 = uniform in rigid mode)")
     p.add_argument("--polish-sweeps", type=int, default=2,
                    help="Riccati sweeps from the SDP solution for the polished gain (default 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
