@@ -42,19 +42,32 @@ def main(argv=None):
     ap.add_argument("--gait", default=str(BUNDLED))
     mode = ap.add_mutually_exclusive_group(required=True)
     mode.add_argument("--target", choices=("small", "medium", "long"))
-    mode.add_argument("--margin", metavar="FIELD=VALUE", help="an ObjectiveWeights margin to reach (with --step-length)")
-    ap.add_argument("--step-length", type=float, default=None, help="free-configuration step length [m] (--margin)")
+    mode.add_argument(
+        "--margin", metavar="FIELD=VALUE", help="an ObjectiveWeights margin to reach (with --step-length)"
+    )
+    ap.add_argument(
+        "--step-length", type=float, default=None, help="free-configuration step length [m] (--margin)"
+    )
     ap.add_argument("--realisable", action="store_true", help="stages must be realisable (penalties on)")
-    ap.add_argument("--degree", type=int, default=None, help="Bezier degree of the stages (default the gait's)")
+    ap.add_argument(
+        "--degree", type=int, default=None, help="Bezier degree of the stages (default the gait's)"
+    )
     ap.add_argument("--stages", type=int, default=4)
     ap.add_argument("--starts", type=int, default=4, help="members per stage (one is the seed)")
-    ap.add_argument("--max-refinements", type=int, default=2, help="halvings of a failing stage before giving up")
+    ap.add_argument(
+        "--max-refinements", type=int, default=2, help="halvings of a failing stage before giving up"
+    )
     ap.add_argument("--steps", type=int, default=150, help="Adam steps per stage")
     ap.add_argument("--objective", default="torque", choices=("torque", "energy", "speed"))
     ap.add_argument("--torque-margin", type=float, default=0.25)
     ap.add_argument("--clearance-margin", type=float, default=0.003)
-    ap.add_argument("--weight", action="append", default=[], metavar="FIELD=VALUE",
-                    help="another ObjectiveWeights field, e.g. trailing_velocity=1e7; repeatable")
+    ap.add_argument(
+        "--weight",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="another ObjectiveWeights field, e.g. trailing_velocity=1e7; repeatable",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", required=True)
@@ -67,12 +80,21 @@ def main(argv=None):
         field, _, value = item.partition("=")
         extra[field] = float(value)
     try:
-        weights = ObjectiveWeights(torque_margin=args.torque_margin, clearance_margin=args.clearance_margin, **extra)
+        weights = ObjectiveWeights(
+            torque_margin=args.torque_margin, clearance_margin=args.clearance_margin, **extra
+        )
     except TypeError as err:
         ap.error(f"--weight: {err}")
     settings = DesignSettings(steps=args.steps, closing_warmup=0, polish=args.starts)
-    common = dict(stages=args.stages, objective_kind=args.objective, starts=args.starts, seed=args.seed,
-                  settings=settings, realisable=args.realisable, max_refinements=args.max_refinements)
+    common = dict(
+        stages=args.stages,
+        objective_kind=args.objective,
+        starts=args.starts,
+        seed=args.seed,
+        settings=settings,
+        realisable=args.realisable,
+        max_refinements=args.max_refinements,
+    )
     if args.target:
         res = step_continuation(gait, args.target, degree=args.degree, weights=weights, **common)
         impact = "rigid"
@@ -87,20 +109,40 @@ def main(argv=None):
             ap.error(f"--margin: {err}")
         impact = space.impact
     out = Path(args.out)
-    report = dict(command=" ".join(sys.argv), gait=args.gait, target=args.target, margin=args.margin,
-                  step_length=args.step_length, stages=res["stages"],
-                  success=res["success"], failed_at=res.get("failed_at"), continuation_s=res["seconds"])
+    report = dict(
+        command=" ".join(sys.argv),
+        gait=args.gait,
+        target=args.target,
+        margin=args.margin,
+        step_length=args.step_length,
+        stages=res["stages"],
+        success=res["success"],
+        failed_at=res.get("failed_at"),
+        continuation_s=res["seconds"],
+    )
     if res["success"]:
         path = out.with_suffix(".gait.json")
         best = res["record"]
-        save_gait(res["gait"], path, metadata=dict(command=report["command"], metrics=best["metrics"],
-                                                    space=res["result"]["space"]))
+        save_gait(
+            res["gait"],
+            path,
+            metadata=dict(command=report["command"], metrics=best["metrics"], space=res["result"]["space"]),
+        )
         check = simulate_summary(res["gait"], impact, full=True, cycles=2)
-        report.update(saved=str(path), metrics=best["metrics"], simulate=dict(
-            feasible=check["feasible"], T_tot=check["T_tot"], cost_of_transport=check["cost_of_transport"],
-            max_abs_torque=check["max_abs_torque"], invariance_residual=check["invariance_residual"],
-            realisable=check["realisable"], trailing_foot_vy=check.get("trailing_foot_vy"),
-            full=check["full"]))
+        report.update(
+            saved=str(path),
+            metrics=best["metrics"],
+            simulate=dict(
+                feasible=check["feasible"],
+                T_tot=check["T_tot"],
+                cost_of_transport=check["cost_of_transport"],
+                max_abs_torque=check["max_abs_torque"],
+                invariance_residual=check["invariance_residual"],
+                realisable=check["realisable"],
+                trailing_foot_vy=check.get("trailing_foot_vy"),
+                full=check["full"],
+            ),
+        )
     report["wall_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps(report, indent=1, default=float) + "\n")

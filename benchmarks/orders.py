@@ -41,14 +41,30 @@ from semiquad_jax.gait import atomic_write_text  # noqa: E402
 
 def run(args, out: Path | None = None) -> dict:
     if args.quick:
-        degrees, steps, objectives, impacts, starts, n_steps = [2, 3], ["medium"], ["energy"], ["rigid"], 8, 20
+        degrees, steps, objectives, impacts, starts, n_steps = (
+            [2, 3],
+            ["medium"],
+            ["energy"],
+            ["rigid"],
+            8,
+            20,
+        )
     else:
         degrees, steps, objectives, impacts = args.degrees, args.step_lengths, args.objectives, args.impacts
         starts, n_steps = args.starts, args.steps
     degrees = sorted(degrees)
-    settings = dict(quick=args.quick, starts=starts, steps=n_steps, seed=args.seed, degrees=degrees,
-                    step_lengths=steps, objectives=objectives, impacts=impacts, elevate=args.elevate,
-                    seed_gaits=list(getattr(args, "seed_gaits", None) or []))
+    settings = dict(
+        quick=args.quick,
+        starts=starts,
+        steps=n_steps,
+        seed=args.seed,
+        degrees=degrees,
+        step_lengths=steps,
+        objectives=objectives,
+        impacts=impacts,
+        elevate=args.elevate,
+        seed_gaits=list(getattr(args, "seed_gaits", None) or []),
+    )
     rows = []
     for step, objective, impact in itertools.product(steps, objectives, impacts):
         # Seeds: feasible gaits of the previous degree of this setting (--elevate), then the
@@ -57,42 +73,70 @@ def run(args, out: Path | None = None) -> dict:
         for degree in degrees:
             t0 = time.perf_counter()
             space = DesignSpace(degree, step, impact)
-            seeds = (previous + [g for g in external if g.degree <= degree])[:args.elevate or 8]
-            res = design(space, objective, starts=starts, seed=args.seed,
-                         settings=DesignSettings(steps=n_steps, polish=min(max(8, len(seeds) + 4), starts)),
-                         verbose=args.verbose, seed_gaits=seeds or None)
+            seeds = (previous + [g for g in external if g.degree <= degree])[: args.elevate or 8]
+            res = design(
+                space,
+                objective,
+                starts=starts,
+                seed=args.seed,
+                settings=DesignSettings(steps=n_steps, polish=min(max(8, len(seeds) + 4), starts)),
+                verbose=args.verbose,
+                seed_gaits=seeds or None,
+            )
             feas = [r for r in res["results"] if r["feasible"]]
             best_cot = min(feas, key=lambda r: r["metrics"]["cost_of_transport"], default=None)
             best_t = min(feas, key=lambda r: r["metrics"]["T_tot"], default=None)
             best = best_cot if objective == "energy" else best_t
             c = res["counts"]
-            row = dict(degree=degree, step=step, objective=objective, impact=impact, starts=c["starts"],
-                       feasible=c["feasible"], realisable=c["realisable"], success_rate=c["feasible"] / c["starts"],
-                       seeded=c.get("seeded", 0), feasible_random=c.get("feasible_random", c["feasible"]),
-                       feasible_seeded=c.get("feasible_seeded", 0),
-                       best_from_seed=bool(best["seeded"]) if best else None,
-                       best_cost_of_transport=best_cot["metrics"]["cost_of_transport"] if best_cot else None,
-                       best_T_tot=best_t["metrics"]["T_tot"] if best_t else None,
-                       max_abs_torque=best["metrics"]["max_abs_torque"] if best else None,
-                       wall_s=time.perf_counter() - t0, value_and_grad_per_s=res["value_and_grad_per_s"])
+            row = dict(
+                degree=degree,
+                step=step,
+                objective=objective,
+                impact=impact,
+                starts=c["starts"],
+                feasible=c["feasible"],
+                realisable=c["realisable"],
+                success_rate=c["feasible"] / c["starts"],
+                seeded=c.get("seeded", 0),
+                feasible_random=c.get("feasible_random", c["feasible"]),
+                feasible_seeded=c.get("feasible_seeded", 0),
+                best_from_seed=bool(best["seeded"]) if best else None,
+                best_cost_of_transport=best_cot["metrics"]["cost_of_transport"] if best_cot else None,
+                best_T_tot=best_t["metrics"]["T_tot"] if best_t else None,
+                max_abs_torque=best["metrics"]["max_abs_torque"] if best else None,
+                wall_s=time.perf_counter() - t0,
+                value_and_grad_per_s=res["value_and_grad_per_s"],
+            )
             if not feas:
                 row.update(best_violation=res["best_violation"], binding=res["binding"])
             else:  # the best gait through `semiquad simulate --full` (reduced and 10-state model)
                 check = simulate_summary(gait_of_record(space, best, "best"), impact, full=True, cycles=2)
                 fm = check["full"]
-                row.update(simulate_feasible=check["feasible"], full_status=fm.get("status"),
-                           full_cycles=fm.get("cycles_completed"),
-                           full_residual_per_cycle=fm.get("periodicity_residual_norm_per_cycle"),
-                           invariance_residual=check["invariance_residual"])
+                row.update(
+                    simulate_feasible=check["feasible"],
+                    full_status=fm.get("status"),
+                    full_cycles=fm.get("cycles_completed"),
+                    full_residual_per_cycle=fm.get("periodicity_residual_norm_per_cycle"),
+                    invariance_residual=check["invariance_residual"],
+                )
             # Feasible gaits of this degree, best first, seed the next degree (same curves).
-            previous = [gait_of_record(space, r, f"deg{degree}_{r['start']}") for r in
-                        sorted(feas, key=lambda r: r["cost"] if r["cost"] is not None else float("inf"))
-                        ] if args.elevate else []
+            previous = (
+                [
+                    gait_of_record(space, r, f"deg{degree}_{r['start']}")
+                    for r in sorted(feas, key=lambda r: r["cost"] if r["cost"] is not None else float("inf"))
+                ]
+                if args.elevate
+                else []
+            )
             rows.append(row)
             print(json.dumps(row), flush=True)
             if out is not None:  # partial results survive an interruption
-                _write(out, dict(settings=settings, devices=[str(d) for d in jax.devices()], rows=rows,
-                                 complete=False))
+                _write(
+                    out,
+                    dict(
+                        settings=settings, devices=[str(d) for d in jax.devices()], rows=rows, complete=False
+                    ),
+                )
     return dict(settings=settings, devices=[str(d) for d in jax.devices()], rows=rows, complete=True)
 
 
@@ -112,8 +156,17 @@ def _seed_gaits(args, step: str, impact: str) -> list:
                 continue
             space = DesignSpace(data["space"]["degree"], data["space"]["step"], impact)
             feas = sorted((r for r in data["results"] if r["feasible"]), key=lambda r: r["cost"])
-            gaits += [Gait(jnp.asarray(r["gait"]["points"]), r["gait"]["thetadot0"], r["gait"]["theta_e1"],
-                           r["gait"]["theta_e3"], space.rules, f"seed_{r['start']}") for r in feas]
+            gaits += [
+                Gait(
+                    jnp.asarray(r["gait"]["points"]),
+                    r["gait"]["thetadot0"],
+                    r["gait"]["theta_e1"],
+                    r["gait"]["theta_e3"],
+                    space.rules,
+                    f"seed_{r['start']}",
+                )
+                for r in feas
+            ]
         else:
             gaits += load_gaits(path)
     return gaits
@@ -126,9 +179,11 @@ def _write(out: Path, result: dict) -> None:
 
 
 def markdown(result: dict) -> str:
-    head = ("| degree | step | objective | impact | feasible/K (random + seeded) | realisable | best CoT | "
-            "best T_tot [s] | max abs τ [N m] | full model, 2 cycles (‖Δx‖ per cycle) | wall [s] | "
-            "binding (none feasible) |")
+    head = (
+        "| degree | step | objective | impact | feasible/K (random + seeded) | realisable | best CoT | "
+        "best T_tot [s] | max abs τ [N m] | full model, 2 cycles (‖Δx‖ per cycle) | wall [s] | "
+        "binding (none feasible) |"
+    )
     lines = [head, "|" + "---|" * 12]
 
     def fmt(v, spec=".4g"):
@@ -144,20 +199,28 @@ def markdown(result: dict) -> str:
         if r.get("seeded"):
             star = " (best: seeded)" if r.get("best_from_seed") else ""
             feasible += f" ({r['feasible_random']} + {r['feasible_seeded']} of {r['seeded']}){star}"
-        lines.append(f"| {r['degree']} | {r['step']} | {r['objective']} | {r['impact']} | {feasible} | "
-                     f"{r['realisable']} | {fmt(r['best_cost_of_transport'])} | {fmt(r['best_T_tot'])} | "
-                     f"{fmt(r['max_abs_torque'])} | {full} | {r['wall_s']:.0f} | {binding} |")
+        lines.append(
+            f"| {r['degree']} | {r['step']} | {r['objective']} | {r['impact']} | {feasible} | "
+            f"{r['realisable']} | {fmt(r['best_cost_of_transport'])} | {fmt(r['best_T_tot'])} | "
+            f"{fmt(r['max_abs_torque'])} | {full} | {r['wall_s']:.0f} | {binding} |"
+        )
     s = result["settings"]
     lines.append("")
     if s.get("elevate"):
-        lines.append(f"--elevate {s['elevate']}: up to {s['elevate']} feasible gaits of the degree before (same "
-                     "setting) replace random starts, elevated exactly (same curves); 'random + seeded' splits "
-                     "the feasible members by origin.")
+        lines.append(
+            f"--elevate {s['elevate']}: up to {s['elevate']} feasible gaits of the degree before (same "
+            "setting) replace random starts, elevated exactly (same curves); 'random + seeded' splits "
+            "the feasible members by origin."
+        )
     for item in s.get("seed_gaits") or []:
-        lines.append(f"--seed-gaits {item}: feasible gaits of that search are seeds of the step (after the "
-                     "elevated ones).")
-    lines.append(f"K = {s['starts']} starts, {s['steps']} Adam steps, seed {s['seed']}; "
-                 f"devices {', '.join(result['devices'])}{'' if result.get('complete', True) else ' (partial)'}")
+        lines.append(
+            f"--seed-gaits {item}: feasible gaits of that search are seeds of the step (after the "
+            "elevated ones)."
+        )
+    lines.append(
+        f"K = {s['starts']} starts, {s['steps']} Adam steps, seed {s['seed']}; "
+        f"devices {', '.join(result['devices'])}{'' if result.get('complete', True) else ' (partial)'}"
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -171,13 +234,23 @@ def main(argv=None):
     ap.add_argument("--step-lengths", nargs="+", default=["small", "medium", "long"])
     ap.add_argument("--objectives", nargs="+", default=["energy", "speed"])
     ap.add_argument("--impacts", nargs="+", default=["rigid", "thesis"])
-    ap.add_argument("--elevate", type=int, default=0, metavar="G",
-                    help="seed each degree with up to G feasible gaits of the degree before (exact degree "
-                         "elevation); 0 = random starts only (default)")
-    ap.add_argument("--seed-gaits", action="append", default=[], metavar="STEP=FILE",
-                    help="gaits that replace random starts of a step at every degree >= theirs (after the "
-                         "elevated ones): a gait JSON or a design result JSON of benchmarks/run_design.py (its "
-                         "feasible results); repeatable")
+    ap.add_argument(
+        "--elevate",
+        type=int,
+        default=0,
+        metavar="G",
+        help="seed each degree with up to G feasible gaits of the degree before (exact degree "
+        "elevation); 0 = random starts only (default)",
+    )
+    ap.add_argument(
+        "--seed-gaits",
+        action="append",
+        default=[],
+        metavar="STEP=FILE",
+        help="gaits that replace random starts of a step at every degree >= theirs (after the "
+        "elevated ones): a gait JSON or a design result JSON of benchmarks/run_design.py (its "
+        "feasible results); repeatable",
+    )
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "orders.json"))

@@ -61,23 +61,52 @@ def main(argv=None) -> int:
         times = np.asarray(tm.duration)[:, None] * sdp.graded_times(n, grading)[None]
         ab = ric.sample_linearisation(params, tm, times)
         try:
-            res = sdp.solve_sdp(tm, basis=sdp.spline_basis(m, 3, grading), positive="coefficients",
-                                lmi_samples=(times, *ab), backend="clarabel")
+            res = sdp.solve_sdp(
+                tm,
+                basis=sdp.spline_basis(m, 3, grading),
+                positive="coefficients",
+                lmi_samples=(times, *ab),
+                backend="clarabel",
+            )
         except ValueError as err:  # a solver failure is a result too
             rows.append(dict(functions=m, samples=n, grading=grading, error=str(err)))
             print(json.dumps(rows[-1]), flush=True)
             continue
         polished = []
         for sweeps in (1, 2, 3):
-            p = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
-                                     max_sweeps=sweeps)
+            p = ric.periodic_riccati(
+                params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]), max_sweeps=sweeps
+            )
             polished.append(_rho(params, tm, p.gain))
-        rows.append(dict(functions=m, samples=n, grading=grading, raw=_rho(params, tm, res.gain), polished=polished,
-                         ref=rho_ref, solve_seconds=res.solve_time, seconds=time.perf_counter() - t0))
+        rows.append(
+            dict(
+                functions=m,
+                samples=n,
+                grading=grading,
+                raw=_rho(params, tm, res.gain),
+                polished=polished,
+                ref=rho_ref,
+                solve_seconds=res.solve_time,
+                seconds=time.perf_counter() - t0,
+            )
+        )
         print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
-    atomic_write_text(out, json.dumps(dict(gait=args.gait, id=gait.name, impact=args.impact, reference=rho_ref, rows=rows,
-                                           command=" ".join(sys.argv)), indent=1) + "\n")
+    atomic_write_text(
+        out,
+        json.dumps(
+            dict(
+                gait=args.gait,
+                id=gait.name,
+                impact=args.impact,
+                reference=rho_ref,
+                rows=rows,
+                command=" ".join(sys.argv),
+            ),
+            indent=1,
+        )
+        + "\n",
+    )
     return 0
 
 

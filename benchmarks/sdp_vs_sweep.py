@@ -74,11 +74,19 @@ def machine_info() -> dict:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(), "cpu_usable": usable, "python": platform.python_version(),
-            "jax": jax.__version__, "jax_backend": jax.default_backend(), "numpy": np.__version__,
-            "scipy": scipy.__version__, "clarabel": getattr(clarabel, "__version__", None),
-            "load_average_at_start": _load_average()}
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpu_usable": usable,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "clarabel": getattr(clarabel, "__version__", None),
+        "load_average_at_start": _load_average(),
+    }
 
 
 def orbit(gait, impact: str):
@@ -107,33 +115,61 @@ def sweep_timing(params, tm, sol) -> tuple[ric.RiccatiSolution, dict]:
     t0 = time.perf_counter()
     ref = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
     warm = time.perf_counter() - t0
-    return ref, {"seconds_first_call": first, "seconds_warm": warm, "sweeps": ref.sweeps,
-                 "periodicity_residual": ref.residual, "spectral_radius": rho(params, tm, ref.gain)}
+    return ref, {
+        "seconds_first_call": first,
+        "seconds_warm": warm,
+        "sweeps": ref.sweeps,
+        "periodicity_residual": ref.residual,
+        "spectral_radius": rho(params, tm, ref.gain),
+    }
 
 
 def grid_point(params, tm, sol, ref, rho_ref, basis, times, dense_ab, legendre_samples=None) -> dict:
     """One SDP solve and its checks; the dict of the table row."""
     if legendre_samples is None:
-        res = sdp.solve_sdp(tm, basis=basis, positive="coefficients",
-                            lmi_samples=(times, *(v[:, ::FACTOR] for v in dense_ab)), backend="clarabel")
+        res = sdp.solve_sdp(
+            tm,
+            basis=basis,
+            positive="coefficients",
+            lmi_samples=(times, *(v[:, ::FACTOR] for v in dense_ab)),
+            backend="clarabel",
+        )
     else:
         res = sdp.solve_sdp(tm, basis=basis, samples=legendre_samples)
     r = rho(params, tm, res.gain)
-    row = {"basis": basis.kind, "functions": basis.size, "lmi_samples": int(res.sample_times.shape[1]),
-           "grading": GRADING if basis.kind == "bspline" else 0.0, "variables": res.unknowns, "psd_cones": res.cones,
-           "status": res.status, "iterations": res.iterations, "build_seconds": res.build_time,
-           "solve_seconds": res.solve_time, "spectral_radius": r, "abs_diff_to_reference": abs(r - rho_ref)}
+    row = {
+        "basis": basis.kind,
+        "functions": basis.size,
+        "lmi_samples": int(res.sample_times.shape[1]),
+        "grading": GRADING if basis.kind == "bspline" else 0.0,
+        "variables": res.unknowns,
+        "psd_cones": res.cones,
+        "status": res.status,
+        "iterations": res.iterations,
+        "build_seconds": res.build_time,
+        "solve_seconds": res.solve_time,
+        "spectral_radius": r,
+        "abs_diff_to_reference": abs(r - rho_ref),
+    }
     ph = sol.phases
-    check = sdp.dense_check(params, tm, ph.theta_end, ph.thetadot_end, ref, res, FACTOR, linearisation=dense_ab)
-    row.update({"riccati_residual_sdp_dense_max": float(check.residual_sdp.max()),
-                "riccati_residual_sdp_dense_median": float(np.median(check.residual_sdp)),
-                "riccati_residual_reference_dense_max": float(check.residual_reference.max()),
-                "lmi_min_eigenvalue_dense_relative": float(check.lmi_min_eigenvalue_relative.min()),
-                "lmi_min_eigenvalue_samples_relative": float(check.lmi_min_eigenvalue_samples_relative.min()),
-                "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue]})
-    progress(f"  {basis.kind} M={row['functions']} N={row['lmi_samples']}: {row['variables']} unknowns, "
-             f"{row['psd_cones']} cones, {res.status} in {res.iterations} it, solve {res.solve_time:.1f} s, "
-             f"ρ {r:.4g} (ref {rho_ref:.4g})")
+    check = sdp.dense_check(
+        params, tm, ph.theta_end, ph.thetadot_end, ref, res, FACTOR, linearisation=dense_ab
+    )
+    row.update(
+        {
+            "riccati_residual_sdp_dense_max": float(check.residual_sdp.max()),
+            "riccati_residual_sdp_dense_median": float(np.median(check.residual_sdp)),
+            "riccati_residual_reference_dense_max": float(check.residual_reference.max()),
+            "lmi_min_eigenvalue_dense_relative": float(check.lmi_min_eigenvalue_relative.min()),
+            "lmi_min_eigenvalue_samples_relative": float(check.lmi_min_eigenvalue_samples_relative.min()),
+            "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue],
+        }
+    )
+    progress(
+        f"  {basis.kind} M={row['functions']} N={row['lmi_samples']}: {row['variables']} unknowns, "
+        f"{row['psd_cones']} cones, {res.status} in {res.iterations} it, solve {res.solve_time:.1f} s, "
+        f"ρ {r:.4g} (ref {rho_ref:.4g})"
+    )
     return row
 
 
@@ -141,29 +177,65 @@ def study(name: str, gait, impact: str, grid) -> dict:
     progress(f"{name}: polishing and linearising")
     params, tm, sol, t_setup = orbit(gait, impact)
     ref, sweep = sweep_timing(params, tm, sol)
-    progress(f"{name}: Riccati sweep {sweep['sweeps']} sweeps, first call {sweep['seconds_first_call']:.1f} s, "
-             f"warm {sweep['seconds_warm']:.1f} s, ρ {sweep['spectral_radius']:.4g}")
+    progress(
+        f"{name}: Riccati sweep {sweep['sweeps']} sweeps, first call {sweep['seconds_first_call']:.1f} s, "
+        f"warm {sweep['seconds_warm']:.1f} s, ρ {sweep['spectral_radius']:.4g}"
+    )
     rows = []
-    rows.append(grid_point(params, tm, sol, ref, sweep["spectral_radius"], sdp.legendre_basis(4), None, None,
-                           legendre_samples=21))
+    rows.append(
+        grid_point(
+            params,
+            tm,
+            sol,
+            ref,
+            sweep["spectral_radius"],
+            sdp.legendre_basis(4),
+            None,
+            None,
+            legendre_samples=21,
+        )
+    )
     by_n = {}
     for m, n in grid:
         if n not in by_n:
             times = np.asarray(tm.duration)[:, None] * sdp.graded_times(n, GRADING)[None]
             t0 = time.perf_counter()
-            by_n[n] = (times, ric.sample_linearisation(params, tm, ric.dense_times(times, FACTOR)),
-                       time.perf_counter() - t0)
+            by_n[n] = (
+                times,
+                ric.sample_linearisation(params, tm, ric.dense_times(times, FACTOR)),
+                time.perf_counter() - t0,
+            )
         times, dense_ab, t_lin = by_n[n]
         try:
-            row = grid_point(params, tm, sol, ref, sweep["spectral_radius"], sdp.spline_basis(m, 3, GRADING), times,
-                             dense_ab)
+            row = grid_point(
+                params,
+                tm,
+                sol,
+                ref,
+                sweep["spectral_radius"],
+                sdp.spline_basis(m, 3, GRADING),
+                times,
+                dense_ab,
+            )
         except ValueError as err:  # a solver failure is a result too
-            row = {"basis": "bspline", "functions": m, "lmi_samples": n, "grading": GRADING, "error": str(err)}
+            row = {
+                "basis": "bspline",
+                "functions": m,
+                "lmi_samples": n,
+                "grading": GRADING,
+                "error": str(err),
+            }
             progress(f"  bspline M={m} N={n}: {err}")
         row["dense_linearisation_seconds"] = t_lin
         rows.append(row)
-    return {"gait": gait.name, "impact": impact, "setup_seconds": t_setup, "durations": np.asarray(tm.duration).tolist(),
-            "riccati_sweep": sweep, "sdp": rows}
+    return {
+        "gait": gait.name,
+        "impact": impact,
+        "setup_seconds": t_setup,
+        "durations": np.asarray(tm.duration).tolist(),
+        "riccati_sweep": sweep,
+        "sdp": rows,
+    }
 
 
 def _fmt(v, spec):
@@ -172,29 +244,40 @@ def _fmt(v, spec):
 
 def markdown(result: dict) -> str:
     m = result["machine"]
-    lines = [f"# SDP (Clarabel) vs periodic Riccati sweep{' (quick)' if result['quick'] else ''}", "",
-             f"Machine: {m['platform']}, `os.cpu_count()` = {m['cpu_count']} ({m['cpu_usable']} usable), "
-             f"Python {m['python']}, JAX {m['jax']} ({m['jax_backend']}), Clarabel {m['clarabel']}, scipy {m['scipy']}; "
-             f"load average at start/end {m['load_average_at_start']} / {result['load_average_at_end']} "
-             "(other jobs share the cores: times are indicative).", "",
-             f"B-splines: cubic, knots and LMI times graded towards the phase ends (tanh stretching {GRADING:g}), "
-             "H ⪰ 0 on the coefficients. Legendre: degree 4, LMIs at N of the model's 41 samples, H ⪰ 0 there "
-             "(the previous default). `semiquad control` now uses B-splines M = 12, N = 21. "
-             "Residual: max and median over the grid 10× denser than the LMI times of "
-             "‖F‖_F/(‖Ḣ‖_F+‖AᵀH+HA‖_F+‖HBR⁻¹BᵀH‖_F+‖Q‖_F); LMI: min λ_min/‖L‖₂ there (negative: violated).", ""]
+    lines = [
+        f"# SDP (Clarabel) vs periodic Riccati sweep{' (quick)' if result['quick'] else ''}",
+        "",
+        f"Machine: {m['platform']}, `os.cpu_count()` = {m['cpu_count']} ({m['cpu_usable']} usable), "
+        f"Python {m['python']}, JAX {m['jax']} ({m['jax_backend']}), Clarabel {m['clarabel']}, scipy {m['scipy']}; "
+        f"load average at start/end {m['load_average_at_start']} / {result['load_average_at_end']} "
+        "(other jobs share the cores: times are indicative).",
+        "",
+        f"B-splines: cubic, knots and LMI times graded towards the phase ends (tanh stretching {GRADING:g}), "
+        "H ⪰ 0 on the coefficients. Legendre: degree 4, LMIs at N of the model's 41 samples, H ⪰ 0 there "
+        "(the previous default). `semiquad control` now uses B-splines M = 12, N = 21. "
+        "Residual: max and median over the grid 10× denser than the LMI times of "
+        "‖F‖_F/(‖Ḣ‖_F+‖AᵀH+HA‖_F+‖HBR⁻¹BᵀH‖_F+‖Q‖_F); LMI: min λ_min/‖L‖₂ there (negative: violated).",
+        "",
+    ]
     for g in result["gaits"]:
         s = g["riccati_sweep"]
-        lines += [f"## {g['gait']} ({g['impact']} impact)", "",
-                  f"Riccati sweep (reference): {s['sweeps']} sweeps, first call {s['seconds_first_call']:.1f} s "
-                  f"(with JAX compilation), warm {s['seconds_warm']:.1f} s; spectral radius **{s['spectral_radius']:.4g}**. "
-                  f"Setup (polish + linearise) {g['setup_seconds']:.1f} s.", "",
-                  "| basis | M | N | unknowns | PSD cones | status | it | build [s] | solve [s] | solve / warm sweep "
-                  "| ρ raw SDP | abs(ρ − ρ_ref) | residual max (median), dense | LMI λ_min rel, dense |",
-                  "|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            f"## {g['gait']} ({g['impact']} impact)",
+            "",
+            f"Riccati sweep (reference): {s['sweeps']} sweeps, first call {s['seconds_first_call']:.1f} s "
+            f"(with JAX compilation), warm {s['seconds_warm']:.1f} s; spectral radius **{s['spectral_radius']:.4g}**. "
+            f"Setup (polish + linearise) {g['setup_seconds']:.1f} s.",
+            "",
+            "| basis | M | N | unknowns | PSD cones | status | it | build [s] | solve [s] | solve / warm sweep "
+            "| ρ raw SDP | abs(ρ − ρ_ref) | residual max (median), dense | LMI λ_min rel, dense |",
+            "|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         for r in g["sdp"]:
             if "error" in r:
-                lines.append(f"| {r['basis']} | {r['functions']} | {r['lmi_samples']} | | | failed: {r['error']} "
-                             "| | | | | | | | |")
+                lines.append(
+                    f"| {r['basis']} | {r['functions']} | {r['lmi_samples']} | | | failed: {r['error']} "
+                    "| | | | | | | | |"
+                )
                 continue
             ok = "**" if r["abs_diff_to_reference"] < 1e-2 else ""
             lines.append(
@@ -203,7 +286,8 @@ def markdown(result: dict) -> str:
                 f"{r['solve_seconds'] / s['seconds_warm']:.1f} | {r['spectral_radius']:.4g} | "
                 f"{ok}{r['abs_diff_to_reference']:.3g}{ok} | {_fmt(r.get('riccati_residual_sdp_dense_max'), '.2e')} "
                 f"({_fmt(r.get('riccati_residual_sdp_dense_median'), '.1e')}) | "
-                f"{_fmt(r.get('lmi_min_eigenvalue_dense_relative'), '.2e')} |")
+                f"{_fmt(r.get('lmi_min_eigenvalue_dense_relative'), '.2e')} |"
+            )
         lines.append("")
     lines.append("Bold: within the issue's 1e-2 of the reference's spectral radius.")
     return "\n".join(lines) + "\n"
@@ -219,8 +303,15 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     grid = QUICK_GRID if args.quick else FULL_GRID
-    result = {"quick": args.quick, "machine": machine_info(), "grid": grid, "grading": GRADING,
-              "dense_factor": FACTOR, "model_samples": MODEL_SAMPLES, "gaits": []}
+    result = {
+        "quick": args.quick,
+        "machine": machine_info(),
+        "grid": grid,
+        "grading": GRADING,
+        "dense_factor": FACTOR,
+        "model_samples": MODEL_SAMPLES,
+        "gaits": [],
+    }
     cases = [("thesis", load_gait(args.thesis_gaits, "2_velocity_small"), "thesis")]
     if args.rigid_gait:
         cases.append(("rigid", load_gait(args.rigid_gait), "rigid"))

@@ -289,8 +289,11 @@ def main(argv=None) -> int:
     parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
-    parser.add_argument("--no-sdp", action="store_true",
-                        help="skip the SDP solve time against its size (M basis functions, N LMI times)")
+    parser.add_argument(
+        "--no-sdp",
+        action="store_true",
+        help="skip the SDP solve time against its size (M basis functions, N LMI times)",
+    )
     args = parser.parse_args(argv)
 
     if not jax.config.jax_enable_x64:
@@ -365,8 +368,10 @@ def main(argv=None) -> int:
         compile_s["jax_theta_domain"][k], eps["jax_theta_domain"][k] = c, b / r
         _, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
         eps["jax_theta_domain_value_and_grad"][k] = b / rg
-        progress(f"θ-domain   batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
-                 f"value+grad {b / rg:9.1f} /s")
+        progress(
+            f"θ-domain   batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
+            f"value+grad {b / rg:9.1f} /s"
+        )
 
     ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
     ratio_fast = {k: eps["jax_theta_domain"][k] / eps["scipy"][k] for k in eps["jax_theta_domain"]}
@@ -444,7 +449,8 @@ def main(argv=None) -> int:
                 f"| {r['basis']} | {r['functions']} | {r['lmi_samples']} | {r['variables']} | {r['psd_cones']} | "
                 f"{r['build_seconds']:.2f} | {r['solve_seconds']:.1f} | {r['solve_seconds'] / sweep['seconds_warm']:.1f} | "
                 f"{r['spectral_radius']:.4g} |\n"
-                for r in sv["sdp"] if "error" not in r
+                for r in sv["sdp"]
+                if "error" not in r
             )
         )
     out_path.with_suffix(".md").write_text(table)

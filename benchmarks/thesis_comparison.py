@@ -39,8 +39,16 @@ from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
 from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
-KEYS = ("status", "T_tot", "cost_of_transport", "max_abs_torque", "min_clearance", "periodicity_residual",
-        "feasible", "realisable")
+KEYS = (
+    "status",
+    "T_tot",
+    "cost_of_transport",
+    "max_abs_torque",
+    "min_clearance",
+    "periodicity_residual",
+    "feasible",
+    "realisable",
+)
 
 
 def _pick(summary: dict) -> dict:
@@ -58,12 +66,31 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
     settings = DesignSettings(steps=args.steps, polish=min(16, args.starts))
     # --seed-published: the published gait replaces one random start (a local improvement of
     # the published design; with the C¹ rule its second columns of P2/P4 are re-derived).
-    res = design(space, kind, starts=args.starts, seed=args.seed, settings=settings, weights=weights,
-                 save_dir=out_dir / entry["id"], save_best=1, verbose=args.verbose,
-                 command=" ".join(sys.argv), seed_gaits=[gait] if args.seed_published else None)
-    row = dict(id=entry["id"], degree=space.degree, step=space.step_name, objective=kind, c1=space.rules.c1_at_stop,
-               published=_pick(published), starts=res["counts"]["starts"], feasible=res["counts"]["feasible"],
-               design_wall_s=res["timings"]["total_s"], seeded_with_published=bool(args.seed_published))
+    res = design(
+        space,
+        kind,
+        starts=args.starts,
+        seed=args.seed,
+        settings=settings,
+        weights=weights,
+        save_dir=out_dir / entry["id"],
+        save_best=1,
+        verbose=args.verbose,
+        command=" ".join(sys.argv),
+        seed_gaits=[gait] if args.seed_published else None,
+    )
+    row = dict(
+        id=entry["id"],
+        degree=space.degree,
+        step=space.step_name,
+        objective=kind,
+        c1=space.rules.c1_at_stop,
+        published=_pick(published),
+        starts=res["counts"]["starts"],
+        feasible=res["counts"]["feasible"],
+        design_wall_s=res["timings"]["total_s"],
+        seeded_with_published=bool(args.seed_published),
+    )
     if res["saved"]:
         best = next(r for r in res["results"] if r["feasible"])
         row["best_from_published_seed"] = bool(best.get("seeded"))
@@ -73,8 +100,9 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
         row["designed_file"] = os.path.relpath(res["saved"][0], ROOT)
         p, d = published, designed
         if kind == "energy":
-            row["better"] = bool(d["feasible"] and d["cost_of_transport"] < p["cost_of_transport"]
-                                 and d["T_tot"] <= p["T_tot"])
+            row["better"] = bool(
+                d["feasible"] and d["cost_of_transport"] < p["cost_of_transport"] and d["T_tot"] <= p["T_tot"]
+            )
         else:
             row["better"] = bool(d["feasible"] and d["T_tot"] < p["T_tot"] and d["max_abs_torque"] <= 40.0)
     else:
@@ -84,19 +112,23 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
 
 
 def markdown(result: dict) -> str:
-    lines = ["| published gait | objective | C¹ rule | published CoT | ours CoT | published T_tot [s] | ours T_tot [s] | "
-             "published max abs τ [N m] | ours max abs τ [N m] | ours better | feasible/K |",
-             "|" + "---|" * 11]
+    lines = [
+        "| published gait | objective | C¹ rule | published CoT | ours CoT | published T_tot [s] | ours T_tot [s] | "
+        "published max abs τ [N m] | ours max abs τ [N m] | ours better | feasible/K |",
+        "|" + "---|" * 11,
+    ]
 
     def fmt(v):
         return "—" if v is None else f"{v:.4g}"
 
     for r in result["rows"]:
         p, d = r["published"], r["designed"] or {}
-        lines.append(f"| {r['id']} | {r['objective']} | {'yes' if r.get('c1', True) else 'no'} | {fmt(p['cost_of_transport'])} | {fmt(d.get('cost_of_transport'))} | "
-                     f"{fmt(p['T_tot'])} | {fmt(d.get('T_tot'))} | {fmt(p['max_abs_torque'])} | "
-                     f"{fmt(d.get('max_abs_torque'))} | {'yes' if r['better'] else 'no'} | {r['feasible']}/{r['starts']}"
-                     f"{' (best from the published seed)' if r.get('best_from_published_seed') else ''} |")
+        lines.append(
+            f"| {r['id']} | {r['objective']} | {'yes' if r.get('c1', True) else 'no'} | {fmt(p['cost_of_transport'])} | {fmt(d.get('cost_of_transport'))} | "
+            f"{fmt(p['T_tot'])} | {fmt(d.get('T_tot'))} | {fmt(p['max_abs_torque'])} | "
+            f"{fmt(d.get('max_abs_torque'))} | {'yes' if r['better'] else 'no'} | {r['feasible']}/{r['starts']}"
+            f"{' (best from the published seed)' if r.get('best_from_published_seed') else ''} |"
+        )
     lines.append("")
     lines.append(f"Machine: {result['machine']}; {result['settings']}")
     return "\n".join(lines) + "\n"
@@ -110,10 +142,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gaits", default=str(SHARED))
     ap.add_argument("--ids", nargs="+", default=None, help="only these published gaits")
-    ap.add_argument("--no-c1", action="store_true",
-                    help="no C¹ rule at the θ̇ = 0 switches (the published gaits' own freedom)")
-    ap.add_argument("--seed-published", action="store_true",
-                    help="the published gait replaces one random start (reported per row)")
+    ap.add_argument(
+        "--no-c1",
+        action="store_true",
+        help="no C¹ rule at the θ̇ = 0 switches (the published gaits' own freedom)",
+    )
+    ap.add_argument(
+        "--seed-published",
+        action="store_true",
+        help="the published gait replaces one random start (reported per row)",
+    )
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "thesis_comparison.json"))
@@ -138,10 +176,18 @@ def main(argv=None):
         row = compare_one(entry, gait, args, gait_dir)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
-    result = dict(machine=f"{platform.platform()}, {os.cpu_count()} CPUs, {jax.devices()[0].platform}",
-                  settings=dict(starts=args.starts, steps=args.steps, seed=args.seed, quick=args.quick,
-                                seed_published=args.seed_published, c1=not args.no_c1),
-                  rows=rows)
+    result = dict(
+        machine=f"{platform.platform()}, {os.cpu_count()} CPUs, {jax.devices()[0].platform}",
+        settings=dict(
+            starts=args.starts,
+            steps=args.steps,
+            seed=args.seed,
+            quick=args.quick,
+            seed_published=args.seed_published,
+            c1=not args.no_c1,
+        ),
+        rows=rows,
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1, default=float) + "\n")
     out.with_suffix(".md").write_text(markdown(result))

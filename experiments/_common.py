@@ -68,8 +68,9 @@ def write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(jsonable(data), indent=2) + "\n")
 
 
-def run_studies(name: str, study, thesis_gait: str, out: Path, log, rigid_gait=None, thesis: bool = True,
-                **meta) -> dict:
+def run_studies(
+    name: str, study, thesis_gait: str, out: Path, log, rigid_gait=None, thesis: bool = True, **meta
+) -> dict:
     """The thesis-mode study on the published gait `thesis_gait`, then the rigid-mode study on
     `rigid_gait` (default the bundled designed gait; skipped with a note when it is missing);
     writes OUT/NAME.json.  ``thesis=False`` runs the rigid-mode study only.
@@ -78,8 +79,12 @@ def run_studies(name: str, study, thesis_gait: str, out: Path, log, rigid_gait=N
     import semiquad_jax as sq
 
     rigid = RIGID_GAIT if rigid_gait is None else Path(rigid_gait)
-    result = dict(experiment=name, **meta, rigid_gait=str(rigid),
-                  studies=[study(sq.load_gait(THESIS_GAITS, thesis_gait), "thesis")] if thesis else [])
+    result = dict(
+        experiment=name,
+        **meta,
+        rigid_gait=str(rigid),
+        studies=[study(sq.load_gait(THESIS_GAITS, thesis_gait), "thesis")] if thesis else [],
+    )
     if rigid.exists():
         result["studies"].append(study(sq.load_gait(rigid), "rigid"))
     else:

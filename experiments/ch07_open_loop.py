@@ -112,8 +112,15 @@ def main(argv=None):
     out = setup(args)
     log = Progress("ch07")
     cycles = args.cycles or (2 if args.quick else 3)
-    run_studies("ch07_open_loop", lambda gait, impact: study(gait, impact, cycles, args.quick, out, log), args.gait,
-                out, log, quick=args.quick, law="NominalTorque (saturated at 40 N m)")
+    run_studies(
+        "ch07_open_loop",
+        lambda gait, impact: study(gait, impact, cycles, args.quick, out, log),
+        args.gait,
+        out,
+        log,
+        quick=args.quick,
+        law="NominalTorque (saturated at 40 N m)",
+    )
 
 
 if __name__ == "__main__":

@@ -44,18 +44,29 @@ def study(gait, impact, errors, grid, out, log):
     law = full.ConstraintPD(kp=0.0, kd=0.0)
     durations = np.asarray(ph.duration)
     ts = [jnp.linspace(0.0, ph.duration[k], grid) for k in range(2)]
-    phis = [np.asarray(tr.phase_transition(params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k],
-                                           ph.duration[k], ts[k])[2]) for k in range(2)]
+    phis = [
+        np.asarray(
+            tr.phase_transition(
+                params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], ts[k]
+            )[2]
+        )
+        for k in range(2)
+    ]
     runs = []
     for err in errors:
         x0 = full.perturb_state(x_nom, {"thetadot": err})
         fs = full.simulate_full(sol, x0, law, params, run_config, 1, False)
-        xp0 = np.asarray(tr.transverse_coordinates(params, ph.curve(0), ph.theta_start[0], ph.thetadot_start[0], x0))
+        xp0 = np.asarray(
+            tr.transverse_coordinates(params, ph.curve(0), ph.theta_start[0], ph.thetadot_start[0], x0)
+        )
         lin, non, times = [], [], []
         start = xp0
         for k in range(2):
-            coords = jax.vmap(lambda x, k=k: tr.transverse_coordinates(
-                params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], x))(fs.x_grid[k])
+            coords = jax.vmap(
+                lambda x, k=k: tr.transverse_coordinates(
+                    params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], x
+                )
+            )(fs.x_grid[k])
             coords = np.asarray(coords)
             t_real = np.asarray(fs.t_grid[k])
             tk = np.asarray(ts[k])
@@ -63,24 +74,51 @@ def study(gait, impact, errors, grid, out, log):
             lin.append(np.einsum("nij,j->ni", phis[k], start))
             times.append(tk + (durations[0] if k else 0.0))
             start = np.asarray(tm.jumps[k]) @ np.asarray(tm.transitions[k]) @ start
-        end_nonlinear = np.asarray(tr.transverse_coordinates(params, ph.curve(1), ph.theta_start[1],
-                                                             ph.thetadot_start[1], fs.x_end[1]))
+        end_nonlinear = np.asarray(
+            tr.transverse_coordinates(
+                params, ph.curve(1), ph.theta_start[1], ph.thetadot_start[1], fs.x_end[1]
+            )
+        )
         end_linear = np.asarray(tm.transitions[1] @ tm.jumps[0] @ tm.transitions[0]) @ xp0
         rel = float(np.linalg.norm(end_nonlinear - end_linear) / np.linalg.norm(end_linear))
         lin, non, times = np.concatenate(lin), np.concatenate(non), np.concatenate(times)
         scale = np.maximum(np.max(np.abs(lin), axis=0), 1e-300)
         rel_traj = float(np.max(np.abs(lin - non) / scale))
-        runs.append(dict(thetadot_error=err, status=int(fs.status), xperp_start=xp0,
-                         xperp_end_phase2_linear=end_linear, xperp_end_phase2_nonlinear=end_nonlinear,
-                         relative_error_end_phase2=rel, max_relative_error_along_path=rel_traj,
-                         phase_durations_nonlinear=np.asarray(fs.duration)[:2], phase_durations_nominal=durations[:2]))
-        log(f"{impact} θ̇0 error {err:g}: ‖x⊥lin − x⊥nonlin‖/‖x⊥lin‖ at the end of phase 2 = {rel:.2e} "
-            f"(max along the path, per component scaled: {rel_traj:.2e})")
-        plt.close(plots.transverse_plot(times, lin, non, path=out / f"ch08_xperp_{impact}_{gait.name}_{err:g}.png",
-                                        labels=LABELS, title=f"θ̇0 error {err:g} rad/s, phases 1–2 "
-                                                             f"({gait.name}, {impact} impact)"))
-    return dict(gait=gait.name, impact=impact, thetadot0=float(gait.thetadot0), grid=grid,
-                multipliers_abs=np.abs(tr.multipliers(tr.monodromy(tm.jumps, tm.transitions))), runs=runs)
+        runs.append(
+            dict(
+                thetadot_error=err,
+                status=int(fs.status),
+                xperp_start=xp0,
+                xperp_end_phase2_linear=end_linear,
+                xperp_end_phase2_nonlinear=end_nonlinear,
+                relative_error_end_phase2=rel,
+                max_relative_error_along_path=rel_traj,
+                phase_durations_nonlinear=np.asarray(fs.duration)[:2],
+                phase_durations_nominal=durations[:2],
+            )
+        )
+        log(
+            f"{impact} θ̇0 error {err:g}: ‖x⊥lin − x⊥nonlin‖/‖x⊥lin‖ at the end of phase 2 = {rel:.2e} "
+            f"(max along the path, per component scaled: {rel_traj:.2e})"
+        )
+        plt.close(
+            plots.transverse_plot(
+                times,
+                lin,
+                non,
+                path=out / f"ch08_xperp_{impact}_{gait.name}_{err:g}.png",
+                labels=LABELS,
+                title=f"θ̇0 error {err:g} rad/s, phases 1–2 ({gait.name}, {impact} impact)",
+            )
+        )
+    return dict(
+        gait=gait.name,
+        impact=impact,
+        thetadot0=float(gait.thetadot0),
+        grid=grid,
+        multipliers_abs=np.abs(tr.multipliers(tr.monodromy(tm.jumps, tm.transitions))),
+        runs=runs,
+    )
 
 
 def main(argv=None):
@@ -91,8 +129,15 @@ def main(argv=None):
     log = Progress("ch08")
     errors = (0.01,) if args.quick else (0.01, 0.05)
     grid = 24 if args.quick else 64
-    run_studies("ch08_linear_vs_nonlinear", lambda gait, impact: study(gait, impact, errors, grid, out, log), args.gait,
-                out, log, quick=args.quick, law="ÿ = 0 (v = 0), unsaturated")
+    run_studies(
+        "ch08_linear_vs_nonlinear",
+        lambda gait, impact: study(gait, impact, errors, grid, out, log),
+        args.gait,
+        out,
+        log,
+        quick=args.quick,
+        law="ÿ = 0 (v = 0), unsaturated",
+    )
 
 
 if __name__ == "__main__":

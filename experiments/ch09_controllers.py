@@ -16,8 +16,13 @@ from __future__ import annotations
 import numpy as np
 from _common import Progress, parser, run_studies, setup
 
-LAW_LABELS = {"constant": "constant gain", "lqr": "pointwise LQR", "reference": "periodic Riccati",
-              "sdp": "SDP", "sdp_polished": "SDP + 2 sweeps"}
+LAW_LABELS = {
+    "constant": "constant gain",
+    "lqr": "pointwise LQR",
+    "reference": "periodic Riccati",
+    "sdp": "SDP",
+    "sdp_polished": "SDP + 2 sweeps",
+}
 
 
 def study(gait, impact, quick, out, log):
@@ -34,17 +39,32 @@ def study(gait, impact, quick, out, log):
     summary, data, tm, sol, gains = build_controller(gait, impact, samples=41, log=log)
     params = RobotParams()
     degrees = []
-    for degree in (() if quick else (2, 6)):
+    for degree in () if quick else (2, 6):
         r = sdp.solve_sdp(tm, degree=degree, samples=21)
         rho = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, r.gain))
-        degrees.append(dict(degree=degree, variables=r.unknowns, cones=r.cones, status=r.status,
-                            build_seconds=r.build_time, solve_seconds=r.solve_time, spectral_radius=rho))
-        log(f"{impact} SDP degree {degree}: {r.unknowns} variables, {r.cones} cones, solve {r.solve_time:.1f} s, "
-            f"ρ = {rho:.4g}")
+        degrees.append(
+            dict(
+                degree=degree,
+                variables=r.unknowns,
+                cones=r.cones,
+                status=r.status,
+                build_seconds=r.build_time,
+                solve_seconds=r.solve_time,
+                spectral_radius=rho,
+            )
+        )
+        log(
+            f"{impact} SDP degree {degree}: {r.unknowns} variables, {r.cones} cones, solve {r.solve_time:.1f} s, "
+            f"ρ = {rho:.4g}"
+        )
     for name in ("constant", "lqr", "reference", "sdp", "sdp_polished"):
-        log(f"{impact} {gait.name}: spectral radius {LAW_LABELS[name]:<18} {summary['spectral_radius_' + name]:.5g}")
-    log(f"{impact} open loop {summary['spectral_radius_open_loop']:.5g}; SDP {summary['sdp_variables']} variables, "
-        f"{summary['sdp_cones']} cones, solve {summary['sdp_solve_seconds']:.1f} s")
+        log(
+            f"{impact} {gait.name}: spectral radius {LAW_LABELS[name]:<18} {summary['spectral_radius_' + name]:.5g}"
+        )
+    log(
+        f"{impact} open loop {summary['spectral_radius_open_loop']:.5g}; SDP {summary['sdp_variables']} variables, "
+        f"{summary['sdp_cones']} cones, solve {summary['sdp_solve_seconds']:.1f} s"
+    )
 
     t = np.asarray(tm.t)
     offsets = np.concatenate([[0.0], np.cumsum(np.asarray(tm.duration))[:-1]])
@@ -67,8 +87,12 @@ def study(gait, impact, quick, out, log):
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for name, style in (("reference", "-"), ("sdp", "--"), ("sdp_polished", ":")):
         h = np.asarray(data["h"][name])
-        ax.semilogy(time, np.concatenate([np.trace(h[k], axis1=-2, axis2=-1) for k in range(4)]), style,
-                    label=LAW_LABELS[name])
+        ax.semilogy(
+            time,
+            np.concatenate([np.trace(h[k], axis1=-2, axis2=-1) for k in range(4)]),
+            style,
+            label=LAW_LABELS[name],
+        )
     for o in offsets[1:]:
         ax.axvline(o, color="0.7", lw=0.6)
     ax.set_xlabel("time in cycle [s]")
@@ -87,8 +111,14 @@ def main(argv=None):
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch09")
-    run_studies("ch09_controllers", lambda gait, impact: study(gait, impact, args.quick, out, log), args.gait,
-                out, log, quick=args.quick)
+    run_studies(
+        "ch09_controllers",
+        lambda gait, impact: study(gait, impact, args.quick, out, log),
+        args.gait,
+        out,
+        log,
+        quick=args.quick,
+    )
 
 
 if __name__ == "__main__":

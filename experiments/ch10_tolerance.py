@@ -39,62 +39,121 @@ def study(gait, impact, quick, out, log, contact=False):
     summary, _, tm, sol, gains = build_controller(gait, impact, samples=41, log=log)
     gait = dataclasses.replace(gait, thetadot0=summary["thetadot0"])
     rho = {name: summary[f"spectral_radius_{name}"] for name in ("lqr", "sdp", "reference")}
-    log(f"{impact} {gait.name}: gains ready; ρ LQR {rho['lqr']:.4g}, ρ SDP {rho['sdp']:.4g}, "
-        f"ρ Riccati {rho['reference']:.4g} (SDP solve {summary['sdp_solve_seconds']:.1f} s)")
-    laws = {"open loop": full.NominalTorque(), "constraint PD": full.ConstraintPD(),
-            "pointwise LQR": cl.feedback_law(tm, gains["lqr"]), "SDP": cl.feedback_law(tm, gains["sdp"]),
-            "Riccati reference": cl.feedback_law(tm, gains["reference"])}
+    log(
+        f"{impact} {gait.name}: gains ready; ρ LQR {rho['lqr']:.4g}, ρ SDP {rho['sdp']:.4g}, "
+        f"ρ Riccati {rho['reference']:.4g} (SDP solve {summary['sdp_solve_seconds']:.1f} s)"
+    )
+    laws = {
+        "open loop": full.NominalTorque(),
+        "constraint PD": full.ConstraintPD(),
+        "pointwise LQR": cl.feedback_law(tm, gains["lqr"]),
+        "SDP": cl.feedback_law(tm, gains["sdp"]),
+        "Riccati reference": cl.feedback_law(tm, gains["reference"]),
+    }
     cycles = 5 if quick else 10
     sizes = (0.05, 0.1, 0.2, 0.4) if quick else (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7)
     run_config = SimConfig.for_impact(impact, grid=4)
     t0 = time.perf_counter()
     contact = bool(contact) and impact == "rigid"
     tag = "_lift_off_contact" if contact else ""
-    sweep = cl.tolerance_sweep(sol, tm, laws, sizes, ("thetadot",), params, run_config, cycles=cycles,
-                               lift_off_contact=contact)
-    log(f"{impact}: tolerance sweep of {4 * 2 * len(sizes)} runs × {cycles} cycles in {time.perf_counter() - t0:.1f} s")
+    sweep = cl.tolerance_sweep(
+        sol, tm, laws, sizes, ("thetadot",), params, run_config, cycles=cycles, lift_off_contact=contact
+    )
+    log(
+        f"{impact}: tolerance sweep of {4 * 2 * len(sizes)} runs × {cycles} cycles in {time.perf_counter() - t0:.1f} s"
+    )
     for name, entry in sweep["laws"].items():
-        cells = ", ".join(f"{e['size']:g}: {e['survival']:.2f}"
-                          + ("" if e["final_error_median"] is None else f" ({e['final_error_median']:.2g})")
-                          for e in entry["per_size"])
+        cells = ", ".join(
+            f"{e['size']:g}: {e['survival']:.2f}"
+            + ("" if e["final_error_median"] is None else f" ({e['final_error_median']:.2g})")
+            for e in entry["per_size"]
+        )
         log(f"  {name:<14} survival (median final ‖x⊥‖) per |θ̇0 error|: {cells}")
-    maps = {name: {"sizes": sweep["sizes"], "directions": sweep["directions"],
-                   "survival": [[e["survival"] for e in entry["per_size"]]]}
-            for name, entry in sweep["laws"].items()}
-    plt.close(plots.tolerance_map(maps, path=out / f"ch10_tolerance_{impact}_{gait.name}{tag}.png",
-                                  title=f"survival over {cycles} cycles, θ̇0 errors ({gait.name}, {impact} impact"
-                                        f"{', lift-off contact' if contact else ''})"))
+    maps = {
+        name: {
+            "sizes": sweep["sizes"],
+            "directions": sweep["directions"],
+            "survival": [[e["survival"] for e in entry["per_size"]]],
+        }
+        for name, entry in sweep["laws"].items()
+    }
+    plt.close(
+        plots.tolerance_map(
+            maps,
+            path=out / f"ch10_tolerance_{impact}_{gait.name}{tag}.png",
+            title=f"survival over {cycles} cycles, θ̇0 errors ({gait.name}, {impact} impact"
+            f"{', lift-off contact' if contact else ''})",
+        )
+    )
     floors = []
-    floor_laws = {"SDP": laws["SDP"]} if quick else {"SDP": laws["SDP"], "constraint PD": laws["constraint PD"]}
+    floor_laws = (
+        {"SDP": laws["SDP"]} if quick else {"SDP": laws["SDP"], "constraint PD": laws["constraint PD"]}
+    )
     for name, law in floor_laws.items():
         for dh in FLOORS:
-            r = cl.run_cycles(sol, tm, law, params, run_config, {}, cycles=cycles, floor=full.bump_floor(dh, cycles),
-                              lift_off_contact=contact)
+            r = cl.run_cycles(
+                sol,
+                tm,
+                law,
+                params,
+                run_config,
+                {},
+                cycles=cycles,
+                floor=full.bump_floor(dh, cycles),
+                lift_off_contact=contact,
+            )
             floors.append(dict(law=name, dh=dh, **r))
             fin = "—" if not np.isfinite(r["final_error"]) else f"{r['final_error']:.3g}"
-            log(f"  floor {dh * 100:+5.1f} cm, {name}: {'survives' if r['survived'] else 'falls'} "
-                f"({r['cycles_completed']}/{cycles} cycles), final ‖x⊥‖ {fin}, max |τ| {r['max_abs_torque']:.1f} N m")
-    return dict(gait=gait.name, impact=impact, thetadot0=float(gait.thetadot0), cycles=cycles, lift_off_contact=contact,
-                spectral_radius=rho, sdp_solve_seconds=summary["sdp_solve_seconds"], tolerance=sweep, floor=floors,
-                floor_note=("thesis impact: the switch is at θ = θ_b, so the floor height has no effect"
-                            if impact == "thesis" else "rigid impact: the swing foot lands at the floor height"))
+            log(
+                f"  floor {dh * 100:+5.1f} cm, {name}: {'survives' if r['survived'] else 'falls'} "
+                f"({r['cycles_completed']}/{cycles} cycles), final ‖x⊥‖ {fin}, max |τ| {r['max_abs_torque']:.1f} N m"
+            )
+    return dict(
+        gait=gait.name,
+        impact=impact,
+        thetadot0=float(gait.thetadot0),
+        cycles=cycles,
+        lift_off_contact=contact,
+        spectral_radius=rho,
+        sdp_solve_seconds=summary["sdp_solve_seconds"],
+        tolerance=sweep,
+        floor=floors,
+        floor_note=(
+            "thesis impact: the switch is at θ = θ_b, so the floor height has no effect"
+            if impact == "thesis"
+            else "rigid impact: the swing foot lands at the floor height"
+        ),
+    )
 
 
 def main(argv=None):
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--gait", default="2_velocity_small", help="published gait id for the thesis-mode study")
-    p.add_argument("--rigid-gait", default=None, help="gait file of the rigid-mode study (default the bundled gait)")
-    p.add_argument("--lift-off-contact", action="store_true",
-                   help="rigid mode: the floor stops a lifting foot that starts moving into it")
+    p.add_argument(
+        "--rigid-gait", default=None, help="gait file of the rigid-mode study (default the bundled gait)"
+    )
+    p.add_argument(
+        "--lift-off-contact",
+        action="store_true",
+        help="rigid mode: the floor stops a lifting foot that starts moving into it",
+    )
     p.add_argument("--rigid-only", action="store_true", help="skip the thesis-mode study")
     args = p.parse_args(argv)
     out = setup(args)
     log = Progress("ch10")
     name = "ch10_tolerance" + ("_lift_off_contact" if args.lift_off_contact else "")
-    run_studies(name, lambda gait, impact: study(gait, impact, args.quick, out, log, args.lift_off_contact),
-                args.gait, out, log, rigid_gait=args.rigid_gait, thesis=not args.rigid_only, quick=args.quick,
-                saturation="40 N m",
-                lift_off_contact=args.lift_off_contact)
+    run_studies(
+        name,
+        lambda gait, impact: study(gait, impact, args.quick, out, log, args.lift_off_contact),
+        args.gait,
+        out,
+        log,
+        rigid_gait=args.rigid_gait,
+        thesis=not args.rigid_only,
+        quick=args.quick,
+        saturation="40 N m",
+        lift_off_contact=args.lift_off_contact,
+    )
 
 
 if __name__ == "__main__":

@@ -14,8 +14,14 @@ from __future__ import annotations
 import numpy as np
 from _common import RIGID_GAIT, Progress, parser, setup, write_json
 
-WEIGHTS = [(10, 100, 1, 0.01), (0.1, 100, 1, 0.01), (1, 1600, 16, 0.01), (0.1, 1600, 16, 0.01), (10, 100, 1, 1.0),
-           (1.0, 100, 1, 0.1)]
+WEIGHTS = [
+    (10, 100, 1, 0.01),
+    (0.1, 100, 1, 0.01),
+    (1, 1600, 16, 0.01),
+    (0.1, 1600, 16, 0.01),
+    (10, 100, 1, 1.0),
+    (1.0, 100, 1, 0.1),
+]
 
 
 def main(argv=None):
@@ -51,17 +57,41 @@ def main(argv=None):
         rows.append(dict(law=name, spectral_radius=rho, max_abs_gain=float(np.max(np.abs(ref.gain)))))
         log(f"{name}: ρ {rho:.4g}, max |K| {rows[-1]['max_abs_gain']:.3g}")
     sizes = (0.02, 0.05, 0.1)
-    sweep = tolerance_sweep(sol, tm, laws, sizes, ("thetadot",), params, SimConfig.for_impact("rigid", grid=8),
-                            cycles=5 if args.quick else 10)
+    sweep = tolerance_sweep(
+        sol,
+        tm,
+        laws,
+        sizes,
+        ("thetadot",),
+        params,
+        SimConfig.for_impact("rigid", grid=8),
+        cycles=5 if args.quick else 10,
+    )
     x0 = nominal_start(sol)
-    vy = {f"{s:+g}": float(model.swing_foot_velocity(params, *np.split(np.asarray(perturb_state(x0, {"thetadot": s})), 2))[1])
-          for s in (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1)}
-    dvy = float(jax.jacfwd(lambda v: model.swing_foot_velocity(params, x0[:5], x0[5:].at[0].set(v))[1])(x0[5]))
+    vy = {
+        f"{s:+g}": float(
+            model.swing_foot_velocity(params, *np.split(np.asarray(perturb_state(x0, {"thetadot": s})), 2))[1]
+        )
+        for s in (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1)
+    }
+    dvy = float(
+        jax.jacfwd(lambda v: model.swing_foot_velocity(params, x0[:5], x0[5:].at[0].set(v))[1])(x0[5])
+    )
     for name, entry in sweep["laws"].items():
         log(f"  {name:<44} " + ", ".join(f"±{e['size']:g}: {e['survival']:.2f}" for e in entry["per_size"]))
-    log(f"lifting-foot v_y at the start: {vy} m/s; negative θ̇0 errors beyond {-vy['+0'] / dvy:.4f} rad/s start it downwards")
-    write_json(out / "rigid_weights.json", dict(gait=gait.name, weights=rows, tolerance=sweep, liftoff_vy=vy,
-                                                critical_negative_thetadot_error=-vy["+0"] / dvy))
+    log(
+        f"lifting-foot v_y at the start: {vy} m/s; negative θ̇0 errors beyond {-vy['+0'] / dvy:.4f} rad/s start it downwards"
+    )
+    write_json(
+        out / "rigid_weights.json",
+        dict(
+            gait=gait.name,
+            weights=rows,
+            tolerance=sweep,
+            liftoff_vy=vy,
+            critical_negative_thetadot_error=-vy["+0"] / dvy,
+        ),
+    )
     log(f"wrote {out / 'rigid_weights.json'}")
 
 

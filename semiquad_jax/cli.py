@@ -71,7 +71,9 @@ def simulate_summary(gait, impact: str = "rigid", full: bool = False, cycles: in
             final = np.asarray(fs.x_final)
             # State at the start of every completed cycle (after its closing impact).
             starts = np.asarray(fs.x_start)[4::4]
-            per_cycle = [float(np.linalg.norm(x - np.asarray(x0))) for x in starts] + [float(np.linalg.norm(final - np.asarray(x0)))]
+            per_cycle = [float(np.linalg.norm(x - np.asarray(x0))) for x in starts] + [
+                float(np.linalg.norm(final - np.asarray(x0)))
+            ]
             out["full"] = {
                 "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
                 "failed_phase": int(fs.failed_phase) or None,
@@ -96,7 +98,9 @@ def _status_name(code) -> str:
 def _print_summary(out: dict) -> None:
     print(f"gait {out['id']} (degree {out['degree']}, {out['impact']} impact): {out['message']}")
     if out["status"] != "ok":
-        print(f"  failed in phase {out['failed_phase']}: {out['status']} (metrics of a failed cycle are not reported)")
+        print(
+            f"  failed in phase {out['failed_phase']}: {out['status']} (metrics of a failed cycle are not reported)"
+        )
 
     def num(key, spec, scale=1.0):
         v = out.get(key)
@@ -109,8 +113,11 @@ def _print_summary(out: dict) -> None:
     per = out.get("periodicity_residual") or {}
     rows = [
         ("cycle time T_tot", f"{num('T_tot', '.4f')} s  (phases {seq('phase_times')})"),
-        ("periodicity residual", f"Δθ = {per.get('theta', float('nan')):.3e} rad, "
-         f"Δθ̇ = {per.get('thetadot', float('nan')):.3e} rad/s"),
+        (
+            "periodicity residual",
+            f"Δθ = {per.get('theta', float('nan')):.3e} rad, "
+            f"Δθ̇ = {per.get('thetadot', float('nan')):.3e} rad/s",
+        ),
         ("max |torque|", f"{num('max_abs_torque', '.2f')} N m"),
         ("min swing-foot clearance", f"{num('min_clearance', '.2f', 1000.0)} mm"),
         ("step length", f"{num('step_length', '.4f')} m"),
@@ -129,8 +136,10 @@ def _print_summary(out: dict) -> None:
             print(f"  full model: skipped ({f['reason']})")
         else:
             per = ", ".join(f"{v:.2e}" for v in f["periodicity_residual_norm_per_cycle"])
-            print(f"  full model (constraint PD): {f['status']}, {f['cycles_completed']}/{f['cycles']} cycles, "
-                  f"T_tot {f['T_tot']:.4f} s, max |τ| {f['max_abs_torque']:.2f} N m, |x − x0| after each cycle: {per}")
+            print(
+                f"  full model (constraint PD): {f['status']}, {f['cycles_completed']}/{f['cycles']} cycles, "
+                f"T_tot {f['T_tot']:.4f} s, max |τ| {f['max_abs_torque']:.2f} N m, |x − x0| after each cycle: {per}"
+            )
 
 
 def cmd_simulate(args) -> int:
@@ -152,8 +161,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="simulate one gait cycle and print its metrics")
     p.add_argument("file", help="gait JSON (our format or the thesis format)")
     p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
-    p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid",
-                   help="impact model: rigid (physical, default) or thesis (velocity-preserving)")
+    p.add_argument(
+        "--impact",
+        choices=("rigid", "thesis"),
+        default="rigid",
+        help="impact model: rigid (physical, default) or thesis (velocity-preserving)",
+    )
     p.add_argument("--full", action="store_true", help="also run the 10-state model under constraint control")
     p.add_argument("--cycles", type=int, default=3, help="cycles of the --full run (default 3)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -167,8 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _extra_commands():
     """Sub-commands of the design, control and demo layers (registered if importable)."""
     registers = []
-    for module, name in (("semiquad_jax.design.cli", "register"), ("semiquad_jax.control.cli", "register"),
-                         ("semiquad_jax.demo", "register")):
+    for module, name in (
+        ("semiquad_jax.design.cli", "register"),
+        ("semiquad_jax.control.cli", "register"),
+        ("semiquad_jax.demo", "register"),
+    ):
         try:
             mod = __import__(module, fromlist=[name])
         except ImportError:

@@ -63,10 +63,29 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     summary: dict = {"stages": {}}
 
     # 1. Design.
-    _say(t0, f"1/5 designing a rigid-impact gait (degree 3, medium step, energy) from {starts} random starts …")
+    _say(
+        t0, f"1/5 designing a rigid-impact gait (degree 3, medium step, energy) from {starts} random starts …"
+    )
     design_dir = out / "design"
-    argv = ["design", "--order", "3", "--step", "medium", "--objective", "energy", "--starts", str(starts),
-            "--seed", "0", "--impact", "rigid", "--out", str(design_dir), "--steps", str(steps)]
+    argv = [
+        "design",
+        "--order",
+        "3",
+        "--step",
+        "medium",
+        "--objective",
+        "energy",
+        "--starts",
+        str(starts),
+        "--seed",
+        "0",
+        "--impact",
+        "rigid",
+        "--out",
+        str(design_dir),
+        "--steps",
+        str(steps),
+    ]
     if quick:
         argv.append("--quick")
     rc, design, err = _run_json(argv)
@@ -90,34 +109,72 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     gait = load_gait(gait_path)
     verification = simulate_summary(gait, "rigid", full=True)
     summary["stages"]["verify"] = verification
-    _say(t0, f"   reduced: {verification['message']}, T_tot {verification['T_tot']:.4f} s, "
-             f"periodicity {verification['periodicity_residual']['thetadot']:.1e}; "
-             f"full model: {verification['full'].get('status')}")
+    _say(
+        t0,
+        f"   reduced: {verification['message']}, T_tot {verification['T_tot']:.4f} s, "
+        f"periodicity {verification['periodicity_residual']['thetadot']:.1e}; "
+        f"full model: {verification['full'].get('status')}",
+    )
 
     # 3. Controller.
     _say(t0, "3/5 synthesising the controller (periodic Riccati reference and SDP) …")
     ctrl_dir = out / "controller"
-    rc, control, err = _run_json(["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"])
-    summary["stages"]["control"] = {"exit_code": rc, "result": control, **({"error": err.strip()} if rc else {})}
+    rc, control, err = _run_json(
+        ["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"]
+    )
+    summary["stages"]["control"] = {
+        "exit_code": rc,
+        "result": control,
+        **({"error": err.strip()} if rc else {}),
+    }
     if control:
-        _say(t0, f"   spectral radius open loop {control.get('spectral_radius_open_loop'):.4g}, "
-                 f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g} "
-                 f"({control.get('spectral_radius_sdp_polished'):.4g} after {control.get('sdp_polish_sweeps', 1)} polishing "
-                 "sweeps)")
+        _say(
+            t0,
+            f"   spectral radius open loop {control.get('spectral_radius_open_loop'):.4g}, "
+            f"Riccati {control.get('spectral_radius_reference'):.4g}, SDP {control.get('spectral_radius_sdp'):.4g} "
+            f"({control.get('spectral_radius_sdp_polished'):.4g} after {control.get('sdp_polish_sweeps', 1)} polishing "
+            "sweeps)",
+        )
 
     # 4. Perturbed closed loop.
     # The SDP gain where it is verified stabilising, else the periodic Riccati reference.
     law = "sdp" if control and control.get("spectral_radius_sdp", 2.0) < 1.0 else "reference"
     _say(t0, f"4/5 closed loop ({law} law) with θ̇0 + 0.1 rad/s, 40 N m saturation, 5 cycles …")
     if rc == 0:
-        rc2, loop, err2 = _run_json(["closedloop", str(gait_path), "--controller", str(ctrl_dir), "--impact", "rigid",
-                                     "--law", law, "--error", "thetadot=0.1", "--cycles", "5", "--json"])
-        summary["stages"]["closedloop"] = {"exit_code": rc2, "result": loop, **({"error": err2.strip()} if rc2 else {})}
+        rc2, loop, err2 = _run_json(
+            [
+                "closedloop",
+                str(gait_path),
+                "--controller",
+                str(ctrl_dir),
+                "--impact",
+                "rigid",
+                "--law",
+                law,
+                "--error",
+                "thetadot=0.1",
+                "--cycles",
+                "5",
+                "--json",
+            ]
+        )
+        summary["stages"]["closedloop"] = {
+            "exit_code": rc2,
+            "result": loop,
+            **({"error": err2.strip()} if rc2 else {}),
+        }
         if loop:
             final = loop.get("final_transverse_error")
-            ending = f"{final:.3g}" if final is not None else f"none ({loop.get('status')} in phase {loop.get('failed_phase')})"
-            _say(t0, f"   survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, transverse error "
-                     f"{loop.get('initial_transverse_error'):.3g} → {ending}")
+            ending = (
+                f"{final:.3g}"
+                if final is not None
+                else f"none ({loop.get('status')} in phase {loop.get('failed_phase')})"
+            )
+            _say(
+                t0,
+                f"   survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, transverse error "
+                f"{loop.get('initial_transverse_error'):.3g} → {ending}",
+            )
     else:
         summary["stages"]["closedloop"] = {"skipped": "no controller"}
 
@@ -132,8 +189,9 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
         "torques": out / "torques.png",
         "animation": out / "walk.gif",
     }
-    plots.phase_portrait([sol, full], labels=["reduced (nominal)", "full model, constraint PD"],
-                         path=figures["phase_portrait"])
+    plots.phase_portrait(
+        [sol, full], labels=["reduced (nominal)", "full model, constraint PD"], path=figures["phase_portrait"]
+    )
     plots.joint_trajectories(sol, full, path=figures["joints"])
     plots.torques(sol, full, path=figures["torques"])
     plots.stick_animation(sol, figures["animation"])

@@ -172,8 +172,17 @@ def simulate_full(
     floor = jnp.zeros((cycles, 4)) if floor is None else jnp.asarray(floor, dtype=float)
     if floor.shape != (cycles, 4):
         raise ValueError(f"`floor` must have shape (cycles, 4) = ({cycles}, 4), got {floor.shape}")
-    return _simulate_full(sol, jnp.asarray(x0, dtype=float), law, params, config, int(cycles), bool(saturate), floor,
-                          bool(lift_off_contact))
+    return _simulate_full(
+        sol,
+        jnp.asarray(x0, dtype=float),
+        law,
+        params,
+        config,
+        int(cycles),
+        bool(saturate),
+        floor,
+        bool(lift_off_contact),
+    )
 
 
 @eqx.filter_jit
@@ -250,8 +259,22 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         finished = (res.result == diffrax.RESULTS.successful) | (res.result == diffrax.RESULTS.event_occurred)
         success = finished & jnp.where(lift_k, at_rest, touched) & ~(low | high)
         code = jnp.select(
-            [success, res.result == diffrax.RESULTS.max_steps_reached, ~finished, low | high, lift_k & touched, lift_k],
-            [Status.OK, Status.STEP_LIMIT, Status.SOLVER_FAILURE, Status.FELL, Status.FOOT_THROUGH_FLOOR, Status.NO_STOP],
+            [
+                success,
+                res.result == diffrax.RESULTS.max_steps_reached,
+                ~finished,
+                low | high,
+                lift_k & touched,
+                lift_k,
+            ],
+            [
+                Status.OK,
+                Status.STEP_LIMIT,
+                Status.SOLVER_FAILURE,
+                Status.FELL,
+                Status.FOOT_THROUGH_FLOOR,
+                Status.NO_STOP,
+            ],
             Status.NO_IMPACT,
         )
         code = jnp.where(failed, Status.OK, code)
@@ -272,8 +295,16 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         x_next = jnp.where(lift_k, x_end, jnp.concatenate([q_new, qd_new]))
         failed_now = failed | (code != Status.OK) | ~jnp.all(jnp.isfinite(x_next))
         x_next = jnp.where(failed_now, x0, x_next)
-        log = dict(duration=t_end, x_start=x, x_end=x_end, status=code, t_grid=t_grid,
-                   x_grid=y_grid[:, :10], u_grid=u_grid, contact_impulse=impulse)
+        log = dict(
+            duration=t_end,
+            x_start=x,
+            x_end=x_end,
+            status=code,
+            t_grid=t_grid,
+            x_grid=y_grid[:, :10],
+            u_grid=u_grid,
+            contact_impulse=impulse,
+        )
         return (x_next, failed_now), log
 
     (x_final, _), log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))

@@ -96,9 +96,7 @@ def double_support_angle(params, joints: Float[Array, 4]) -> Float[Array, ""]:
 def _check_points(points) -> np.ndarray:
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim != 3 or arr.shape[0] != 4 or arr.shape[1] != 4:
-        raise ValueError(
-            "`points` must have shape (4 phases, 4 joints, degree + 1), " f"got {arr.shape}"
-        )
+        raise ValueError(f"`points` must have shape (4 phases, 4 joints, degree + 1), got {arr.shape}")
     if arr.shape[2] < 3:
         raise ValueError(
             f"`points` must have Bezier degree >= 2 (>= 3 columns per phase), got degree {arr.shape[2] - 1}"
@@ -143,8 +141,14 @@ class Gait(eqx.Module):
         """
         if int(degree) < self.degree:
             raise ValueError(f"`degree` must be >= the gait's degree {self.degree}, got {degree}")
-        return Gait(elevate(self.points, int(degree)), self.thetadot0, self.theta_e1, self.theta_e3, self.rules,
-                    self.name)
+        return Gait(
+            elevate(self.points, int(degree)),
+            self.thetadot0,
+            self.theta_e1,
+            self.theta_e3,
+            self.rules,
+            self.name,
+        )
 
     @classmethod
     def create(cls, points, thetadot0, theta_e1, theta_e3, rules=ColumnRules(), name="gait") -> Gait:
@@ -171,9 +175,7 @@ class Gait(eqx.Module):
             "theta_e1": float(self.theta_e1),
             "theta_e3": float(self.theta_e3),
             "rules": self.rules._asdict(),
-            "phases": [
-                {"phase": k + 1, "control_points": pts[k].tolist()} for k in range(4)
-            ],
+            "phases": [{"phase": k + 1, "control_points": pts[k].tolist()} for k in range(4)],
         }
 
     @classmethod

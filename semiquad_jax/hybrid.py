@@ -214,7 +214,9 @@ def _set_column(points, column, values, apply):
     return points.at[:, column].set(jnp.where(apply, values, points[:, column]))
 
 
-def simulate_reduced(gait: Gait, params: RobotParams | None = None, config: SimConfig | None = None) -> HybridSolution:
+def simulate_reduced(
+    gait: Gait, params: RobotParams | None = None, config: SimConfig | None = None
+) -> HybridSolution:
     """Simulate one cycle of the hybrid zero dynamics of `gait` (jit-compiled, vmap-able).
 
     Arguments:
@@ -290,7 +292,9 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         width = tb_k - theta_s
         points = _set_column(points, 0, q_start, cont_k & rules.continuity)
         derived_second = points[:, 0] + slope * width / degree
-        points = _set_column(points, 1, derived_second, (c1_k & rules.c1_at_stop) | (hzd_k & rules.hzd_invariance))
+        points = _set_column(
+            points, 1, derived_second, (c1_k & rules.c1_at_stop) | (hzd_k & rules.hzd_invariance)
+        )
         curve = PhaseCurve(points, theta_s, tb_k)
 
         thetaddot0, _, _, alpha0 = _reduced_field(params, curve, theta_s, thetadot_s)
@@ -365,8 +369,16 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
                 ~finished,
                 lift_k,
             ],
-            [Status.OK, Status.FELL, Status.SINGULAR, Status.FOOT_THROUGH_FLOOR, Status.FOOT_THROUGH_FLOOR,
-             Status.STEP_LIMIT, Status.SOLVER_FAILURE, Status.NO_STOP],
+            [
+                Status.OK,
+                Status.FELL,
+                Status.SINGULAR,
+                Status.FOOT_THROUGH_FLOOR,
+                Status.FOOT_THROUGH_FLOOR,
+                Status.STEP_LIMIT,
+                Status.SOLVER_FAILURE,
+                Status.NO_STOP,
+            ],
             Status.NO_IMPACT,
         )
         code = jnp.where(wrong_start, Status.NO_IMPACT, code)
@@ -396,12 +408,26 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         failed_now = failed_now | nonfinite
 
         log = dict(
-            points=points, theta_a=theta_s, theta_b=tb_k, duration=t_end,
-            theta_start=theta_s, thetadot_start=thetadot_s, theta_end=theta_e, thetadot_end=thetadot_e,
-            status=code, work_positive=y_end[2], work_absolute=y_end[3], torque_squared=y_end[4],
-            t_grid=t_grid, theta_grid=y_grid[:, 0], thetadot_grid=y_grid[:, 1],
-            q_minus=q_minus, qdot_minus=qdot_minus, qdot_plus=qdot_new,
-            impulse=hit.impulse, trailing=hit.trailing_foot_velocity,
+            points=points,
+            theta_a=theta_s,
+            theta_b=tb_k,
+            duration=t_end,
+            theta_start=theta_s,
+            thetadot_start=thetadot_s,
+            theta_end=theta_e,
+            thetadot_end=thetadot_e,
+            status=code,
+            work_positive=y_end[2],
+            work_absolute=y_end[3],
+            torque_squared=y_end[4],
+            t_grid=t_grid,
+            theta_grid=y_grid[:, 0],
+            thetadot_grid=y_grid[:, 1],
+            q_minus=q_minus,
+            qdot_minus=qdot_minus,
+            qdot_plus=qdot_new,
+            impulse=hit.impulse,
+            trailing=hit.trailing_foot_velocity,
         )
         return (next_theta, next_thetadot, next_q, next_slope, failed_now), log
 

@@ -137,8 +137,16 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     return out
 
 
-_KEEP_ON_FAILURE = ("status", "failed_phase", "T_tot", "phase_times", "periodicity_residual_theta",
-                    "periodicity_residual_thetadot", "feasible", "realisable")
+_KEEP_ON_FAILURE = (
+    "status",
+    "failed_phase",
+    "T_tot",
+    "phase_times",
+    "periodicity_residual_theta",
+    "periodicity_residual_thetadot",
+    "feasible",
+    "realisable",
+)
 
 
 def metrics_to_json(metrics: dict) -> dict:

@@ -60,7 +60,9 @@ def constraint_torques(params, curve: PhaseCurve, theta, thetadot, thetaddot=Non
         thetaddot = theta_acceleration(params, curve, theta, thetadot)
     q, qd, qdd = joint_state(curve, theta, thetadot, thetaddot)
     generalized = (
-        model.mass_matrix(params, q) @ qdd + model.bias_forces(params, q, qd) + model.gravity_vector(params, q)
+        model.mass_matrix(params, q) @ qdd
+        + model.bias_forces(params, q, qd)
+        + model.gravity_vector(params, q)
     )
     return generalized[1:], generalized[0]
 

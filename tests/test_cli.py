@@ -7,14 +7,26 @@ import pytest
 from semiquad_jax import cli
 
 REQUIRED_KEYS = {
-    "status", "failed_phase", "T_tot", "phase_times", "periodicity_residual", "max_abs_torque",
-    "min_clearance", "step_length", "speed", "froude", "cost_of_transport",
-    "torque_squared_per_distance", "thetadot_after_impacts",
+    "status",
+    "failed_phase",
+    "T_tot",
+    "phase_times",
+    "periodicity_residual",
+    "max_abs_torque",
+    "min_clearance",
+    "step_length",
+    "speed",
+    "froude",
+    "cost_of_transport",
+    "torque_squared_per_distance",
+    "thetadot_after_impacts",
 }
 
 
 def test_simulate_json_thesis_mode(thesis_gaits_file, capsys):
-    rc = cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis", "--json"])
+    rc = cli.main(
+        ["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis", "--json"]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert REQUIRED_KEYS <= set(out)
@@ -36,7 +48,9 @@ def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
 
 
 def test_simulate_readable_summary(thesis_gaits_file, capsys):
-    assert cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis"]) == 0
+    assert (
+        cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis"]) == 0
+    )
     text = capsys.readouterr().out
     assert "cycle completed" in text and "N m" in text
 

@@ -33,8 +33,16 @@ FD_RTOL = 1e-5
 
 def _periodic(gait, params, config):
     """θ̇0 at the fixed point of the reduced return map (secant iteration)."""
+
     def residual(v):
-        return float(simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config).thetadot_final) - v
+        return (
+            float(
+                simulate_reduced(
+                    dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config
+                ).thetadot_final
+            )
+            - v
+        )
 
     a, b = float(gait.thetadot0), float(gait.thetadot0) + 1e-3
     fa, fb = residual(a), residual(b)
@@ -192,7 +200,9 @@ def test_linearised_transverse_coordinates_track_nonlinear(setup, full_runs):
     xp0 = np.asarray(tr.transverse_coordinates(params, c0, th0, thd0, x0))
     nonlinear = np.asarray(tr.transverse_coordinates(params, c1, th1, thd1, res.x_end[18, 1]))
     linear = np.asarray(tm.transitions[1] @ tm.jumps[0] @ tm.transitions[0]) @ xp0
-    print(f"linear vs nonlinear x⊥ after two phases: {np.linalg.norm(nonlinear - linear) / np.linalg.norm(linear):.2e}")
+    print(
+        f"linear vs nonlinear x⊥ after two phases: {np.linalg.norm(nonlinear - linear) / np.linalg.norm(linear):.2e}"
+    )
     assert np.linalg.norm(nonlinear - linear) / np.linalg.norm(linear) < 2e-2
 
 
@@ -211,11 +221,14 @@ def test_sdp_gain_stabilises_and_polishes_to_reference(setup, reference):
     assert res.solve_time < 60.0
     rho_ref = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))
     rho_sdp = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, res.gain))
-    print(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, status {res.status}, build {res.build_time:.1f} s, "
-          f"solve {res.solve_time:.1f} s; spectral radius SDP {rho_sdp:.4g}, reference {rho_ref:.4g}")
+    print(
+        f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, status {res.status}, build {res.build_time:.1f} s, "
+        f"solve {res.solve_time:.1f} s; spectral radius SDP {rho_sdp:.4g}, reference {rho_ref:.4g}"
+    )
     assert rho_sdp < 1.0
-    polished = ric.periodic_riccati(params, tm, sol.phases.theta_end, sol.phases.thetadot_end,
-                                    h_start=res.h[0, 0], max_sweeps=1)
+    polished = ric.periodic_riccati(
+        params, tm, sol.phases.theta_end, sol.phases.thetadot_end, h_start=res.h[0, 0], max_sweeps=1
+    )
     rho_pol = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, polished.gain))
     print(f"after one polishing sweep: {rho_pol:.4g}")
     assert abs(rho_pol - rho_ref) < 1e-2

@@ -27,8 +27,20 @@ def controller(tmp_path_factory):
 
 
 def test_control_writes_controller(controller, capsys):
-    out = _json(capsys, ["control", str(GAITS_FILE), "--id", "2_velocity_small", "--impact", "thesis",
-                         "--out", str(controller), "--json"])
+    out = _json(
+        capsys,
+        [
+            "control",
+            str(GAITS_FILE),
+            "--id",
+            "2_velocity_small",
+            "--impact",
+            "thesis",
+            "--out",
+            str(controller),
+            "--json",
+        ],
+    )
     assert (controller / "controller.json").is_file() and (controller / "summary.txt").is_file()
     assert out["spectral_radius_open_loop"] > 1.0
     assert out["spectral_radius_reference"] < 1.0
@@ -47,8 +59,22 @@ def test_control_writes_controller(controller, capsys):
 def test_closedloop_reduces_transverse_error(controller, capsys):
     if not (controller / "controller.json").exists():
         pytest.skip("control did not write the controller")
-    out = _json(capsys, ["closedloop", str(GAITS_FILE), "--controller", str(controller), "--law", "sdp",
-                         "--error", "thetadot=0.1", "--cycles", "3", "--json"])
+    out = _json(
+        capsys,
+        [
+            "closedloop",
+            str(GAITS_FILE),
+            "--controller",
+            str(controller),
+            "--law",
+            "sdp",
+            "--error",
+            "thetadot=0.1",
+            "--cycles",
+            "3",
+            "--json",
+        ],
+    )
     assert out["survived"] and out["cycles_completed"] == 3
     assert out["final_transverse_error"] < out["initial_transverse_error"]
     assert out["max_abs_torque"] <= 40.0 + 1e-9
@@ -57,8 +83,9 @@ def test_closedloop_reduces_transverse_error(controller, capsys):
 
 @pytest.mark.parametrize("bad", ["foo=0.1", "thetadot=abc", "thetadot"])
 def test_closedloop_rejects_bad_error(controller, capsys, bad):
-    code = cli.main(["closedloop", str(GAITS_FILE), "--controller", str(controller), "--error", bad,
-                     "--cycles", "1"])
+    code = cli.main(
+        ["closedloop", str(GAITS_FILE), "--controller", str(controller), "--error", bad, "--cycles", "1"]
+    )
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("semiquad closedloop: error:") and len(err.splitlines()) == 1

@@ -45,15 +45,28 @@ def dense_linearisation(setup):  # noqa: F811
 def spline_sdp(setup, dense_linearisation):  # noqa: F811
     _, _, _, tm = setup
     times, ab = dense_linearisation
-    return sdp.solve_sdp(tm, basis=sdp.spline_basis(12, 3, 3.0), positive="coefficients",
-                         lmi_samples=(times, *(v[:, ::FACTOR] for v in ab)), backend="clarabel")
+    return sdp.solve_sdp(
+        tm,
+        basis=sdp.spline_basis(12, 3, 3.0),
+        positive="coefficients",
+        lmi_samples=(times, *(v[:, ::FACTOR] for v in ab)),
+        backend="clarabel",
+    )
 
 
 @pytest.fixture(scope="module")
 def check(setup, reference, spline_sdp, dense_linearisation):  # noqa: F811
     params, _, sol, tm = setup
-    return sdp.dense_check(params, tm, sol.phases.theta_end, sol.phases.thetadot_end, reference, spline_sdp, FACTOR,
-                           linearisation=dense_linearisation[1])
+    return sdp.dense_check(
+        params,
+        tm,
+        sol.phases.theta_end,
+        sol.phases.thetadot_end,
+        reference,
+        spline_sdp,
+        FACTOR,
+        linearisation=dense_linearisation[1],
+    )
 
 
 def test_dense_times_subdivide_the_samples():
@@ -82,8 +95,10 @@ def test_reference_residual_small_on_dense_grid(setup, check):  # noqa: F811
     assert check.residual_sdp.shape == (4, n) and check.lmi_min_eigenvalue.shape == (4, n)
     assert np.all(np.isfinite(check.residual_reference)) and np.all(np.isfinite(check.residual_sdp))
     np.testing.assert_allclose(check.times[:, -1], np.asarray(tm.duration), rtol=1e-12)
-    print(f"reference residual: max {check.residual_reference.max():.2e}, median "
-          f"{np.median(check.residual_reference):.2e}; SDP max {check.residual_sdp.max():.2e}")
+    print(
+        f"reference residual: max {check.residual_reference.max():.2e}, median "
+        f"{np.median(check.residual_reference):.2e}; SDP max {check.residual_sdp.max():.2e}"
+    )
     assert check.residual_reference.max() < REFERENCE_RESIDUAL_TOL
 
 
@@ -100,9 +115,11 @@ def test_sdp_lmis_hold_at_samples_and_are_measured_between(setup, spline_sdp, ch
     rel = check.lmi_min_eigenvalue_samples_relative
     assert rel.shape == (4, 21) and np.all(np.isfinite(check.lmi_min_eigenvalue))
     np.testing.assert_array_equal(check.lmi_min_eigenvalue[:, ::FACTOR], check.lmi_min_eigenvalue_samples)
-    print(f"LMI λ_min/‖L‖: samples ≥ {rel.min():.2e}, dense ≥ {check.lmi_min_eigenvalue_relative.min():.2e} "
-          f"({np.mean(check.lmi_min_eigenvalue_relative < -1e-6):.0%} of points below −1e-6); jump LMIs "
-          f"{np.array2string(check.jump_lmi_min_eigenvalue, precision=2)}")
+    print(
+        f"LMI λ_min/‖L‖: samples ≥ {rel.min():.2e}, dense ≥ {check.lmi_min_eigenvalue_relative.min():.2e} "
+        f"({np.mean(check.lmi_min_eigenvalue_relative < -1e-6):.0%} of points below −1e-6); jump LMIs "
+        f"{np.array2string(check.jump_lmi_min_eigenvalue, precision=2)}"
+    )
     assert rel.min() > -SAMPLE_LMI_TOL
     assert check.lmi_min_eigenvalue.min() <= check.lmi_min_eigenvalue_samples.min()
     assert check.jump_lmi_min_eigenvalue.shape == (4,)
@@ -110,8 +127,9 @@ def test_sdp_lmis_hold_at_samples_and_are_measured_between(setup, spline_sdp, ch
     assert check.jump_lmi_min_eigenvalue.min() > -SAMPLE_LMI_TOL * scale
     # A deliberately wrong H (the SDP's scaled by 1.5) violates the LMIs at the samples: the check sees it.
     wrong = spline_sdp._replace(coefficients=1.5 * spline_sdp.coefficients)
-    lmin, _ = sdp.lmi_min_eigenvalues(wrong, np.asarray(tm.duration), check.times[:, ::FACTOR],
-                                      check.a[:, ::FACTOR], check.b[:, ::FACTOR])
+    lmin, _ = sdp.lmi_min_eigenvalues(
+        wrong, np.asarray(tm.duration), check.times[:, ::FACTOR], check.a[:, ::FACTOR], check.b[:, ::FACTOR]
+    )
     print(f"H scaled by 1.5: LMI λ_min < 0 at {np.mean(lmin < 0):.0%} of the samples, min {lmin.min():.3g}")
     assert np.mean(lmin < 0) > 0.9
 
@@ -120,6 +138,8 @@ def test_raw_sdp_spectral_radius_close_to_reference(setup, reference, spline_sdp
     params, _, _, tm = setup
     rho_ref = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))
     rho_sdp = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, spline_sdp.gain))
-    print(f"raw SDP (B-splines): {spline_sdp.unknowns} unknowns, {spline_sdp.cones} cones, solve "
-          f"{spline_sdp.solve_time:.1f} s; spectral radius {rho_sdp:.4g}, reference {rho_ref:.4g}")
+    print(
+        f"raw SDP (B-splines): {spline_sdp.unknowns} unknowns, {spline_sdp.cones} cones, solve "
+        f"{spline_sdp.solve_time:.1f} s; spectral radius {rho_sdp:.4g}, reference {rho_ref:.4g}"
+    )
     assert abs(rho_sdp - rho_ref) < 1e-2

@@ -84,7 +84,9 @@ def test_box_transform_never_leaves_bounds():
     z = 1e3 * jax.random.normal(jax.random.PRNGKey(0), (space.count(),))
     x = np.asarray(space.to_physical(z))
     lo, hi = space.bounds()
-    assert np.all(np.isfinite(x)) and np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)  # saturates, to rounding
+    assert (
+        np.all(np.isfinite(x)) and np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+    )  # saturates, to rounding
 
 
 def test_bad_arguments():
@@ -183,7 +185,9 @@ def test_saved_gait_is_periodic_and_fast_path_agrees():
     assert int(met["status"]) == Status.OK
     assert np.max(np.abs(np.asarray(sol.periodicity_residual))) < 1e-9
     assert bool(met["feasible"])
-    fast = jax.device_get(fast_cycle(gait, impact="rigid", hzd=gait.rules.hzd_invariance, c1=gait.rules.c1_at_stop))
+    fast = jax.device_get(
+        fast_cycle(gait, impact="rigid", hzd=gait.rules.hzd_invariance, c1=gait.rules.c1_at_stop)
+    )
     np.testing.assert_allclose(fast["phase_times"], np.asarray(sol.phases.duration), rtol=0, atol=1e-8)
     np.testing.assert_allclose(float(fast["thetadot0"]), float(gait.thetadot0), rtol=1e-9)
     np.testing.assert_allclose(fast["points"], np.asarray(sol.phases.points), atol=1e-9)
@@ -257,7 +261,10 @@ def test_warm_start_maps_the_relaxed_space_by_name():
     assert set(relaxed.names) - set(rule.names) == {f"P1[q{j},1]" for j in range(2, 6)}
     z = jax.vmap(relaxed.random_start)(jax.random.split(jax.random.PRNGKey(4), 3))
     mapped = to_space(relaxed, rule, z)
-    x_rel, x_rule = np.asarray(jax.vmap(relaxed.to_physical)(z)), np.asarray(jax.vmap(rule.to_physical)(mapped))
+    x_rel, x_rule = (
+        np.asarray(jax.vmap(relaxed.to_physical)(z)),
+        np.asarray(jax.vmap(rule.to_physical)(mapped)),
+    )
     for i, name in enumerate(rule.names):
         np.testing.assert_allclose(x_rule[:, i], x_rel[:, relaxed.names.index(name)], rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="lacks"):

@@ -44,7 +44,9 @@ def _space(degree: int = 2) -> DesignSpace:
 
 def _run(**kwargs):
     """design() of the shared configuration; returns (result, stderr)."""
-    kwargs = dict(dict(objective_kind="energy", starts=STARTS, seed=SEED, settings=SETTINGS, verbose=True), **kwargs)
+    kwargs = dict(
+        dict(objective_kind="energy", starts=STARTS, seed=SEED, settings=SETTINGS, verbose=True), **kwargs
+    )
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         res = design(kwargs.pop("space", None) or _space(), **kwargs)
@@ -52,7 +54,9 @@ def _run(**kwargs):
 
 
 def _assert_same_results(a: dict, b: dict, rtol: float):
-    np.testing.assert_allclose(np.array(a["best_loss"], float), np.array(b["best_loss"], float), rtol=rtol, atol=0)
+    np.testing.assert_allclose(
+        np.array(a["best_loss"], float), np.array(b["best_loss"], float), rtol=rtol, atol=0
+    )
     assert [r["start"] for r in a["results"]] == [r["start"] for r in b["results"]]
     for ra, rb in zip(a["results"], b["results"], strict=True):
         np.testing.assert_allclose(ra["loss"], rb["loss"], rtol=rtol, atol=0)
@@ -81,7 +85,9 @@ def test_missing_checkpoint_starts_afresh_and_is_written(straight):
     assert all(leaf.shape[0] == STARTS for leaf in ck["adam_leaves"])  # count, mu, nu
     assert len(ck["adam_leaves"]) == 3
     assert ck["identity"]["seed"] == SEED and ck["identity"]["starts"] == STARTS
-    assert ck["identity"]["settings"] == json.loads(json.dumps(dataclasses.asdict(SETTINGS)))  # tuples become lists
+    assert ck["identity"]["settings"] == json.loads(
+        json.dumps(dataclasses.asdict(SETTINGS))
+    )  # tuples become lists
     assert ck["identity"]["fingerprint"]["space"]["degree"] == 2
     assert ck["identity"]["fingerprint"]["objective"]["kind"] == "energy"
     # The checkpoint's best losses are those of the Adam steps; the result adds the last iterate.
@@ -143,7 +149,11 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     state = (np.zeros(3, np.int32), z, z)
     multistart._save_checkpoint(path, identity, 1, 2, 2, z, state, z, np.ones(3))
     ck = load_checkpoint(path)
-    assert ck["chunk"] == 1 and ck["z"].shape == (2, 2) and [x.shape for x in ck["adam_leaves"]] == [(2,), (2, 2), (2, 2)]
+    assert (
+        ck["chunk"] == 1
+        and ck["z"].shape == (2, 2)
+        and [x.shape for x in ck["adam_leaves"]] == [(2,), (2, 2), (2, 2)]
+    )
 
     def broken(f, **arrays):
         f.write(b"half a file")
@@ -191,13 +201,22 @@ def test_sharded_batch_matches_one_device(straight, tmp_path):
     ref, _, _ = straight
     if jax.default_backend() != "cpu" or len(jax.devices()) != 1:
         pytest.skip("the reference run must be on one CPU device")
-    script = _SHARDED_SCRIPT.format(cache=CACHE, settings=json.dumps(dataclasses.asdict(SETTINGS)), starts=STARTS,
-                                    seed=SEED)
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
+    script = _SHARDED_SCRIPT.format(
+        cache=CACHE, settings=json.dumps(dataclasses.asdict(SETTINGS)), starts=STARTS, seed=SEED
+    )
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
+    )
     odd = tmp_path / "odd.npz"
-    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(script), str(odd)], env=env, capture_output=True,
-                          text=True, timeout=900)
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(script), str(odd)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
     res = out["res"]
@@ -230,9 +249,18 @@ def _fake_design(calls, error=None):
         if error is not None:
             raise error
         counts = dict(starts=kwargs["starts"], feasible=0, realisable=0)
-        return dict(space=space.describe(), counts=counts, results=[], value_and_grad_per_s=0.0, timings={},
-                    saved=[], best_violation=1.0, binding="torque", sharding=dict(devices=["cpu"]),
-                    checkpoint=dict(path=str(kwargs["checkpoint"]), resumed_from_chunk=None, chunks=1))
+        return dict(
+            space=space.describe(),
+            counts=counts,
+            results=[],
+            value_and_grad_per_s=0.0,
+            timings={},
+            saved=[],
+            best_violation=1.0,
+            binding="torque",
+            sharding=dict(devices=["cpu"]),
+            checkpoint=dict(path=str(kwargs["checkpoint"]), resumed_from_chunk=None, chunks=1),
+        )
 
     return fake
 
@@ -245,11 +273,18 @@ def test_cli_checkpoint_options(tmp_path, monkeypatch, capsys):
     assert cli.main(["design", "--quick", "--out", str(out)]) == 0
     assert calls[-1]["checkpoint"] == out / "checkpoint.npz" and calls[-1]["resume"] is False
     assert json.loads((out / "summary.json").read_text())["checkpoint"]["path"] == str(out / "checkpoint.npz")
-    assert cli.main(["design", "--quick", "--out", str(out), "--checkpoint", str(tmp_path / "c.npz"), "--resume"]) == 0
+    assert (
+        cli.main(
+            ["design", "--quick", "--out", str(out), "--checkpoint", str(tmp_path / "c.npz"), "--resume"]
+        )
+        == 0
+    )
     assert calls[-1]["checkpoint"] == tmp_path / "c.npz" and calls[-1]["resume"] is True
     capsys.readouterr()
 
-    monkeypatch.setattr(multistart, "design", _fake_design(calls, CheckpointError("checkpoint x does not match")))
+    monkeypatch.setattr(
+        multistart, "design", _fake_design(calls, CheckpointError("checkpoint x does not match"))
+    )
     assert cli.main(["design", "--quick", "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
     assert "does not match" in err and "without --resume" in err and len(err.splitlines()) == 1
@@ -283,9 +318,18 @@ def _fake_stage_design(feasible_at, seen):
     from semiquad_jax.gait import load_gait
 
     g = load_gait(Path(semiquad_jax.__file__).parent / "data" / "rigid_medium_deg3.json")
-    record = dict(gait=dict(points=np.asarray(g.points).tolist(), thetadot0=float(g.thetadot0),
-                            theta_e1=float(g.theta_e1), theta_e3=float(g.theta_e3)),
-                  realisable=False, seeded=True, cost=1.0, metrics=dict(max_abs_torque=30.0))
+    record = dict(
+        gait=dict(
+            points=np.asarray(g.points).tolist(),
+            thetadot0=float(g.thetadot0),
+            theta_e1=float(g.theta_e1),
+            theta_e3=float(g.theta_e3),
+        ),
+        realisable=False,
+        seeded=True,
+        cost=1.0,
+        metrics=dict(max_abs_torque=30.0),
+    )
 
     def fake(space, objective_kind, **kwargs):
         assert len(kwargs["seed_gaits"]) == 1

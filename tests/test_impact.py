@@ -229,6 +229,7 @@ def test_lift_off_contact_stops_a_foot_moving_into_the_floor():
         m = model.mass_matrix(PARAMS, q[i])
         jac = jax.jacfwd(lambda x: model.swing_foot(PARAMS, x))(q[i])
         np.testing.assert_allclose(m @ (qd_plus[i] - qdot[i]), jac.T @ impulse[i], rtol=1e-10, atol=1e-10)
+
         def t(v, qi=q[i]):
             return float(model.kinetic_energy(PARAMS, qi, v))
 

@@ -20,8 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["register", "polish_periodic", "build_controller", "load_controller", "cmd_control", "cmd_closedloop",
-           "parse_errors", "LAWS"]
+__all__ = [
+    "register",
+    "polish_periodic",
+    "build_controller",
+    "load_controller",
+    "cmd_control",
+    "cmd_closedloop",
+    "parse_errors",
+    "LAWS",
+]
 
 FORMAT = "semiquad_jax.controller/1"
 LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
@@ -31,8 +39,22 @@ LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
 # rigid demo gait: graded 3 → 0.20, uniform 4.2e-3.
 DEFAULT_GRADING = {"thesis": 3.0, "rigid": 0.0}
 GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
-_TM_FIELDS = ("t", "theta", "thetadot", "y_slope", "a", "b", "duration", "theta_start", "thetadot_start",
-              "points", "theta_a", "theta_b", "jumps", "transitions")
+_TM_FIELDS = (
+    "t",
+    "theta",
+    "thetadot",
+    "y_slope",
+    "a",
+    "b",
+    "duration",
+    "theta_start",
+    "thetadot_start",
+    "points",
+    "theta_a",
+    "theta_b",
+    "jumps",
+    "transitions",
+)
 
 
 def _cli_error():
@@ -81,9 +103,19 @@ def _rho(params, tm, gain):
     return tr.spectral_radius(tr.closed_loop_monodromy(params, tm, gain))
 
 
-def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree: int = 4, sdp_samples: int | None = None,
-                     log=None, sdp_basis: str = "bspline", sdp_functions: int = 12, sdp_grading: float | None = None,
-                     dense_factor: int = 10, polish_sweeps: int = 2):
+def build_controller(
+    gait,
+    impact: str = "thesis",
+    samples: int = 41,
+    sdp_degree: int = 4,
+    sdp_samples: int | None = None,
+    log=None,
+    sdp_basis: str = "bspline",
+    sdp_functions: int = 12,
+    sdp_grading: float | None = None,
+    dense_factor: int = 10,
+    polish_sweeps: int = 2,
+):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
     Arguments:
@@ -147,8 +179,11 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     sdp_samples = 21 if sdp_samples is None else int(sdp_samples)
     # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
     size = sdp_functions if spline else sdp_degree
-    attempts = [(size, sdp_samples), (size + (2 if spline else 1), sdp_samples + 10),
-                (max(6 if spline else 2, size - (2 if spline else 1)), sdp_samples)]
+    attempts = [
+        (size, sdp_samples),
+        (size + (2 if spline else 1), sdp_samples + 10),
+        (max(6 if spline else 2, size - (2 if spline else 1)), sdp_samples),
+    ]
     failures = []
     for size, sdp_samples in attempts:
         try:
@@ -158,9 +193,13 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
                 dense_ab = ric.sample_linearisation(params, tm, ric.dense_times(times, dense_factor))
                 # Direct Clarabel: through cvxpy this basis ends in an inexact status that cvxpy
                 # rejects (solve_sdp's `backend`); the Legendre basis goes through cvxpy.
-                res = sdp.solve_sdp(tm, basis=sdp.spline_basis(size, 3, sdp_grading), positive="coefficients",
-                                    lmi_samples=(times, *(v[:, ::dense_factor] for v in dense_ab)),
-                                    backend="clarabel")
+                res = sdp.solve_sdp(
+                    tm,
+                    basis=sdp.spline_basis(size, 3, sdp_grading),
+                    positive="coefficients",
+                    lmi_samples=(times, *(v[:, ::dense_factor] for v in dense_ab)),
+                    backend="clarabel",
+                )
             else:
                 dense_ab = None
                 res = sdp.solve_sdp(tm, degree=size, samples=sdp_samples)
@@ -173,15 +212,22 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     sdp_degree = res.basis.degree
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
-    check = sdp.dense_check(params, tm, ph.theta_end, ph.thetadot_end, reference, res, factor=dense_factor,
-                            linearisation=dense_ab)
+    check = sdp.dense_check(
+        params, tm, ph.theta_end, ph.thetadot_end, reference, res, factor=dense_factor, linearisation=dense_ab
+    )
     t_dense = time.perf_counter() - t0
     log(f"dense check ({check.times.shape[1]} points/phase) in {t_dense:.1f} s")
     t0 = time.perf_counter()
     if int(polish_sweeps) < 1:
         raise _cli_error()(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
-    polished = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]),
-                                    max_sweeps=int(polish_sweeps))
+    polished = ric.periodic_riccati(
+        params,
+        tm,
+        ph.theta_end,
+        ph.thetadot_end,
+        h_start=jnp.asarray(res.h[0, 0]),
+        max_sweeps=int(polish_sweeps),
+    )
     t_pol = time.perf_counter() - t0
     t0 = time.perf_counter()
     constant = ric.constant_gain(tm)
@@ -189,16 +235,24 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
     t0 = time.perf_counter()
     lqr = ric.pointwise_lqr(tm)
     t_lqr = time.perf_counter() - t0
-    gains = {"sdp": np.asarray(res.gain), "sdp_polished": np.asarray(polished.gain),
-             "reference": np.asarray(reference.gain), "lqr": np.asarray(lqr), "constant": np.asarray(constant)}
+    gains = {
+        "sdp": np.asarray(res.gain),
+        "sdp_polished": np.asarray(polished.gain),
+        "reference": np.asarray(reference.gain),
+        "lqr": np.asarray(lqr),
+        "constant": np.asarray(constant),
+    }
     rho = {name: _rho(params, tm, g) for name, g in gains.items()}
     rho_open = tr.spectral_radius(mono)
     mults = tr.multipliers(mono)
     w = ric.Weights()
     summary = {
-        "id": gait.name, "impact": impact,
-        "thetadot0_input": theta_dot_input, "thetadot0": float(gait.thetadot0),
-        "periodicity_residual_thetadot": res_abs, "samples_per_phase": samples,
+        "id": gait.name,
+        "impact": impact,
+        "thetadot0_input": theta_dot_input,
+        "thetadot0": float(gait.thetadot0),
+        "periodicity_residual_thetadot": res_abs,
+        "samples_per_phase": samples,
         "multipliers_open_loop": [[float(m.real), float(m.imag)] for m in mults],
         "multipliers_open_loop_abs": [float(abs(m)) for m in mults],
         "spectral_radius_open_loop": rho_open,
@@ -209,37 +263,71 @@ def build_controller(gait, impact: str = "thesis", samples: int = 41, sdp_degree
         "spectral_radius_constant": rho["constant"],
         "closed_loop_multipliers_abs": {
             name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
-            for name, g in gains.items()},
-        "riccati_sweeps": reference.sweeps, "riccati_residual": reference.residual,
-        "sdp_polished_residual": polished.residual, "sdp_polish_sweeps": int(polish_sweeps),
-        "sdp_status": res.status, "sdp_objective": float(res.objective),
-        "sdp_variables": int(res.unknowns), "sdp_cones": int(res.cones), "sdp_iterations": int(res.iterations),
-        "sdp_basis": res.basis.kind, "sdp_basis_functions": int(res.basis.size),
+            for name, g in gains.items()
+        },
+        "riccati_sweeps": reference.sweeps,
+        "riccati_residual": reference.residual,
+        "sdp_polished_residual": polished.residual,
+        "sdp_polish_sweeps": int(polish_sweeps),
+        "sdp_status": res.status,
+        "sdp_objective": float(res.objective),
+        "sdp_variables": int(res.unknowns),
+        "sdp_cones": int(res.cones),
+        "sdp_iterations": int(res.iterations),
+        "sdp_basis": res.basis.kind,
+        "sdp_basis_functions": int(res.basis.size),
         "sdp_grading": float(sdp_grading) if spline else 0.0,
-        "sdp_degree": sdp_degree, "sdp_lmi_samples": sdp_samples, "sdp_failed_attempts": failures,
-        "sdp_build_seconds": float(res.build_time), "sdp_solve_seconds": float(res.solve_time),
+        "sdp_degree": sdp_degree,
+        "sdp_lmi_samples": sdp_samples,
+        "sdp_failed_attempts": failures,
+        "sdp_build_seconds": float(res.build_time),
+        "sdp_solve_seconds": float(res.solve_time),
         **_dense_summary(check, dense_factor),
-        "seconds": {"polish": t_polish, "linearise": t_lin, "reference": t_ref, "sdp_build": float(res.build_time),
-                    "sdp_solve": float(res.solve_time), "sdp_polish_sweep": t_pol, "constant": t_const,
-                    "lqr": t_lqr, "dense_check": t_dense},
+        "seconds": {
+            "polish": t_polish,
+            "linearise": t_lin,
+            "reference": t_ref,
+            "sdp_build": float(res.build_time),
+            "sdp_solve": float(res.solve_time),
+            "sdp_polish_sweep": t_pol,
+            "constant": t_const,
+            "lqr": t_lqr,
+            "dense_check": t_dense,
+        },
     }
     data = {
-        "format": FORMAT, "id": gait.name, "impact": impact, "thetadot0": float(gait.thetadot0),
+        "format": FORMAT,
+        "id": gait.name,
+        "impact": impact,
+        "thetadot0": float(gait.thetadot0),
         "gait": gait.to_dict(),
-        "weights": {"q": np.asarray(w.q).tolist(), "r": np.asarray(w.r).tolist(),
-                    "q_jump": np.asarray(w.q_jump).tolist()},
+        "weights": {
+            "q": np.asarray(w.q).tolist(),
+            "r": np.asarray(w.r).tolist(),
+            "q_jump": np.asarray(w.q_jump).tolist(),
+        },
         "transverse_model": {f: np.asarray(getattr(tm, f)).tolist() for f in _TM_FIELDS},
         "gains": {name: g.tolist() for name, g in gains.items()},
-        "sdp": {"coefficients": np.asarray(res.coefficients).tolist(), "degree": sdp_degree, "basis": res.basis.kind,
-                "knots": list(res.basis.knots), "sample_times": np.asarray(res.sample_times).tolist()},
-        "h": {"reference": np.asarray(reference.h).tolist(), "sdp": np.asarray(res.h).tolist(),
-              "sdp_polished": np.asarray(polished.h).tolist()},
+        "sdp": {
+            "coefficients": np.asarray(res.coefficients).tolist(),
+            "degree": sdp_degree,
+            "basis": res.basis.kind,
+            "knots": list(res.basis.knots),
+            "sample_times": np.asarray(res.sample_times).tolist(),
+        },
+        "h": {
+            "reference": np.asarray(reference.h).tolist(),
+            "sdp": np.asarray(res.h).tolist(),
+            "sdp_polished": np.asarray(polished.h).tolist(),
+        },
         "summary": summary,
     }
     return summary, data, tm, sol, gains
 
 
-RESIDUAL_NORMALISATION = "|F|_F / (|dH/dt|_F + |A'H + HA|_F + |HBR^-1B'H|_F + |Q|_F), F = dH/dt + A'H + HA - HBR^-1B'H + Q"
+RESIDUAL_NORMALISATION = (
+    "|F|_F / (|dH/dt|_F + |A'H + HA|_F + |HBR^-1B'H|_F + |Q|_F), F = dH/dt + A'H + HA - HBR^-1B'H + Q"
+)
 LMI_VIOLATION_TOL = 1e-6
 
 
@@ -247,11 +335,13 @@ def _dense_summary(check, factor: int) -> dict:
     """The JSON keys of a sdp.DenseCheck: maxima of the residuals, minima of the LMI eigenvalues
     (overall and per phase), and the fraction of grid points where an LMI is violated by more than
     LMI_VIOLATION_TOL relative to its norm."""
+
     def per_phase(v, fn):
         return [float(fn(row)) for row in v]
 
     return {
-        "dense_grid_factor": int(factor), "dense_grid_points_per_phase": int(check.times.shape[1]),
+        "dense_grid_factor": int(factor),
+        "dense_grid_points_per_phase": int(check.times.shape[1]),
         "riccati_residual_normalisation": RESIDUAL_NORMALISATION,
         "riccati_residual_reference_dense": float(np.max(check.residual_reference)),
         "riccati_residual_reference_dense_median": float(np.median(check.residual_reference)),
@@ -276,22 +366,31 @@ def _basis_text(s: dict) -> str:
 
 
 def _summary_text(s: dict) -> str:
-    lines = [f"controller for gait {s['id']} ({s['impact']} impact)",
-             f"  θ̇0 {s['thetadot0_input']:.8f} → {s['thetadot0']:.10f} rad/s (periodicity residual "
-             f"{s['periodicity_residual_thetadot']:.2e})",
-             "  open-loop |multipliers|: " + ", ".join(f"{m:.4g}" for m in s["multipliers_open_loop_abs"]),
-             "  closed-loop spectral radius:"]
-    for name, key in (("open loop", "open_loop"), ("reference (periodic Riccati)", "reference"),
-                      ("SDP", "sdp"), (f"SDP + {s.get('sdp_polish_sweeps', 1)} polishing sweep(s)", "sdp_polished"), ("pointwise LQR", "lqr"),
-                      ("constant gain", "constant")):
+    lines = [
+        f"controller for gait {s['id']} ({s['impact']} impact)",
+        f"  θ̇0 {s['thetadot0_input']:.8f} → {s['thetadot0']:.10f} rad/s (periodicity residual "
+        f"{s['periodicity_residual_thetadot']:.2e})",
+        "  open-loop |multipliers|: " + ", ".join(f"{m:.4g}" for m in s["multipliers_open_loop_abs"]),
+        "  closed-loop spectral radius:",
+    ]
+    for name, key in (
+        ("open loop", "open_loop"),
+        ("reference (periodic Riccati)", "reference"),
+        ("SDP", "sdp"),
+        (f"SDP + {s.get('sdp_polish_sweeps', 1)} polishing sweep(s)", "sdp_polished"),
+        ("pointwise LQR", "lqr"),
+        ("constant gain", "constant"),
+    ):
         lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
     sec = s["seconds"]
-    lines += [f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",
-              f"  SDP: {s['sdp_variables']} variables, {s['sdp_cones']} PSD cones ({_basis_text(s)}, "
-              f"{s['sdp_lmi_samples']} LMI samples/phase), {s['sdp_status']}, build {s['sdp_build_seconds']:.1f} s, "
-              f"solve {s['sdp_solve_seconds']:.1f} s; polish sweep residual {s['sdp_polished_residual']:.2e} "
-              f"({sec['sdp_polish_sweep']:.1f} s)",
-              f"  linearisation {sec['linearise']:.1f} s, pointwise LQR {sec['lqr']:.2f} s, constant {sec['constant']:.3f} s"]
+    lines += [
+        f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",
+        f"  SDP: {s['sdp_variables']} variables, {s['sdp_cones']} PSD cones ({_basis_text(s)}, "
+        f"{s['sdp_lmi_samples']} LMI samples/phase), {s['sdp_status']}, build {s['sdp_build_seconds']:.1f} s, "
+        f"solve {s['sdp_solve_seconds']:.1f} s; polish sweep residual {s['sdp_polished_residual']:.2e} "
+        f"({sec['sdp_polish_sweep']:.1f} s)",
+        f"  linearisation {sec['linearise']:.1f} s, pointwise LQR {sec['lqr']:.2f} s, constant {sec['constant']:.3f} s",
+    ]
     if "riccati_residual_reference_dense" in s:
         lines += [
             f"  dense check ({s['dense_grid_factor']}x the SDP's LMI samples, {s['dense_grid_points_per_phase']} points/phase, "
@@ -304,7 +403,8 @@ def _summary_text(s: dict) -> str:
             f"{s['lmi_min_eigenvalue_samples_relative']:.1e}), dense {s['lmi_min_eigenvalue_dense']:.3g} (relative "
             f"{s['lmi_min_eigenvalue_dense_relative']:.1e}; violated at {100 * s['lmi_violated_fraction_dense']:.0f}% "
             "of points)",
-            "    jump LMI min eigenvalues: " + ", ".join(f"{v:.3g}" for v in s["jump_lmi_min_eigenvalue"])]
+            "    jump LMI min eigenvalues: " + ", ".join(f"{v:.3g}" for v in s["jump_lmi_min_eigenvalue"]),
+        ]
     return "\n".join(lines)
 
 
@@ -322,17 +422,31 @@ def cmd_control(args) -> int:
         raise _cli_error()(f"--sdp-functions must be >= 4, got {args.sdp_functions}")
     if args.sdp_degree < 1:
         raise _cli_error()(f"--sdp-degree must be >= 1, got {args.sdp_degree}")
-    if args.sdp_grading is not None and not (np.isfinite(args.sdp_grading) and 0.0 <= args.sdp_grading <= 6.0):
+    if args.sdp_grading is not None and not (
+        np.isfinite(args.sdp_grading) and 0.0 <= args.sdp_grading <= 6.0
+    ):
         raise _cli_error()(f"--sdp-grading must be in [0, 6], got {args.sdp_grading}")
     if args.sdp_samples is not None:
-        low, high = ((args.sdp_functions, 1000) if args.sdp_basis == "bspline" else (args.sdp_degree + 1, args.samples))
+        low, high = (
+            (args.sdp_functions, 1000) if args.sdp_basis == "bspline" else (args.sdp_degree + 1, args.samples)
+        )
         if not low <= args.sdp_samples <= high:
-            raise _cli_error()(f"--sdp-samples must be in [{low}, {high}] for the {args.sdp_basis} basis, "
-                               f"got {args.sdp_samples}")
-    summary, data, *_ = build_controller(gait, args.impact, samples=args.samples, log=log, sdp_basis=args.sdp_basis,
-                                         sdp_functions=args.sdp_functions, sdp_degree=args.sdp_degree,
-                                         sdp_samples=args.sdp_samples, sdp_grading=args.sdp_grading,
-                                         polish_sweeps=args.polish_sweeps)
+            raise _cli_error()(
+                f"--sdp-samples must be in [{low}, {high}] for the {args.sdp_basis} basis, "
+                f"got {args.sdp_samples}"
+            )
+    summary, data, *_ = build_controller(
+        gait,
+        args.impact,
+        samples=args.samples,
+        log=log,
+        sdp_basis=args.sdp_basis,
+        sdp_functions=args.sdp_functions,
+        sdp_degree=args.sdp_degree,
+        sdp_samples=args.sdp_samples,
+        sdp_grading=args.sdp_grading,
+        polish_sweeps=args.polish_sweeps,
+    )
     out.mkdir(parents=True, exist_ok=True)
     (out / "controller.json").write_text(json.dumps(data))
     text = _summary_text(summary)
@@ -401,8 +515,9 @@ def make_law(name: str, tm, gains):
     return feedback_law(tm, gains[name])
 
 
-def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3,
-                   lift_off_contact=False):
+def closedloop_run(
+    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=False
+):
     """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
     import jax.numpy as jnp
 
@@ -418,13 +533,25 @@ def closedloop_run(gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=
     if int(sol.status) != 0:
         raise _cli_error()(f"gait {gait.name!r}: the nominal reduced cycle fails (status {int(sol.status)})")
     if not np.allclose(np.asarray(sol.phases.duration), np.asarray(tm.duration), rtol=1e-6, atol=1e-9):
-        raise _cli_error()("the gait does not match the controller (phase durations differ); "
-                           "was the controller computed for this gait and impact mode?")
+        raise _cli_error()(
+            "the gait does not match the controller (phase durations differ); "
+            "was the controller computed for this gait and impact mode?"
+        )
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), cycles)
     law = make_law(law_name, tm, gains)
     config = SimConfig.for_impact(impact, grid=8)
-    return run_cycles(sol, tm, law, params, config, errors or {}, cycles=cycles, floor=floor, saturate=True,
-                      lift_off_contact=lift_off_contact)
+    return run_cycles(
+        sol,
+        tm,
+        law,
+        params,
+        config,
+        errors or {},
+        cycles=cycles,
+        floor=floor,
+        saturate=True,
+        lift_off_contact=lift_off_contact,
+    )
 
 
 def cmd_closedloop(args) -> int:
@@ -438,33 +565,56 @@ def cmd_closedloop(args) -> int:
         raise _cli_error()(f"--floor must be a finite height below 0.5 m in magnitude, got {args.floor}")
     data, tm, gains = load_controller(args.controller)
     if args.impact is not None and args.impact != data["impact"]:
-        raise _cli_error()(f"--impact {args.impact} differs from the controller's impact mode {data['impact']}")
+        raise _cli_error()(
+            f"--impact {args.impact} differs from the controller's impact mode {data['impact']}"
+        )
     gait = _load(args.file, args.id if args.id is not None else data["id"])
     t0 = time.perf_counter()
-    r = closedloop_run(gait, data, tm, gains, args.law, errors, args.floor, args.cycles, args.lift_off_contact)
-    out = {"id": gait.name, "impact": data["impact"], "law": args.law, "errors": errors, "floor": args.floor,
-           "cycles": args.cycles, "survived": r["survived"], "cycles_completed": r["cycles_completed"],
-           "initial_transverse_error": r["initial_error"],
-           "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
-           "max_abs_torque": r["max_abs_torque"], "status": Status(r["status"]).name.lower(),
-           "failed_phase": r["failed_phase"] or None, "initial_swing_foot_vy": r["initial_swing_foot_vy"],
-           "lift_off_contact": bool(args.lift_off_contact), "max_contact_impulse": r["max_contact_impulse"],
-           "seconds": time.perf_counter() - t0}
+    r = closedloop_run(
+        gait, data, tm, gains, args.law, errors, args.floor, args.cycles, args.lift_off_contact
+    )
+    out = {
+        "id": gait.name,
+        "impact": data["impact"],
+        "law": args.law,
+        "errors": errors,
+        "floor": args.floor,
+        "cycles": args.cycles,
+        "survived": r["survived"],
+        "cycles_completed": r["cycles_completed"],
+        "initial_transverse_error": r["initial_error"],
+        "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
+        "max_abs_torque": r["max_abs_torque"],
+        "status": Status(r["status"]).name.lower(),
+        "failed_phase": r["failed_phase"] or None,
+        "initial_swing_foot_vy": r["initial_swing_foot_vy"],
+        "lift_off_contact": bool(args.lift_off_contact),
+        "max_contact_impulse": r["max_contact_impulse"],
+        "seconds": time.perf_counter() - t0,
+    }
     if args.json:
         print(json.dumps(out))
     else:
         err = ", ".join(f"{k}={v:+g}" for k, v in errors.items()) or "none"
         fin = "—" if out["final_transverse_error"] is None else f"{out['final_transverse_error']:.4g}"
-        print(f"gait {gait.name} ({data['impact']} impact), law {args.law}, errors {err}"
-              + (f", floor bump {args.floor:+g} m" if args.floor is not None else ""))
-        print(f"  {'survived' if out['survived'] else 'FELL'}: {out['cycles_completed']}/{args.cycles} cycles"
-              + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})"))
-        print(f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
-              f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)")
+        print(
+            f"gait {gait.name} ({data['impact']} impact), law {args.law}, errors {err}"
+            + (f", floor bump {args.floor:+g} m" if args.floor is not None else "")
+        )
+        print(
+            f"  {'survived' if out['survived'] else 'FELL'}: {out['cycles_completed']}/{args.cycles} cycles"
+            + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})")
+        )
+        print(
+            f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
+            f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)"
+        )
         if out["initial_swing_foot_vy"] < 0 and not args.lift_off_contact:
-            print(f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
-                  "the law has to reverse that at once (the model has no double-support phase; "
-                  "--lift-off-contact lets the floor stop it)")
+            print(
+                f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
+                "the law has to reverse that at once (the model has no double-support phase; "
+                "--lift-off-contact lets the floor stop it)"
+            )
         if args.lift_off_contact:
             print(f"  lift-off contact: largest impulse {out['max_contact_impulse']:.3g} N s")
     return 0
@@ -473,37 +623,72 @@ def cmd_closedloop(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("control", help="transverse linearisation and orbital-stabilising gains for a gait")
     p.add_argument("file", help="gait JSON (our format or the thesis format)")
-    p.add_argument("--out", required=True, help="controller directory to write (controller.json, summary.txt)")
+    p.add_argument(
+        "--out", required=True, help="controller directory to write (controller.json, summary.txt)"
+    )
     p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
-    p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid", help="impact model (default rigid)")
+    p.add_argument(
+        "--impact", choices=("rigid", "thesis"), default="rigid", help="impact model (default rigid)"
+    )
     p.add_argument("--samples", type=int, default=41, help="samples per phase of the transverse model")
-    p.add_argument("--sdp-basis", choices=("bspline", "legendre"), default="bspline",
-                   help="basis of H per phase in the SDP (default bspline; legendre is the thesis's)")
+    p.add_argument(
+        "--sdp-basis",
+        choices=("bspline", "legendre"),
+        default="bspline",
+        help="basis of H per phase in the SDP (default bspline; legendre is the thesis's)",
+    )
     p.add_argument("--sdp-functions", type=int, default=12, help="B-splines per phase (default 12)")
     p.add_argument("--sdp-degree", type=int, default=4, help="Legendre degree (default 4)")
-    p.add_argument("--sdp-samples", type=int, default=None,
-                   help="LMI sample times per phase (default 21; graded for bspline)")
-    p.add_argument("--sdp-grading", type=float, default=None,
-                   help="tanh stretching of the B-spline knots and LMI times towards the phase ends "
-                        "(default 3 in thesis mode, 0 = uniform in rigid mode)")
-    p.add_argument("--polish-sweeps", type=int, default=2,
-                   help="Riccati sweeps from the SDP solution for the polished gain (default 2)")
+    p.add_argument(
+        "--sdp-samples",
+        type=int,
+        default=None,
+        help="LMI sample times per phase (default 21; graded for bspline)",
+    )
+    p.add_argument(
+        "--sdp-grading",
+        type=float,
+        default=None,
+        help="tanh stretching of the B-spline knots and LMI times towards the phase ends "
+        "(default 3 in thesis mode, 0 = uniform in rigid mode)",
+    )
+    p.add_argument(
+        "--polish-sweeps",
+        type=int,
+        default=2,
+        help="Riccati sweeps from the SDP solution for the polished gain (default 2)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_control)
 
-    p = sub.add_parser("closedloop", help="full-model run of a gait under a controller from `semiquad control`")
+    p = sub.add_parser(
+        "closedloop", help="full-model run of a gait under a controller from `semiquad control`"
+    )
     p.add_argument("file", help="gait JSON")
     p.add_argument("--controller", required=True, help="controller directory (or its controller.json)")
     p.add_argument("--id", default=None, help="gait id (default: the controller's)")
-    p.add_argument("--impact", choices=("rigid", "thesis"), default=None,
-                   help="impact model (default and only allowed value: the controller's)")
+    p.add_argument(
+        "--impact",
+        choices=("rigid", "thesis"),
+        default=None,
+        help="impact model (default and only allowed value: the controller's)",
+    )
     p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
-    p.add_argument("--error", action="append", metavar="NAME=VALUE",
-                   help="initial-state error, NAME in theta, q2..q5, thetadot, dq2..dq5 (repeatable)")
-    p.add_argument("--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing")
-    p.add_argument("--lift-off-contact", action="store_true",
-                   help="a lifting foot that starts moving into the floor is stopped by an inelastic contact "
-                        "impulse (rigid floor) instead of failing")
+    p.add_argument(
+        "--error",
+        action="append",
+        metavar="NAME=VALUE",
+        help="initial-state error, NAME in theta, q2..q5, thetadot, dq2..dq5 (repeatable)",
+    )
+    p.add_argument(
+        "--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing"
+    )
+    p.add_argument(
+        "--lift-off-contact",
+        action="store_true",
+        help="a lifting foot that starts moving into the floor is stopped by an inelastic contact "
+        "impulse (rigid floor) instead of failing",
+    )
     p.add_argument("--cycles", type=int, required=True, help="number of cycles")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_closedloop)

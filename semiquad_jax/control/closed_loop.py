@@ -80,16 +80,31 @@ def _summary(tm, params, config, res, x0):
     x_last = switch_map(params, config, 3, tm.curve(0), res.x_end[-1])
     ok = res.status == Status.OK
     final = jnp.where(ok, jnp.linalg.norm(transverse_error(tm, x_last)), jnp.nan)
-    return dict(survived=ok, cycles_completed=res.cycles_completed,
-                initial_error=jnp.linalg.norm(transverse_error(tm, x0)), final_error=final,
-                max_abs_torque=res.max_abs_torque, status=res.status, failed_phase=res.failed_phase,
-                initial_swing_foot_vy=model.swing_foot_velocity(params, x0[:5], x0[5:])[1],
-                max_contact_impulse=jnp.max(jnp.linalg.norm(res.contact_impulses, axis=-1)))
+    return dict(
+        survived=ok,
+        cycles_completed=res.cycles_completed,
+        initial_error=jnp.linalg.norm(transverse_error(tm, x0)),
+        final_error=final,
+        max_abs_torque=res.max_abs_torque,
+        status=res.status,
+        failed_phase=res.failed_phase,
+        initial_swing_foot_vy=model.swing_foot_velocity(params, x0[:5], x0[5:])[1],
+        max_contact_impulse=jnp.max(jnp.linalg.norm(res.contact_impulses, axis=-1)),
+    )
 
 
-def run_cycles(sol: HybridSolution, tm: TransverseModel, law, params: RobotParams | None = None,
-               config: SimConfig | None = None, errors: dict | None = None, cycles: int = 3, floor=None,
-               saturate: bool = True, lift_off_contact: bool = False) -> dict:
+def run_cycles(
+    sol: HybridSolution,
+    tm: TransverseModel,
+    law,
+    params: RobotParams | None = None,
+    config: SimConfig | None = None,
+    errors: dict | None = None,
+    cycles: int = 3,
+    floor=None,
+    saturate: bool = True,
+    lift_off_contact: bool = False,
+) -> dict:
     """Run `cycles` full-order cycles from the nominal start plus `errors` ({name: value}, names of
     full.ERROR_NAMES); returns survived, cycles_completed, initial/final ‖x⊥‖, max |τ| and the status
     (and with `lift_off_contact`, see :func:`full.simulate_full`, the largest contact impulse)."""
@@ -98,14 +113,30 @@ def run_cycles(sol: HybridSolution, tm: TransverseModel, law, params: RobotParam
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, floor, lift_off_contact)
     out = _summary(tm, params, config, res, x0)
-    return {key: (bool(v) if key == "survived" else float(v) if "error" in key or "torque" in key or "vy" in key
-                  or "impulse" in key else int(v))
-            for key, v in out.items()}
+    return {
+        key: (
+            bool(v)
+            if key == "survived"
+            else float(v)
+            if "error" in key or "torque" in key or "vy" in key or "impulse" in key
+            else int(v)
+        )
+        for key, v in out.items()
+    }
 
 
-def tolerance_sweep(sol: HybridSolution, tm: TransverseModel, laws: dict, sizes, directions=("thetadot",),
-                    params: RobotParams | None = None, config: SimConfig | None = None, cycles: int = 3,
-                    saturate: bool = True, lift_off_contact: bool = False) -> dict:
+def tolerance_sweep(
+    sol: HybridSolution,
+    tm: TransverseModel,
+    laws: dict,
+    sizes,
+    directions=("thetadot",),
+    params: RobotParams | None = None,
+    config: SimConfig | None = None,
+    cycles: int = 3,
+    saturate: bool = True,
+    lift_off_contact: bool = False,
+) -> dict:
     """Survival fraction and final transverse error over error size × direction, batched by vmap.
 
     Arguments:
@@ -131,9 +162,15 @@ def tolerance_sweep(sol: HybridSolution, tm: TransverseModel, laws: dict, sizes,
                 starts.append(full.perturb_state(x_nom, {d: sign * size}))
                 labels.append((float(size), d, sign))
     x0s = jnp.stack(starts)
-    out = {"sizes": sizes.tolist(), "directions": list(directions), "cycles": cycles,
-           "lift_off_contact": bool(lift_off_contact), "laws": {}}
+    out = {
+        "sizes": sizes.tolist(),
+        "directions": list(directions),
+        "cycles": cycles,
+        "lift_off_contact": bool(lift_off_contact),
+        "laws": {},
+    }
     for name, law in laws.items():
+
         def one(x0, law=law):
             res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, None, lift_off_contact)
             return _summary(tm, params, config, res, x0)
@@ -144,12 +181,25 @@ def tolerance_sweep(sol: HybridSolution, tm: TransverseModel, laws: dict, sizes,
             sel = np.array([lab[0] == size for lab in labels])
             alive = runs["survived"][sel]
             finals = runs["final_error"][sel][alive]
-            per_size.append({"size": float(size), "survival": float(np.mean(alive)),
-                             "final_error_median": float(np.median(finals)) if finals.size else None})
+            per_size.append(
+                {
+                    "size": float(size),
+                    "survival": float(np.mean(alive)),
+                    "final_error_median": float(np.median(finals)) if finals.size else None,
+                }
+            )
         out["laws"][name] = {
             "per_size": per_size,
-            "runs": [{"size": lab[0], "direction": lab[1], "sign": lab[2], "survived": bool(runs["survived"][i]),
-                      "final_error": None if not runs["survived"][i] else float(runs["final_error"][i]),
-                      "max_abs_torque": float(runs["max_abs_torque"][i])} for i, lab in enumerate(labels)],
+            "runs": [
+                {
+                    "size": lab[0],
+                    "direction": lab[1],
+                    "sign": lab[2],
+                    "survived": bool(runs["survived"][i]),
+                    "final_error": None if not runs["survived"][i] else float(runs["final_error"][i]),
+                    "max_abs_torque": float(runs["max_abs_torque"][i]),
+                }
+                for i, lab in enumerate(labels)
+            ],
         }
     return out

@@ -33,8 +33,19 @@ import scipy.signal
 from .. import reduced
 from .transverse import N_PERP, TransverseModel, linearisation, phase_transition
 
-__all__ = ["Weights", "RiccatiSolution", "constant_gain", "pointwise_lqr", "periodic_riccati", "riccati_gain",
-           "backward_phase", "sample_linearisation", "dense_times", "reference_on_grid", "riccati_residual"]
+__all__ = [
+    "Weights",
+    "RiccatiSolution",
+    "constant_gain",
+    "pointwise_lqr",
+    "periodic_riccati",
+    "riccati_gain",
+    "backward_phase",
+    "sample_linearisation",
+    "dense_times",
+    "reference_on_grid",
+    "riccati_residual",
+]
 
 
 class Weights(NamedTuple):
@@ -85,8 +96,13 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
                 p = scipy.linalg.solve_continuous_are(a[k, j], b[k, j], weights.q, weights.r)
             except (np.linalg.LinAlgError, ValueError):
                 continue
-            if np.all(np.isfinite(p)) and np.max(np.real(np.linalg.eigvals(a[k, j] + b[k, j] @ riccati_gain(
-                    b[k, j], p, weights.r)))) < 0:
+            if (
+                np.all(np.isfinite(p))
+                and np.max(
+                    np.real(np.linalg.eigvals(a[k, j] + b[k, j] @ riccati_gain(b[k, j], p, weights.r)))
+                )
+                < 0
+            ):
                 gains[k, j] = riccati_gain(b[k, j], p, weights.r)
         ok = np.where(np.all(np.isfinite(gains[k]), axis=(1, 2)))[0]
         if ok.size == 0:
@@ -98,8 +114,9 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
 
 
 @eqx.filter_jit
-def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol=1e-10,
-                   derivative: bool = False):
+def backward_phase(
+    params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol=1e-10, derivative: bool = False
+):
     """Integrate the Riccati differential equation of one phase backwards from H(T) = `h_end`;
     returns H at the times `ts` (increasing, from 0 to T), and with `derivative` also Ḣ there, the
     time derivative of the solver's dense (Dopri8) interpolant — not the right-hand side, so that
@@ -117,7 +134,12 @@ def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, 
 
     y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), h_end.ravel()])
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8(), t0=0.0, t1=duration, dt0=None, y0=y0,
+        diffrax.ODETerm(field),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=duration,
+        dt0=None,
+        y0=y0,
         saveat=diffrax.SaveAt(ts=(duration - ts)[::-1], dense=derivative),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
         max_steps=16384,
@@ -130,8 +152,17 @@ def backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, 
     return h, 0.5 * (hdot + jnp.swapaxes(hdot, -1, -2))
 
 
-def periodic_riccati(params, tm: TransverseModel, theta_end, thetadot_end, weights: Weights = Weights(),
-                     h_start=None, tol: float = 1e-8, max_sweeps: int = 200, rtol: float = 1e-10) -> RiccatiSolution:
+def periodic_riccati(
+    params,
+    tm: TransverseModel,
+    theta_end,
+    thetadot_end,
+    weights: Weights = Weights(),
+    h_start=None,
+    tol: float = 1e-8,
+    max_sweeps: int = 200,
+    rtol: float = 1e-10,
+) -> RiccatiSolution:
     """The hybrid periodic Riccati solution by backward sweeps with the jump updates
     H_k(T_k) = J_kᵀ H_{k+1}(0) J_k + Q_J, iterated until H₁(0) changes by less than `tol` (relative).
 
@@ -150,16 +181,30 @@ def periodic_riccati(params, tm: TransverseModel, theta_end, thetadot_end, weigh
         h0_old = h_next
         for k in (3, 2, 1, 0):
             h_end = jumps[k].T @ np.asarray(h_next) @ jumps[k] + np.asarray(qj)
-            hs[k] = backward_phase(params, tm.curve(k), theta_end[k], thetadot_end[k], tm.duration[k], tm.t[k],
-                                   jnp.asarray(h_end), q, r, rtol)
+            hs[k] = backward_phase(
+                params,
+                tm.curve(k),
+                theta_end[k],
+                thetadot_end[k],
+                tm.duration[k],
+                tm.t[k],
+                jnp.asarray(h_end),
+                q,
+                r,
+                rtol,
+            )
             h_next = hs[k][0]
         residual = float(jnp.linalg.norm(h_next - h0_old) / jnp.linalg.norm(h_next))
         if not np.isfinite(residual):
-            raise ValueError("periodic Riccati sweep diverged (non-finite H); the orbit may not be stabilisable")
+            raise ValueError(
+                "periodic Riccati sweep diverged (non-finite H); the orbit may not be stabilisable"
+            )
         if residual < tol:
             break
     h = np.stack([np.asarray(v) for v in hs])
-    return RiccatiSolution(h=h, gain=riccati_gain(np.asarray(tm.b), h, weights.r), sweeps=sweep, residual=residual)
+    return RiccatiSolution(
+        h=h, gain=riccati_gain(np.asarray(tm.b), h, weights.r), sweeps=sweep, residual=residual
+    )
 
 
 @eqx.filter_jit
@@ -189,10 +234,23 @@ def sample_linearisation(params, tm: TransverseModel, times):
     if times.ndim != 2 or times.shape[0] != 4 or times.shape[1] < 2:
         raise ValueError(f"`times` must have shape (4, N) with N >= 2, got {times.shape}")
     tol = 1e-12 * durations
-    if np.any(np.diff(times, axis=1) <= 0) or np.any(times[:, 0] < -tol) or np.any(times[:, -1] > durations + tol):
+    if (
+        np.any(np.diff(times, axis=1) <= 0)
+        or np.any(times[:, 0] < -tol)
+        or np.any(times[:, -1] > durations + tol)
+    ):
         raise ValueError("`times` must increase within each phase and lie in [0, T_k]")
-    out = [_phase_samples(params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k],
-                          jnp.asarray(np.clip(times[k], 0.0, durations[k]))) for k in range(4)]
+    out = [
+        _phase_samples(
+            params,
+            tm.curve(k),
+            tm.theta_start[k],
+            tm.thetadot_start[k],
+            tm.duration[k],
+            jnp.asarray(np.clip(times[k], 0.0, durations[k])),
+        )
+        for k in range(4)
+    ]
     return np.stack([np.asarray(o[2]) for o in out]), np.stack([np.asarray(o[3]) for o in out])
 
 
@@ -207,8 +265,16 @@ def dense_times(times, factor: int = 10) -> np.ndarray:
     return np.concatenate([inner, times[..., -1:]], axis=-1)
 
 
-def reference_on_grid(params, tm: TransverseModel, theta_end, thetadot_end, solution: RiccatiSolution, times,
-                      weights: Weights = Weights(), rtol: float = 1e-10):
+def reference_on_grid(
+    params,
+    tm: TransverseModel,
+    theta_end,
+    thetadot_end,
+    solution: RiccatiSolution,
+    times,
+    weights: Weights = Weights(),
+    rtol: float = 1e-10,
+):
     """The periodic Riccati reference H and Ḣ at arbitrary times: each phase re-integrated backwards
     from its converged end value H_k(T_k) = J_kᵀ H_{k+1}(0) J_k + Q_J.
 
@@ -228,9 +294,19 @@ def reference_on_grid(params, tm: TransverseModel, theta_end, thetadot_end, solu
     hs, hdots = [], []
     for k in range(4):
         h_end = jumps[k].T @ h0[(k + 1) % 4] @ jumps[k] + qj
-        h, hdot = backward_phase(params, tm.curve(k), theta_end[k], thetadot_end[k], tm.duration[k],
-                                 jnp.asarray(times[k], dtype=float), jnp.asarray(h_end), jnp.asarray(q), jnp.asarray(r),
-                                 rtol, derivative=True)
+        h, hdot = backward_phase(
+            params,
+            tm.curve(k),
+            theta_end[k],
+            thetadot_end[k],
+            tm.duration[k],
+            jnp.asarray(times[k], dtype=float),
+            jnp.asarray(h_end),
+            jnp.asarray(q),
+            jnp.asarray(r),
+            rtol,
+            derivative=True,
+        )
         hs.append(np.asarray(h))
         hdots.append(np.asarray(hdot))
     return np.stack(hs), np.stack(hdots)

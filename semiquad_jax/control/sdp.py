@@ -41,8 +41,20 @@ from . import riccati as ric
 from .riccati import Weights, riccati_gain
 from .transverse import N_PERP, TransverseModel
 
-__all__ = ["SdpResult", "PhaseBasis", "legendre_basis", "spline_basis", "graded_times", "solve_sdp", "evaluate_h",
-           "lmi_matrices", "lmi_min_eigenvalues", "jump_lmi_min_eigenvalues", "DenseCheck", "dense_check"]
+__all__ = [
+    "SdpResult",
+    "PhaseBasis",
+    "legendre_basis",
+    "spline_basis",
+    "graded_times",
+    "solve_sdp",
+    "evaluate_h",
+    "lmi_matrices",
+    "lmi_min_eigenvalues",
+    "jump_lmi_min_eigenvalues",
+    "DenseCheck",
+    "dense_check",
+]
 
 _N_LMI = N_PERP + 4
 _ACCEPTED = ("Solved", "AlmostSolved")
@@ -122,7 +134,9 @@ class PhaseBasis:
             vals = np.stack([leg.legval(2.0 * tau - 1.0, c) for c in eye])
             ders = np.stack([2.0 * leg.legval(2.0 * tau - 1.0, leg.legder(c)) for c in eye])
             return vals, ders
-        spline = scipy.interpolate.BSpline(np.asarray(self.knots), np.eye(self.size), self.degree, extrapolate=False)
+        spline = scipy.interpolate.BSpline(
+            np.asarray(self.knots), np.eye(self.size), self.degree, extrapolate=False
+        )
         tau = np.clip(tau, 0.0, 1.0)
         return np.nan_to_num(spline(tau)).T, np.nan_to_num(spline.derivative()(tau)).T
 
@@ -131,7 +145,7 @@ class PhaseBasis:
         if self.kind == "legendre":
             return np.eye(self.size)[0]
         t = np.asarray(self.knots)
-        return (t[self.degree + 1:] - t[:self.size]) / (self.degree + 1)
+        return (t[self.degree + 1 :] - t[: self.size]) / (self.degree + 1)
 
 
 def legendre_basis(degree: int = 4) -> PhaseBasis:
@@ -195,15 +209,27 @@ def _dynamic_lmi(basis_vals, basis_ders, a, b):
     at_h = np.einsum("ji,ejk->eik", a, _UNITS) + np.einsum("eij,jk->eik", _UNITS, a)
     hb = _UNITS @ b
     out = np.zeros((basis_vals.size, _N_SYM, _N_LMI, _N_LMI))
-    out[:, :, :N_PERP, :N_PERP] = basis_ders[:, None, None, None] * _UNITS + basis_vals[:, None, None, None] * at_h
+    out[:, :, :N_PERP, :N_PERP] = (
+        basis_ders[:, None, None, None] * _UNITS + basis_vals[:, None, None, None] * at_h
+    )
     out[:, :, :N_PERP, N_PERP:] = basis_vals[:, None, None, None] * hb
     out[:, :, N_PERP:, :N_PERP] = basis_vals[:, None, None, None] * np.swapaxes(hb, -1, -2)
     return out
 
 
-def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4, samples: int | None = None,
-              positive: bool | str = True, verbose: bool = False, *, basis: PhaseBasis | None = None,
-              lmi_samples=None, tol: float = 1e-8, backend: str = "cvxpy") -> SdpResult:
+def solve_sdp(
+    tm: TransverseModel,
+    weights: Weights = Weights(),
+    degree: int = 4,
+    samples: int | None = None,
+    positive: bool | str = True,
+    verbose: bool = False,
+    *,
+    basis: PhaseBasis | None = None,
+    lmi_samples=None,
+    tol: float = 1e-8,
+    backend: str = "cvxpy",
+) -> SdpResult:
     """Solve the SDP with Clarabel, modelled with cvxpy (default) or handed to Clarabel directly.
 
     Arguments:
@@ -253,13 +279,19 @@ def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4
         n_tm = tm.samples
         samples = n_tm if samples is None else int(samples)
         if not m_basis <= samples <= n_tm:
-            raise ValueError(f"`samples` must be in [{m_basis}, {n_tm}] (basis size .. model samples), got {samples}")
+            raise ValueError(
+                f"`samples` must be in [{m_basis}, {n_tm}] (basis size .. model samples), got {samples}"
+            )
         idx = np.unique(np.round(np.linspace(0, n_tm - 1, samples)).astype(int))
         t_lmi, a_lmi, b_lmi = (np.asarray(v)[:, idx] for v in (tm.t, tm.a, tm.b))
     else:
         t_lmi, a_lmi, b_lmi = (np.asarray(v, dtype=float) for v in lmi_samples)
-        if t_lmi.ndim != 2 or t_lmi.shape[0] != 4 or a_lmi.shape != t_lmi.shape + (N_PERP, N_PERP) or \
-                b_lmi.shape != t_lmi.shape + (N_PERP, 4):
+        if (
+            t_lmi.ndim != 2
+            or t_lmi.shape[0] != 4
+            or a_lmi.shape != t_lmi.shape + (N_PERP, N_PERP)
+            or b_lmi.shape != t_lmi.shape + (N_PERP, 4)
+        ):
             raise ValueError("`lmi_samples` must be (t (4, N), a (4, N, 9, 9), b (4, N, 9, 4))")
         if t_lmi.shape[1] < m_basis:
             raise ValueError(f"`lmi_samples` needs at least {m_basis} times per phase (the basis size)")
@@ -273,7 +305,10 @@ def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4
 
     # The dynamic LMIs enter congruence-scaled by diag(I, diag(R)^{-1/2}) (same feasible set), so that
     # their input block is I whatever the scale of R.
-    congruence = {N_PERP: np.ones(N_PERP), _N_LMI: np.concatenate([np.ones(N_PERP), 1.0 / np.sqrt(np.diag(r))])}
+    congruence = {
+        N_PERP: np.ones(N_PERP),
+        _N_LMI: np.concatenate([np.ones(N_PERP), 1.0 / np.sqrt(np.diag(r))]),
+    }
 
     def add_lmi(mats, var, const):
         """svec(const + Σ x[var_i] mats_i) ∈ PSD, i.e. A x + s = b with A = −svec(mats), b = svec(const)."""
@@ -324,14 +359,18 @@ def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4
                 mats.append(-phi_end[j, 0] * _UNITS)
                 var.append(k * per_phase + j * _N_SYM + e_idx)
         add_lmi(np.concatenate(mats), np.concatenate(var), qj)
-    a_mat = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(offset, n))
+    a_mat = sp.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(offset, n)
+    )
     # Maximise Σ_k ∫ tr H_k dt = Σ_k T_k Σ_j (∫φ_j dτ) tr S_{k,j}: Clarabel minimises, hence the sign.
     trace = np.trace(_UNITS, axis1=1, axis2=2)
     cost = -np.concatenate([durations[k] * np.kron(basis.integrals(), trace) for k in range(4)])
     note = ""
     if backend == "cvxpy":
         try:
-            x_opt, objective, status, iterations, build, solve = _solve_cvxpy(lmis, cost, n, tol, verbose, t_start)
+            x_opt, objective, status, iterations, build, solve = _solve_cvxpy(
+                lmis, cost, n, tol, verbose, t_start
+            )
         except Exception as err:  # noqa: BLE001 - cvxpy rejects Clarabel's inexact ends; retry directly
             note = f"cvxpy: {str(err).splitlines()[0]}; direct Clarabel: "
             backend = "clarabel"
@@ -339,7 +378,9 @@ def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4
         settings = clarabel.DefaultSettings()
         settings.verbose = verbose
         settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
-        solver = clarabel.DefaultSolver(sp.csc_matrix((n, n)), cost, a_mat, np.concatenate(rhs), cones, settings)
+        solver = clarabel.DefaultSolver(
+            sp.csc_matrix((n, n)), cost, a_mat, np.concatenate(rhs), cones, settings
+        )
         build = time.perf_counter() - t_start
         t_solve = time.perf_counter()
         sol = solver.solve()
@@ -350,9 +391,20 @@ def solve_sdp(tm: TransverseModel, weights: Weights = Weights(), degree: int = 4
         x_opt, objective = np.asarray(sol.x), -float(sol.obj_val)
     coef = np.einsum("kje,eab->kjab", x_opt.reshape(4, m_basis, _N_SYM), _UNITS)
     h = np.stack([evaluate_h(coef, durations, np.asarray(tm.t)[k], k, basis) for k in range(4)])
-    return SdpResult(coefficients=coef, h=h, gain=riccati_gain(np.asarray(tm.b), h, r), status=status,
-                     objective=objective, build_time=build, solve_time=solve, unknowns=n,
-                     cones=len(cones), basis=basis, iterations=iterations, sample_times=t_lmi)
+    return SdpResult(
+        coefficients=coef,
+        h=h,
+        gain=riccati_gain(np.asarray(tm.b), h, r),
+        status=status,
+        objective=objective,
+        build_time=build,
+        solve_time=solve,
+        unknowns=n,
+        cones=len(cones),
+        basis=basis,
+        iterations=iterations,
+        sample_times=t_lmi,
+    )
 
 
 def _solve_cvxpy(lmis, cost, n: int, tol: float, verbose: bool, t_start: float):
@@ -364,8 +416,13 @@ def _solve_cvxpy(lmis, cost, n: int, tol: float, verbose: bool, t_start: float):
     constraints = []
     for mats, var, const in lmis:
         m = const.shape[0]
-        g = sp.csr_matrix((mats.reshape(len(var), m * m).T.ravel(order="C"),
-                           (np.repeat(np.arange(m * m), len(var)), np.tile(var, m * m))), shape=(m * m, n))
+        g = sp.csr_matrix(
+            (
+                mats.reshape(len(var), m * m).T.ravel(order="C"),
+                (np.repeat(np.arange(m * m), len(var)), np.tile(var, m * m)),
+            ),
+            shape=(m * m, n),
+        )
         expr = cp.reshape(g @ x + const.ravel(order="F"), (m, m), order="F")
         # Symmetric by construction; cvxpy's >> needs the expression to be symmetric.
         constraints.append(0.5 * (expr + expr.T) >> 0)
@@ -374,8 +431,15 @@ def _solve_cvxpy(lmis, cost, n: int, tol: float, verbose: bool, t_start: float):
     t_solve = time.perf_counter()
     # accept_unknown: Clarabel's "InsufficientProgress" with a solution present counts as
     # inaccurate-optimal (as its "AlmostSolved" does); every gain is verified by its spectral radius.
-    problem.solve(solver=cp.CLARABEL, canon_backend=cp.SCIPY_CANON_BACKEND, verbose=verbose,
-                  tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, accept_unknown=True)
+    problem.solve(
+        solver=cp.CLARABEL,
+        canon_backend=cp.SCIPY_CANON_BACKEND,
+        verbose=verbose,
+        tol_gap_abs=tol,
+        tol_gap_rel=tol,
+        tol_feas=tol,
+        accept_unknown=True,
+    )
     solve = time.perf_counter() - t_solve
     if problem.status not in ("optimal", "optimal_inaccurate") or x.value is None:
         raise ValueError(f"SDP solve failed: cvxpy/Clarabel status {problem.status}")
@@ -389,8 +453,13 @@ def lmi_matrices(result: SdpResult, durations, times, a, b, weights: Weights = W
     at the times `times` (4, N) [s] per phase, with A, B there ((4, N, 9, 9), (4, N, 9, 4))."""
     q, r = np.asarray(weights.q, dtype=float), np.asarray(weights.r, dtype=float)
     times, a, b = (np.asarray(v, dtype=float) for v in (times, a, b))
-    h, hdot = zip(*(evaluate_h(result.coefficients, durations, times[k], k, result.basis, derivative=True)
-                    for k in range(4)), strict=True)
+    h, hdot = zip(
+        *(
+            evaluate_h(result.coefficients, durations, times[k], k, result.basis, derivative=True)
+            for k in range(4)
+        ),
+        strict=True,
+    )
     h, hdot = np.stack(h), np.stack(hdot)
     hb = h @ b
     top = hdot + np.swapaxes(a, -1, -2) @ h + h @ a + q
@@ -408,7 +477,9 @@ def lmi_min_eigenvalues(result: SdpResult, durations, times, a, b, weights: Weig
     return ev[..., 0], ev[..., 0] / np.max(np.abs(ev), axis=-1)
 
 
-def jump_lmi_min_eigenvalues(result: SdpResult, tm: TransverseModel, weights: Weights = Weights()) -> np.ndarray:
+def jump_lmi_min_eigenvalues(
+    result: SdpResult, tm: TransverseModel, weights: Weights = Weights()
+) -> np.ndarray:
     """Smallest eigenvalue of each jump LMI J_kᵀH_{k+1}(0)J_k + Q_J − H_k(T_k) (4,) (negative: violated)."""
     durations, jumps = np.asarray(tm.duration), np.asarray(tm.jumps)
     out = []
@@ -452,8 +523,17 @@ class DenseCheck(NamedTuple):
     hdot_sdp: np.ndarray
 
 
-def dense_check(params, tm: TransverseModel, theta_end, thetadot_end, reference: ric.RiccatiSolution,
-                result: SdpResult, factor: int = 10, weights: Weights = Weights(), linearisation=None) -> DenseCheck:
+def dense_check(
+    params,
+    tm: TransverseModel,
+    theta_end,
+    thetadot_end,
+    reference: ric.RiccatiSolution,
+    result: SdpResult,
+    factor: int = 10,
+    weights: Weights = Weights(),
+    linearisation=None,
+) -> DenseCheck:
     """Riccati residuals of the reference and the SDP, and the SDP's LMI eigenvalues, on a grid
     `factor` times denser than the SDP's LMI sample times (each interval between consecutive sample
     times cut into `factor` equal parts), with A(t), B(t) linearised afresh at the grid times.
@@ -481,13 +561,30 @@ def dense_check(params, tm: TransverseModel, theta_end, thetadot_end, reference:
     if a.shape != times.shape + (N_PERP, N_PERP) or b.shape != times.shape + (N_PERP, 4):
         raise ValueError(f"`linearisation` must be A, B on the {times.shape} grid")
     h_ref, hdot_ref = ric.reference_on_grid(params, tm, theta_end, thetadot_end, reference, times, weights)
-    h_sdp, hdot_sdp = (np.stack(v) for v in zip(*(
-        evaluate_h(result.coefficients, durations, times[k], k, result.basis, derivative=True) for k in range(4)),
-        strict=True))
+    h_sdp, hdot_sdp = (
+        np.stack(v)
+        for v in zip(
+            *(
+                evaluate_h(result.coefficients, durations, times[k], k, result.basis, derivative=True)
+                for k in range(4)
+            ),
+            strict=True,
+        )
+    )
     lmin, lrel = lmi_min_eigenvalues(result, durations, times, a, b, weights)
-    return DenseCheck(times=times, residual_reference=ric.riccati_residual(a, b, h_ref, hdot_ref, weights),
-                      residual_sdp=ric.riccati_residual(a, b, h_sdp, hdot_sdp, weights),
-                      lmi_min_eigenvalue=lmin, lmi_min_eigenvalue_relative=lrel,
-                      lmi_min_eigenvalue_samples=lmin[:, ::factor], lmi_min_eigenvalue_samples_relative=lrel[:, ::factor],
-                      jump_lmi_min_eigenvalue=jump_lmi_min_eigenvalues(result, tm, weights), a=a, b=b,
-                      h_reference=h_ref, hdot_reference=hdot_ref, h_sdp=h_sdp, hdot_sdp=hdot_sdp)
+    return DenseCheck(
+        times=times,
+        residual_reference=ric.riccati_residual(a, b, h_ref, hdot_ref, weights),
+        residual_sdp=ric.riccati_residual(a, b, h_sdp, hdot_sdp, weights),
+        lmi_min_eigenvalue=lmin,
+        lmi_min_eigenvalue_relative=lrel,
+        lmi_min_eigenvalue_samples=lmin[:, ::factor],
+        lmi_min_eigenvalue_samples_relative=lrel[:, ::factor],
+        jump_lmi_min_eigenvalue=jump_lmi_min_eigenvalues(result, tm, weights),
+        a=a,
+        b=b,
+        h_reference=h_ref,
+        hdot_reference=hdot_ref,
+        h_sdp=h_sdp,
+        hdot_sdp=hdot_sdp,
+    )

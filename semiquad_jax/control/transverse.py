@@ -269,8 +269,9 @@ def jump_matrix(params: RobotParams, config: SimConfig, sol: HybridSolution, k: 
 def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """W = [L; fᵀ]⁻¹[I9; 0] at an orbit point: x = x* + W x⊥ has transverse coordinates x⊥
     (to first order) and lies in the plane through x* normal to the orbit velocity."""
-    return _lift_matrix(transverse_jacobian(params, curve, theta, thetadot),
-                        orbit_velocity(params, curve, theta, thetadot))
+    return _lift_matrix(
+        transverse_jacobian(params, curve, theta, thetadot), orbit_velocity(params, curve, theta, thetadot)
+    )
 
 
 def _phase_solve(field, y0, duration, ts, rtol):
@@ -293,8 +294,9 @@ def interpolate_gain(t, t_grid, gain):
     return jax.vmap(lambda g: jnp.interp(t, t_grid, g), in_axes=1)(flat).reshape(gain.shape[1:])
 
 
-def phase_transition(params, curve: PhaseCurve, theta_start, thetadot_start, duration, ts, gain=None,
-                     rtol: float = 1e-12):
+def phase_transition(
+    params, curve: PhaseCurve, theta_start, thetadot_start, duration, ts, gain=None, rtol: float = 1e-12
+):
     """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
     nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
     sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`."""
@@ -334,15 +336,28 @@ def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts,
 def closed_loop_transitions(params, tm: TransverseModel, gains):
     """Φ_k of ẋ⊥ = (A + B K) x⊥ per phase for gain samples `gains` (4, N, 4, 9) on tm.t."""
     gains = jnp.asarray(gains)
-    return jnp.stack([
-        _closed_loop_phase(params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k],
-                           gains[k])
-        for k in range(4)
-    ])
+    return jnp.stack(
+        [
+            _closed_loop_phase(
+                params,
+                tm.curve(k),
+                tm.theta_start[k],
+                tm.thetadot_start[k],
+                tm.duration[k],
+                tm.t[k],
+                gains[k],
+            )
+            for k in range(4)
+        ]
+    )
 
 
-def linearise_orbit(sol: HybridSolution, params: RobotParams | None = None, config: SimConfig | None = None,
-                    samples: int = 101) -> TransverseModel:
+def linearise_orbit(
+    sol: HybridSolution,
+    params: RobotParams | None = None,
+    config: SimConfig | None = None,
+    samples: int = 101,
+) -> TransverseModel:
     """Transverse linearisation of the nominal cycle `sol` (must have status OK).
 
     Arguments:
@@ -358,15 +373,27 @@ def linearise_orbit(sol: HybridSolution, params: RobotParams | None = None, conf
         raise ValueError(f"`samples` must be >= 4, got {samples}")
     ph = sol.phases
     per_phase = [
-        _phase_linearisation(params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], samples)
+        _phase_linearisation(
+            params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], samples
+        )
         for k in range(4)
     ]
     stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
     return TransverseModel(
-        t=stack[0], theta=stack[1], thetadot=stack[2], y_slope=stack[3], a=stack[4], b=stack[5],
-        duration=ph.duration, theta_start=ph.theta_start, thetadot_start=ph.thetadot_start,
-        points=ph.points, theta_a=ph.theta_a, theta_b=ph.theta_b,
-        jumps=_all_jumps(params, config, sol), transitions=stack[6],
+        t=stack[0],
+        theta=stack[1],
+        thetadot=stack[2],
+        y_slope=stack[3],
+        a=stack[4],
+        b=stack[5],
+        duration=ph.duration,
+        theta_start=ph.theta_start,
+        thetadot_start=ph.thetadot_start,
+        points=ph.points,
+        theta_a=ph.theta_a,
+        theta_b=ph.theta_b,
+        jumps=_all_jumps(params, config, sol),
+        transitions=stack[6],
     )
 
 

@@ -21,19 +21,30 @@ from pathlib import Path
 
 __all__ = ["register", "cmd_design"]
 
-_OBJECTIVES = {"energy": "energy", "speed": "speed", "torque": "torque",
-               "mixed": {"energy": 1.0, "speed": 1.0}}
+_OBJECTIVES = {
+    "energy": "energy",
+    "speed": "speed",
+    "torque": "torque",
+    "mixed": {"energy": 1.0, "speed": 1.0},
+}
 
 
 def register(sub) -> None:
     p = sub.add_parser("design", help="multi-start gait design (fast path, verified by the simulator)")
     p.add_argument("--order", type=int, default=3, help="Bezier degree n >= 2 (default 3)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--step", choices=("small", "medium", "long"), default=None,
-                   help="the thesis's fixed configurations (default medium)")
+    g.add_argument(
+        "--step",
+        choices=("small", "medium", "long"),
+        default=None,
+        help="the thesis's fixed configurations (default medium)",
+    )
     g.add_argument("--step-length", type=float, default=None, help="step length d [m] (free configuration)")
-    p.add_argument("--free-configuration", action="store_true",
-                   help="free start / front-impact configurations (step length of --step as a constraint)")
+    p.add_argument(
+        "--free-configuration",
+        action="store_true",
+        help="free start / front-impact configurations (step length of --step as a constraint)",
+    )
     p.add_argument("--realisable", action="store_true", help="add the realisability penalties")
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
@@ -43,13 +54,25 @@ def register(sub) -> None:
     p.add_argument("--save", type=int, default=3, help="how many feasible gaits to save (default 3)")
     p.add_argument("--quick", action="store_true", help="a fast smoke run (few starts and steps)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--checkpoint", default=None, metavar="FILE",
-                   help="checkpoint written after every Adam chunk (default OUT/checkpoint.npz)")
-    p.add_argument("--seed-gait", action="append", default=[], metavar="GAIT.json",
-                   help="a gait (degree <= --order, e.g. one this command saved) that replaces one random "
-                        "start, elevated to --order with the same curves; repeatable")
-    p.add_argument("--resume", action="store_true",
-                   help="continue from the checkpoint if it exists (it must come from the same command)")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        metavar="FILE",
+        help="checkpoint written after every Adam chunk (default OUT/checkpoint.npz)",
+    )
+    p.add_argument(
+        "--seed-gait",
+        action="append",
+        default=[],
+        metavar="GAIT.json",
+        help="a gait (degree <= --order, e.g. one this command saved) that replaces one random "
+        "start, elevated to --order with the same curves; repeatable",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint if it exists (it must come from the same command)",
+    )
     p.set_defaults(func=cmd_design)
 
 
@@ -93,8 +116,9 @@ def cmd_design(args) -> int:
         raise CliError(f"cannot create --out {args.out}: {err}") from None
     starts = min(args.starts, 8) if args.quick else args.starts
     steps = args.steps if args.steps is not None else (40 if args.quick else 600)
-    settings = DesignSettings(steps=steps, polish=min(starts, 4 if args.quick else 32),
-                              polish_iterations=8 if args.quick else 20)
+    settings = DesignSettings(
+        steps=steps, polish=min(starts, 4 if args.quick else 32), polish_iterations=8 if args.quick else 20
+    )
     t0 = time.perf_counter()
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
@@ -110,42 +134,83 @@ def cmd_design(args) -> int:
     if len(seed_gaits) > starts:
         raise CliError(f"--seed-gait gives {len(seed_gaits)} gaits, more than --starts {starts}")
     try:
-        res = design(space, _OBJECTIVES[args.objective], starts=starts, seed=args.seed, realisable=args.realisable,
-                     settings=settings, save_dir=out, save_best=args.save, verbose=True,
-                     command=command or f"semiquad design {vars(args)}", checkpoint=checkpoint,
-                     resume=args.resume, seed_gaits=seed_gaits or None)
+        res = design(
+            space,
+            _OBJECTIVES[args.objective],
+            starts=starts,
+            seed=args.seed,
+            realisable=args.realisable,
+            settings=settings,
+            save_dir=out,
+            save_best=args.save,
+            verbose=True,
+            command=command or f"semiquad design {vars(args)}",
+            checkpoint=checkpoint,
+            resume=args.resume,
+            seed_gaits=seed_gaits or None,
+        )
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
     wall = time.perf_counter() - t0
     feas = [r for r in res["results"] if r["feasible"]]
     best = feas[0] if feas else (res["results"][0] if res["results"] else None)
     summary = dict(
-        space=res["space"], objective=args.objective, realisable_penalties=args.realisable, seed=args.seed,
-        starts=res["counts"]["starts"], counts=res["counts"],
+        space=res["space"],
+        objective=args.objective,
+        realisable_penalties=args.realisable,
+        seed=args.seed,
+        starts=res["counts"]["starts"],
+        counts=res["counts"],
         success_rate=res["counts"]["feasible"] / res["counts"]["starts"],
         realisable_rate=res["counts"]["realisable"] / res["counts"]["starts"],
-        wall_s=wall, value_and_grad_per_s=res["value_and_grad_per_s"], timings=res["timings"],
-        best=None if best is None else dict(feasible=best["feasible"], realisable=best["realisable"],
-                                            cost=best["cost"], metrics=best["metrics"]),
-        saved=res["saved"], devices=res["sharding"]["devices"], checkpoint=res["checkpoint"],
+        wall_s=wall,
+        value_and_grad_per_s=res["value_and_grad_per_s"],
+        timings=res["timings"],
+        best=None
+        if best is None
+        else dict(
+            feasible=best["feasible"],
+            realisable=best["realisable"],
+            cost=best["cost"],
+            metrics=best["metrics"],
+        ),
+        saved=res["saved"],
+        devices=res["sharding"]["devices"],
+        checkpoint=res["checkpoint"],
     )
     if not feas:
         bv = list(res["results"])
         summary["best_violation"] = res["best_violation"]
         summary["binding"] = res["binding"]
         if bv:
-            summary["best_verified_violation"] = dict(penalty_total=bv[0]["penalty_total"], binding=bv[0]["binding"],
-                                                      status=bv[0]["metrics"]["status"])
+            summary["best_verified_violation"] = dict(
+                penalty_total=bv[0]["penalty_total"],
+                binding=bv[0]["binding"],
+                status=bv[0]["metrics"]["status"],
+            )
     if best is not None:
         try:
             gait = gait_of_record(space, best, "best")
             sol = simulate_reduced(gait, config=verify_config(space.impact))
-            plots.phase_portrait(sol, labels=["best"], path=out / "phase_portrait.png",
-                                 title=f"{space.impact}, {space.step_name}, degree {space.degree}")
+            plots.phase_portrait(
+                sol,
+                labels=["best"],
+                path=out / "phase_portrait.png",
+                title=f"{space.impact}, {space.step_name}, degree {space.degree}",
+            )
             summary["figure"] = str(out / "phase_portrait.png")
         except Exception as err:  # noqa: BLE001 - the figure is optional
             summary["figure_error"] = repr(err)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
-    print(json.dumps(dict(counts=res["counts"], wall_s=round(wall, 1), best_cost=summary["best"] and summary["best"]["cost"],
-                          saved=res["saved"]), default=float))
+    print(
+        json.dumps(
+            dict(
+                counts=res["counts"],
+                wall_s=round(wall, 1),
+                best_cost=summary["best"] and summary["best"]["cost"],
+                saved=res["saved"],
+            ),
+            default=float,
+        )
+    )
     return 0

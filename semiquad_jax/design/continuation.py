@@ -47,10 +47,20 @@ def to_space(source: DesignSpace, target: DesignSpace, zs) -> jax.Array:
     return jax.vmap(target.from_physical)(x[:, idx])
 
 
-def closing_warm_start(space: DesignSpace, keys, objective_kind="energy", realisable: bool = False,
-                       params=None, weights: ObjectiveWeights | None = None, steps: int = 300,
-                       schedule=(10.0,), learning_rate: float = 0.03, chunk: int = 25, nodes: int = 33,
-                       verbose: bool = True) -> tuple[jax.Array, dict]:
+def closing_warm_start(
+    space: DesignSpace,
+    keys,
+    objective_kind="energy",
+    realisable: bool = False,
+    params=None,
+    weights: ObjectiveWeights | None = None,
+    steps: int = 300,
+    schedule=(10.0,),
+    learning_rate: float = 0.03,
+    chunk: int = 25,
+    nodes: int = 33,
+    verbose: bool = True,
+) -> tuple[jax.Array, dict]:
     """Random starts (one per key) optimised with the closing invariance as a penalty, returned
     as unconstrained vectors of `space` (see the module docstring).
 
@@ -74,8 +84,14 @@ def closing_warm_start(space: DesignSpace, keys, objective_kind="energy", realis
     if not schedule or min(schedule) <= 0:
         raise ValueError(f"`schedule` must be a non-empty sequence of weights > 0, got {schedule}")
     weights = ObjectiveWeights() if weights is None else weights
-    relaxed = DesignSpace(space.degree, space.step_name if not space.free_configuration else space.step_length,
-                          space.impact, hzd=space.rules.hzd_invariance, c1=space.rules.c1_at_stop, hzd_closing=False)
+    relaxed = DesignSpace(
+        space.degree,
+        space.step_name if not space.free_configuration else space.step_length,
+        space.impact,
+        hzd=space.rules.hzd_invariance,
+        c1=space.rules.c1_at_stop,
+        hzd_closing=False,
+    )
     z = jax.vmap(relaxed.random_start)(keys)
     per_stage = max(chunk, int(math.ceil(steps / len(schedule) / chunk)) * chunk) if steps else 0
     info = dict(schedule=list(schedule), steps_per_stage=per_stage, stages=[])
@@ -83,8 +99,14 @@ def closing_warm_start(space: DesignSpace, keys, objective_kind="energy", realis
     for weight in schedule:
         if not per_stage:
             break
-        loss_fn, _ = make_objective(relaxed, objective_kind, realisable, params,
-                                    dataclasses.replace(weights, invariance=weight), nodes)
+        loss_fn, _ = make_objective(
+            relaxed,
+            objective_kind,
+            realisable,
+            params,
+            dataclasses.replace(weights, invariance=weight),
+            nodes,
+        )
         opt, run = _adam_runner(loss_fn, learning_rate, chunk)
         state = jax.vmap(opt.init)(z)
         best_z, best_loss = z, jnp.full((z.shape[0],), jnp.inf)
@@ -95,17 +117,39 @@ def closing_warm_start(space: DesignSpace, keys, objective_kind="energy", realis
         z = jnp.where(better[:, None], z, best_z)
         best_loss = jnp.where(better, last, best_loss)
         bl = np.asarray(best_loss)
-        info["stages"].append(dict(weight=weight, best_loss=float(np.min(bl)), median_loss=float(np.median(bl)),
-                                   seconds=time.perf_counter() - t0))
+        info["stages"].append(
+            dict(
+                weight=weight,
+                best_loss=float(np.min(bl)),
+                median_loss=float(np.median(bl)),
+                seconds=time.perf_counter() - t0,
+            )
+        )
         if verbose:
-            print(f"[design warm start {time.perf_counter() - t0:7.1f} s] invariance weight {weight:g}: "
-                  f"best {np.min(bl):.4g}, median {np.median(bl):.4g}", file=sys.stderr, flush=True)
+            print(
+                f"[design warm start {time.perf_counter() - t0:7.1f} s] invariance weight {weight:g}: "
+                f"best {np.min(bl):.4g}, median {np.median(bl):.4g}",
+                file=sys.stderr,
+                flush=True,
+            )
     return to_space(relaxed, space, z), info
 
 
-def continuation(gait, stage, stages: int = 4, objective_kind="torque", starts: int = 4, seed: int = 0,
-                 settings=None, realisable: bool = False, params=None, max_refinements: int = 2,
-                 verbose: bool = True, label: str = "continuation", accept=None) -> dict:
+def continuation(
+    gait,
+    stage,
+    stages: int = 4,
+    objective_kind="torque",
+    starts: int = 4,
+    seed: int = 0,
+    settings=None,
+    realisable: bool = False,
+    params=None,
+    max_refinements: int = 2,
+    verbose: bool = True,
+    label: str = "continuation",
+    accept=None,
+) -> dict:
     """Carry a feasible gait along a one-parameter family of design problems.
 
     `stage(λ)` gives the problem at λ ∈ (0, 1] as (DesignSpace, ObjectiveWeights or None); λ = 1
@@ -145,36 +189,85 @@ def continuation(gait, stage, stages: int = 4, objective_kind="torque", starts: 
             nxt = 1.0
         space, weights = stage(nxt)
         t_s = time.perf_counter()
-        res = design(space, objective_kind, starts=starts, seed=seed + len(rows), settings=settings, weights=weights,
-                     realisable=realisable, params=params, verbose=False, seed_gaits=[current])
-        feas = [r for r in res["results"] if r["feasible"] and (r["realisable"] or not realisable)
-                and (accept is None or accept(r, nxt))]
+        res = design(
+            space,
+            objective_kind,
+            starts=starts,
+            seed=seed + len(rows),
+            settings=settings,
+            weights=weights,
+            realisable=realisable,
+            params=params,
+            verbose=False,
+            seed_gaits=[current],
+        )
+        feas = [
+            r
+            for r in res["results"]
+            if r["feasible"] and (r["realisable"] or not realisable) and (accept is None or accept(r, nxt))
+        ]
         best = feas[0] if feas else None
-        rows.append(dict(lam=nxt, step=space.step_name, step_length=space.step_length, feasible=len(feas),
-                         best_from_seed=None if best is None else bool(best["seeded"]),
-                         cost=None if best is None else best["cost"],
-                         max_abs_torque=None if best is None else best["metrics"]["max_abs_torque"],
-                         trailing_foot_vy=None if best is None else best["metrics"].get("trailing_foot_vy"),
-                         binding=None if best else res["binding"], wall_s=time.perf_counter() - t_s))
+        rows.append(
+            dict(
+                lam=nxt,
+                step=space.step_name,
+                step_length=space.step_length,
+                feasible=len(feas),
+                best_from_seed=None if best is None else bool(best["seeded"]),
+                cost=None if best is None else best["cost"],
+                max_abs_torque=None if best is None else best["metrics"]["max_abs_torque"],
+                trailing_foot_vy=None if best is None else best["metrics"].get("trailing_foot_vy"),
+                binding=None if best else res["binding"],
+                wall_s=time.perf_counter() - t_s,
+            )
+        )
         if verbose:
-            state = (f"{len(feas)} feasible, best cost {best['cost']:.4g}, |τ| {best['metrics']['max_abs_torque']:.1f} N m"
-                     if best else f"none feasible (binding {res['binding']})")
-            print(f"[{label} {time.perf_counter() - t0:7.1f} s] λ = {nxt:.3f} ({space.step_name}, d = "
-                  f"{space.step_length:.4f} m): {state}", file=sys.stderr, flush=True)
+            state = (
+                f"{len(feas)} feasible, best cost {best['cost']:.4g}, |τ| {best['metrics']['max_abs_torque']:.1f} N m"
+                if best
+                else f"none feasible (binding {res['binding']})"
+            )
+            print(
+                f"[{label} {time.perf_counter() - t0:7.1f} s] λ = {nxt:.3f} ({space.step_name}, d = "
+                f"{space.step_length:.4f} m): {state}",
+                file=sys.stderr,
+                flush=True,
+            )
         if best is None:
             if refinements >= max_refinements:
-                return dict(success=False, stages=rows, result=res, gait=None, record=None, failed_at=nxt,
-                            seconds=time.perf_counter() - t0)
+                return dict(
+                    success=False,
+                    stages=rows,
+                    result=res,
+                    gait=None,
+                    record=None,
+                    failed_at=nxt,
+                    seconds=time.perf_counter() - t0,
+                )
             step_size /= 2.0
             refinements += 1
             continue
         current, lam, refinements, record = gait_of_record(space, best, f"{label}_{nxt:.3f}"), nxt, 0, best
-    return dict(success=True, stages=rows, result=res, gait=current, record=record, failed_at=None,
-                seconds=time.perf_counter() - t0)
+    return dict(
+        success=True,
+        stages=rows,
+        result=res,
+        gait=current,
+        record=record,
+        failed_at=None,
+        seconds=time.perf_counter() - t0,
+    )
 
 
-def step_continuation(gait, target: str, degree: int | None = None, source_front=None, impact: str = "rigid",
-                      weights: ObjectiveWeights | None = None, **kwargs) -> dict:
+def step_continuation(
+    gait,
+    target: str,
+    degree: int | None = None,
+    source_front=None,
+    impact: str = "rigid",
+    weights: ObjectiveWeights | None = None,
+    **kwargs,
+) -> dict:
     """:func:`continuation` in the front-impact configuration: at λ it is (1 − λ)·`source_front`
     (default the last column of the gait's phase 2) + λ·that of `target` ("small" | "medium" |
     "long", ``STEP_CONFIGURATIONS``), fixed; λ = 1 is the named space of `target` itself.
@@ -201,8 +294,9 @@ def step_continuation(gait, target: str, degree: int | None = None, source_front
     return continuation(gait, stage, label=f"continuation to {target}", **kwargs)
 
 
-def margin_continuation(gait, space: DesignSpace, field: str, target: float, weights: ObjectiveWeights | None = None,
-                        **kwargs) -> dict:
+def margin_continuation(
+    gait, space: DesignSpace, field: str, target: float, weights: ObjectiveWeights | None = None, **kwargs
+) -> dict:
     """:func:`continuation` in one margin of :class:`.objective.ObjectiveWeights` (e.g.
     ``"lift_off_margin"``): at λ the field is λ·`target`, in the fixed `space` (e.g. a free
     configuration, where the seed's configurations are variables).  For ``"lift_off_margin"`` a

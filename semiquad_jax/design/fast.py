@@ -55,7 +55,11 @@ class _Curve(PhaseCurve):
         s = (theta - self.theta_a) / width
         d1 = n * (p[:, 1:] - p[:, :-1])
         d2 = (n - 1) * (d1[:, 1:] - d1[:, :-1])
-        return p @ _bernstein(n, s), (d1 @ _bernstein(n - 1, s)) / width, (d2 @ _bernstein(n - 2, s)) / width**2
+        return (
+            p @ _bernstein(n, s),
+            (d1 @ _bernstein(n - 1, s)) / width,
+            (d2 @ _bernstein(n - 2, s)) / width**2,
+        )
 
 
 def chebyshev_operators(nodes: int):
@@ -121,8 +125,15 @@ def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
     return qd_plus[1:] / rate, qd_plus[0]
 
 
-def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rigid", nodes: int = 33,
-               hzd: bool = True, c1: bool = True, hzd_closing: bool = False) -> dict:
+def fast_cycle(
+    gait: Gait,
+    params: RobotParams | None = None,
+    impact: str = "rigid",
+    nodes: int = 33,
+    hzd: bool = True,
+    c1: bool = True,
+    hzd_closing: bool = False,
+) -> dict:
     """One cycle of the hybrid zero dynamics in the θ domain (jit- and vmap-able).
 
     Arguments:
@@ -245,15 +256,25 @@ def fast_cycle(gait: Gait, params: RobotParams | None = None, impact: str = "rig
             dphi = curve(theta)[1]
             return tau, joints[5, 1], jnp.min(joints[1:5, 1]), force, dphi
 
-        tau, foot, joint, force, dphi = jax.vmap(sample)(ph["theta"], y, rate, ph["alpha"], ph["beta"], ph["gamma"])
+        tau, foot, joint, force, dphi = jax.vmap(sample)(
+            ph["theta"], y, rate, ph["alpha"], ph["beta"], ph["gamma"]
+        )
         # Positive work: max(τ_i Φ_i′ d_k, 0) |dθ|; ∫‖τ‖² dt = ∫‖τ‖² |dθ| / √Y.
         abs_dtheta = jnp.abs(ph["dtheta_dw"])
         work_pos = work_pos + cc @ (jnp.sum(jnp.maximum(tau * dphi * d_k, 0.0), axis=1) * abs_dtheta)
         tau_sq = tau_sq + cc @ (jnp.sum(tau**2, axis=1) * h)
-        samples.append(dict(torque=tau, foot_height=foot, joint_height=joint, normal_force=force[:, 1],
-                            tangential_force=force[:, 0],
-                            friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
-                            theta=ph["theta"], y=ph["y"]))
+        samples.append(
+            dict(
+                torque=tau,
+                foot_height=foot,
+                joint_height=joint,
+                normal_force=force[:, 1],
+                tangential_force=force[:, 0],
+                friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
+                theta=ph["theta"],
+                y=ph["y"],
+            )
+        )
     stacked = {key: jnp.stack([s[key] for s in samples]) for key in samples[0]}
     step = model.swing_foot(params, qm)[0] + model.swing_foot(params, qm2)[0]
     t_tot = sum(times)

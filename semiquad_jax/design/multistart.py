@@ -60,8 +60,17 @@ from .continuation import closing_warm_start
 from .objective import ObjectiveWeights, fast_gait, make_objective
 from .space import DesignSpace
 
-__all__ = ["design", "seed_starts", "polish_periodicity", "verify", "DesignSettings", "verify_config", "CheckpointError",
-           "DesignInterrupted", "load_checkpoint"]
+__all__ = [
+    "design",
+    "seed_starts",
+    "polish_periodicity",
+    "verify",
+    "DesignSettings",
+    "verify_config",
+    "CheckpointError",
+    "DesignInterrupted",
+    "load_checkpoint",
+]
 
 _BIG = 50.0
 _CHECKPOINT_VERSION = 1
@@ -105,8 +114,10 @@ class DesignInterrupted(RuntimeError):
     interruption, for tests); the checkpoint, if any, holds the state at `chunk`."""
 
     def __init__(self, chunk: int, n_chunks: int, checkpoint):
-        super().__init__(f"design stopped after Adam chunk {chunk}/{n_chunks}"
-                         + (f"; checkpoint {checkpoint}" if checkpoint is not None else ""))
+        super().__init__(
+            f"design stopped after Adam chunk {chunk}/{n_chunks}"
+            + (f"; checkpoint {checkpoint}" if checkpoint is not None else "")
+        )
         self.chunk, self.n_chunks, self.checkpoint = chunk, n_chunks, checkpoint
 
 
@@ -166,7 +177,9 @@ def _pad_batch(tree, size: int):
 def _placement(x) -> dict:
     """Where the rows of a batch array live: devices and rows per shard."""
     shards = sorted(x.addressable_shards, key=lambda s: s.index[0].start or 0)
-    return dict(shard_rows=[int(s.data.shape[0]) for s in shards], shard_devices=[str(s.device) for s in shards])
+    return dict(
+        shard_rows=[int(s.data.shape[0]) for s in shards], shard_devices=[str(s.device) for s in shards]
+    )
 
 
 # ---------------------------------------------------------------------------- checkpoints
@@ -178,11 +191,20 @@ def _run_identity(space, objective_kind, realisable, weights, params, seed, star
     """What a checkpoint must match to be resumed: `fingerprint` (design space and objective),
     seed, starts and settings (all JSON-able)."""
     weights = ObjectiveWeights() if weights is None else weights
-    objective = dict(kind=objective_kind if isinstance(objective_kind, str | dict) else repr(objective_kind),
-                     realisable=bool(realisable), weights=dataclasses.asdict(weights),
-                     params={f.name: getattr(params, f.name) for f in dataclasses.fields(params)})
-    return _jsonable(dict(fingerprint=dict(space=space.describe(), objective=objective), seed=int(seed),
-                          starts=int(starts), settings=dataclasses.asdict(settings)))
+    objective = dict(
+        kind=objective_kind if isinstance(objective_kind, str | dict) else repr(objective_kind),
+        realisable=bool(realisable),
+        weights=dataclasses.asdict(weights),
+        params={f.name: getattr(params, f.name) for f in dataclasses.fields(params)},
+    )
+    return _jsonable(
+        dict(
+            fingerprint=dict(space=space.describe(), objective=objective),
+            seed=int(seed),
+            starts=int(starts),
+            settings=dataclasses.asdict(settings),
+        )
+    )
 
 
 def _differences(saved, now, prefix="") -> list[str]:
@@ -205,19 +227,26 @@ def _differences(saved, now, prefix="") -> list[str]:
     return [f"{prefix} (checkpoint {short(saved)}, now {short(now)})"]
 
 
-def _save_checkpoint(path: Path, identity: dict, chunk: int, n_chunks: int, starts: int, z, state, best_z,
-                     best_loss) -> None:
+def _save_checkpoint(
+    path: Path, identity: dict, chunk: int, n_chunks: int, starts: int, z, state, best_z, best_loss
+) -> None:
     """Write the optimiser state after `chunk` Adam chunks to `path` atomically (a temporary file
     in the same folder, then ``os.replace``).  Batch arrays are stored without the padding rows."""
     leaves = jax.tree_util.tree_leaves(state)
     arrays = dict(
-        version=np.array(_CHECKPOINT_VERSION), chunk=np.array(chunk), n_chunks=np.array(n_chunks),
-        seed=np.array(identity["seed"]), starts=np.array(identity["starts"]),
+        version=np.array(_CHECKPOINT_VERSION),
+        chunk=np.array(chunk),
+        n_chunks=np.array(n_chunks),
+        seed=np.array(identity["seed"]),
+        starts=np.array(identity["starts"]),
         settings=np.array(json.dumps(identity["settings"], sort_keys=True)),
         fingerprint=np.array(json.dumps(identity["fingerprint"], sort_keys=True)),
-        z=np.asarray(z)[:starts], best_z=np.asarray(best_z)[:starts], best_loss=np.asarray(best_loss)[:starts],
+        z=np.asarray(z)[:starts],
+        best_z=np.asarray(best_z)[:starts],
+        best_loss=np.asarray(best_loss)[:starts],
         adam_leaves=np.array(len(leaves)),
-        **{f"adam_{i}": np.asarray(leaf)[:starts] for i, leaf in enumerate(leaves)})
+        **{f"adam_{i}": np.asarray(leaf)[:starts] for i, leaf in enumerate(leaves)},
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -244,13 +273,23 @@ def load_checkpoint(path) -> dict:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
         if int(data["version"]) != _CHECKPOINT_VERSION:
-            raise CheckpointError(f"checkpoint {path} has version {int(data['version'])}, "
-                                  f"expected {_CHECKPOINT_VERSION}")
+            raise CheckpointError(
+                f"checkpoint {path} has version {int(data['version'])}, expected {_CHECKPOINT_VERSION}"
+            )
         return dict(
-            chunk=int(data["chunk"]), n_chunks=int(data["n_chunks"]), z=data["z"], best_z=data["best_z"],
-            best_loss=data["best_loss"], adam_leaves=[data[f"adam_{i}"] for i in range(int(data["adam_leaves"]))],
-            identity=dict(fingerprint=json.loads(str(data["fingerprint"])), seed=int(data["seed"]),
-                          starts=int(data["starts"]), settings=json.loads(str(data["settings"]))))
+            chunk=int(data["chunk"]),
+            n_chunks=int(data["n_chunks"]),
+            z=data["z"],
+            best_z=data["best_z"],
+            best_loss=data["best_loss"],
+            adam_leaves=[data[f"adam_{i}"] for i in range(int(data["adam_leaves"]))],
+            identity=dict(
+                fingerprint=json.loads(str(data["fingerprint"])),
+                seed=int(data["seed"]),
+                starts=int(data["starts"]),
+                settings=json.loads(str(data["settings"])),
+            ),
+        )
     except CheckpointError:
         raise
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
@@ -289,8 +328,9 @@ def _fast_residual(space, params, nodes):
     return residual
 
 
-def polish_periodicity(space: DesignSpace, zs, params=None, iterations=20, tol=1e-12, damping=1e-14,
-                       nodes: int = 33):
+def polish_periodicity(
+    space: DesignSpace, zs, params=None, iterations=20, tol=1e-12, damping=1e-14, nodes: int = 33
+):
     """Damped minimum-norm Gauss–Newton on the fast path's [periodicity, stop_residual_3], per
     member (vmap).  A step that increases the residual is halved (up to 6 times) and otherwise
     rejected.  Returns (z, residual ∞-norm)."""
@@ -315,12 +355,17 @@ def polish_periodicity(space: DesignSpace, zs, params=None, iterations=20, tol=1
                 r_try = residual(z_try)
                 n_try = jnp.max(jnp.abs(r_try))
                 accept = (~done) & (n_try < n_best)
-                return (jnp.where(accept, z_try, z_best), jnp.where(accept, r_try, r_best),
-                        jnp.where(accept, n_try, n_best), done | accept), None
+                return (
+                    jnp.where(accept, z_try, z_best),
+                    jnp.where(accept, r_try, r_best),
+                    jnp.where(accept, n_try, n_best),
+                    done | accept,
+                ), None
 
             converged = norm < tol
             (z_new, r_new, _, _), _ = jax.lax.scan(
-                try_step, (z, r, jnp.where(converged, -1.0, norm), converged), 0.5 ** jnp.arange(7.0))
+                try_step, (z, r, jnp.where(converged, -1.0, norm), converged), 0.5 ** jnp.arange(7.0)
+            )
             return (z_new, r_new), None
 
         (z, r), _ = jax.lax.scan(body, (z, residual(z)), None, iterations)
@@ -347,8 +392,9 @@ def _gait_batch(space, zs, params, nodes):
     return jax.jit(jax.vmap(member))(zs)
 
 
-def verify(space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3,
-           thetadot0=None) -> dict:
+def verify(
+    space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3, thetadot0=None
+) -> dict:
     """Simulator-of-record metrics of every member (see the module docstring).
 
     Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
@@ -386,8 +432,12 @@ def verify(space: DesignSpace, zs, params=None, config=None, nodes: int = 33, se
             t_prev, r_prev, t_cur = t_cur, r_cur, t_next
             used += good
         m3 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
-        n_old = np.max(np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0)
-        n_new = np.max(np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0)
+        n_old = np.max(
+            np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0
+        )
+        n_new = np.max(
+            np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0
+        )
         take = todo & (np.asarray(m3["status"]) == 0) & (n_new < n_old)
         met = {k: np.where(take.reshape((-1,) + (1,) * (np.ndim(met[k]) - 1)), m3[k], met[k]) for k in met}
         td0 = np.where(take, t_cur, td0)
@@ -400,7 +450,7 @@ def verify(space: DesignSpace, zs, params=None, config=None, nodes: int = 33, se
 
 
 def _violation(terms_row: dict) -> tuple[float, str]:
-    pens = {k[len("penalty_"):]: float(v) for k, v in terms_row.items() if k.startswith("penalty_")}
+    pens = {k[len("penalty_") :]: float(v) for k, v in terms_row.items() if k.startswith("penalty_")}
     if not pens:
         return 0.0, ""
     name = max(pens, key=pens.get)
@@ -500,11 +550,15 @@ def design(
                 raise CheckpointError(f"checkpoint {ckpt_path} does not match this run: " + "; ".join(diff))
             want = (starts, space.count())
             if saved_state["z"].shape != want or saved_state["chunk"] > n_chunks:
-                raise CheckpointError(f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
-                                      f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {want}, "
-                                      f"{n_chunks} chunks")
+                raise CheckpointError(
+                    f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
+                    f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {want}, "
+                    f"{n_chunks} chunks"
+                )
         else:
-            print(f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True)
+            print(
+                f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True
+            )
 
     loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
     timings, evals = {}, 0
@@ -515,9 +569,20 @@ def design(
         warm_steps = settings.steps if settings.closing_warmup is None else settings.closing_warmup
         if space.hzd_closing and warm_steps > 0:
             t_w = time.perf_counter()
-            z, warm = closing_warm_start(space, keys[:starts], objective_kind, realisable, params, weights,
-                                         warm_steps, settings.closing_schedule, settings.learning_rate,
-                                         chunk, settings.nodes, verbose)
+            z, warm = closing_warm_start(
+                space,
+                keys[:starts],
+                objective_kind,
+                realisable,
+                params,
+                weights,
+                warm_steps,
+                settings.closing_schedule,
+                settings.learning_rate,
+                chunk,
+                settings.nodes,
+                verbose,
+            )
             timings["closing_warmup_s"] = time.perf_counter() - t_w
             timings["closing_warmup"] = warm
             timings["closing_warmup_evaluations"] = starts * warm["steps_per_stage"] * len(warm["stages"])
@@ -530,9 +595,13 @@ def design(
             timings["screen_s"] = time.perf_counter() - t_s
             _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
         if seed_info is not None:
-            z = z.at[:len(z_seed)].set(z_seed)
-            _log(verbose, t0, f"{len(z_seed)} seed gaits replace the first random starts "
-                 f"(largest box clip {seed_info['max_clip']:.2g})")
+            z = z.at[: len(z_seed)].set(z_seed)
+            _log(
+                verbose,
+                t0,
+                f"{len(z_seed)} seed gaits replace the first random starts "
+                f"(largest box clip {seed_info['max_clip']:.2g})",
+            )
 
     # The batch over the devices (padded to a multiple of their number), or as is on one device.
     devices = jax.devices()
@@ -541,7 +610,9 @@ def design(
     member_scale = None
     if seed_info is not None:  # seeded members refine with smaller steps (padding rows copy rows 0, 1, …)
         rows = np.concatenate([np.arange(starts), np.arange(padded - starts) % starts])
-        member_scale = np.where(rows < seed_info["count"], settings.seed_learning_rate / settings.learning_rate, 1.0)
+        member_scale = np.where(
+            rows < seed_info["count"], settings.seed_learning_rate / settings.learning_rate, 1.0
+        )
     opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding, member_scale)
     if saved_state is None:
         start_chunk = 0
@@ -552,15 +623,23 @@ def design(
         z = jnp.asarray(saved_state["z"])
         treedef = jax.tree_util.tree_structure(jax.vmap(opt.init)(z))
         if treedef.num_leaves != len(saved_state["adam_leaves"]):
-            raise CheckpointError(f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
-                                  f"expected {treedef.num_leaves}")
+            raise CheckpointError(
+                f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
+                f"expected {treedef.num_leaves}"
+            )
         state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in saved_state["adam_leaves"]])
         best_z, best_loss = jnp.asarray(saved_state["best_z"]), jnp.asarray(saved_state["best_loss"])
         _log(verbose, t0, f"resumed from {ckpt_path} at chunk {start_chunk}/{n_chunks}")
     if sharding is not None:
-        z, state, best_z, best_loss = jax.device_put(_pad_batch((z, state, best_z, best_loss), padded), sharding)
-        _log(verbose, t0, f"batch of {starts} starts sharded over {len(devices)} devices"
-             + (f" (padded to {padded})" if padded > starts else ""))
+        z, state, best_z, best_loss = jax.device_put(
+            _pad_batch((z, state, best_z, best_loss), padded), sharding
+        )
+        _log(
+            verbose,
+            t0,
+            f"batch of {starts} starts sharded over {len(devices)} devices"
+            + (f" (padded to {padded})" if padded > starts else ""),
+        )
     t_opt = time.perf_counter()
     t_ckpt = 0.0
     for i in range(start_chunk, n_chunks):
@@ -570,8 +649,12 @@ def design(
         if i == start_chunk:
             timings["adam_first_chunk_s"] = time.perf_counter() - t_c
         bl = np.asarray(best_loss)[:starts]
-        _log(verbose, t0, f"adam {min((i + 1) * chunk, settings.steps)}/{settings.steps}: best {np.min(bl):.4g}, "
-             f"median {np.median(bl):.4g}")
+        _log(
+            verbose,
+            t0,
+            f"adam {min((i + 1) * chunk, settings.steps)}/{settings.steps}: best {np.min(bl):.4g}, "
+            f"median {np.median(bl):.4g}",
+        )
         if ckpt_path is not None:
             t_w = time.perf_counter()
             _save_checkpoint(ckpt_path, identity, i + 1, n_chunks, starts, z, state, best_z, best_loss)
@@ -596,19 +679,32 @@ def design(
         best_z = jnp.where(better[:, None], z_l, best_z)
         best_loss = jnp.where(better, loss_l, best_loss)
         evals += starts * settings.lbfgs_steps
-        _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}")
+        _log(
+            verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}"
+        )
     if sharding is not None:  # drop the padding; the rest runs on the default device
-        best_z, best_loss = jnp.asarray(np.asarray(best_z)[:starts]), jnp.asarray(np.asarray(best_loss)[:starts])
+        best_z, best_loss = (
+            jnp.asarray(np.asarray(best_z)[:starts]),
+            jnp.asarray(np.asarray(best_loss)[:starts]),
+        )
     timings["optimise_s"] = time.perf_counter() - t_opt
-    timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get("adam_first_chunk_s", 0.0)
+    timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get(
+        "adam_first_chunk_s", 0.0
+    )
 
     # Polish the best members (fast path) and verify them with the simulator of record.
     t_pol = time.perf_counter()
     order = np.argsort(np.where(np.isfinite(np.asarray(best_loss)), np.asarray(best_loss), np.inf))
     n_pol = min(settings.polish, starts)
     idx = order[:n_pol]
-    z_pol, res_pol = polish_periodicity(space, best_z[idx], params, iterations=settings.polish_iterations,
-                                        tol=settings.polish_tol, nodes=settings.nodes)
+    z_pol, res_pol = polish_periodicity(
+        space,
+        best_z[idx],
+        params,
+        iterations=settings.polish_iterations,
+        tol=settings.polish_tol,
+        nodes=settings.nodes,
+    )
     res_pol = np.asarray(res_pol)
     timings["polish_s"] = time.perf_counter() - t_pol
     _log(verbose, t0, f"polished {n_pol}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}")
@@ -619,27 +715,51 @@ def design(
     terms_pol = jax.device_get(jax.jit(jax.vmap(terms_fn))(z_pol))
     terms_all = jax.device_get(jax.jit(jax.vmap(terms_fn))(best_z))
     timings["total_s"] = time.perf_counter() - t0
-    _log(verbose, t0, f"verified {n_pol}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
-         f"realisable {int(np.sum(met['realisable']))}")
+    _log(
+        verbose,
+        t0,
+        f"verified {n_pol}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
+        f"realisable {int(np.sum(met['realisable']))}",
+    )
 
     cost_key = {"energy": "cost_of_transport", "speed": "T_tot", "torque": "torque_squared_per_distance"}.get(
-        objective_kind if isinstance(objective_kind, str) else "", None)
+        objective_kind if isinstance(objective_kind, str) else "", None
+    )
     records = []
     for j, i in enumerate(idx):
-        m = {k: met[k][j] for k in met if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")}
+        m = {
+            k: met[k][j]
+            for k in met
+            if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
+        }
         mj = metrics.metrics_to_json(m)
         tj = {k: float(np.asarray(v[j])) for k, v in terms_pol.items() if np.ndim(v[j]) == 0}
         viol, binding = _violation(tj)
         cost = mj.get(cost_key) if cost_key else tj["cost"]
-        records.append(dict(
-            start=int(i), seeded=bool(seed_info is not None and i < seed_info["count"]), loss=float(tj["loss"]),
-            fast_residual=float(res_pol[j]),
-            feasible=bool(m["feasible"]), realisable=bool(m["realisable"]),
-            cost=cost, fast_cost=tj["cost"], penalty_total=viol, binding=binding, metrics=mj,
-            fast_terms=tj, secant_steps=int(met["secant_steps_used"][j]),
-            gait=dict(points=np.asarray(met["points"][j]).tolist(), thetadot0=float(met["thetadot0"][j]),
-                      theta_e1=float(met["theta_e1"][j]), theta_e3=float(met["theta_e3"][j])),
-            z=np.asarray(z_pol[j]).tolist()))
+        records.append(
+            dict(
+                start=int(i),
+                seeded=bool(seed_info is not None and i < seed_info["count"]),
+                loss=float(tj["loss"]),
+                fast_residual=float(res_pol[j]),
+                feasible=bool(m["feasible"]),
+                realisable=bool(m["realisable"]),
+                cost=cost,
+                fast_cost=tj["cost"],
+                penalty_total=viol,
+                binding=binding,
+                metrics=mj,
+                fast_terms=tj,
+                secant_steps=int(met["secant_steps_used"][j]),
+                gait=dict(
+                    points=np.asarray(met["points"][j]).tolist(),
+                    thetadot0=float(met["thetadot0"][j]),
+                    theta_e1=float(met["theta_e1"][j]),
+                    theta_e3=float(met["theta_e3"][j]),
+                ),
+                z=np.asarray(z_pol[j]).tolist(),
+            )
+        )
 
     def key(r):
         c = r["cost"] if r["cost"] is not None and np.isfinite(r["cost"]) else np.inf
@@ -649,10 +769,13 @@ def design(
     unique = []
     for r in records:
         dup = any(
-            r["feasible"] == u["feasible"] and r["cost"] is not None and u["cost"] is not None
+            r["feasible"] == u["feasible"]
+            and r["cost"] is not None
+            and u["cost"] is not None
             and abs(r["cost"] - u["cost"]) <= 1e-6 * max(1.0, abs(u["cost"]))
             and abs(r["metrics"]["T_tot"] - u["metrics"]["T_tot"]) <= 1e-6 * max(1.0, u["metrics"]["T_tot"])
-            for u in unique)
+            for u in unique
+        )
         if not dup:
             unique.append(r)
 
@@ -669,35 +792,73 @@ def design(
         for r in [u for u in unique if u["feasible"]][:save_best]:
             name = f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
             path = Path(save_dir) / f"{name}.json"
-            save_gait(gait_of_record(space, r, name), path,
-                      metadata=dict(space=space.describe(), objective=str(objective_kind), seed=seed,
-                                    realisable_penalties=realisable, metrics=r["metrics"], command=command,
-                                    verified_with="simulate_reduced rtol=atol=1e-12"))
+            save_gait(
+                gait_of_record(space, r, name),
+                path,
+                metadata=dict(
+                    space=space.describe(),
+                    objective=str(objective_kind),
+                    seed=seed,
+                    realisable_penalties=realisable,
+                    metrics=r["metrics"],
+                    command=command,
+                    verified_with="simulate_reduced rtol=atol=1e-12",
+                ),
+            )
             saved.append(str(path))
 
     chunks_run = n_chunks - start_chunk
     opt_s = timings["optimise_excluding_first_chunk_s"] if chunks_run > 1 else timings["optimise_s"]
     opt_evals = evals - (starts * chunk if chunks_run > 1 else 0)
-    counts = dict(starts=starts, polished=n_pol, fast_residual_converged=int(np.sum(res_pol < 1e-12)),
-                  ok=int(np.sum(met["status"] == 0)), feasible=int(np.sum(met["feasible"])),
-                  realisable=int(np.sum(met["realisable"])), unique_feasible=sum(u["feasible"] for u in unique))
+    counts = dict(
+        starts=starts,
+        polished=n_pol,
+        fast_residual_converged=int(np.sum(res_pol < 1e-12)),
+        ok=int(np.sum(met["status"] == 0)),
+        feasible=int(np.sum(met["feasible"])),
+        realisable=int(np.sum(met["realisable"])),
+        unique_feasible=sum(u["feasible"] for u in unique),
+    )
     if seed_info is not None:  # success from the random starts alone, apart from the seeded members
         seeded = np.asarray(idx) < seed_info["count"]
-        counts.update(seeded=seed_info["count"], feasible_seeded=int(np.sum(met["feasible"] & seeded)),
-                      feasible_random=int(np.sum(met["feasible"] & ~seeded)))
+        counts.update(
+            seeded=seed_info["count"],
+            feasible_seeded=int(np.sum(met["feasible"] & seeded)),
+            feasible_random=int(np.sum(met["feasible"] & ~seeded)),
+        )
     return dict(
         space=space.describe(),
         objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
-        realisable_penalties=realisable, seed=seed, settings=dataclasses.asdict(settings),
+        realisable_penalties=realisable,
+        seed=seed,
+        settings=dataclasses.asdict(settings),
         devices=[str(d) for d in jax.devices()],
-        sharding=dict(num_devices=len(devices), devices=[str(d) for d in devices],
-                      spec=None if sharding is None else str(sharding.spec), padded_starts=padded, **placement),
-        checkpoint=None if ckpt_path is None else dict(path=str(ckpt_path), resumed_from_chunk=start_chunk
-                                                       if saved_state is not None else None, chunks=n_chunks),
-        counts=counts, evaluations=evals, seed_gaits=seed_info,
-        value_and_grad_per_s=opt_evals / max(opt_s, 1e-9), timings=timings,
+        sharding=dict(
+            num_devices=len(devices),
+            devices=[str(d) for d in devices],
+            spec=None if sharding is None else str(sharding.spec),
+            padded_starts=padded,
+            **placement,
+        ),
+        checkpoint=None
+        if ckpt_path is None
+        else dict(
+            path=str(ckpt_path),
+            resumed_from_chunk=start_chunk if saved_state is not None else None,
+            chunks=n_chunks,
+        ),
+        counts=counts,
+        evaluations=evals,
+        seed_gaits=seed_info,
+        value_and_grad_per_s=opt_evals / max(opt_s, 1e-9),
+        timings=timings,
         best_loss=[float(v) if np.isfinite(v) else None for v in np.asarray(best_loss)],
-        best_violation=best_violation, binding=binding, results=unique, saved=saved, command=command)
+        best_violation=best_violation,
+        binding=binding,
+        results=unique,
+        saved=saved,
+        command=command,
+    )
 
 
 def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
@@ -712,7 +873,9 @@ def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
     zs, clips, degrees = [], [], []
     for g in gaits:
         if g.degree > space.degree:
-            raise ValueError(f"`seed_gaits` entry {g.name!r} has degree {g.degree} > the space's {space.degree}")
+            raise ValueError(
+                f"`seed_gaits` entry {g.name!r} has degree {g.degree} > the space's {space.degree}"
+            )
         degrees.append(int(g.degree))
         ge = g.elevated(space.degree)
         x = space.gait_to_physical(ge)
@@ -720,8 +883,13 @@ def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
         clips.append(float(np.max(np.abs(np.asarray(space.to_physical(z)) - x))))
         zs.append(z)
     z = jnp.stack(zs)
-    info = dict(count=len(zs), degrees=degrees, clip=clips, max_clip=max(clips),
-                fingerprint=np.round(np.asarray(jax.vmap(space.to_physical)(z)), 10).tolist())
+    info = dict(
+        count=len(zs),
+        degrees=degrees,
+        clip=clips,
+        max_clip=max(clips),
+        fingerprint=np.round(np.asarray(jax.vmap(space.to_physical)(z)), 10).tolist(),
+    )
     return z, info
 
 

@@ -62,8 +62,15 @@ from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
 from ..params import RobotParams
 from .space import DesignSpace
 
-__all__ = ["ObjectiveWeights", "COST_KINDS", "make_objective", "make_sim_objective", "constraint_samples",
-           "design_sim_config", "fast_gait"]
+__all__ = [
+    "ObjectiveWeights",
+    "COST_KINDS",
+    "make_objective",
+    "make_sim_objective",
+    "constraint_samples",
+    "design_sim_config",
+    "fast_gait",
+]
 
 COST_KINDS = ("periodicity", "energy", "torque", "speed")
 
@@ -118,8 +125,16 @@ def _hinge2(x):
     return jnp.square(jnp.maximum(x, 0.0))
 
 
-def _realisability_penalties(w: ObjectiveWeights, mg: float, mu: float, impact: str, normal_force,
-                             tangential_force, impulse, trailing_vy) -> dict:
+def _realisability_penalties(
+    w: ObjectiveWeights,
+    mg: float,
+    mu: float,
+    impact: str,
+    normal_force,
+    tangential_force,
+    impulse,
+    trailing_vy,
+) -> dict:
     """Squared-hinge penalties of realisability (shared by both objectives): stance normal force
     ≥ margin·m g and |f_t| ≤ (1 − margin) μ f_n at the samples; in rigid mode impulses with I_n > 0
     inside the friction cone; trailing-foot lift-off v_y ≥ margin after both impacts."""
@@ -140,8 +155,14 @@ def _realisability_penalties(w: ObjectiveWeights, mg: float, mu: float, impact: 
 def _sample(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     """The constraint quantities of :func:`metrics.phase_samples`, under the penalties' names."""
     s = metrics.phase_samples(params, curve, theta, thetadot)
-    return dict(torque=s["torque"], foot_height=s["foot_height"], joint_height=s["joint_heights"],
-                force_t=s["tangential_force"], force_n=s["normal_force"], theta=theta)
+    return dict(
+        torque=s["torque"],
+        foot_height=s["foot_height"],
+        joint_height=s["joint_heights"],
+        force_t=s["tangential_force"],
+        force_n=s["normal_force"],
+        theta=theta,
+    )
 
 
 def constraint_samples(sol: HybridSolution, params: RobotParams) -> dict:
@@ -211,7 +232,10 @@ def make_sim_objective(
         # `where` stops every cotangent into the simulator for it (a NaN cotangent would crash
         # the backward pass of the event root find), stop_gradient keeps its forward values.
         sol = jax.tree_util.tree_map(
-            lambda v: jnp.where(ok, v, jax.lax.stop_gradient(v)) if jnp.issubdtype(v.dtype, jnp.floating) else v, raw
+            lambda v: (
+                jnp.where(ok, v, jax.lax.stop_gradient(v)) if jnp.issubdtype(v.dtype, jnp.floating) else v
+            ),
+            raw,
         )
         ph = sol.phases
         s = constraint_samples(sol, params)
@@ -237,15 +261,26 @@ def make_sim_objective(
             torque=w.torque * jnp.sum(_hinge2(jnp.abs(s["torque"]) / tau_max - (1 - w.torque_margin))),
             clearance=w.clearance * jnp.sum(interior * _hinge2(w.clearance_margin - s["foot_height"])),
             joint_height=w.joint_height * jnp.sum(_hinge2(w.joint_margin - s["joint_height"])),
-            theta=w.theta * jnp.sum(_hinge2(lo + w.theta_margin - s["theta"]) + _hinge2(s["theta"] - hi + w.theta_margin)),
+            theta=w.theta
+            * jnp.sum(_hinge2(lo + w.theta_margin - s["theta"]) + _hinge2(s["theta"] - hi + w.theta_margin)),
         )
         if space.free_configuration:
             pen["step_length"] = w.step_length * (step - space.step_length) ** 2
         if w.invariance:
             pen["invariance"] = w.invariance * jnp.sum(jnp.where(ok, sol.invariance_residual[1], 0.0) ** 2)
         if realisable:
-            pen.update(_realisability_penalties(w, mg, mu, space.impact, s["force_n"], s["force_t"], sol.impulse,
-                                                sol.trailing_foot_velocity[:, 1]))
+            pen.update(
+                _realisability_penalties(
+                    w,
+                    mg,
+                    mu,
+                    space.impact,
+                    s["force_n"],
+                    s["force_t"],
+                    sol.impulse,
+                    sol.trailing_foot_velocity[:, 1],
+                )
+            )
 
         # Failure: constant by phase reached, plus a smooth distance to finishing that phase.
         k = jnp.clip(sol.failed_phase - 1, 0, 3)
@@ -255,7 +290,11 @@ def make_sim_objective(
         def clean(v):
             return jax.lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0))
 
-        ta, tb, te = clean(raw.phases.theta_a[k]), clean(raw.phases.theta_b[k]), clean(raw.phases.theta_end[k])
+        ta, tb, te = (
+            clean(raw.phases.theta_a[k]),
+            clean(raw.phases.theta_b[k]),
+            clean(raw.phases.theta_end[k]),
+        )
         width = jnp.where(jnp.abs(tb - ta) > 1e-6, tb - ta, 1.0)
         remaining_swing = jnp.clip((tb - te) / width, -2.0, 2.0) ** 2
         remaining_lift = jnp.clip(clean(raw.phases.thetadot_end[k]), -20.0, 20.0) ** 2 / 10.0
@@ -264,11 +303,17 @@ def make_sim_objective(
         total_ok = cost + sum(pen.values())
         ok = ok & jnp.isfinite(total_ok)
         loss = jnp.where(ok, total_ok, fail)
-        return dict(loss=loss, cost=jnp.where(ok, cost, jnp.nan), status=sol.status,
-                    failed_phase=sol.failed_phase, step_length=step, T_tot=total_time,
-                    periodicity=jnp.max(jnp.abs(residual)),
-                    **{f"cost_{name}": value for name, value in costs.items()},
-                    **{f"penalty_{name}": value for name, value in pen.items()})
+        return dict(
+            loss=loss,
+            cost=jnp.where(ok, cost, jnp.nan),
+            status=sol.status,
+            failed_phase=sol.failed_phase,
+            step_length=step,
+            T_tot=total_time,
+            periodicity=jnp.max(jnp.abs(residual)),
+            **{f"cost_{name}": value for name, value in costs.items()},
+            **{f"penalty_{name}": value for name, value in pen.items()},
+        )
 
     def loss(z):
         return terms(z)["loss"]
@@ -276,8 +321,14 @@ def make_sim_objective(
     return loss, terms
 
 
-def fast_gait(space: DesignSpace, z, fast: dict | None = None, params: RobotParams | None = None,
-              nodes: int = 33, name: str = "") -> Gait:
+def fast_gait(
+    space: DesignSpace,
+    z,
+    fast: dict | None = None,
+    params: RobotParams | None = None,
+    nodes: int = 33,
+    name: str = "",
+) -> Gait:
     """The simulator-ready gait of z: effective control points and the derived θ̇0 of the fast path."""
     gait = space.to_gait(z, name)
     if fast is None:
@@ -332,13 +383,15 @@ def make_objective(
         pen = dict(
             periodicity=w.periodicity * (f["periodicity"] ** 2 + f["theta_closure"] ** 2),
             stop=w.stop * f["stop_residual_3"] ** 2,
-            speed=w.speed * (jnp.sum(not_rest * _hinge2(w.speed_margin - y_ratio)) + _hinge2(w.speed_margin - f["y0"])),
+            speed=w.speed
+            * (jnp.sum(not_rest * _hinge2(w.speed_margin - y_ratio)) + _hinge2(w.speed_margin - f["y0"])),
             torque=w.torque * jnp.sum(_hinge2(jnp.abs(s["torque"]) / tau_max - (1 - w.torque_margin))),
             clearance=w.clearance * jnp.sum(not_end * _hinge2(w.clearance_margin - clear)),
             joint_height=w.joint_height * jnp.sum(_hinge2(w.joint_margin - s["joint_height"])),
-            theta=w.theta * jnp.sum(_hinge2(lo + w.theta_margin - theta) + _hinge2(theta - hi + w.theta_margin)),
-            ordering=w.ordering * (_hinge2(f["theta0"] + 0.02 - gait.theta_e1)
-                                   + _hinge2(gait.theta_e3 - f["theta_plus"] + 0.02)),
+            theta=w.theta
+            * jnp.sum(_hinge2(lo + w.theta_margin - theta) + _hinge2(theta - hi + w.theta_margin)),
+            ordering=w.ordering
+            * (_hinge2(f["theta0"] + 0.02 - gait.theta_e1) + _hinge2(gait.theta_e3 - f["theta_plus"] + 0.02)),
         )
         if space.free_configuration:
             pen["step_length"] = w.step_length * (step - space.step_length) ** 2
@@ -347,8 +400,18 @@ def make_objective(
         if w.max_cycle_time is not None:
             pen["cycle_time"] = w.cycle_time * _hinge2(f["T_tot"] - w.max_cycle_time)
         if realisable:
-            pen.update(_realisability_penalties(w, mg, mu, space.impact, s["normal_force"], s["tangential_force"],
-                                                f["impulse"], f["trailing_vy"]))
+            pen.update(
+                _realisability_penalties(
+                    w,
+                    mg,
+                    mu,
+                    space.impact,
+                    s["normal_force"],
+                    s["tangential_force"],
+                    f["impulse"],
+                    f["trailing_vy"],
+                )
+            )
         if w.lift_off_margin is not None:
             pen["lift_off"] = w.trailing_velocity * jnp.sum(_hinge2(w.lift_off_margin - f["trailing_vy"]))
         total = cost + sum(pen.values())
@@ -356,13 +419,20 @@ def make_objective(
         # log(1 + ·): monotone, so the minimiser is unchanged, but far-off members (penalties up
         # to 1e100 near a singular α) get gradients of sensible size.
         loss = jnp.where(finite, jnp.log1p(jnp.maximum(jnp.where(finite, total, 0.0), 0.0)), 50.0)
-        return dict(loss=loss, cost=cost, step_length=step, T_tot=f["T_tot"], thetadot0=f["thetadot0"],
-                    periodicity=jnp.abs(f["periodicity"]), stop_residual_3=jnp.abs(f["stop_residual_3"]),
-                    max_abs_torque=jnp.max(jnp.abs(s["torque"])),
-                    min_speed_ratio=jnp.min(jnp.where(not_rest, y_ratio, jnp.inf)),
-                    min_clearance=jnp.min(jnp.where(not_end, clear, jnp.inf)),
-                    **{f"cost_{name}": value for name, value in costs.items()},
-                    **{f"penalty_{name}": value for name, value in pen.items()})
+        return dict(
+            loss=loss,
+            cost=cost,
+            step_length=step,
+            T_tot=f["T_tot"],
+            thetadot0=f["thetadot0"],
+            periodicity=jnp.abs(f["periodicity"]),
+            stop_residual_3=jnp.abs(f["stop_residual_3"]),
+            max_abs_torque=jnp.max(jnp.abs(s["torque"])),
+            min_speed_ratio=jnp.min(jnp.where(not_rest, y_ratio, jnp.inf)),
+            min_clearance=jnp.min(jnp.where(not_end, clear, jnp.inf)),
+            **{f"cost_{name}": value for name, value in costs.items()},
+            **{f"penalty_{name}": value for name, value in pen.items()},
+        )
 
     def loss(z):
         return terms(z)["loss"]

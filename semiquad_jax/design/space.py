@@ -123,15 +123,25 @@ class DesignSpace:
         ValueError: a bad degree, step or impact mode.
     """
 
-    def __init__(self, degree: int = 3, step="medium", impact: str = "rigid", hzd: bool | None = None,
-                 c1: bool = True, hzd_closing: bool | None = None, front=None):
+    def __init__(
+        self,
+        degree: int = 3,
+        step="medium",
+        impact: str = "rigid",
+        hzd: bool | None = None,
+        c1: bool = True,
+        hzd_closing: bool | None = None,
+        front=None,
+    ):
         if not isinstance(degree, int | np.integer) or degree < 2:
             raise ValueError(f"`degree` must be an integer >= 2, got {degree!r}")
         if impact not in IMPACT_MODES:
             raise ValueError(f"`impact` must be one of {IMPACT_MODES}, got {impact!r}")
         if isinstance(step, str):
             if step not in STEP_CONFIGURATIONS:
-                raise ValueError(f"`step` must be one of {tuple(STEP_CONFIGURATIONS)} or a length > 0 m, got {step!r}")
+                raise ValueError(
+                    f"`step` must be one of {tuple(STEP_CONFIGURATIONS)} or a length > 0 m, got {step!r}"
+                )
             self.step_name, self.step_length, self.free_configuration = step, STEP_LENGTHS[step], False
             if front is None:
                 front = np.array(STEP_CONFIGURATIONS[step])
@@ -151,8 +161,11 @@ class DesignSpace:
             front = np.array(STEP_CONFIGURATIONS["medium"])
         self.degree = int(degree)
         self.impact = impact
-        self.rules = ColumnRules(continuity=True, c1_at_stop=bool(c1),
-                                 hzd_invariance=(impact == "rigid") if hzd is None else bool(hzd))
+        self.rules = ColumnRules(
+            continuity=True,
+            c1_at_stop=bool(c1),
+            hzd_invariance=(impact == "rigid") if hzd is None else bool(hzd),
+        )
         n = self.degree
         if hzd_closing is None:
             hzd_closing = self.rules.hzd_invariance and n >= 3
@@ -175,7 +188,10 @@ class DesignSpace:
         }
         last_free = {0: n, 1: n - 1, 2: n, 3: n - 1}
         blocks = [
-            _Block(k, c, j) for k in range(4) for c in range(first_free[k], last_free[k] + 1) for j in range(4)
+            _Block(k, c, j)
+            for k in range(4)
+            for c in range(first_free[k], last_free[k] + 1)
+            for j in range(4)
         ]
         self._blocks = blocks
         box12 = _JOINT_BOX_12
@@ -223,17 +239,31 @@ class DesignSpace:
 
     def describe(self) -> dict:
         """A JSON-able summary of the space."""
-        return dict(degree=self.degree, step=self.step_name, step_length=self.step_length,
-                    front=np.asarray(self._template[1, :, self.degree]).tolist(),
-                    free_configuration=self.free_configuration, impact=self.impact,
-                    rules=self.rules._asdict(), hzd_closing=self.hzd_closing, count=self.count())
+        return dict(
+            degree=self.degree,
+            step=self.step_name,
+            step_length=self.step_length,
+            front=np.asarray(self._template[1, :, self.degree]).tolist(),
+            free_configuration=self.free_configuration,
+            impact=self.impact,
+            rules=self.rules._asdict(),
+            hzd_closing=self.hzd_closing,
+            count=self.count(),
+        )
 
     def cycle(self, gait: Gait, params: RobotParams | None = None, nodes: int = 33) -> dict:
         """:func:`~semiquad_jax.design.fast.fast_cycle` of a gait of this space, with its rules."""
         from .fast import fast_cycle
 
-        return fast_cycle(gait, params, self.impact, nodes, self.rules.hzd_invariance, self.rules.c1_at_stop,
-                          self.hzd_closing)
+        return fast_cycle(
+            gait,
+            params,
+            self.impact,
+            nodes,
+            self.rules.hzd_invariance,
+            self.rules.c1_at_stop,
+            self.hzd_closing,
+        )
 
     # ------------------------------------------------------------------ transforms
     def to_physical(self, z: Array) -> Array:
@@ -251,13 +281,17 @@ class DesignSpace:
         """The gait of physical parameters x (traceable; derived columns are placeholders)."""
         n = self.degree
         npts = len(self._blocks)
-        points = jnp.asarray(self._template).at[self._free_index].set(x[3:3 + npts])
+        points = jnp.asarray(self._template).at[self._free_index].set(x[3 : 3 + npts])
         if self.free_configuration:
-            start, front = x[3 + npts:7 + npts], x[7 + npts:11 + npts]
-            points = points.at[0, :, 0].set(start).at[1, :, n].set(front).at[3, :, n].set(_relabel_joints(start))
+            start, front = x[3 + npts : 7 + npts], x[7 + npts : 11 + npts]
+            points = (
+                points.at[0, :, 0].set(start).at[1, :, n].set(front).at[3, :, n].set(_relabel_joints(start))
+            )
         # Placeholders for the columns the simulator derives (never used by it).
         for k in (1, 2, 3):
-            points = points.at[k, :, 0].set(points[k - 1, :, -1] if k != 2 else _relabel_joints(points[1, :, -1]))
+            points = points.at[k, :, 0].set(
+                points[k - 1, :, -1] if k != 2 else _relabel_joints(points[1, :, -1])
+            )
         return Gait(points, x[0], x[1], x[2], self.rules, name)
 
     def to_gait(self, z: Array, name: str = "") -> Gait:
@@ -292,11 +326,16 @@ class DesignSpace:
         front = jnp.asarray(self._template[1, :, n])
         if self.free_configuration:
             start = start + 0.5 * _CONFIG_HALF_WIDTH * jax.random.uniform(k_cfg, (4,), minval=-1, maxval=1)
-            front = front + 0.5 * _CONFIG_HALF_WIDTH * jax.random.uniform(jax.random.fold_in(k_cfg, 1), (4,),
-                                                                         minval=-1, maxval=1)
+            front = front + 0.5 * _CONFIG_HALF_WIDTH * jax.random.uniform(
+                jax.random.fold_in(k_cfg, 1), (4,), minval=-1, maxval=1
+            )
         stops = front + spread * jax.random.normal(k_stop, (2, 4))
-        ends = [(start, stops[0]), (stops[0], front), (_relabel_joints(front), _relabel_joints(stops[1])),
-                (_relabel_joints(stops[1]), _relabel_joints(start))]
+        ends = [
+            (start, stops[0]),
+            (stops[0], front),
+            (_relabel_joints(front), _relabel_joints(stops[1])),
+            (_relabel_joints(stops[1]), _relabel_joints(start)),
+        ]
         s = jnp.linspace(0.0, 1.0, n + 1)
         lines = jnp.stack([a[:, None] * (1 - s) + b[:, None] * s for a, b in ends])
         interior = jnp.zeros(n + 1).at[1:n].set(1.0)
@@ -304,7 +343,9 @@ class DesignSpace:
         lo, hi = np.asarray(self.lower[:3]), np.asarray(self.upper[:3])
         # θ̇0 from the lower part of its box: fast starts mostly fall over in phase 1.
         # θ*₁, θ*₃ uniform over (most of) their boxes.
-        u = jax.random.uniform(k_scal, (3,), minval=jnp.array([0.1, 0.05, 0.05]), maxval=jnp.array([0.4, 0.95, 0.95]))
+        u = jax.random.uniform(
+            k_scal, (3,), minval=jnp.array([0.1, 0.05, 0.05]), maxval=jnp.array([0.4, 0.95, 0.95])
+        )
         scalars = lo + (hi - lo) * u
         x = jnp.concatenate([scalars, points[self._free_index]])
         if self.free_configuration:
