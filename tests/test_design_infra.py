@@ -362,3 +362,20 @@ def test_continuation_stages_and_refinement(monkeypatch):
     assert ok == sorted(ok) and max(ok) <= 0.6 and ok[:2] == [0.25, 0.5]
     assert [r["lam"] for r in res["stages"]][2:4] == [0.75, 0.625]  # the failing stage split in two
     assert all(r["binding"] == "torque" for r in res["stages"] if not r["feasible"])
+
+
+def test_adam_member_scale_scales_each_members_steps():
+    """`member_scale` (used for seeded members) scales each member's Adam steps: a factor 0 keeps
+    a member where it is, 0.1 moves it a tenth as far in the first step, 1 is plain Adam."""
+    import jax.numpy as jnp
+
+    opt, run = multistart._adam_runner(
+        lambda z: jnp.sum((z - 3.0) ** 2), 0.03, 1, member_scale=[1.0, 0.1, 0.0]
+    )
+    z = jnp.zeros((3, 2))
+    state = jax.vmap(opt.init)(z)
+    z1, *_ = run(z, state, z, jnp.full((3,), jnp.inf))
+    step = np.asarray(z1 - z)
+    np.testing.assert_allclose(step[0], 0.03, rtol=1e-6)  # Adam's first step is the learning rate
+    np.testing.assert_allclose(step[1], 0.003, rtol=1e-6)
+    np.testing.assert_array_equal(step[2], 0.0)
