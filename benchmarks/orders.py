@@ -31,7 +31,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
@@ -143,7 +142,7 @@ def run(args, out: Path | None = None) -> dict:
 def _seed_gaits(args, step: str, impact: str) -> list:
     """The --seed-gaits of `step`: gait JSON files, or design result JSON files (benchmarks/
     run_design.py --out) whose feasible results are taken, cheapest first."""
-    from semiquad_jax.gait import Gait, load_gaits
+    from semiquad_jax.gait import load_gaits
 
     gaits = []
     for item in getattr(args, "seed_gaits", None) or []:
@@ -156,17 +155,7 @@ def _seed_gaits(args, step: str, impact: str) -> list:
                 continue
             space = DesignSpace(data["space"]["degree"], data["space"]["step"], impact)
             feas = sorted((r for r in data["results"] if r["feasible"]), key=lambda r: r["cost"])
-            gaits += [
-                Gait(
-                    jnp.asarray(r["gait"]["points"]),
-                    r["gait"]["thetadot0"],
-                    r["gait"]["theta_e1"],
-                    r["gait"]["theta_e3"],
-                    space.rules,
-                    f"seed_{r['start']}",
-                )
-                for r in feas
-            ]
+            gaits += [gait_of_record(space, r, f"seed_{r['start']}") for r in feas]
         else:
             gaits += load_gaits(path)
     return gaits

@@ -7,7 +7,8 @@ For each configuration: the SDP (sdp.solve_sdp, cubic B-splines graded towards t
 tanh stretching `grading`, H ⪰ 0 on the coefficients, direct Clarabel, as ``semiquad control``)
 and the closed-loop spectral radius of its raw gain, then of the gain after 1, 2 and 3 backward
 Riccati sweeps started from the SDP's H at the cycle end, against the periodic Riccati reference.
-The orbit is polished to its fixed point and linearised with 41 samples per phase first.
+The orbit is polished to its fixed point and linearised with 41 samples per phase first
+(`sdp_vs_sweep.orbit`).
 """
 
 from __future__ import annotations
@@ -24,14 +25,11 @@ if str(ROOT) not in sys.path:
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from sdp_vs_sweep import orbit, rho  # noqa: E402  (same folder)
 
 from semiquad_jax.control import riccati as ric  # noqa: E402  (enables float64)
 from semiquad_jax.control import sdp  # noqa: E402
-from semiquad_jax.control import transverse as tr  # noqa: E402
-from semiquad_jax.control.cli import _rho, polish_periodic  # noqa: E402
 from semiquad_jax.gait import atomic_write_text, load_gait  # noqa: E402
-from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
-from semiquad_jax.params import RobotParams  # noqa: E402
 
 
 def parse_config(text: str) -> tuple[int, int, float]:
@@ -47,13 +45,11 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", nargs="+", type=parse_config, required=True, metavar="M:N:GRADING")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    params, config = RobotParams(), SimConfig.for_impact(args.impact, grid=0)
-    gait, _ = polish_periodic(load_gait(args.gait, args.id), params, config)
-    sol = simulate_reduced(gait, params, config)
-    tm = tr.linearise_orbit(sol, params, config, samples=41)
+    gait = load_gait(args.gait, args.id)
+    params, tm, sol, _ = orbit(gait, args.impact)  # θ̇0 polished, linearised (41 samples/phase)
     ph = sol.phases
     ref = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
-    rho_ref = _rho(params, tm, ref.gain)
+    rho_ref = rho(params, tm, ref.gain)
     print(f"reference ρ {rho_ref:.6g} ({ref.sweeps} sweeps)", file=sys.stderr, flush=True)
     rows = []
     for m, n, grading in args.configs:
@@ -77,13 +73,13 @@ def main(argv=None) -> int:
             p = ric.periodic_riccati(
                 params, tm, ph.theta_end, ph.thetadot_end, h_start=jnp.asarray(res.h[0, 0]), max_sweeps=sweeps
             )
-            polished.append(_rho(params, tm, p.gain))
+            polished.append(rho(params, tm, p.gain))
         rows.append(
             dict(
                 functions=m,
                 samples=n,
                 grading=grading,
-                raw=_rho(params, tm, res.gain),
+                raw=rho(params, tm, res.gain),
                 polished=polished,
                 ref=rho_ref,
                 solve_seconds=res.solve_time,

@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -36,9 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout without an installed package
     sys.path.insert(0, str(ROOT))
 
+import _machine  # noqa: E402  (same folder)
 import clarabel  # noqa: E402
 import jax  # noqa: E402
-import scipy  # noqa: E402
 
 from semiquad_jax.control import riccati as ric  # noqa: E402  (enables float64)
 from semiquad_jax.control import sdp  # noqa: E402
@@ -62,31 +60,8 @@ def progress(message: str) -> None:
     print(f"[{time.perf_counter() - _T0:7.1f} s] {message}", file=sys.stderr, flush=True)
 
 
-def _load_average():
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        return None
-
-
 def machine_info() -> dict:
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "cpu_usable": usable,
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "clarabel": getattr(clarabel, "__version__", None),
-        "load_average_at_start": _load_average(),
-    }
+    return _machine.machine_info(clarabel=getattr(clarabel, "__version__", None))
 
 
 def orbit(gait, impact: str):
@@ -321,7 +296,7 @@ def main(argv=None) -> int:
         except Exception as err:  # noqa: BLE001 - a gait that cannot be handled is reported, the rest runs
             progress(f"{name}: failed: {err}")
             result.setdefault("failed", []).append({"gait": gait.name, "impact": impact, "error": str(err)})
-        result["load_average_at_end"] = _load_average()
+        result["load_average_at_end"] = _machine.load_average()
         out.write_text(json.dumps(result, indent=1))  # partial results survive a later failure
     out.with_suffix(".md").write_text(markdown(result))
     progress(f"wrote {out} and {out.with_suffix('.md')}")

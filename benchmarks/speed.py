@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -35,9 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout without an installed package
     sys.path.insert(0, str(ROOT))
 
+import _machine  # noqa: E402  (same folder)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import scipy  # noqa: E402
 import scipy_baseline as sb  # noqa: E402  (same folder)
 
 from semiquad_jax.gait import Gait, load_gaits  # noqa: E402  (enables float64)
@@ -148,24 +146,10 @@ def time_scipy(gaits, robot, config: SimConfig, min_time: float, max_repeats: in
 
 def machine_info() -> dict:
     device = jax.devices()[0]
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "cpu_usable": usable,
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "device": f"{device.platform}:{getattr(device, 'device_kind', str(device))}",
-        "x64": bool(jax.config.jax_enable_x64),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "load_average_at_start": _load_average(),
-    }
+    return _machine.machine_info(
+        device=f"{device.platform}:{getattr(device, 'device_kind', str(device))}",
+        x64=bool(jax.config.jax_enable_x64),
+    )
 
 
 def code_version() -> dict:
@@ -184,14 +168,6 @@ def code_version() -> dict:
         "commit": git("rev-parse", "HEAD"),
         "modified": [line[3:] for line in status.splitlines()] if status else [],
     }
-
-
-def _load_average():
-    """1/5/15-minute load averages: other processes on a 2-core machine distort every number."""
-    try:
-        return [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        return None
 
 
 def agreement(jax_out: dict, scipy_results) -> dict:
@@ -417,8 +393,7 @@ def main(argv=None) -> int:
         "jax_fraction_ok": fraction_ok,
         "jax_grad_finite_fraction": grad_finite,
         "agreement": agreement(jax_outputs[largest], scipy_cache[m_largest][2]),
-        "load_average_at_end": _load_average(),
-        "wall_seconds": time.perf_counter() - _T0,
+        "load_average_at_end": _machine.load_average(),
     }
     if not args.no_sdp:
         report["sdp_vs_size"] = sdp_vs_size(base, args.quick)

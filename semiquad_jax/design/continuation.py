@@ -183,10 +183,9 @@ def continuation(
     settings = DesignSettings(steps=150, closing_warmup=0, polish=starts) if settings is None else settings
     t0 = time.perf_counter()
     lam, step_size, current, rows, res, refinements = 0.0, 1.0 / int(stages), gait, [], None, 0
+    record, failed_at = None, None
     while lam < 1.0 - 1e-12:
-        nxt = min(1.0, lam + step_size)
-        if nxt > 1.0 - 1e-12:
-            nxt = 1.0
+        nxt = 1.0 if lam + step_size > 1.0 - 1e-12 else lam + step_size
         space, weights = stage(nxt)
         t_s = time.perf_counter()
         res = design(
@@ -235,26 +234,20 @@ def continuation(
             )
         if best is None:
             if refinements >= max_refinements:
-                return dict(
-                    success=False,
-                    stages=rows,
-                    result=res,
-                    gait=None,
-                    record=None,
-                    failed_at=nxt,
-                    seconds=time.perf_counter() - t0,
-                )
+                failed_at = nxt
+                break
             step_size /= 2.0
             refinements += 1
             continue
         current, lam, refinements, record = gait_of_record(space, best, f"{label}_{nxt:.3f}"), nxt, 0, best
+    success = failed_at is None
     return dict(
-        success=True,
+        success=success,
         stages=rows,
         result=res,
-        gait=current,
-        record=record,
-        failed_at=None,
+        gait=current if success else None,
+        record=record if success else None,
+        failed_at=failed_at,
         seconds=time.perf_counter() - t0,
     )
 

@@ -489,8 +489,8 @@ def design(
             chunks already done are skipped; the result equals that of an uninterrupted run);
             a missing file starts afresh, with a note on stderr.  The checkpoint may come from a
             run on another number of devices.
-        seed_gaits: gaits (degree ≤ the space's) that replace the first random starts, after
-            the warm start / screening: each is elevated to the space's degree
+        seed_gaits: gaits (degree ≤ the space's) that replace the first random starts (which
+            then skip the closing warm start; screening, if any, runs before): each is elevated to the space's degree
             (:meth:`~semiquad_jax.gait.Gait.elevated`, the same curves) and packed with
             ``space.from_gait`` (values outside the boxes are clipped; the result reports by
             how much).  Use the effective points of a designed gait (as saved).  Records of these
@@ -567,11 +567,15 @@ def design(
         keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
         z = jax.vmap(space.random_start)(keys)
         warm_steps = settings.steps if settings.closing_warmup is None else settings.closing_warmup
-        if space.hzd_closing and warm_steps > 0:
+        # Seeded members (rows 0 … n_seed − 1, replaced below) need no warm start.
+        n_seed = 0 if seed_info is None else seed_info["count"]
+        if space.hzd_closing and warm_steps > 0 and n_seed == starts:
+            z = z[:starts]
+        elif space.hzd_closing and warm_steps > 0:
             t_w = time.perf_counter()
-            z, warm = closing_warm_start(
+            z_warm, warm = closing_warm_start(
                 space,
-                keys[:starts],
+                keys[n_seed:starts],
                 objective_kind,
                 realisable,
                 params,
@@ -583,9 +587,12 @@ def design(
                 settings.nodes,
                 verbose,
             )
+            z = jnp.concatenate([z[:n_seed], z_warm])
             timings["closing_warmup_s"] = time.perf_counter() - t_w
             timings["closing_warmup"] = warm
-            timings["closing_warmup_evaluations"] = starts * warm["steps_per_stage"] * len(warm["stages"])
+            timings["closing_warmup_evaluations"] = (
+                (starts - n_seed) * warm["steps_per_stage"] * len(warm["stages"])
+            )
         elif settings.screen > 1:
             t_s = time.perf_counter()
             screen_loss = np.asarray(batch_loss(z))
