@@ -36,6 +36,7 @@ import jax  # noqa: E402
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
+from semiquad_jax.design.space import stops_at_interval_ends  # noqa: E402
 from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
@@ -65,7 +66,13 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
         weights = ObjectiveWeights(max_cycle_time=0.999 * published["T_tot"])
     settings = DesignSettings(steps=args.steps, polish=min(16, args.starts))
     # --seed-published: the published gait replaces one random start (a local improvement of
-    # the published design; with the C¹ rule its second columns of P2/P4 are re-derived).
+    # the published design; with the C¹ rule its second columns of P2/P4 are re-derived).  Its
+    # lift phases stop before their interval ends; the design space identifies the two, so it
+    # is first re-written with the same curves ending at the stops (`stops_at_interval_ends`).
+    seed_gaits, repack = None, None
+    if args.seed_published:
+        seed, repack = stops_at_interval_ends(gait, "thesis")
+        seed_gaits = [seed]
     res = design(
         space,
         kind,
@@ -77,7 +84,7 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
         save_best=1,
         verbose=args.verbose,
         command=" ".join(sys.argv),
-        seed_gaits=[gait] if args.seed_published else None,
+        seed_gaits=seed_gaits,
     )
     row = dict(
         id=entry["id"],
@@ -90,6 +97,7 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
         feasible=res["counts"]["feasible"],
         design_wall_s=res["timings"]["total_s"],
         seeded_with_published=bool(args.seed_published),
+        published_repacked=repack,
     )
     if res["saved"]:
         best = next(r for r in res["results"] if r["feasible"])

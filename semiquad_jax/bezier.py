@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-__all__ = ["bernstein", "bezier", "bezier_derivative_points", "elevate"]
+__all__ = ["bernstein", "bezier", "bezier_derivative_points", "elevate", "reparametrise"]
 
 
 def bernstein(degree: int, s: Float[Array, ""]) -> Float[Array, " n+1"]:
@@ -49,6 +49,24 @@ def elevate(points: Float[Array, "... n+1"], degree: int) -> Float[Array, "... m
         inner = a * p[..., :-1] + (1.0 - a) * p[..., 1:]
         p = jnp.concatenate([p[..., :1], inner, p[..., -1:]], axis=-1)
     return p
+
+
+def reparametrise(points: Float[Array, "... n+1"], u0, u1) -> Float[Array, "... n+1"]:
+    """Control points of the same polynomial over s ∈ [u0, u1] instead of [0, 1] (u0 ≠ u1; either
+    may lie outside [0, 1], which extrapolates): the new curve at s′ is the old one at
+    u0 + s′(u1 − u0).  Exact, by blossoming: Q_i = f(u0, …, u0, u1, …, u1) with n − i
+    arguments u0 and i arguments u1, each blossom value a de Casteljau run with one parameter
+    per level.  Used to move a lift phase's interval end to its actual stop point.
+    """
+    p = jnp.asarray(points)
+    n = p.shape[-1] - 1
+    columns = []
+    for i in range(n + 1):
+        level = p
+        for t in (u0,) * (n - i) + (u1,) * i:
+            level = (1.0 - t) * level[..., :-1] + t * level[..., 1:]
+        columns.append(level[..., 0])
+    return jnp.stack(columns, axis=-1)
 
 
 def bezier(

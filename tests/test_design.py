@@ -294,3 +294,53 @@ def test_elevated_seed_is_the_same_gait_at_higher_degree(degree):
     assert abs(float(got["periodicity"])) < 1e-9 and abs(float(got["stop_residual_3"])) < 1e-9
     with pytest.raises(ValueError, match="degree 5 > the space's 4"):
         seed_starts(DesignSpace(4, "medium", "rigid"), [gait.elevated(5)])
+
+
+def test_published_gait_repacked_at_its_stops_is_the_same_cycle(thesis_gaits_file):
+    """The thesis gait 2_velocity_small stops before its interval ends θe¹, θe³; re-written with
+    the same curves ending at the stops (`stops_at_interval_ends`) it is the same cycle in the
+    simulator of record, and packed into the thesis-mode design space its fast-path cycle is the
+    simulator's (stop residual 0, T_tot and θ̇ after the cycle), which the gait as published is not."""
+    from semiquad_jax.design.space import stops_at_interval_ends
+
+    gait = load_gait(thesis_gaits_file, "2_velocity_small")
+    sol = simulate_reduced(gait, config=verify_config("thesis"))
+    repacked, info = stops_at_interval_ends(gait, "thesis")
+    ends = np.asarray(sol.phases.theta_end)[[0, 2]]
+    np.testing.assert_allclose(info["stops"], ends, atol=1e-14)
+    assert np.min(np.abs(ends - np.array([float(gait.theta_e1), float(gait.theta_e3)]))) > 0.05
+    assert info["dT"] < 1e-10 and info["dthetadot"] < 1e-10
+    space = DesignSpace(2, "small", "thesis", c1=False)
+    for g, same in ((repacked, True), (gait, False)):
+        fast = jax.device_get(space.cycle(space.to_gait(space.from_gait(g))))
+        agree = (
+            abs(float(fast["stop_residual_3"])) < 1e-9
+            and abs(float(fast["T_tot"]) - float(sol.total_time)) < 1e-8
+            and abs(float(fast["periodicity"]) - float(np.asarray(sol.periodicity_residual)[1])) < 1e-8
+        )
+        assert agree == same
+    with pytest.raises(ValueError, match="fails in phase"):
+        stops_at_interval_ends(gait, "rigid")  # the published gaits fall under the rigid impact
+
+
+def test_phase_three_speed_profile_starts_from_its_stop():
+    """Off the stop equality (r₃ ≠ 0) the fast path takes phase 3's speed profile from its rest
+    end: θ̇² = 0 at θ*₃ and the mismatch at the phase start, where it is harmless.  Integrated
+    forward from θ̇⁺ instead, r₃ sits at the stop, where θ̇² ≈ c w², and the cycle time's
+    gradient grows by orders of magnitude (10³ on the thesis gait); here it stays that of the
+    gait on the equality, whose cycle time the perturbation barely changes."""
+    gait = load_gait(DATA / "rigid_medium_deg3.json")
+    space = DesignSpace(3, "medium", "rigid")
+    z = space.from_gait(gait)
+    j = space.names.index("P3[q2,2]")
+    T = lambda zz: space.cycle(space.to_gait(zz))["T_tot"]  # noqa: E731
+    base = jax.device_get(space.cycle(space.to_gait(z)))
+    for dz in (1e-3, -1e-3):
+        zp = z.at[j].add(dz)
+        f = jax.device_get(space.cycle(space.to_gait(zp)))
+        assert abs(float(f["stop_residual_3"])) > 1e-5  # off the equality
+        assert float(f["samples"]["y"][2, 0]) == 0.0
+        np.testing.assert_allclose(f["samples"]["y"][2, -1], base["samples"]["y"][2, -1], rtol=0.05)
+        assert abs(float(f["T_tot"]) - float(base["T_tot"])) < 1e-3
+    g = jax.grad(T)(z)
+    assert float(jnp.max(jnp.abs(g))) < 20.0

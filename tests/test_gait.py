@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from semiquad_jax.bezier import bernstein, bezier, elevate
+from semiquad_jax.bezier import bernstein, bezier, elevate, reparametrise
 from semiquad_jax.gait import (
     ColumnRules,
     Gait,
@@ -116,6 +116,24 @@ def test_degree_elevation_keeps_the_curve(degree, target):
     assert np.all(up.min(-1) >= pts.min(-1) - 1e-15) and np.all(up.max(-1) <= pts.max(-1) + 1e-15)
     with pytest.raises(ValueError, match="degree"):
         elevate(up, target - 1)
+
+
+@pytest.mark.parametrize("degree, u0, u1", [(2, 0.0, 0.8), (3, 0.0, 1.3), (5, -0.2, 0.6), (4, 1.0, 0.0)])
+def test_reparametrise_keeps_the_polynomial(degree, u0, u1):
+    """A curve over [θa, θb] re-written over the sub- or extrapolated interval [θ(u0), θ(u1)] is
+    the same polynomial (value and both θ-derivatives, inside and outside the new interval);
+    over [0, 1] it is the identity and the new end points are the old curve's values."""
+    pts = jax.random.normal(jax.random.PRNGKey(10 + degree), (4, degree + 1))
+    ta, tb = 0.4, 1.6
+    na, nb = ta + u0 * (tb - ta), ta + u1 * (tb - ta)
+    new = reparametrise(pts, u0, u1)
+    assert new.shape == pts.shape
+    for theta in (0.1, 0.5, 1.0, 1.9):
+        for a, b in zip(bezier(pts, ta, tb, theta), bezier(new, na, nb, theta), strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(new[:, 0], bezier(pts, ta, tb, na)[0], atol=1e-13)
+    np.testing.assert_allclose(new[:, -1], bezier(pts, ta, tb, nb)[0], atol=1e-13)
+    np.testing.assert_allclose(reparametrise(pts, 0.0, 1.0), pts, atol=1e-15)
 
 
 def test_phase_curve_full_configuration():

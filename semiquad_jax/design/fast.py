@@ -7,7 +7,8 @@ phase is solved in closed form up to quadrature.  Here the stop points of the li
 
 * phase 1 stops at θ*₁ exactly when θ̇0² = S₁(θ*₁)  — θ̇0 is *derived*, not a variable;
 * phases 2 and 4 start at rest, Y = −ψ S; they must keep Y > 0 until their impact;
-* phase 3 stops at θ*₃ when r₃ = θ̇⁺² − S₃(θ*₃) = 0 — an equality constraint;
+* phase 3 stops at θ*₃ when r₃ = θ̇⁺² − S₃(θ*₃) = 0 — an equality constraint; its speed
+  profile is taken from the rest end (Y(θ*₃) = 0), so r₃ shows at the phase start only;
 * periodicity: θ̇ after the closing impact equals θ̇0.
 
 Each phase is mapped to w ∈ [0, 1] with θ(w) = e + (o − e) w², e the phase's rest end and o the
@@ -207,7 +208,11 @@ def fast_cycle(
     ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops)
     src3 = ph3["source"][0]  # S₃(θ*₃), integral from θ⁺
     stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
-    ph3["y"] = ph3["psi"] * (rate_p**2 - ph3["source"])
+    # Y of phase 3 from its rest end (Y(θ*₃) = 0 exactly, as phase 1 from θ*₁): the start rate
+    # is then √S₃(θ*₃) instead of the impact's θ̇⁺, and r₃ (a penalty) measures the mismatch.
+    # Integrated forward from θ⁺ instead, an r₃ ≠ 0 would sit at the stop, where Y ≈ c w² + r₃
+    # makes T and ∫‖τ‖² dt hypersensitive to it (gradients of 10³ at a feasible point).
+    ph3["y"] = ph3["psi"] * (src3 - ph3["source"])
 
     # Phase 4: [θ*₃, θ_end4], starts at rest; continuity and C¹ with phase 3's end.
     p4 = pts[3].at[:, 0].set(p3[:, -1])
