@@ -35,7 +35,7 @@ import jax  # noqa: E402
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.multistart import gait_of_record  # noqa: E402
-from semiquad_jax.gait import atomic_write_text  # noqa: E402
+from semiquad_jax.gait import atomic_write_text, save_gait  # noqa: E402
 
 
 def run(args, out: Path | None = None) -> dict:
@@ -109,7 +109,17 @@ def run(args, out: Path | None = None) -> dict:
             if not feas:
                 row.update(best_violation=res["best_violation"], binding=res["binding"])
             else:  # the best gait through `semiquad simulate --full` (reduced and 10-state model)
-                check = simulate_summary(gait_of_record(space, best, "best"), impact, full=True, cycles=2)
+                best_gait = gait_of_record(space, best, f"deg{degree}_{step}_{objective}_{impact}")
+                if out is not None:  # saved beside the table: <out stem>_gaits/<name>.json
+                    path = out.parent / f"{out.stem}_gaits" / f"{best_gait.name}.json"
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    save_gait(
+                        best_gait,
+                        path,
+                        dict(space=space.describe(), objective=objective, metrics=best["metrics"]),
+                    )
+                    row["gait_file"] = str(path)
+                check = simulate_summary(best_gait, impact, full=True, cycles=2)
                 fm = check["full"]
                 row.update(
                     simulate_feasible=check["feasible"],
@@ -117,7 +127,19 @@ def run(args, out: Path | None = None) -> dict:
                     full_cycles=fm.get("cycles_completed"),
                     full_residual_per_cycle=fm.get("periodicity_residual_norm_per_cycle"),
                     invariance_residual=check["invariance_residual"],
+                    trailing_foot_vy=check["trailing_foot_vy"],
                 )
+                if impact == "rigid" and min(check["trailing_foot_vy"]) < 0:
+                    # The lifting foot starts into the floor: the single-foot impact model lets
+                    # it sink (µm; the swing-foot event may or may not see it), the complementary
+                    # contact stops it there (`semiquad closedloop --lift-off-contact`).
+                    fc = simulate_summary(best_gait, impact, full=True, cycles=2, lift_off_contact=True)[
+                        "full"
+                    ]
+                    row.update(
+                        full_contact_status=fc.get("status"),
+                        full_contact_residual_per_cycle=fc.get("periodicity_residual_norm_per_cycle"),
+                    )
             # Feasible gaits of this degree, best first, seed the next degree (same curves).
             previous = (
                 [
@@ -184,6 +206,9 @@ def markdown(result: dict) -> str:
         if r.get("full_status"):
             per = ", ".join(f"{v:.0e}" for v in r.get("full_residual_per_cycle") or [])
             full = f"{r['full_status']} ({per})"
+            if r.get("full_contact_status"):
+                per = ", ".join(f"{v:.0e}" for v in r.get("full_contact_residual_per_cycle") or [])
+                full += f"; with lift-off contact {r['full_contact_status']} ({per})"
         feasible = f"{r['feasible']}/{r['starts']}"
         if r.get("seeded"):
             star = " (best: seeded)" if r.get("best_from_seed") else ""
@@ -205,6 +230,13 @@ def markdown(result: dict) -> str:
         lines.append(
             f"--seed-gaits {item}: feasible gaits of that search are seeds of the step (after the "
             "elevated ones)."
+        )
+    if any(r.get("full_contact_status") for r in result["rows"]):
+        lines.append(
+            "Full model: constraint PD from the nominal start, single-foot impacts; where the lifting "
+            "foot starts into the floor (trailing-foot v_y < 0 after the closing impact) also with the "
+            "complementary lift-off contact, which stops it there (‖Δx‖ then measures the departure "
+            "from the reduced orbit that this causes)."
         )
     lines.append(
         f"K = {s['starts']} starts, {s['steps']} Adam steps, seed {s['seed']}; "

@@ -48,9 +48,13 @@ def _config(impact: str):
     return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12)
 
 
-def simulate_summary(gait, impact: str = "rigid", full: bool = False, cycles: int = 1) -> dict:
+def simulate_summary(
+    gait, impact: str = "rigid", full: bool = False, cycles: int = 1, lift_off_contact: bool = False
+) -> dict:
     """Simulate a gait (reduced model; optionally the full model under constraint control for
-    `cycles` cycles from the nominal start, with the 10-state periodicity residual of each cycle)."""
+    `cycles` cycles from the nominal start, with the 10-state periodicity residual of each cycle;
+    `lift_off_contact`: the full model's complementary contact of the lifting foot, see
+    :func:`~semiquad_jax.full.simulate_full`)."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -67,7 +71,9 @@ def simulate_summary(gait, impact: str = "rigid", full: bool = False, cycles: in
             out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
         else:
             x0 = nominal_start(sol)
-            fs = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=cycles)
+            fs = simulate_full(
+                sol, x0, ConstraintPD(), config=config, cycles=cycles, lift_off_contact=lift_off_contact
+            )
             final = np.asarray(fs.x_final)
             # State at the start of every completed cycle (after its closing impact).
             starts = np.asarray(fs.x_start)[4::4]
@@ -78,6 +84,7 @@ def simulate_summary(gait, impact: str = "rigid", full: bool = False, cycles: in
                 "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
                 "failed_phase": int(fs.failed_phase) or None,
                 "cycles": int(cycles),
+                "lift_off_contact": bool(lift_off_contact),
                 "cycles_completed": int(fs.cycles_completed),
                 "T_tot": float(jnp.sum(fs.duration[:4])),
                 "phase_times": np.asarray(fs.duration).tolist(),

@@ -258,10 +258,14 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         at_rest, touched, low, high = res.event_mask
         finished = (res.result == diffrax.RESULTS.successful) | (res.result == diffrax.RESULTS.event_occurred)
         success = finished & jnp.where(lift_k, at_rest, touched) & ~(low | high)
+        # A lifting foot that starts into the floor makes the swing-foot event's root find fail
+        # right after the phase start: that is the foot going through the floor, not the solver.
+        sunk = lift_k & (model.swing_foot_height(params, y_end[:5]) - floor_k < 0)
         code = jnp.select(
             [
                 success,
                 res.result == diffrax.RESULTS.max_steps_reached,
+                ~finished & sunk,
                 ~finished,
                 low | high,
                 lift_k & touched,
@@ -270,6 +274,7 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
             [
                 Status.OK,
                 Status.STEP_LIMIT,
+                Status.FOOT_THROUGH_FLOOR,
                 Status.SOLVER_FAILURE,
                 Status.FELL,
                 Status.FOOT_THROUGH_FLOOR,

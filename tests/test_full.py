@@ -144,3 +144,27 @@ def test_lift_off_contact_catches_a_foot_moving_into_the_floor():
     np.testing.assert_allclose(res.contact_impulses[0], impulse, rtol=1e-10, atol=1e-14)
     assert abs(float(model.swing_foot_velocity(PARAMS, res.x_start[0][:5], res.x_start[0][5:])[1])) < 1e-12
     assert res.phase_status[0] == Status.OK
+
+
+def test_a_designed_gait_whose_lifting_foot_sinks_is_reported_so():
+    """A designed rigid gait (degree 3, small step) whose trailing foot leaves the closing impact
+    at −3.7 mm/s — a property of the thesis's configurations, where lift-off would need an
+    impulse far outside the friction cone: on its constraint the lifting foot sinks below the
+    floor right after the start of phase 1.  The single-foot full model says so
+    (FOOT_THROUGH_FLOOR in phase 1, not a solver failure); with the complementary lift-off contact
+    the floor holds the foot and two cycles complete, near the reduced orbit."""
+    from pathlib import Path
+
+    from semiquad_jax.gait import load_gait
+
+    gait = load_gait(Path(__file__).resolve().parent / "data" / "rigid_small_deg3_sinking_foot.json")
+    config = SimConfig.for_impact("rigid", rtol=1e-12, atol=1e-12, grid=4)
+    sol = simulate_reduced(gait, config=config)
+    assert int(sol.status) == Status.OK
+    assert float(sol.trailing_foot_velocity[1, 1]) < -1e-3
+    x0 = nominal_start(sol)
+    plain = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2)
+    assert int(plain.status) == Status.FOOT_THROUGH_FLOOR and int(plain.failed_phase) == 1
+    held = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2, lift_off_contact=True)
+    assert int(held.status) == Status.OK and int(held.cycles_completed) == 2
+    assert float(np.linalg.norm(np.asarray(held.x_final) - np.asarray(x0))) < 0.1

@@ -65,8 +65,9 @@ def register(sub) -> None:
         action="append",
         default=[],
         metavar="GAIT.json",
-        help="a gait (degree <= --order, e.g. one this command saved) that replaces one random "
-        "start, elevated to --order with the same curves; repeatable",
+        help="a gait (degree <= --order, e.g. one this command saved, or a thesis gait) that "
+        "replaces one random start, elevated to --order and with its lift phases ending at "
+        "their stops, the same curves; repeatable",
     )
     p.add_argument(
         "--resume",
@@ -107,6 +108,7 @@ def cmd_design(args) -> int:
     from ..gait import load_gaits
     from ..hybrid import simulate_reduced
     from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
+    from .space import stops_at_interval_ends
 
     space = _space(args)
     out = Path(args.out)
@@ -133,6 +135,21 @@ def cmd_design(args) -> int:
         raise CliError(f"--seed-gait: gaits {bad} have a degree above --order {space.degree}")
     if len(seed_gaits) > starts:
         raise CliError(f"--seed-gait gives {len(seed_gaits)} gaits, more than --starts {starts}")
+    # The design space identifies θe¹, θe³ with the stops: a seed (the thesis's gaits, say) that
+    # stops elsewhere is re-written with the same curves ending at its stops.
+    for i, g in enumerate(seed_gaits):
+        try:
+            seed_gaits[i], info = stops_at_interval_ends(g, space.impact)
+        except ValueError as err:
+            print(f"[design] note: --seed-gait {g.name!r} packed as given ({err})", file=sys.stderr)
+            continue
+        moved = max(abs(a - b) for a, b in zip(info["stops"], info["interval_ends"], strict=True))
+        if moved > 1e-9:
+            print(
+                f"[design] --seed-gait {g.name!r}: lift phases re-written to end at their stops "
+                f"θ*₁ = {info['stops'][0]:.6f}, θ*₃ = {info['stops'][1]:.6f} (same curves)",
+                file=sys.stderr,
+            )
     try:
         res = design(
             space,
