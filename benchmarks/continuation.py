@@ -28,6 +28,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
+from _weights import add_weight_argument, weight_overrides  # noqa: E402  (same folder)
 
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, ObjectiveWeights  # noqa: E402
@@ -61,13 +62,7 @@ def main(argv=None):
     ap.add_argument("--objective", default="torque", choices=("torque", "energy", "speed"))
     ap.add_argument("--torque-margin", type=float, default=0.25)
     ap.add_argument("--clearance-margin", type=float, default=0.003)
-    ap.add_argument(
-        "--weight",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="another ObjectiveWeights field, e.g. trailing_velocity=1e7; repeatable",
-    )
+    add_weight_argument(ap)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
     ap.add_argument("--out", required=True)
@@ -75,16 +70,10 @@ def main(argv=None):
     jax.config.update("jax_compilation_cache_dir", args.cache)
     t0 = time.perf_counter()
     gait = load_gait(args.gait)
-    extra = {}
-    for item in args.weight:
-        field, _, value = item.partition("=")
-        extra[field] = float(value)
-    try:
-        weights = ObjectiveWeights(
-            torque_margin=args.torque_margin, clearance_margin=args.clearance_margin, **extra
-        )
-    except TypeError as err:
-        ap.error(f"--weight: {err}")
+    extra = weight_overrides(ap, args.weight)
+    weights = ObjectiveWeights(
+        torque_margin=args.torque_margin, clearance_margin=args.clearance_margin, **extra
+    )
     settings = DesignSettings(steps=args.steps, closing_warmup=0, polish=args.starts)
     common = dict(
         stages=args.stages,

@@ -234,7 +234,7 @@ def markdown(result: dict) -> str:
     if any(r.get("full_contact_status") for r in result["rows"]):
         lines.append(
             "Full model: constraint PD from the nominal start, single-foot impacts; where the lifting "
-            "foot starts into the floor (trailing-foot v_y < 0 after the closing impact) also with the "
+            "foot starts into the floor (trailing-foot v_y < 0 after an impact) also with the "
             "complementary lift-off contact, which stops it there (‖Δx‖ then measures the departure "
             "from the reduced orbit that this causes)."
         )

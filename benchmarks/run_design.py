@@ -8,6 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
+from _weights import add_weight_argument, weight_overrides  # noqa: E402  (same folder)
 
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
@@ -39,6 +40,7 @@ ap.add_argument(
     help="trailing-foot lift-off velocity kept [m/s] without --realisable",
 )
 ap.add_argument("--objective-weights", default=None, help="JSON dict of cost weights (a mixed objective)")
+add_weight_argument(ap)
 ap.add_argument("--out", required=True)
 ap.add_argument("--save-dir", default=None)
 ap.add_argument("--cache", default="/tmp/semiquad_jax_cache")
@@ -57,6 +59,7 @@ overrides = {
     )
     if v is not None
 }
+overrides.update(weight_overrides(ap, a.weight))
 res = design(
     space,
     json.loads(a.objective_weights) if a.objective_weights else a.objective,

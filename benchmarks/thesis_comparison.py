@@ -36,7 +36,6 @@ import jax  # noqa: E402
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
-from semiquad_jax.design.space import stops_at_interval_ends  # noqa: E402
 from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
@@ -67,12 +66,10 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
     settings = DesignSettings(steps=args.steps, polish=min(16, args.starts))
     # --seed-published: the published gait replaces one random start (a local improvement of
     # the published design; with the C¹ rule its second columns of P2/P4 are re-derived).  Its
-    # lift phases stop before their interval ends; the design space identifies the two, so it
-    # is first re-written with the same curves ending at the stops (`stops_at_interval_ends`).
-    seed_gaits, repack = None, None
-    if args.seed_published:
-        seed, repack = stops_at_interval_ends(gait, "thesis")
-        seed_gaits = [seed]
+    # lift phases stop before their interval ends; the design space identifies the two, so
+    # design() first re-writes it with the same curves ending at the stops
+    # (`seed_starts`, `stops_at_interval_ends`).
+    seed_gaits = [gait] if args.seed_published else None
     res = design(
         space,
         kind,
@@ -97,7 +94,6 @@ def compare_one(entry: dict, gait, args, out_dir: Path) -> dict:
         feasible=res["counts"]["feasible"],
         design_wall_s=res["timings"]["total_s"],
         seeded_with_published=bool(args.seed_published),
-        published_repacked=repack,
     )
     if res["saved"]:
         best = next(r for r in res["results"] if r["feasible"])

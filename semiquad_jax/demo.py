@@ -3,7 +3,8 @@
 1. design a rigid-impact gait from random starts (``semiquad design``);
 2. verify it with the event-based simulator and in the 10-state model under constraint control;
 3. synthesise the orbitally stabilising controller (``semiquad control``: Riccati reference, SDP);
-4. run a perturbed closed-loop simulation (``semiquad closedloop``, θ̇0 error, 40 N m saturation);
+4. run a perturbed closed-loop simulation (``semiquad closedloop``, θ̇0 error, 40 N m saturation,
+   lift-off contact);
 5. write the gait, a summary and the figures to the output folder.
 
 Every stage is the corresponding CLI command run in-process, so the demo shows exactly what a
@@ -64,7 +65,8 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
 
     # 1. Design.
     _say(
-        t0, f"1/5 designing a rigid-impact gait (degree 3, medium step, energy) from {starts} random starts …"
+        t0,
+        f"1/5 designing a rigid-impact gait (degree 3, medium step, energy, 25 % torque margin) from {starts} random starts …",
     )
     design_dir = out / "design"
     argv = [
@@ -75,6 +77,11 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
         "medium",
         "--objective",
         "energy",
+        # A quarter of the torque limit kept for the controller: without it the cheapest-energy
+        # gait of this search ran at 39.1 N m, and under the 40 N m saturation a +0.1 rad/s
+        # error then never reached the impact.
+        "--torque-margin",
+        "0.25",
         "--starts",
         str(starts),
         "--seed",
@@ -139,7 +146,10 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     # 4. Perturbed closed loop.
     # The SDP gain where it is verified stabilising, else the periodic Riccati reference.
     law = "sdp" if control and control.get("spectral_radius_sdp", 2.0) < 1.0 else "reference"
-    _say(t0, f"4/5 closed loop ({law} law) with θ̇0 + 0.1 rad/s, 40 N m saturation, 5 cycles …")
+    _say(
+        t0,
+        f"4/5 closed loop ({law} law) with θ̇0 + 0.1 rad/s, 40 N m saturation, lift-off contact, 5 cycles …",
+    )
     if rc == 0:
         rc2, loop, err2 = _run_json(
             [
@@ -156,6 +166,10 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
                 "--cycles",
                 "5",
                 "--json",
+                # With the thesis's configurations the trailing foot leaves the closing impact
+                # moving into the floor (README, "The trailing foot after the closing impact");
+                # perturbed, the single-foot model then puts the lifting foot through it.
+                "--lift-off-contact",
             ]
         )
         summary["stages"]["closedloop"] = {

@@ -311,29 +311,29 @@ def test_cli_seed_gait_option(tmp_path, monkeypatch, capsys):
     assert len(calls) == n
 
 
-def test_cli_seed_gait_ending_off_its_stops_is_repacked(tmp_path, monkeypatch, capsys, thesis_gaits_file):
-    """A thesis gait as --seed-gait (thesis impact): its lift phases stop before θe¹, θe³, so
-    the seed handed to design() is the same cycle re-written to end at the simulated stops."""
-    from semiquad_jax.design.multistart import verify_config
+def test_seed_ending_off_its_stops_is_repacked(thesis_gaits_file):
+    """The thesis gaits as seeds of a thesis-mode space: their lift phases stop before θe¹, θe³,
+    so `seed_starts` re-writes each with the same curves ending at its simulated stops (the
+    packed seed is the published cycle); a seed whose cycle fails under the space's impact (all
+    of them under the rigid one) is packed as given, with the reason in `notes`."""
+    from semiquad_jax.design import DesignSpace
+    from semiquad_jax.design.multistart import seed_starts, verify_config
     from semiquad_jax.gait import load_gait
     from semiquad_jax.hybrid import simulate_reduced
 
-    monkeypatch.setattr(cli, "_enable_cache", lambda: None)
-    calls = []
-    monkeypatch.setattr(multistart, "design", _fake_design(calls))
-    out = str(tmp_path / "out")
-    args = ["design", "--quick", "--order", "3", "--step", "small", "--impact", "thesis", "--out", out]
-    assert cli.main([*args, "--starts", "8", "--seed-gait", str(thesis_gaits_file)]) == 0
-    seeds = {g.name: g for g in calls[-1]["seed_gaits"]}
-    assert len(seeds) == 5 and "re-written to end at their stops" in capsys.readouterr().err
     published = load_gait(thesis_gaits_file, "2_velocity_small")
     sol = simulate_reduced(published, config=verify_config("thesis"))
-    seed = seeds["2_velocity_small"]
+    space = DesignSpace(2, "small", "thesis", c1=False)
+    z, info = seed_starts(space, [published])
+    assert info["stop_shift"][0] > 0.05 and not info["notes"]
+    seed = space.to_gait(z[0])
     np.testing.assert_allclose(
-        [float(seed.theta_e1), float(seed.theta_e3)], np.asarray(sol.phases.theta_end)[[0, 2]], atol=1e-12
+        [float(seed.theta_e1), float(seed.theta_e3)], np.asarray(sol.phases.theta_end)[[0, 2]], atol=1e-9
     )
-    again = simulate_reduced(seed, config=verify_config("thesis"))
-    np.testing.assert_allclose(float(again.total_time), float(sol.total_time), rtol=1e-10)
+    fast = space.cycle(seed)
+    np.testing.assert_allclose(float(fast["T_tot"]), float(sol.total_time), rtol=1e-9)
+    _, as_given = seed_starts(DesignSpace(2, "small", "rigid"), [published])
+    assert as_given["stop_shift"] == [None] and "fails in phase" in as_given["notes"][0]
 
 
 # ---------------------------------------------------------------------------- continuation

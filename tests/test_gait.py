@@ -124,15 +124,15 @@ def test_reparametrise_keeps_the_polynomial(degree, u0, u1):
     the same polynomial (value and both θ-derivatives, inside and outside the new interval);
     over [0, 1] it is the identity and the new end points are the old curve's values."""
     pts = jax.random.normal(jax.random.PRNGKey(10 + degree), (4, degree + 1))
-    ta, tb = 0.4, 1.6
-    na, nb = ta + u0 * (tb - ta), ta + u1 * (tb - ta)
     new = reparametrise(pts, u0, u1)
     assert new.shape == pts.shape
-    for theta in (0.1, 0.5, 1.0, 1.9):
-        for a, b in zip(bezier(pts, ta, tb, theta), bezier(new, na, nb, theta), strict=True):
-            np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
-    np.testing.assert_allclose(new[:, 0], bezier(pts, ta, tb, na)[0], atol=1e-13)
-    np.testing.assert_allclose(new[:, -1], bezier(pts, ta, tb, nb)[0], atol=1e-13)
+    for ta, tb in ((0.4, 1.6), (1.6, 0.4)):  # increasing θ, and decreasing as in phases 3 and 4
+        na, nb = ta + u0 * (tb - ta), ta + u1 * (tb - ta)
+        for theta in (0.1, 0.5, 1.0, 1.9):
+            for a, b in zip(bezier(pts, ta, tb, theta), bezier(new, na, nb, theta), strict=True):
+                np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(new[:, 0], bezier(pts, ta, tb, na)[0], atol=1e-13)
+        np.testing.assert_allclose(new[:, -1], bezier(pts, ta, tb, nb)[0], atol=1e-13)
     np.testing.assert_allclose(reparametrise(pts, 0.0, 1.0), pts, atol=1e-15)
 
 

@@ -46,6 +46,12 @@ def register(sub) -> None:
         help="free start / front-impact configurations (step length of --step as a constraint)",
     )
     p.add_argument("--realisable", action="store_true", help="add the realisability penalties")
+    p.add_argument(
+        "--torque-margin",
+        type=float,
+        default=None,
+        help="fraction of the 40 N m limit kept free for a controller, in [0, 0.9] (default 0.02)",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
@@ -108,7 +114,7 @@ def cmd_design(args) -> int:
     from ..gait import load_gaits
     from ..hybrid import simulate_reduced
     from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
-    from .space import stops_at_interval_ends
+    from .objective import ObjectiveWeights
 
     space = _space(args)
     out = Path(args.out)
@@ -124,6 +130,11 @@ def cmd_design(args) -> int:
     t0 = time.perf_counter()
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
+    weights = None
+    if args.torque_margin is not None:
+        if not 0.0 <= args.torque_margin <= 0.9:
+            raise CliError(f"--torque-margin must be in [0, 0.9], got {args.torque_margin}")
+        weights = ObjectiveWeights(torque_margin=args.torque_margin)
     seed_gaits = []
     for path in args.seed_gait:
         try:
@@ -135,21 +146,6 @@ def cmd_design(args) -> int:
         raise CliError(f"--seed-gait: gaits {bad} have a degree above --order {space.degree}")
     if len(seed_gaits) > starts:
         raise CliError(f"--seed-gait gives {len(seed_gaits)} gaits, more than --starts {starts}")
-    # The design space identifies θe¹, θe³ with the stops: a seed (the thesis's gaits, say) that
-    # stops elsewhere is re-written with the same curves ending at its stops.
-    for i, g in enumerate(seed_gaits):
-        try:
-            seed_gaits[i], info = stops_at_interval_ends(g, space.impact)
-        except ValueError as err:
-            print(f"[design] note: --seed-gait {g.name!r} packed as given ({err})", file=sys.stderr)
-            continue
-        moved = max(abs(a - b) for a, b in zip(info["stops"], info["interval_ends"], strict=True))
-        if moved > 1e-9:
-            print(
-                f"[design] --seed-gait {g.name!r}: lift phases re-written to end at their stops "
-                f"θ*₁ = {info['stops'][0]:.6f}, θ*₃ = {info['stops'][1]:.6f} (same curves)",
-                file=sys.stderr,
-            )
     try:
         res = design(
             space,
@@ -157,6 +153,7 @@ def cmd_design(args) -> int:
             starts=starts,
             seed=args.seed,
             realisable=args.realisable,
+            weights=weights,
             settings=settings,
             save_dir=out,
             save_best=args.save,

@@ -154,7 +154,8 @@ def fast_cycle(
         tangential_force, friction ratio, theta, y = θ̇²; node w = 0 is the phase's rest end),
         nodes_w (N,), theta0, work_positive, torque_squared, step_length, impulse (2, 2),
         trailing_vy (2,), invariance_residual (closing impact, 4), points (effective, (4, 4, n+1)),
-        theta_plus (after the front impact), thetadot_plus (2,).
+        theta_plus (after the front impact), thetadot_plus (2,: the rates after the two impacts;
+        off the stop equality, r₃ ≠ 0, phase 3's own start rate is √S₃(θ*₃) = θ̇⁺ √(1 − r₃)).
     """
     params = RobotParams() if params is None else params
     ops = chebyshev_operators(nodes)
@@ -210,7 +211,8 @@ def fast_cycle(
     stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
     # Y of phase 3 from its rest end (Y(θ*₃) = 0 exactly, as phase 1 from θ*₁): the start rate
     # is then √S₃(θ*₃) instead of the impact's θ̇⁺, and r₃ (a penalty) measures the mismatch.
-    # Integrated forward from θ⁺ instead, an r₃ ≠ 0 would sit at the stop, where Y ≈ c w² + r₃
+    # Integrated forward from θ⁺ instead, an r₃ ≠ 0 would sit at the stop, where
+    # Y ≈ c w² + ψ(θ*₃) r₃ θ̇⁺²
     # makes T and ∫‖τ‖² dt hypersensitive to it (gradients of 10³ at a feasible point).
     ph3["y"] = ph3["psi"] * (src3 - ph3["source"])
 

@@ -607,7 +607,10 @@ def design(
                 verbose,
                 t0,
                 f"{len(z_seed)} seed gaits replace the first random starts "
-                f"(largest box clip {seed_info['max_clip']:.2g})",
+                f"(largest box clip {seed_info['max_clip']:.2g}; "
+                f"{sum(1 for m in seed_info['stop_shift'] if m and m > 1e-9)} re-written to end at their stops"
+                + (f"; packed as given: {'; '.join(seed_info['notes'])}" if seed_info["notes"] else "")
+                + ")",
             )
 
     # The batch over the devices (padded to a multiple of their number), or as is on one device.
@@ -868,22 +871,39 @@ def design(
     )
 
 
-def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
+def seed_starts(space: DesignSpace, gaits, repack: bool = True) -> tuple[jax.Array, dict]:
     """Unconstrained vectors of `space` for `gaits` (elevated to its degree), and a JSON-able
     info dict: ``count``, ``degrees`` (of the given gaits), ``clip`` (per gait, the largest
     change of a physical parameter by the box clipping; 0 when every parameter is inside its
-    box), ``max_clip`` and a ``fingerprint`` (rounded parameters, for checkpoints).
+    box), ``max_clip``, ``stop_shift`` (per gait, how far `repack` moved θe¹, θe³; None where
+    the gait was packed as given), ``notes`` (why) and a ``fingerprint`` (rounded parameters,
+    for checkpoints).
+
+    With `repack` (default) each gait is first re-written with the same curves ending at its
+    simulated stops (:func:`~.space.stops_at_interval_ends`), since the space identifies
+    θe¹, θe³ with the stops: a gait that stops elsewhere (the thesis's) would otherwise be packed
+    as a different gait.  A gait whose cycle fails under the space's impact is packed as given.
 
     Raises:
         ValueError: a gait of higher degree than the space.
     """
-    zs, clips, degrees = [], [], []
+    from .space import stops_at_interval_ends
+
+    zs, clips, degrees, shifts, notes = [], [], [], [], []
     for g in gaits:
         if g.degree > space.degree:
             raise ValueError(
                 f"`seed_gaits` entry {g.name!r} has degree {g.degree} > the space's {space.degree}"
             )
         degrees.append(int(g.degree))
+        shift = None
+        if repack:
+            try:
+                g, moved = stops_at_interval_ends(g, space.impact)
+                shift = max(abs(a - b) for a, b in zip(moved["stops"], moved["interval_ends"], strict=True))
+            except ValueError as err:
+                notes.append(str(err))
+        shifts.append(shift)
         ge = g.elevated(space.degree)
         x = space.gait_to_physical(ge)
         z = space.from_gait(ge)
@@ -895,6 +915,8 @@ def seed_starts(space: DesignSpace, gaits) -> tuple[jax.Array, dict]:
         degrees=degrees,
         clip=clips,
         max_clip=max(clips),
+        stop_shift=shifts,
+        notes=notes,
         fingerprint=np.round(np.asarray(jax.vmap(space.to_physical)(z)), 10).tolist(),
     )
     return z, info

@@ -371,11 +371,12 @@ def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None =
     replaced by its effective value, and θe¹, θe³ become the stops.  The reduced orbit is unchanged.
 
     Returns:
-        (gait, info) with info the old interval ends, the stops and the largest change of the
-        simulated cycle time (``dT``) and of the final rate (``dthetadot``) between the two.
+        (gait, info) with info the old interval ends, the stops, and the differences of the
+        simulated cycle time (``dT``) and of the rate after the cycle (``dthetadot``) between the two.
 
     Raises:
-        ValueError: the gait does not complete its cycle (names the phase and why).
+        ValueError: the gait does not complete its cycle (names the phase and why), or the
+            re-written gait is not the same cycle to 1e-8.
     """
     from ..hybrid import Status, simulate_reduced, status_message
     from .multistart import verify_config
@@ -402,4 +403,9 @@ def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None =
         dT=abs(float(check.total_time) - float(sol.total_time)),
         dthetadot=abs(float(check.thetadot_final) - float(sol.thetadot_final)),
     )
+    if int(check.status) != Status.OK or not (info["dT"] < 1e-8 and info["dthetadot"] < 1e-8):
+        raise ValueError(
+            f"gait {gait.name!r} re-written to end at its stops is not the same cycle "
+            f"({status_message(int(check.status))}; ΔT {info['dT']:.2e} s, Δθ̇ {info['dthetadot']:.2e} rad/s)"
+        )
     return out, info
