@@ -22,14 +22,14 @@ every designed gait is verified with it.
 
 from __future__ import annotations
 
+import functools
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
-from .. import model, reduced
+from .. import model
 from ..gait import PHASE_DIRECTION, Gait, PhaseCurve, double_support_angle
 from ..impact import impact_map, relabel
 from ..params import RobotParams
@@ -63,9 +63,8 @@ class _Curve(PhaseCurve):
         )
 
 
-def chebyshev_operators(nodes: int):
-    """Chebyshev–Lobatto nodes on [0, 1], the cumulative integration matrix Q with
-    (Q f)_j ≈ ∫_0^{w_j} f dw, and the Clenshaw–Curtis weights (last row of Q)."""
+@functools.lru_cache(maxsize=32)
+def _chebyshev_numpy(nodes: int):
     n = nodes - 1
     x = -np.cos(np.pi * np.arange(nodes) / n)  # ascending, −1..1
     vinv = np.linalg.inv(cheb.chebvander(x, n))
@@ -74,15 +73,107 @@ def chebyshev_operators(nodes: int):
         q[:, j] = cheb.chebval(x, cheb.chebint(vinv[:, j], lbnd=-1.0))
     w = 0.5 * (x + 1.0)
     q = 0.5 * q  # dw = dx / 2
+    return w, q
+
+
+def chebyshev_operators(nodes: int):
+    """Chebyshev–Lobatto nodes on [0, 1], the cumulative integration matrix Q with
+    (Q f)_j ≈ ∫_0^{w_j} f dw, and the Clenshaw–Curtis weights (last row of Q)."""
+    w, q = _chebyshev_numpy(nodes)
     return jnp.asarray(w), jnp.asarray(q), jnp.asarray(q[-1])
 
 
-def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, ops):
-    """Solve one phase on the w grid. Returns a dict of node values and integrals."""
+def _chain_constants(params):
+    """Constants of the closed-form chain algebra.  Link i's centre of mass is
+    p_ci = Σ_j W_ij u(a_j), u(a) = (cos a, sin a), a = S q the absolute angles (S lower-triangular
+    ones), W_ij = l_j for j < i and the centre offset for j = i.  Then (DESIGN.md §2, the energies
+    of model.py written out) M = Sᵀ (K ∘ cos(a_j − a_l) + diag I) S + N I_m diag(0, 1, 1, 1, 1),
+    C(q, q̇) q̇ = Sᵀ (K ∘ sin(a_j − a_l)) ȧ², G = g Sᵀ (w ∘ cos a), with K = Wᵀ diag(m) W and
+    w = Wᵀ m; the stance-foot force is Σ_j w_j (u′(a_j) ä_j − u(a_j) ȧ_j²) + m_tot g e_y."""
+    offset = jnp.concatenate([params.length[:3] - params.com[:3], params.com[3:]])
+    weights = jnp.tril(jnp.ones((5, 5)), -1) * params.length[None, :] + jnp.diag(offset)
+    k = weights.T @ (params.mass[:, None] * weights)
+    return k, weights.T @ params.mass
+
+
+def node_terms(params, curve: PhaseCurve, theta, basis=None) -> dict:
+    """The model's terms at the nodes `theta` (N,) of one phase, in one pass: α, β, γ of the
+    passive row (what the quadrature needs) and the pieces :func:`node_samples` turns into
+    torques and forces once Y is known (no second evaluation of M, C, G).
+
+    The curve is evaluated by `basis` (the Bernstein matrices of :func:`node_basis` at the
+    phase's fixed node parameters) where given, else at `theta`.  Arrays are (…, N), the node
+    axis last."""
+    p = curve.points
+    width = curve.theta_b - curve.theta_a
+    if basis is None:
+        s = (theta - curve.theta_a) / width
+        n = p.shape[-1] - 1
+        basis = (_bernstein(n, s), _bernstein(n - 1, s), _bernstein(n - 2, s))
+    b0, b1, b2 = basis
+    n = p.shape[-1] - 1
+    d1 = n * (p[:, 1:] - p[:, :-1])
+    d2 = (n - 1) * (d1[:, 1:] - d1[:, :-1])
+    phi, dphi, ddphi = p @ b0, (d1 @ b1) / width, (d2 @ b2) / width**2  # (4, N)
+    q = jnp.concatenate([theta[None], phi])
+    a = jnp.cumsum(q, axis=0)  # absolute angles (5, N)
+    rate = 1.0 + jnp.concatenate([jnp.zeros_like(theta)[None], jnp.cumsum(dphi, axis=0)])  # ȧ/θ̇
+    curv = jnp.concatenate([jnp.zeros_like(theta)[None], jnp.cumsum(ddphi, axis=0)])  # S q̄″
+    k, wm = _chain_constants(params)
+    c, sn = jnp.cos(a), jnp.sin(a)
+    kc = k[:, :, None] * (c[:, None] * c[None] + sn[:, None] * sn[None])  # K ∘ cos(a_j − a_l)
+    ks = k[:, :, None] * (sn[:, None] * c[None] - c[:, None] * sn[None])  # K ∘ sin(a_j − a_l)
+    inertia = params.inertia[:, None]
+    v_rate = jnp.sum(kc * rate[None], axis=1) + inertia * rate  # X S q̄′ (segment space)
+    v_curv = jnp.sum(kc * curv[None], axis=1) + inertia * curv  # X S q̄″
+    v_bias = jnp.sum(ks * (rate**2)[None], axis=1)  # (K ∘ sin) (S q̄′)², C q̄′ q̄′ before Sᵀ
+    v_grav = params.gravity * wm[:, None] * c
+    ws, wc = wm[:, None] * sn, wm[:, None] * c
+    heights = jnp.cumsum(params.length[:, None] * sn, axis=0)  # joints 1..5 (5 = swing foot)
+    return dict(
+        theta=theta,
+        dphi=dphi,
+        ddphi=ddphi,
+        # Row 1 of Sᵀ(·) is the sum over segments.
+        alpha=jnp.sum(v_rate, axis=0),
+        beta=jnp.sum(v_curv + v_bias, axis=0),
+        gamma=jnp.sum(v_grav, axis=0),
+        v_rate=v_rate,
+        v_second=v_curv + v_bias,
+        v_grav=v_grav,
+        # Force pieces: F = θ̈ f_acc + Y f_vel + m_tot g e_y.
+        f_acc=jnp.stack([-jnp.sum(ws * rate, axis=0), jnp.sum(wc * rate, axis=0)]),
+        f_vel=jnp.stack(
+            [
+                -jnp.sum(ws * curv, axis=0) - jnp.sum(wc * rate**2, axis=0),
+                jnp.sum(wc * curv, axis=0) - jnp.sum(ws * rate**2, axis=0),
+            ]
+        ),
+        foot_height=heights[4],
+        joint_height=jnp.min(heights[:4], axis=0),
+    )
+
+
+def node_basis(degree: int, nodes: int) -> dict:
+    """Bernstein matrices (b_n, b_{n−1}, b_{n−2}), each (n+1−k, N), at the fixed node parameters
+    of the phases: s = w² for a swing phase (rest end at the curve's start) and s = 1 − w² for a
+    lift phase (rest end at the curve's end)."""
+    w = _chebyshev_numpy(nodes)[0]
+
+    def mats(s):
+        return tuple(
+            jnp.asarray(np.stack([math.comb(m, i) * (1.0 - s) ** (m - i) * s**i for i in range(m + 1)]))
+            for m in (degree, degree - 1, degree - 2)
+        )
+
+    return {"swing": mats(w**2), "lift": mats(1.0 - w**2)}
+
+
+def phase_quadrature(a, b, g, delta, lift: bool, ops, y_start=0.0) -> dict:
+    """The spectral integrals of one phase on the w grid from α, β, γ at its nodes; `delta` is
+    o − e (other end minus rest end).  Returns ψ, the source S, Y and dθ/dw at the nodes."""
     w, q, cc = ops
-    theta = rest_end + (other_end - rest_end) * w**2
-    dtheta_dw = 2.0 * (other_end - rest_end) * w
-    a, b, g = jax.vmap(lambda th: reduced.alpha_beta_gamma(params, curve, th))(theta)
+    dtheta_dw = 2.0 * delta * w
     f_beta = (b / a) * dtheta_dw
     # Integrals from the phase start: w = 1 for a lift phase (starts at o), w = 0 for a swing.
     cum = q @ f_beta
@@ -94,7 +185,33 @@ def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, 
     cum_s = q @ f_src
     source = cum_s - cum_s[-1] if lift else cum_s
     y = psi * (y_start - source)
-    return dict(theta=theta, alpha=a, beta=b, gamma=g, psi=psi, source=source, y=y, dtheta_dw=dtheta_dw)
+    return dict(psi=psi, source=source, y=y, dtheta_dw=dtheta_dw)
+
+
+def _phase(params, curve: PhaseCurve, rest_end, other_end, y_start, lift: bool, ops, basis=None):
+    """Solve one phase on the w grid. Returns a dict of node values and integrals."""
+    w = ops[0]
+    theta = rest_end + (other_end - rest_end) * w**2
+    terms = node_terms(params, curve, theta, basis)
+    quad = phase_quadrature(
+        terms["alpha"], terms["beta"], terms["gamma"], other_end - rest_end, lift, ops, y_start
+    )
+    return dict(terms, **quad)
+
+
+def node_samples(params, terms: dict, y, direction) -> tuple:
+    """Torques (N, 4), swing-foot height, lowest joint height, stance-foot force (N, 2) and Φ′
+    (N, 4) at the nodes of one phase, from its node terms and Y = θ̇² (Y = 0 at the rest node):
+    M q̈ + C q̇ + G with q̈ = q̄′θ̈ + q̄″Y and C q̇ = Y C(q̄′) q̄′, θ̈ = −(βY + γ)/α."""
+    del direction  # the torques and forces depend on θ̇² only
+    acc = -(terms["beta"] * y + terms["gamma"]) / terms["alpha"]
+    seg = terms["v_rate"] * acc + terms["v_second"] * y + terms["v_grav"]
+    generalized = jnp.cumsum(seg[::-1], axis=0)[::-1]  # Sᵀ: sums over the segments j ≥ k
+    qdd = terms["dphi"] * acc + terms["ddphi"] * y
+    tau = generalized[1:] + params.gear_ratio * params.rotor_inertia * qdd
+    mass = jnp.sum(params.mass)
+    force = terms["f_acc"] * acc + terms["f_vel"] * y + jnp.stack([0.0, mass * params.gravity])[:, None]
+    return tau.T, terms["foot_height"], terms["joint_height"], force.T, terms["dphi"].T
 
 
 def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
@@ -162,6 +279,7 @@ def fast_cycle(
     w, q, cc = ops
     impact_fn = impact_map(impact)
     n = gait.degree
+    basis = node_basis(n, nodes)
     pts = gait.points
     theta0 = double_support_angle(params, pts[0, :, 0])
     stop1, stop3 = gait.theta_e1, gait.theta_e3
@@ -180,7 +298,7 @@ def fast_cycle(
         direction, _ = closing_impact_direction(params, pts[3], stop3, impact)
         p1 = p1.at[:, 1].set(p1[:, 0] + direction * (stop1 - theta0) / n)
     c1_curve = _Curve(p1, theta0, stop1)
-    ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops)
+    ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops, basis["lift"])
     # With y_start = 0 the solution is −ψ S; the stop condition gives Y0 = S(θ*₁) (at w = 0).
     y0 = ph1["source"][0]
     thetadot0 = jnp.sqrt(jnp.maximum(y0, eps))
@@ -191,7 +309,7 @@ def fast_cycle(
     if c1:
         p2 = p2.at[:, 1].set(p2[:, 0] + slope_end(p1, theta0, stop1) * (end2 - stop1) / n)
     c2 = _Curve(p2, stop1, end2)
-    ph2 = _phase(params, c2, stop1, end2, 0.0, False, ops)
+    ph2 = _phase(params, c2, stop1, end2, 0.0, False, ops, basis["swing"])
 
     # Front-foot impact at θ_end2.
     qm, dqm, _ = c2.full(end2)
@@ -206,7 +324,7 @@ def fast_cycle(
     if hzd:
         p3 = p3.at[:, 1].set(p3[:, 0] + (qd_new[1:] / safe_rate_p) * (stop3 - theta_p) / n)
     c3 = _Curve(p3, theta_p, stop3)
-    ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops)
+    ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops, basis["lift"])
     src3 = ph3["source"][0]  # S₃(θ*₃), integral from θ⁺
     stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
     # Y of phase 3 from its rest end (Y(θ*₃) = 0 exactly, as phase 1 from θ*₁): the start rate
@@ -221,7 +339,7 @@ def fast_cycle(
     if c1:
         p4 = p4.at[:, 1].set(p4[:, 0] + slope_end(p3, theta_p, stop3) * (end4 - stop3) / n)
     c4 = _Curve(p4, stop3, end4)
-    ph4 = _phase(params, c4, stop3, end4, 0.0, False, ops)
+    ph4 = _phase(params, c4, stop3, end4, 0.0, False, ops, basis["swing"])
     qm2, dqm2, _ = c4.full(end4)
     rate_m2 = jnp.sqrt(jnp.maximum(ph4["y"][-1], eps))
     hit2 = impact_fn(params, qm2, dqm2 * rate_m2)
@@ -250,22 +368,7 @@ def fast_cycle(
         # θ̇ = 0 at the rest node w = 0 by construction; a safe square root elsewhere (√ at 0 has
         # an infinite derivative).
         y = y.at[0].set(0.0)
-        pos = y > 0
-        rate = d_k * jnp.where(pos, jnp.sqrt(jnp.where(pos, y, 1.0)), 0.0)
-
-        def sample(theta, yy, rt, al, be, ga, curve=curve):
-            acc = -(be * yy + ga) / al
-            qq, qd, qdd = reduced.joint_state(curve, theta, rt, acc)
-            mass, bias, grav = model.dynamics_terms(params, qq, qd)
-            tau = (mass @ qdd + bias + grav)[1:]
-            joints = model.joint_positions(params, qq)
-            force = model.stance_foot_force(params, qq, qd, qdd)
-            dphi = curve(theta)[1]
-            return tau, joints[5, 1], jnp.min(joints[1:5, 1]), force, dphi
-
-        tau, foot, joint, force, dphi = jax.vmap(sample)(
-            ph["theta"], y, rate, ph["alpha"], ph["beta"], ph["gamma"]
-        )
+        tau, foot, joint, force, dphi = node_samples(params, dict(ph, curve=curve), y, d_k)
         # Positive work: max(τ_i Φ_i′ d_k, 0) |dθ|; ∫‖τ‖² dt = ∫‖τ‖² |dθ| / √Y.
         abs_dtheta = jnp.abs(ph["dtheta_dw"])
         work_pos = work_pos + cc @ (jnp.sum(jnp.maximum(tau * dphi * d_k, 0.0), axis=1) * abs_dtheta)
