@@ -17,8 +17,13 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/semiquad demo --out out
 
+# Two pytest-xdist workers (the 2 cores), each test file on one worker (module fixtures built once);
+# the compilation cache in .jax_cache/ is shared by the workers and kept between runs (tests/conftest.py).
+# Slow tests included; `$(BIN)/python -m pytest -m "not slow" tests` skips them.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check semiquad_jax tests benchmarks experiments
@@ -28,4 +33,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/speed.py --quick --out benchmarks/results/speed_quick.json
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out .pytest_cache .jax_cache

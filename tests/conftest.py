@@ -8,17 +8,39 @@ under it) and in `reduced.speed_profile` ((64, 1) panel half-widths times the (8
 
 The thesis's gaits live in the shared folder beside the checkout (`../shared/reference`); tests
 that need them are skipped, with the reason, where that folder is missing.
+
+Compiles dominate the suite's time, so the test run keeps a persistent XLA compilation cache in
+the checkout (`.jax_cache/`, git-ignored; `SEMIQUAD_JAX_CACHE` overrides it).  It is exported in
+the environment, so the subprocesses the tests start (the CLI, scripts) and the pytest-xdist
+workers (`make test` runs `pytest -n 2`) share it: a function compiled once is loaded, not
+recompiled, by the others.  Set it here, not in a test module: a module that sets its own cache
+directory at import changes it for every test after it.
+
+Fixtures that compile (a jitted simulator, a designed gait) should be `scope="session"` or
+`"module"` and live where their users are; with `--dist loadfile` a module runs in one worker, so
+a module-scoped fixture is built once per run.  Mark a test `@pytest.mark.slow` only when it is
+genuinely long (over ~30 s on an idle machine) and cannot be made cheaper; `make test` and CI run
+the slow tests too (`pytest -m "not slow"` skips them locally).
 """
 
-import semiquad_jax  # noqa: F401  (first: enables float64 before any array exists)
-
-# isort: split
-import json
+import os
 from pathlib import Path
 
-import pytest
+_CACHE = os.environ.setdefault("SEMIQUAD_JAX_CACHE", str(Path(__file__).resolve().parents[1] / ".jax_cache"))
 
-from semiquad_jax.gait import load_gaits
+import semiquad_jax  # noqa: E402, F401  (first of the package: enables float64 before any array exists)
+
+# isort: split
+import json  # noqa: E402
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+# Cache every compile of half a second or more (the default, 1 s, leaves many of the tests' out).
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+from semiquad_jax.gait import load_gaits  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 THESIS_GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"

@@ -27,8 +27,7 @@ from semiquad_jax.gait import double_support_angle, load_gait
 from semiquad_jax.hybrid import Status, simulate_reduced
 from semiquad_jax.params import RobotParams
 
-# Compiles dominate the run time of these tests; reuse them across runs.
-jax.config.update("jax_compilation_cache_dir", "/tmp/semiquad_jax_cache")
+# Compiles dominate the run time of these tests: tests/conftest.py keeps a persistent cache.
 
 DATA = Path(__file__).resolve().parents[1] / "semiquad_jax" / "data"
 

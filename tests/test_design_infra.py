@@ -27,9 +27,9 @@ from semiquad_jax import cli
 from semiquad_jax.design import DesignSettings, DesignSpace, design, multistart
 from semiquad_jax.design.multistart import CheckpointError, DesignInterrupted, load_checkpoint
 
-# Compiles dominate the run time of these tests; reuse them across runs.
-CACHE = "/tmp/semiquad_jax_cache"
-jax.config.update("jax_compilation_cache_dir", CACHE)
+# Compiles dominate the run time of these tests: tests/conftest.py keeps a persistent cache, which
+# the subprocess below shares.
+CACHE = jax.config.jax_compilation_cache_dir
 
 SETTINGS = DesignSettings(steps=6, chunk=2, polish=2, polish_iterations=2)  # 3 Adam chunks
 STARTS, SEED = 4, 0
