@@ -117,7 +117,7 @@ def main(argv=None):
             path,
             metadata=dict(command=report["command"], metrics=best["metrics"], space=res["result"]["space"]),
         )
-        check = simulate_summary(res["gait"], impact, full=True, cycles=2)
+        check = simulate_summary(res["gait"], impact, full=True, cycles=2, lift_off_contact=False)
         report.update(
             saved=str(path),
             metrics=best["metrics"],

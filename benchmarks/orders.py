@@ -119,7 +119,7 @@ def run(args, out: Path | None = None) -> dict:
                         dict(space=space.describe(), objective=objective, metrics=best["metrics"]),
                     )
                     row["gait_file"] = str(path)
-                check = simulate_summary(best_gait, impact, full=True, cycles=2)
+                check = simulate_summary(best_gait, impact, full=True, cycles=2, lift_off_contact=False)
                 fm = check["full"]
                 row.update(
                     simulate_feasible=check["feasible"],
@@ -132,7 +132,7 @@ def run(args, out: Path | None = None) -> dict:
                 if impact == "rigid" and min(check["trailing_foot_vy"]) < 0:
                     # The lifting foot starts into the floor: the single-foot impact model lets
                     # it sink (µm; the swing-foot event may or may not see it), the complementary
-                    # contact stops it there (`semiquad closedloop --lift-off-contact`).
+                    # contact (the full model's default) stops it there.
                     fc = simulate_summary(best_gait, impact, full=True, cycles=2, lift_off_contact=True)[
                         "full"
                     ]

@@ -13,7 +13,9 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+from .summary import simulate_summary
+
+__all__ = ["main", "simulate_summary"]
 
 
 class CliError(Exception):
@@ -40,69 +42,10 @@ def _load(path: str, gait_id: str | None):
         raise CliError(str(err)) from None
 
 
-def _config(impact: str):
-    """The simulator of record for verification: tight tolerances, so that the 1e-9 periodicity
-    test of a feasible gait measures the gait, not the solver."""
-    from .hybrid import SimConfig
-
-    return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12)
-
-
-def simulate_summary(
-    gait, impact: str = "rigid", full: bool = False, cycles: int = 1, lift_off_contact: bool = False
-) -> dict:
-    """Simulate a gait (reduced model; optionally the full model under constraint control for
-    `cycles` cycles from the nominal start, with the 10-state periodicity residual of each cycle;
-    `lift_off_contact`: the full model's complementary contact of the lifting foot, see
-    :func:`~semiquad_jax.full.simulate_full`)."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from .full import ConstraintPD, nominal_start, simulate_full
-    from .hybrid import simulate_reduced
-    from .metrics import gait_metrics, metrics_to_json
-
-    config = _config(impact)
-    sol = simulate_reduced(gait, config=config)
-    out = metrics_to_json(gait_metrics(sol))
-    out = {"id": gait.name, "impact": impact, "degree": gait.degree, **out}
-    if full:
-        if out["status"] != "ok":
-            out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
-        else:
-            x0 = nominal_start(sol)
-            fs = simulate_full(
-                sol, x0, ConstraintPD(), config=config, cycles=cycles, lift_off_contact=lift_off_contact
-            )
-            final = np.asarray(fs.x_final)
-            # State at the start of every completed cycle (after its closing impact).
-            starts = np.asarray(fs.x_start)[4::4]
-            per_cycle = [float(np.linalg.norm(x - np.asarray(x0))) for x in starts] + [
-                float(np.linalg.norm(final - np.asarray(x0)))
-            ]
-            out["full"] = {
-                "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
-                "failed_phase": int(fs.failed_phase) or None,
-                "cycles": int(cycles),
-                "lift_off_contact": bool(lift_off_contact),
-                "cycles_completed": int(fs.cycles_completed),
-                "T_tot": float(jnp.sum(fs.duration[:4])),
-                "phase_times": np.asarray(fs.duration).tolist(),
-                "max_abs_torque": float(fs.max_abs_torque),
-                "periodicity_residual_state": (final - np.asarray(x0)).tolist(),
-                "periodicity_residual_norm": float(np.linalg.norm(final - np.asarray(x0))),
-                "periodicity_residual_norm_per_cycle": per_cycle[: int(fs.cycles_completed)],
-            }
-    return out
-
-
-def _status_name(code) -> str:
-    from .hybrid import Status
-
-    return Status(int(code)).name.lower()
-
-
 def _print_summary(out: dict) -> None:
+    from .metrics import MARGIN_KEYS, MARGIN_UNITS
+    from .summary import contact_line
+
     print(f"gait {out['id']} (degree {out['degree']}, {out['impact']} impact): {out['message']}")
     if out["status"] != "ok":
         print(
@@ -137,6 +80,19 @@ def _print_summary(out: dict) -> None:
     ]
     for name, value in rows:
         print(f"  {name:<26} {value}")
+    margins = out.get("margins")
+    if margins:
+        cells = []
+        for key in MARGIN_KEYS:
+            v = margins[key]
+            unit = MARGIN_UNITS[key]
+            cells.append(f"{key} " + ("—" if v is None else f"{v:+.4g}" + (f" {unit}" if unit else "")))
+        print(f"  {'margins (> 0: inside)':<26} " + ", ".join(cells))
+    if out["status"] == "ok" and out.get("min_clearance") is not None and out["min_clearance"] < 0:
+        print(
+            f"  warning: the swing foot dips {-1000.0 * out['min_clearance']:.3f} mm below the floor "
+            f"(within the floor tolerance {1000.0 * out['floor_tolerance']:.3g} mm, so the cycle is kept)"
+        )
     if "full" in out:
         f = out["full"]
         if f.get("status") == "skipped":
@@ -147,18 +103,72 @@ def _print_summary(out: dict) -> None:
                 f"  full model (constraint PD): {f['status']}, {f['cycles_completed']}/{f['cycles']} cycles, "
                 f"T_tot {f['T_tot']:.4f} s, max |τ| {f['max_abs_torque']:.2f} N m, |x − x0| after each cycle: {per}"
             )
+            if f["lift_off_contact"]:
+                print("  " + contact_line(f["contacts"]))
+            else:
+                print("  lift-off contact: off (--no-lift-off-contact)")
+
+
+def _print_table(rows: list) -> None:
+    """One line per gait of a multi-gait file."""
+    print(f"{'id':<22} {'status':<20} {'T_tot [s]':>10} {'|Δθ̇| [rad/s]':>14}  feasible / realisable")
+    for r in rows:
+        if r["status"] == "invalid":
+            print(f"{r['id']:<22} {'invalid':<20} {'—':>10} {'—':>14}  —   ({r['message']})")
+            continue
+        status = r["status"] if r["status"] == "ok" else f"{r['status']} (ph {r['failed_phase']})"
+        t_tot = "—" if r.get("T_tot") is None else f"{r['T_tot']:.4f}"
+        per = r["periodicity_residual"]["thetadot"]
+        per = "—" if per is None or r["status"] != "ok" else f"{abs(per):.1e}"
+        flags = f"{r['feasible']} / {r['realisable']}"
+        if r["status"] == "ok" and r.get("min_clearance") is not None and r["min_clearance"] < 0:
+            flags += f"   (swing foot dips {-1000.0 * r['min_clearance']:.2f} mm, within ε)"
+        print(f"{r['id']:<22} {status:<20} {t_tot:>10} {per:>14}  {flags}")
 
 
 def cmd_simulate(args) -> int:
-    gait = _load(args.file, args.id)
+    from .summary import simulate_file
+
     if args.cycles < 1:
         raise CliError(f"--cycles must be >= 1, got {args.cycles}")
-    out = simulate_summary(gait, args.impact, args.full, args.cycles)
+    try:
+        out = simulate_file(
+            args.file,
+            args.id,
+            args.impact,
+            args.full,
+            args.cycles,
+            lift_off_contact=args.lift_off_contact,
+            floor_tolerance=args.floor_tolerance,
+        )
+    except (ValueError, KeyError, TypeError) as err:
+        raise CliError(str(err)) from None
     if args.json:
         print(json.dumps(out))
+    elif isinstance(out, list):
+        _print_table(out)
     else:
         _print_summary(out)
     return 0
+
+
+def add_lift_off_flags(p) -> None:
+    """--no-lift-off-contact (and the old --lift-off-contact, now the default, accepted as a no-op)."""
+    p.add_argument(
+        "--no-lift-off-contact",
+        dest="lift_off_contact",
+        action="store_false",
+        help="turn off the floor's contact at a lifting foot (default on: a lifting foot that starts "
+        "moving into the floor is stopped by an inelastic contact impulse; off, such a start fails "
+        "as foot_through_floor)",
+    )
+    p.add_argument(
+        "--lift-off-contact",
+        dest="lift_off_contact",
+        action="store_true",
+        help="the default; accepted so that older scripts keep working",
+    )
+    p.set_defaults(lift_off_contact=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,7 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="simulate one gait cycle and print its metrics")
     p.add_argument("file", help="gait JSON (our format or the thesis format)")
-    p.add_argument("--id", default=None, help="gait id inside the file (default: the first)")
+    p.add_argument(
+        "--id",
+        default=None,
+        help="gait id inside the file (default: every gait of a multi-gait file, one line each)",
+    )
     p.add_argument(
         "--impact",
         choices=("rigid", "thesis"),
@@ -176,7 +190,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--full", action="store_true", help="also run the 10-state model under constraint control")
     p.add_argument("--cycles", type=int, default=3, help="cycles of the --full run (default 3)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--floor-tolerance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="how far [m] the swing foot may dip below the floor before the cycle fails "
+        "(thesis default 0.01, the thesis's ε; rigid default and maximum 1e-6, numerical)",
+    )
+    add_lift_off_flags(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object (a list for a multi-gait file)")
     p.set_defaults(func=cmd_simulate)
 
     for register in _extra_commands():

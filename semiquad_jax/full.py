@@ -19,6 +19,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 
 from . import model
@@ -36,6 +37,7 @@ __all__ = [
     "nominal_start",
     "perturb_state",
     "bump_floor",
+    "contact_report",
     "ERROR_NAMES",
 ]
 
@@ -147,7 +149,7 @@ def simulate_full(
     cycles: int = 1,
     saturate: bool = True,
     floor=None,
-    lift_off_contact: bool = False,
+    lift_off_contact: bool = True,
 ) -> FullSolution:
     """Simulate the full hybrid model for `cycles` cycles from state `x0`.
 
@@ -162,8 +164,10 @@ def simulate_full(
         lift_off_contact: at the start of every lift phase (the initial state and after each
             impact), a lifting foot whose velocity points into the floor is stopped by an
             inelastic contact impulse (:func:`~semiquad_jax.impact.lift_off_contact`) instead
-            of going through it; `contact_impulses` records the impulses.  Off by default (the
-            single-foot impact model, in which such a start fails as FOOT_THROUGH_FLOOR).
+            of going through it; `contact_impulses` records the impulses and
+            :func:`contact_report` counts them.  On by default: a floor that a foot cannot go
+            through is physics.  Off gives the bare single-foot impact model, in which such a
+            start fails as FOOT_THROUGH_FLOOR.
     """
     if int(cycles) < 1:
         raise ValueError(f"`cycles` must be >= 1, got {cycles}")
@@ -183,6 +187,26 @@ def simulate_full(
         floor,
         bool(lift_off_contact),
     )
+
+
+def contact_report(res: FullSolution) -> dict:
+    """How often the floor had to hold a lifting foot in a full-order run (host-side, JSON-able).
+
+    Returns:
+        ``count`` (contact impulses in the run), ``per_cycle`` (counts per started cycle),
+        ``phases`` (the run's phase numbers 1.. where one acted), ``max_impulse`` [N s] (largest
+        ‖I‖) and ``max_normal_impulse`` [N s].  All zero on an orbit whose trailing foot lifts off.
+    """
+    imp = np.asarray(res.contact_impulses)
+    acted = np.linalg.norm(imp, axis=1) > 0
+    cycles = imp.shape[0] // 4
+    return {
+        "count": int(acted.sum()),
+        "per_cycle": [int(c) for c in acted.reshape(cycles, 4).sum(axis=1)],
+        "phases": [int(i) + 1 for i in np.flatnonzero(acted)],
+        "max_impulse": float(np.linalg.norm(imp, axis=1).max(initial=0.0)),
+        "max_normal_impulse": float(imp[:, 1].max(initial=0.0)),
+    }
 
 
 @eqx.filter_jit

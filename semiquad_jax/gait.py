@@ -40,8 +40,10 @@ __all__ = [
     "Gait",
     "PhaseCurve",
     "double_support_angle",
+    "load_entries",
     "load_gaits",
     "load_gait",
+    "THETA_E_RANGE",
     "save_gait",
     "PHASE_DIRECTION",
     "LIFT_PHASES",
@@ -52,6 +54,11 @@ GAIT_FORMAT = "semiquad_jax.gait/1"
 # Sign of θ̇ in each phase: θ rises while the front leg lifts, falls while it swings down, etc.
 PHASE_DIRECTION = (1.0, -1.0, -1.0, 1.0)
 LIFT_PHASES = (True, False, True, False)
+# Interval ends θe¹, θe³ accepted by :meth:`Gait.create` [rad]: anywhere the curve is finite.  A
+# lift phase stops where θ̇ = 0, usually before its interval end, so a curve may be written over a
+# wider interval than its motion uses; that θ stays physical is checked at run time
+# (`SimConfig.theta_bounds`, status FELL naming the phase).
+THETA_E_RANGE = (-2.0 * np.pi, 3.0 * np.pi)
 
 
 class ColumnRules(NamedTuple):
@@ -112,7 +119,9 @@ class Gait(eqx.Module):
     Arguments:
         points: control points, shape (4 phases, 4 joints q2..q5, degree + 1) [rad].
         thetadot0: initial stance-ankle rate θ̇0 > 0 [rad/s] at the start of phase 1.
-        theta_e1, theta_e3: interval ends of the phase-1 and phase-3 curves [rad], in (0, π).
+        theta_e1, theta_e3: interval ends of the phase-1 and phase-3 curves [rad], in
+            THETA_E_RANGE = (−2π, 3π) (shape parameters: the motion itself must keep θ within
+            `SimConfig.theta_bounds`, which the simulator checks).
         rules: which columns are derived at run time (static).
         name: an identifier (static, not traced).
     """
@@ -156,12 +165,15 @@ class Gait(eqx.Module):
         arr = _check_points(points)
         for label, value, lo, hi in (
             ("thetadot0", thetadot0, 0.0, 50.0),
-            ("theta_e1", theta_e1, 0.0, np.pi),
-            ("theta_e3", theta_e3, 0.0, np.pi),
+            ("theta_e1", theta_e1, *THETA_E_RANGE),
+            ("theta_e3", theta_e3, *THETA_E_RANGE),
         ):
-            v = float(value)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"`{label}` must be a number, got {value!r}") from None
             if not (np.isfinite(v) and lo < v < hi):
-                raise ValueError(f"`{label}` must be in ({lo}, {hi:.6g}), got {v}")
+                raise ValueError(f"`{label}` must be in ({lo:.6g}, {hi:.6g}), got {v}")
         return cls(arr, float(thetadot0), float(theta_e1), float(theta_e3), ColumnRules(*rules), name)
 
     # ---------------------------------------------------------------- file formats
@@ -199,8 +211,8 @@ class Gait(eqx.Module):
         )
 
 
-def load_gaits(path) -> list[Gait]:
-    """All gaits of a file: our format (one gait, or {"gaits": [...]}) or the thesis format."""
+def _read_entries(path) -> list:
+    """The raw entries of a gait file: our format (one gait, or {"gaits": [...]}) or the thesis's."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -211,18 +223,72 @@ def load_gaits(path) -> list[Gait]:
     entries = data["gaits"] if isinstance(data, dict) and "gaits" in data else [data]
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"gait file {path} holds no gaits")
-    return [Gait.from_dict(entry) for entry in entries]
+    return entries
+
+
+def _entry_id(entry, index: int) -> str:
+    """An entry's id (as :meth:`Gait.from_dict` names it; its position #1.. if not an object)."""
+    if isinstance(entry, dict):
+        return str(entry.get("id", "gait"))
+    return f"#{index + 1}"
+
+
+def _parse(entry) -> Gait:
+    if not isinstance(entry, dict):
+        raise ValueError(f"gait entry must be a JSON object, got {type(entry).__name__}")
+    try:
+        return Gait.from_dict(entry)
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"malformed gait entry ({type(err).__name__}: {err})") from None
+
+
+def load_entries(path) -> list[tuple[str, Gait | ValueError]]:
+    """Every entry of a file as (id, Gait) or, for an entry that does not parse or validate,
+    (id, the ValueError saying why): one bad entry blocks none of the others.
+
+    Raises:
+        ValueError: the file itself cannot be read or holds no entries.
+    """
+    out = []
+    for i, entry in enumerate(_read_entries(path)):
+        gid = _entry_id(entry, i)
+        try:
+            out.append((gid, _parse(entry)))
+        except ValueError as err:
+            out.append((gid, err))
+    return out
+
+
+def load_gaits(path) -> list[Gait]:
+    """All gaits of a file: our format (one gait, or {"gaits": [...]}) or the thesis format.
+
+    Raises:
+        ValueError: the file cannot be read, or some entries are invalid (every bad entry is
+            named by id with its reason).
+    """
+    entries = load_entries(path)
+    bad = [(gid, g) for gid, g in entries if isinstance(g, Exception)]
+    if bad:
+        lines = "; ".join(f"{gid!r}: {err}" for gid, err in bad)
+        raise ValueError(f"{len(bad)} of {len(entries)} gait entries of {path} are invalid: {lines}")
+    return [g for _, g in entries]
 
 
 def load_gait(path, gait_id: str | None = None) -> Gait:
-    """One gait of a file, by `gait_id` (default: the first)."""
-    gaits = load_gaits(path)
+    """One gait of a file, by `gait_id` (default: the first).  Only that entry is parsed and
+    validated: a malformed other entry does not matter."""
+    entries = _read_entries(path)
+    ids = [_entry_id(e, i) for i, e in enumerate(entries)]
     if gait_id is None:
-        return gaits[0]
-    for g in gaits:
-        if g.name == gait_id:
-            return g
-    raise ValueError(f"no gait with id {gait_id!r} in {path}; ids: {[g.name for g in gaits]}")
+        index = 0
+    elif str(gait_id) in ids:
+        index = ids.index(str(gait_id))
+    else:
+        raise ValueError(f"no gait with id {gait_id!r} in {path}; ids: {ids}")
+    try:
+        return _parse(entries[index])
+    except ValueError as err:
+        raise ValueError(f"gait {ids[index]!r} of {path}: {err}") from None
 
 
 def atomic_write_text(path, text: str) -> None:

@@ -3,9 +3,9 @@
 One call simulates one gait cycle of the reduced model α θ̈ + β θ̇² + γ = 0:
 
 * phases 1 and 3 end where θ̇ = 0 (root-found event); the next phase starts at rest;
-* phases 2 and 4 end at the swing-foot impact: the guard is the swing-foot height (rigid mode)
-  or θ reaching θ_end (thesis mode, DESIGN.md §4), then the impact map and the relabelling
-  F²⁻³ / F⁴⁻¹; the reduced model restarts with θ̇⁺ = first component of the relabelled rates.
+* phases 2 and 4 end at the swing-foot impact, where θ reaches the curve's end θ_end (the
+  swing foot is on the floor there by construction; DESIGN.md §4), then the impact map (rigid or
+  thesis) and the relabelling F²⁻³ / F⁴⁻¹; the reduced model restarts with θ̇⁺ = first component of the relabelled rates.
 
 The four phases are data scanned by one ``lax.scan`` over one ``diffeqsolve``, so the function
 compiles once, is ``jit``-able and ``vmap``-able over gaits, and never raises inside: each gait
@@ -30,7 +30,21 @@ from .gait import LIFT_PHASES, PHASE_DIRECTION, Gait, PhaseCurve, double_support
 from .impact import IMPACT_MODES, impact_map, relabel
 from .params import RobotParams
 
-__all__ = ["Status", "SimConfig", "PhaseLog", "HybridSolution", "simulate_reduced", "status_message"]
+__all__ = [
+    "Status",
+    "SimConfig",
+    "PhaseLog",
+    "HybridSolution",
+    "simulate_reduced",
+    "status_message",
+    "RIGID_FLOOR_TOLERANCE",
+    "THESIS_FLOOR_TOLERANCE",
+]
+
+# Floor tolerances ε [m] (SimConfig.floor_tolerance): numerical in rigid mode, the thesis's in
+# thesis mode.
+RIGID_FLOOR_TOLERANCE = 1e-6
+THESIS_FLOOR_TOLERANCE = 0.01
 
 
 class Status(enum.IntEnum):
@@ -52,7 +66,8 @@ _MESSAGES = {
     Status.NO_STOP: "lift phase never came to rest (θ̇ did not reach 0 within the phase time limit)",
     Status.NO_IMPACT: "swing phase never reached the floor (the ankle stopped, turned back or ran out of time)",
     Status.FELL: "the robot fell (θ left its bounds or |θ̇| exceeded 50 rad/s)",
-    Status.FOOT_THROUGH_FLOOR: "the swing foot went through the floor before the end of its curve",
+    Status.FOOT_THROUGH_FLOOR: "the swing foot went below the floor (deeper than the floor tolerance) "
+    "before the end of its curve",
     Status.SINGULAR: "the reduced dynamics became singular (α(θ) crossed zero)",
     Status.STEP_LIMIT: "the ODE solver hit its step limit",
     Status.SOLVER_FAILURE: "the ODE solver failed",
@@ -83,9 +98,16 @@ class SimConfig(eqx.Module):
             The default (0, π) is physical (the stance shank above the floor); the thesis's gait
             2_velocity_long rotates past π in phase 1 (its published P2 first column matches
             Φ1 at θ ≈ 3.17), so :meth:`thesis` widens them.
-        touchdown_tol: in rigid mode, the impact must happen within this distance [rad] of the
-            curve's end θ_end (where the guard vanishes by construction); an earlier root is the
-            foot meeting the floor too soon.
+        touchdown_tol: kept for the reference solver of the tests (benchmarks/scipy_baseline.py),
+            whose rigid-mode impact is the swing-foot height's root within this distance [rad] of
+            θ_end; this simulator ends the swing at θ_end itself and checks the floor separately.
+        floor_tolerance: ε [m]: the swing foot may dip to −ε below the floor between lift-off and
+            impact without failing (the deepest dip is then reported as a negative
+            `min_clearance`); below −ε the phase fails with FOOT_THROUGH_FLOOR.  Rigid default
+            1e-6 m, numerical only (a foot that leaves the floor at +0.1 mm/s and grazes it by a
+            fraction of a micrometre is rounding, not a fall); :meth:`thesis` default 0.01 m, the
+            ε of the thesis's y_sw ≥ −ε (its eq. 58).  The impact itself is where θ reaches the
+            curve's end θ_end, at which the swing foot is on the floor by construction.
     """
 
     impact: str = eqx.field(static=True, default="rigid")
@@ -96,11 +118,14 @@ class SimConfig(eqx.Module):
     theta_bounds: tuple[float, float] = eqx.field(static=True, default=(0.0, math.pi))
     grid: int = eqx.field(static=True, default=48)
     touchdown_tol: float = eqx.field(static=True, default=1e-6)
+    floor_tolerance: float = eqx.field(static=True, default=RIGID_FLOOR_TOLERANCE)
 
     @classmethod
     def thesis(cls, **kwargs) -> SimConfig:
-        """The thesis-compatibility setting: velocity-preserving impact, θ allowed past π."""
+        """The thesis-compatibility setting: velocity-preserving impact, θ allowed past π, the
+        floor tolerance ε = THESIS_FLOOR_TOLERANCE (1 cm) unless `floor_tolerance` is given."""
         kwargs.setdefault("theta_bounds", (0.0, 3.5))
+        kwargs.setdefault("floor_tolerance", THESIS_FLOOR_TOLERANCE)
         return cls(impact="thesis", **kwargs)
 
     @classmethod
@@ -118,6 +143,13 @@ class SimConfig(eqx.Module):
         lo, hi = self.theta_bounds
         if not -math.pi <= lo < hi <= 2 * math.pi:
             raise ValueError(f"`theta_bounds` must satisfy -pi <= min < max <= 2 pi, got {self.theta_bounds}")
+        if not (math.isfinite(self.floor_tolerance) and 0.0 < self.floor_tolerance <= 0.1):
+            raise ValueError(f"`floor_tolerance` must be in (0, 0.1] m, got {self.floor_tolerance}")
+        if self.impact == "rigid" and self.floor_tolerance > RIGID_FLOOR_TOLERANCE:
+            raise ValueError(
+                f"`floor_tolerance` of the rigid impact is numerical only: at most {RIGID_FLOOR_TOLERANCE} m, "
+                f"got {self.floor_tolerance}"
+            )
         if self.grid != 0 and self.grid < 4:
             raise ValueError(f"`grid` must be 0 (no dense output) or >= 4, got {self.grid}")
 
@@ -238,7 +270,6 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
     degree = gait.degree
     theta_lo, theta_hi = config.theta_bounds
     impact_fn = impact_map(config.impact)
-    rigid = config.impact == "rigid"
     rules = gait.rules
 
     theta0 = double_support_angle(params, gait.points[0, :, 0])
@@ -302,12 +333,14 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         wrong_start = (~lift_k) & (d_k * thetaddot0 <= 0)
         skip = failed | wrong_start | (width * d_k <= 0)
 
-        def guard(t, y, args, **kwargs):
+        def impact_guard(t, y, args, **kwargs):
+            # The impact: θ reaches the curve's end θ_end, where the swing foot is on the floor by
+            # construction (double-support angle).  Never in a lift phase.
+            return jnp.where(lift_k, 1.0, d_k * (tb_k - y[0]))
+
+        def floor_guard(t, y, args, **kwargs):
             q = curve.full(y[0])[0]
-            height = model.swing_foot_height(params, q)
-            if rigid:
-                return height
-            return jnp.where(lift_k, height, d_k * (tb_k - y[0]))
+            return model.swing_foot_height(params, q) + config.floor_tolerance
 
         def alpha_sign(t, y, args, **kwargs):
             return _reduced_field(params, curve, y[0], y[1])[3] * jnp.sign(alpha0)
@@ -315,7 +348,8 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         event = diffrax.Event(
             cond_fn=(
                 lambda t, y, args, **kw: d_k * y[1],  # rest: success of a lift, failure of a swing
-                guard,
+                impact_guard,
+                floor_guard,
                 lambda t, y, args, **kw: y[0] - theta_lo,
                 lambda t, y, args, **kw: theta_hi - y[0],
                 alpha_sign,
@@ -350,21 +384,19 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
         y_end = sol.ys[-1]
         t_end = sol.ts[-1]
         theta_e, thetadot_e = y_end[0], y_end[1]
-        at_rest, touched, low, high, singular, runaway = sol.event_mask
+        at_rest, touched, sunk, low, high, singular, runaway = sol.event_mask
         low = low | runaway
-        near_end = jnp.abs(theta_e - tb_k) <= config.touchdown_tol if rigid else jnp.array(True)
         solver_ok = sol.result == diffrax.RESULTS.successful
         event_ok = sol.result == diffrax.RESULTS.event_occurred
         finished = solver_ok | event_ok
-        success = finished & jnp.where(lift_k, at_rest, touched & near_end) & ~(low | high | singular)
+        success = finished & jnp.where(lift_k, at_rest, touched) & ~(sunk | low | high | singular)
         code = jnp.select(
             # A triggered failure event decides even if its root find did not converge.
             [
                 success,
                 low | high,
                 singular,
-                lift_k & touched,
-                (~lift_k) & touched & ~near_end,
+                sunk,
                 sol.result == diffrax.RESULTS.max_steps_reached,
                 ~finished,
                 lift_k,
@@ -373,7 +405,6 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
                 Status.OK,
                 Status.FELL,
                 Status.SINGULAR,
-                Status.FOOT_THROUGH_FLOOR,
                 Status.FOOT_THROUGH_FLOOR,
                 Status.STEP_LIMIT,
                 Status.SOLVER_FAILURE,

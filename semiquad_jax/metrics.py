@@ -12,14 +12,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import model, reduced
-from .gait import PhaseCurve
+from .gait import LIFT_PHASES, PhaseCurve
 from .hybrid import HybridSolution, Status, status_message
 from .params import RobotParams
 
-__all__ = ["phase_samples", "trajectory", "gait_metrics", "metrics_to_json", "FEASIBILITY_TOL"]
+__all__ = [
+    "phase_samples",
+    "trajectory",
+    "gait_metrics",
+    "metrics_to_json",
+    "gait_margins",
+    "margins_from_metrics",
+    "margins_to_json",
+    "MARGIN_KEYS",
+    "MARGIN_UNITS",
+    "FEASIBILITY_TOL",
+    "SWING_CONTACT_FRACTION",
+]
 
 # Periodicity tolerance of a *feasible* gait (issue: periodic to 1e-9).
 FEASIBILITY_TOL = 1e-9
+# Share of each phase's time next to a floor contact (lift-off, impact) that `swing_clearance`
+# and the `clearance` margin leave out.
+SWING_CONTACT_FRACTION = 0.1
 
 
 def phase_samples(params: RobotParams, curve: PhaseCurve, theta, thetadot):
@@ -68,7 +83,9 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     """All metrics of one cycle as a dict of (jittable) arrays.
 
     Keys: T_tot, phase_times, periodicity_residual_theta / _thetadot, max_abs_torque,
-    min_clearance (swing foot between lift-off and impact, end points excluded), min_joint_height
+    min_clearance (swing foot between lift-off and impact, end points excluded; negative: the
+    deepest dip below the floor, allowed within SimConfig.floor_tolerance), swing_clearance (the
+    same away from the floor contacts, see SWING_CONTACT_FRACTION), min_joint_height
     (knees and hips), step_length d, speed v = d/T_tot, froude = v/√(g(l1+l2)), cost_of_transport
     = Σ∫max(τq̇, 0)dt/(m g d), cost_of_transport_abs (|τq̇|), torque_squared_per_distance
     = ∫‖τ‖²dt/d, thetadot_after_impacts, invariance_residual (max abs), min_normal_force,
@@ -84,6 +101,14 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
 
     interior = jnp.zeros(grid, bool).at[1:-1].set(True)
     min_clearance = jnp.min(jnp.where(interior[None, :], traj["foot_height"], jnp.inf))
+    # The swing foot's height away from its floor contacts: the first SWING_CONTACT_FRACTION of
+    # each lift phase (after lift-off) and the last of each swing phase (before the impact) are
+    # left out, where the height goes to zero by construction (a grid-independent quantity,
+    # unlike the interior minimum, which tends to 0 as the grid is refined).
+    frac = jnp.linspace(0.0, 1.0, grid)
+    lift = jnp.array(LIFT_PHASES)[:, None]
+    away = jnp.where(lift, frac >= SWING_CONTACT_FRACTION, frac <= 1.0 - SWING_CONTACT_FRACTION)
+    swing_clearance = jnp.min(jnp.where(away, traj["foot_height"], jnp.inf))
     x_front = model.swing_foot(params, sol.impact_q[0])[0]
     x_hind = model.swing_foot(params, sol.impact_q[1])[0]
     step = x_front + x_hind
@@ -101,6 +126,7 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
         periodicity_residual_thetadot=residual[1],
         max_abs_torque=jnp.max(jnp.abs(traj["torque"])),
         min_clearance=min_clearance,
+        swing_clearance=swing_clearance,
         min_joint_height=jnp.min(traj["joint_height"]),
         step_length=step,
         speed=speed,
@@ -169,4 +195,83 @@ def metrics_to_json(metrics: dict) -> dict:
         "theta": out.pop("periodicity_residual_theta"),
         "thetadot": out.pop("periodicity_residual_thetadot"),
     }
+    return out
+
+
+# ---------------------------------------------------------------------------- margins
+MARGIN_KEYS = (
+    "lift_off",
+    "friction_stance",
+    "friction_impact",
+    "normal_force",
+    "torque",
+    "clearance",
+    "joint_height",
+)
+MARGIN_UNITS = {
+    "lift_off": "m/s",
+    "friction_stance": "",
+    "friction_impact": "",
+    "normal_force": "N",
+    "torque": "",
+    "clearance": "m",
+    "joint_height": "m",
+}
+
+
+def margins_from_metrics(metrics: dict, params: RobotParams | None = None) -> dict:
+    """The margins of :func:`gait_margins` from an already computed :func:`gait_metrics` dict."""
+    params = RobotParams() if params is None else params
+    impulse_n = metrics["impact_normal_impulse"]
+    ratio = jnp.where(impulse_n > 0, metrics["impact_friction_ratio"], jnp.inf)
+    return dict(
+        lift_off=jnp.min(metrics["trailing_foot_vy"]),
+        friction_stance=params.friction - metrics["max_friction_ratio"],
+        friction_impact=params.friction - jnp.max(ratio),
+        normal_force=metrics["min_normal_force"],
+        torque=1.0 - metrics["max_abs_torque"] / params.torque_limit,
+        clearance=metrics["swing_clearance"],
+        joint_height=metrics["min_joint_height"],
+    )
+
+
+def gait_margins(sol: HybridSolution, params: RobotParams | None = None) -> dict:
+    """How far one simulated cycle is inside each physical constraint (jittable, vmap-able).
+
+    Positive = inside the constraint, negative = violated, 0 = on its edge.  Keys (units):
+
+    * ``lift_off`` [m/s]: the smallest vertical velocity of the trailing (old stance) foot right
+      after the two impacts; ≥ 0 means the foot leaves the floor, as the single-support impact
+      model assumes.
+    * ``friction_stance`` [–]: μ − max |F_t|/F_n of the stance foot over the phases.
+    * ``friction_impact`` [–]: μ − max |I_t|/I_n of the landing-foot impulses at the two impacts;
+      −∞ where a normal impulse is ≤ 0 (outside the cone; always so with the thesis impact,
+      which has no impulse).
+    * ``normal_force`` [N]: the smallest stance normal force F_n.
+    * ``torque`` [–]: 1 − max|τ|/τ_max, the unused fraction of the actuator limit.
+    * ``clearance`` [m]: the smallest swing-foot height between lift-off and impact, away from the
+      floor contacts: the first 10 % of each lift phase's time and the last 10 % of each swing
+      phase's are left out (``SWING_CONTACT_FRACTION``), where the height goes to zero by
+      construction.  (A dip below the floor anywhere fails the cycle or, within the floor
+      tolerance, shows as a negative ``min_clearance`` of :func:`gait_metrics`.)
+    * ``joint_height`` [m]: the smallest knee or hip height above the floor.
+
+    ``lift_off`` and ``friction_impact`` are exact (impact quantities).  The other five are
+    extrema over the dense grid of ``SimConfig.grid`` points per phase (uniform in time), so they
+    can only overstate a margin; with the default 48 points the grid extremum lies within about
+    1e-3 of its value on a 4000-point grid for the bundled gait (measured by
+    ``benchmarks/margins_grid.py``, whose table is in its docstring).  A failed cycle's margins
+    describe no gait (see :func:`margins_to_json`).
+    """
+    return margins_from_metrics(gait_metrics(sol, params), params)
+
+
+def margins_to_json(margins: dict, status_ok: bool = True) -> dict | None:
+    """Plain floats for JSON (``None`` for a failed cycle, and for −∞: no finite ratio)."""
+    if not status_ok:
+        return None
+    out = {}
+    for key in MARGIN_KEYS:
+        v = float(np.asarray(margins[key]))
+        out[key] = v if np.isfinite(v) else None
     return out

@@ -16,6 +16,7 @@ from semiquad_jax.gait import (
     Gait,
     PhaseCurve,
     double_support_angle,
+    load_entries,
     load_gait,
     load_gaits,
     save_gait,
@@ -244,10 +245,10 @@ def _good_args():
         (dict(points=np.zeros((4, 5, 3))), r"`points`.*shape"),
         (dict(points=np.full((4, 4, 3), np.nan)), r"`points`.*non-finite"),
         (dict(points=np.full((4, 4, 3), np.inf)), r"`points`.*non-finite"),
-        (dict(theta_e1=3.5), r"`theta_e1`"),
-        (dict(theta_e1=0.0), r"`theta_e1`"),
+        (dict(theta_e1=3.0 * np.pi), r"`theta_e1`.*\(-6.28319, 9.42478\)"),
+        (dict(theta_e1=-7.0), r"`theta_e1`"),
         (dict(theta_e1=np.nan), r"`theta_e1`"),
-        (dict(theta_e3=-0.1), r"`theta_e3`"),
+        (dict(theta_e3=-2.0 * np.pi), r"`theta_e3`"),
         (dict(thetadot0=-1.0), r"`thetadot0`"),
         (dict(thetadot0=np.inf), r"`thetadot0`"),
         (dict(thetadot0=np.nan), r"`thetadot0`"),
@@ -259,10 +260,10 @@ def _good_args():
         "5joints",
         "nan_points",
         "inf_points",
-        "theta_e1_high",
-        "theta_e1_zero",
+        "theta_e1_3pi",
+        "theta_e1_below_minus_2pi",
         "theta_e1_nan",
-        "theta_e3_negative",
+        "theta_e3_minus_2pi",
         "thetadot0_negative",
         "thetadot0_inf",
         "thetadot0_nan",
@@ -278,3 +279,47 @@ def test_gait_create_accepts_good_input():
     gait = Gait.create(**_good_args())
     assert gait.degree == 2
     assert gait.points.dtype == jnp.float64
+
+
+def test_interval_ends_beyond_the_motion_are_accepted():
+    """θe¹ up to 4.5 rad (the thesis's Appendix A: 3.15–4.44) and θe³ < 0 are shape parameters;
+    the physical check is the simulator's (θ bounds at run time)."""
+    gait = Gait.create(**(_good_args() | dict(theta_e1=4.44, theta_e3=-0.3)))
+    assert float(gait.theta_e1) == 4.44 and float(gait.theta_e3) == -0.3
+
+
+def _entries_with_one_broken(thesis_gaits_file, broken_id, change):
+    data = json.loads(thesis_gaits_file.read_text())
+    for entry in data["gaits"]:
+        if entry["id"] == broken_id:
+            entry.update(change)
+    return data
+
+
+def test_one_broken_entry_blocks_no_other(tmp_path, thesis_gaits_file, thesis_gaits):
+    """load_gait parses only the requested entry; load_gaits names every bad entry by id."""
+    data = _entries_with_one_broken(thesis_gaits_file, "2_velocity_small", {"theta_e3": 12.0})
+    del next(e for e in data["gaits"] if e["id"] == "3_energy_long")["P2"]
+    path = tmp_path / "gaits.json"
+    path.write_text(json.dumps(data))
+    gait = load_gait(path, "2_velocity_medium")
+    np.testing.assert_array_equal(gait.points, thesis_gaits["2_velocity_medium"].points)
+    assert load_gait(path).name == "2_energy_long"
+    with pytest.raises(ValueError, match=r"'2_velocity_small'.*theta_e3"):
+        load_gait(path, "2_velocity_small")
+    with pytest.raises(ValueError, match=r"2 of 5 .*'2_velocity_small'.*theta_e3.*'3_energy_long'.*P1"):
+        load_gaits(path)
+    entries = dict(load_entries(path))
+    assert isinstance(entries["2_velocity_small"], ValueError)
+    assert isinstance(entries["2_velocity_long"], Gait)
+
+
+def test_malformed_entry_types_are_value_errors(tmp_path):
+    path = tmp_path / "odd.json"
+    good = {"P1": np.zeros((4, 3)).tolist(), "thetadot0": 1.0, "theta_e1": 2.0, "theta_e3": 0.5}
+    good |= {f"P{k}": np.zeros((4, 3)).tolist() for k in range(1, 5)}
+    path.write_text(json.dumps({"gaits": [good | {"id": "a"}, 7, good | {"id": "b", "thetadot0": "fast"}]}))
+    entries = dict(load_entries(path))
+    assert isinstance(entries["a"], Gait)
+    assert "JSON object" in str(entries["#2"])
+    assert "`thetadot0`" in str(entries["b"])

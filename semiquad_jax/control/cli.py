@@ -516,7 +516,7 @@ def make_law(name: str, tm, gains):
 
 
 def closedloop_run(
-    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=False
+    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=True
 ):
     """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
     import jax.numpy as jnp
@@ -590,6 +590,7 @@ def cmd_closedloop(args) -> int:
         "initial_swing_foot_vy": r["initial_swing_foot_vy"],
         "lift_off_contact": bool(args.lift_off_contact),
         "max_contact_impulse": r["max_contact_impulse"],
+        "contacts": r["contacts"],
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
@@ -613,10 +614,12 @@ def cmd_closedloop(args) -> int:
             print(
                 f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
                 "the law has to reverse that at once (the model has no double-support phase; "
-                "--lift-off-contact lets the floor stop it)"
+                "without --no-lift-off-contact the floor stops it)"
             )
         if args.lift_off_contact:
-            print(f"  lift-off contact: largest impulse {out['max_contact_impulse']:.3g} N s")
+            from ..summary import contact_line
+
+            print("  " + contact_line(out["contacts"]))
     return 0
 
 
@@ -683,12 +686,9 @@ def register(sub) -> None:
     p.add_argument(
         "--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing"
     )
-    p.add_argument(
-        "--lift-off-contact",
-        action="store_true",
-        help="a lifting foot that starts moving into the floor is stopped by an inelastic contact "
-        "impulse (rigid floor) instead of failing",
-    )
+    from ..cli import add_lift_off_flags
+
+    add_lift_off_flags(p)
     p.add_argument("--cycles", type=int, required=True, help="number of cycles")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_closedloop)

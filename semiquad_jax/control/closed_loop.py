@@ -90,6 +90,7 @@ def _summary(tm, params, config, res, x0):
         failed_phase=res.failed_phase,
         initial_swing_foot_vy=model.swing_foot_velocity(params, x0[:5], x0[5:])[1],
         max_contact_impulse=jnp.max(jnp.linalg.norm(res.contact_impulses, axis=-1)),
+        contact_count=jnp.sum(jnp.linalg.norm(res.contact_impulses, axis=-1) > 0),
     )
 
 
@@ -103,17 +104,19 @@ def run_cycles(
     cycles: int = 3,
     floor=None,
     saturate: bool = True,
-    lift_off_contact: bool = False,
+    lift_off_contact: bool = True,
 ) -> dict:
     """Run `cycles` full-order cycles from the nominal start plus `errors` ({name: value}, names of
-    full.ERROR_NAMES); returns survived, cycles_completed, initial/final ‖x⊥‖, max |τ| and the status
-    (and with `lift_off_contact`, see :func:`full.simulate_full`, the largest contact impulse)."""
+    full.ERROR_NAMES); returns survived, cycles_completed, initial/final ‖x⊥‖, max |τ|, the status,
+    and how often the floor held a lifting foot (`lift_off_contact`, on by default, see
+    :func:`full.simulate_full`): ``contacts`` (:func:`full.contact_report`: count, per cycle, phases,
+    largest impulse) and ``max_contact_impulse`` [N s]."""
     params = RobotParams() if params is None else params
     config = SimConfig() if config is None else config
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, floor, lift_off_contact)
     out = _summary(tm, params, config, res, x0)
-    return {
+    out = {
         key: (
             bool(v)
             if key == "survived"
@@ -123,6 +126,8 @@ def run_cycles(
         )
         for key, v in out.items()
     }
+    out["contacts"] = full.contact_report(res)
+    return out
 
 
 def tolerance_sweep(
@@ -135,7 +140,7 @@ def tolerance_sweep(
     config: SimConfig | None = None,
     cycles: int = 3,
     saturate: bool = True,
-    lift_off_contact: bool = False,
+    lift_off_contact: bool = True,
 ) -> dict:
     """Survival fraction and final transverse error over error size × direction, batched by vmap.
 
@@ -198,6 +203,8 @@ def tolerance_sweep(
                     "survived": bool(runs["survived"][i]),
                     "final_error": None if not runs["survived"][i] else float(runs["final_error"][i]),
                     "max_abs_torque": float(runs["max_abs_torque"][i]),
+                    "contact_count": int(runs["contact_count"][i]),
+                    "max_contact_impulse": float(runs["max_contact_impulse"][i]),
                 }
                 for i, lab in enumerate(labels)
             ],

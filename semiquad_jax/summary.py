@@ -1,0 +1,150 @@
+"""The summary of one simulated gait that ``semiquad simulate`` prints (and the demo and the
+benchmarks record): reduced cycle, metrics, margins and optionally the full model.
+
+:func:`simulate_file` is the one library call behind ``semiquad simulate FILE``: one gait (by id,
+or the only one) gives a dict, a multi-gait file without an id a list with one dict per entry, a
+malformed entry among them a dict with status ``invalid`` and the reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["simulate_summary", "simulate_file", "verification_config", "full_summary", "contact_line"]
+
+
+def verification_config(impact: str, floor_tolerance: float | None = None):
+    """The simulator of record for verification: tight tolerances, so that the 1e-9 periodicity
+    test of a feasible gait measures the gait, not the solver (`floor_tolerance`: see
+    :class:`~semiquad_jax.hybrid.SimConfig`; None keeps the mode's default)."""
+    from .hybrid import SimConfig
+
+    extra = {} if floor_tolerance is None else {"floor_tolerance": float(floor_tolerance)}
+    return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12, **extra)
+
+
+def _status_name(code) -> str:
+    from .hybrid import Status
+
+    return Status(int(code)).name.lower()
+
+
+def full_summary(sol, config, cycles: int, lift_off_contact: bool = True) -> dict:
+    """The 10-state model under constraint control for `cycles` cycles from the nominal start:
+    status, timing, the 10-state periodicity residual after each cycle and how often the floor
+    had to hold a lifting foot (:func:`~semiquad_jax.full.simulate_full`)."""
+    import jax.numpy as jnp
+
+    from .full import ConstraintPD, contact_report, nominal_start, simulate_full
+
+    x0 = nominal_start(sol)
+    fs = simulate_full(
+        sol, x0, ConstraintPD(), config=config, cycles=cycles, lift_off_contact=lift_off_contact
+    )
+    final = np.asarray(fs.x_final)
+    # State at the start of every completed cycle (after its closing impact).
+    starts = np.asarray(fs.x_start)[4::4]
+    per_cycle = [float(np.linalg.norm(x - np.asarray(x0))) for x in starts] + [
+        float(np.linalg.norm(final - np.asarray(x0)))
+    ]
+    return {
+        "status": "ok" if int(fs.status) == 0 else _status_name(fs.status),
+        "failed_phase": int(fs.failed_phase) or None,
+        "cycles": int(cycles),
+        "lift_off_contact": bool(lift_off_contact),
+        "cycles_completed": int(fs.cycles_completed),
+        "T_tot": float(jnp.sum(fs.duration[:4])),
+        "phase_times": np.asarray(fs.duration).tolist(),
+        "max_abs_torque": float(fs.max_abs_torque),
+        "periodicity_residual_state": (final - np.asarray(x0)).tolist(),
+        "periodicity_residual_norm": float(np.linalg.norm(final - np.asarray(x0))),
+        "periodicity_residual_norm_per_cycle": per_cycle[: int(fs.cycles_completed)],
+        "contacts": contact_report(fs),
+    }
+
+
+def simulate_summary(
+    gait,
+    impact: str = "rigid",
+    full: bool = False,
+    cycles: int = 1,
+    lift_off_contact: bool = True,
+    floor_tolerance: float | None = None,
+) -> dict:
+    """Simulate a gait with the simulator of record: the reduced cycle's metrics
+    (:func:`~semiquad_jax.metrics.gait_metrics`) and margins
+    (:func:`~semiquad_jax.metrics.gait_margins`, under ``margins``; None for a failed cycle);
+    with `full`, also the full model under constraint control for `cycles` cycles from the
+    nominal start (:func:`full_summary`; `lift_off_contact`: the floor holds a lifting foot,
+    the default).  `floor_tolerance` [m]: see :class:`~semiquad_jax.hybrid.SimConfig`."""
+    from .hybrid import simulate_reduced
+    from .metrics import gait_metrics, margins_from_metrics, margins_to_json, metrics_to_json
+
+    config = verification_config(impact, floor_tolerance)
+    sol = simulate_reduced(gait, config=config)
+    raw = gait_metrics(sol)
+    out = metrics_to_json(raw)
+    out = {"id": gait.name, "impact": impact, "degree": gait.degree, **out}
+    out["floor_tolerance"] = config.floor_tolerance
+    out["margins"] = margins_to_json(margins_from_metrics(raw), out["status"] == "ok")
+    if full:
+        if out["status"] != "ok":
+            out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
+        else:
+            out["full"] = full_summary(sol, config, cycles, lift_off_contact)
+    return out
+
+
+def simulate_file(
+    path,
+    gait_id: str | None = None,
+    impact: str = "rigid",
+    full: bool = False,
+    cycles: int = 1,
+    lift_off_contact: bool = True,
+    floor_tolerance: float | None = None,
+):
+    """:func:`simulate_summary` of the gait `gait_id` of a file (a dict), or, without an id, of
+    its only gait (a dict) or of every gait of a multi-gait file (a list; an entry that does not
+    parse gives ``{"id", "status": "invalid", "message"}`` and blocks none of the others).
+
+    Raises:
+        ValueError: the file cannot be read, or (with `gait_id`) that entry is missing or invalid.
+    """
+    from .gait import load_entries
+
+    kwargs = dict(
+        impact=impact,
+        full=full,
+        cycles=cycles,
+        lift_off_contact=lift_off_contact,
+        floor_tolerance=floor_tolerance,
+    )
+    if gait_id is not None:
+        from .gait import load_gait
+
+        return simulate_summary(load_gait(path, gait_id), **kwargs)
+    entries = load_entries(path)
+    if len(entries) == 1:
+        gait = entries[0][1]
+        if isinstance(gait, Exception):
+            raise ValueError(f"gait {entries[0][0]!r} of {path}: {gait}")
+        return simulate_summary(gait, **kwargs)
+    out = []
+    for gid, gait in entries:
+        if isinstance(gait, Exception):
+            out.append({"id": gid, "status": "invalid", "message": f"invalid entry: {gait}"})
+        else:
+            out.append(simulate_summary(gait, **kwargs))
+    return out
+
+
+def contact_line(contacts: dict) -> str:
+    """One line on how often the floor held a lifting foot (full.contact_report)."""
+    if not contacts["count"]:
+        return "lift-off contact: none (every lifting foot left the floor by itself)"
+    per = ", ".join(str(c) for c in contacts["per_cycle"])
+    return (
+        f"lift-off contact: {contacts['count']} impulses (per cycle {per}; in phases "
+        f"{', '.join(str(p) for p in contacts['phases'])}), largest {contacts['max_impulse']:.3g} N s"
+    )
