@@ -1,6 +1,6 @@
 """Sampling error of the margins on the simulator's dense grid (:func:`semiquad_jax.metrics.gait_margins`).
 
-    python benchmarks/margins_grid.py [--fine 4000] --out benchmarks/results/margins_grid.json
+    python benchmarks/margins_grid.py [--fine 2022] --out benchmarks/results/margins_grid.json
 
 Five of the seven margins (friction_stance, normal_force, torque, clearance, joint_height) are
 extrema over ``SimConfig.grid`` samples per phase, uniform in time; lift_off and friction_impact
@@ -38,7 +38,12 @@ def margins_at(gait, impact: str, grid: int) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fine", type=int, default=2000, help="points per phase of the reference grid")
+    parser.add_argument(
+        "--fine",
+        type=int,
+        default=2022,
+        help="points per phase of the reference grid (default 2022 = 43·47 + 1, which contains the default 48-point grid)",
+    )
     parser.add_argument("--out", default=None, help="JSON output (default: print only)")
     args = parser.parse_args(argv)
 

@@ -7,11 +7,13 @@ the pointwise-LQR, the SDP and the periodic Riccati transverse feedback (the gai
 10 cycles (5 with --quick) and the median final ‖x⊥‖ of the survivors.  Then the SDP law over a
 bump/step of ±5 mm, ±1 cm, ±5 cm at the first front-foot landing (full.bump_floor).  Thesis-mode
 gait 2_velocity_small by default; in rigid mode semiquad_jax/data/rigid_medium_deg3.json if it exists
-(or --rigid-gait FILE).  --lift-off-contact (rigid mode): a lifting foot that starts moving into
-the floor is stopped there by an inelastic contact impulse (full.simulate_full) instead of failing;
-the results are written as ch10_tolerance_lift_off_contact.json.
+(or --rigid-gait FILE).  Rigid mode uses the full model's default lift-off contact (a lifting foot
+that starts moving into the floor is stopped there by an inelastic contact impulse,
+full.simulate_full) and writes ch10_tolerance_lift_off_contact.json; --no-lift-off-contact gives the
+bare single-foot impact model (such a start fails) and ch10_tolerance.json.  (--lift-off-contact,
+the default, is accepted.)  The figure: survival against error size, a line per law.
 
-    python experiments/ch10_tolerance.py [--quick] [--gait ID] [--rigid-gait FILE] [--lift-off-contact] --out DIR
+    python experiments/ch10_tolerance.py [--quick] [--gait ID] [--rigid-gait FILE] [--no-lift-off-contact] --out DIR
 """
 
 from __future__ import annotations
@@ -133,10 +135,14 @@ def main(argv=None):
         "--rigid-gait", default=None, help="gait file of the rigid-mode study (default the bundled gait)"
     )
     p.add_argument(
-        "--lift-off-contact",
-        action="store_true",
-        help="rigid mode: the floor stops a lifting foot that starts moving into it",
+        "--no-lift-off-contact",
+        dest="lift_off_contact",
+        action="store_false",
+        help="rigid mode: the bare single-foot impact model (default: the floor stops a lifting foot "
+        "that starts moving into it)",
     )
+    p.add_argument("--lift-off-contact", dest="lift_off_contact", action="store_true", help="the default")
+    p.set_defaults(lift_off_contact=True)
     p.add_argument("--rigid-only", action="store_true", help="skip the thesis-mode study")
     args = p.parse_args(argv)
     out = setup(args)

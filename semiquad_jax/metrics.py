@@ -109,6 +109,14 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     lift = jnp.array(LIFT_PHASES)[:, None]
     away = jnp.where(lift, frac >= SWING_CONTACT_FRACTION, frac <= 1.0 - SWING_CONTACT_FRACTION)
     swing_clearance = jnp.min(jnp.where(away, traj["foot_height"], jnp.inf))
+    if grid > 1:  # the height at the cut itself, interpolated linearly (the minimum often sits there)
+        cut = jnp.where(lift[:, 0], SWING_CONTACT_FRACTION, 1.0 - SWING_CONTACT_FRACTION) * (grid - 1)
+        j = jnp.clip(jnp.floor(cut).astype(int), 0, grid - 2)
+        w = cut - j
+        h = traj["foot_height"]
+        rows = jnp.arange(h.shape[0])
+        at_cut = (1.0 - w) * h[rows, j] + w * h[rows, j + 1]
+        swing_clearance = jnp.minimum(swing_clearance, jnp.min(at_cut))
     x_front = model.swing_foot(params, sol.impact_q[0])[0]
     x_hind = model.swing_foot(params, sol.impact_q[1])[0]
     step = x_front + x_hind

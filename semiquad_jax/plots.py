@@ -308,14 +308,27 @@ def stick_animation(sol, path_gif, params=None, frames=60, fps=20):
     from matplotlib import animation
 
     times, pos, phase = _stick_frames(sol, params, int(frames))
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
     xmin, xmax = pos[..., 0].min() - 0.1, pos[..., 0].max() + 0.1
     ymax = pos[..., 1].max() + 0.08
+    # Equal aspect: size the figure to the data and fix the margins, so the axes box (not a
+    # shrunken one placed by tight_layout before the aspect applies) leaves room for the labels;
+    # PillowWriter saves the whole canvas, so nothing may lie outside it.
+    left, right, bottom, top = 0.75, 0.15, 0.55, 0.15  # inches
+    aspect = (ymax + 0.05) / (xmax - xmin)
+    width = 6.4
+    height = (width - left - right) * aspect + bottom + top
+    if height > 5.0:  # a tall robot on a short step: fix the height instead
+        height = 5.0
+        width = (height - bottom - top) / aspect + left + right
+    fig, ax = plt.subplots(figsize=(width, height))
+    fig.subplots_adjust(
+        left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height
+    )
     ax.axhline(0.0, color="0.3", lw=2)
     ax.fill_between([xmin, xmax], -0.05, 0.0, color="0.85")
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(-0.05, ymax)
-    ax.set_aspect("equal")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     (hind,) = ax.plot([], [], "-", color="C0", lw=3, label="hind leg")
@@ -325,7 +338,6 @@ def stick_animation(sol, path_gif, params=None, frames=60, fps=20):
     (front_foot,) = ax.plot([], [], "^", color="C3", ms=8, label="front foot")
     text = ax.text(0.02, 0.95, "", transform=ax.transAxes, va="top", fontsize=9)
     ax.legend(fontsize=7, loc="upper right", ncol=2)
-    fig.tight_layout()
 
     def draw(i):
         p = pos[i]
@@ -383,7 +395,9 @@ def transverse_plot(times, xperp_linear, xperp_nonlinear, path=None, labels=None
 
 
 def tolerance_map(results_dict, path=None, title=None):
-    """Survival fraction against error size and direction, one heat map per controller (ch. 10).
+    """Survival fraction against error size, a line per controller, a panel per error direction
+    (ch. 10).  (Drawn as lines rather than heat maps: with one or two directions, the laws are
+    compared at a glance and the labels do not crowd.)
 
     Arguments:
         results_dict: {controller name: {"sizes": (n_size,), "directions": [n_dir names],
@@ -394,9 +408,8 @@ def tolerance_map(results_dict, path=None, title=None):
     if not results_dict:
         raise ValueError("`results_dict` is empty")
     names = list(results_dict)
-    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names) + 1.2, 3.6), squeeze=False)
-    image = None
-    for ax, name in zip(axes[0], names, strict=False):
+    entries = {}
+    for name in names:
         entry = results_dict[name]
         surv = np.asarray(entry["survival"], dtype=float)
         sizes = np.asarray(entry["sizes"], dtype=float)
@@ -405,19 +418,31 @@ def tolerance_map(results_dict, path=None, title=None):
             raise ValueError(
                 f"`survival` of {name!r} must have shape ({len(dirs)}, {len(sizes)}), got {surv.shape}"
             )
-        image = ax.imshow(surv, vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto", origin="lower")
-        ax.set_xticks(range(len(sizes)), [f"{s:g}" for s in sizes], rotation=45, fontsize=7)
-        ax.set_yticks(range(len(dirs)), dirs, fontsize=7)
-        ax.set_xlabel("error size [rad or rad/s]")
-        ax.set_title(name, fontsize=10)
-        for (r, c), v in np.ndenumerate(surv):
-            ax.text(c, r, f"{v:.2f}", ha="center", va="center", fontsize=6, color="w" if v < 0.5 else "k")
-    axes[0, 0].set_ylabel("error direction")
-    fig.colorbar(image, ax=axes[0].tolist(), label="survival fraction", shrink=0.85)
+        entries[name] = (sizes, dirs, surv)
+    directions = list(dict.fromkeys(d for _, dirs, _ in entries.values() for d in dirs))
+    fig, axes = plt.subplots(
+        1, len(directions), figsize=(5.2 * len(directions) + 1.0, 3.6), squeeze=False, sharey=True
+    )
+    markers = "osD^vP*X"
+    for ax, direction in zip(axes[0], directions, strict=True):
+        for i, (name, (sizes, dirs, surv)) in enumerate(entries.items()):
+            if direction not in dirs:
+                continue
+            # Small vertical offsets keep coinciding lines (all survive / all fall) apart.
+            offset = 0.012 * (i - (len(entries) - 1) / 2)
+            ax.plot(
+                sizes,
+                surv[dirs.index(direction)] + offset,
+                marker=markers[i % len(markers)],
+                ms=5,
+                lw=1.4,
+                label=name,
+            )
+        ax.set_xlabel(f"|error| in {direction} [rad or rad/s]")
+        ax.set_ylim(-0.06, 1.06)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("survival fraction (both signs)")
+    axes[0, -1].legend(fontsize=8, loc="lower left", frameon=True)
     if title:
-        fig.suptitle(title)
-    if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=DPI, bbox_inches="tight")
-    return fig
+        fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path)

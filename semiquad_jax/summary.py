@@ -86,6 +86,12 @@ def simulate_summary(
     out = metrics_to_json(raw)
     out = {"id": gait.name, "impact": impact, "degree": gait.degree, **out}
     out["floor_tolerance"] = config.floor_tolerance
+    if out["status"] == "fell":
+        k = out["failed_phase"] - 1
+        theta = float(np.asarray(sol.phases.theta_end)[k])
+        lo, hi = config.theta_bounds
+        out["message"] += f" (at θ = {theta:.4f} rad; bounds ({lo:.4g}, {hi:.4g}) rad)"
+        out["theta_at_failure"] = theta
     out["margins"] = margins_to_json(margins_from_metrics(raw), out["status"] == "ok")
     if full:
         if out["status"] != "ok":

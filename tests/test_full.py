@@ -14,7 +14,14 @@ import numpy as np
 import pytest
 
 from semiquad_jax import model
-from semiquad_jax.full import ConstraintPD, NominalTorque, nominal_start, perturb_state, simulate_full
+from semiquad_jax.full import (
+    ConstraintPD,
+    NominalTorque,
+    contact_report,
+    nominal_start,
+    perturb_state,
+    simulate_full,
+)
 from semiquad_jax.gait import PhaseCurve
 from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
 from semiquad_jax.params import RobotParams
@@ -163,8 +170,50 @@ def test_a_designed_gait_whose_lifting_foot_sinks_is_reported_so():
     assert int(sol.status) == Status.OK
     assert float(sol.trailing_foot_velocity[1, 1]) < -1e-3
     x0 = nominal_start(sol)
-    plain = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2)
+    plain = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2, lift_off_contact=False)
     assert int(plain.status) == Status.FOOT_THROUGH_FLOOR and int(plain.failed_phase) == 1
-    held = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2, lift_off_contact=True)
+    held = simulate_full(sol, x0, ConstraintPD(), config=config, cycles=2)  # the floor: the default
     assert int(held.status) == Status.OK and int(held.cycles_completed) == 2
     assert float(np.linalg.norm(np.asarray(held.x_final) - np.asarray(x0))) < 0.1
+    report = contact_report(held)
+    assert report["count"] > 0 and report["max_impulse"] > 0
+    assert all((p - 1) % 4 in (0, 2) for p in report["phases"])  # only at the start of lift phases
+
+
+def test_lift_off_contact_counts_on_the_bundled_gait():
+    """The bundled gait's trailing foot leaves the closing impact moving into the floor
+    (trailing_foot_vy < 0): on the nominal orbit the floor holds it once per cycle, at the start of
+    phase 1 (the default full model); turned off, the count is zero by definition."""
+    from pathlib import Path
+
+    from semiquad_jax.gait import load_gait
+
+    gait = load_gait(Path(__file__).resolve().parents[1] / "semiquad_jax" / "data" / "rigid_medium_deg3.json")
+    config = SimConfig.for_impact("rigid", grid=4)
+    sol = simulate_reduced(gait, config=config)
+    vy = np.asarray(sol.trailing_foot_velocity[:, 1])
+    assert vy[1] < 0  # after the closing (hind-foot) impact
+    res = simulate_full(sol, nominal_start(sol), ConstraintPD(), config=config, cycles=2)
+    report = contact_report(res)
+    assert int(res.status) == Status.OK
+    expected = [p for c in range(2) for k, v in ((1, vy[1]), (3, vy[0])) if v < 0 for p in [4 * c + k]]
+    # Phase 1 of cycle 1 starts from the nominal state, i.e. just after the closing impact.
+    assert report["phases"] == sorted(expected) and report["count"] == len(expected) > 0
+    assert report["per_cycle"] == [len(expected) // 2] * 2
+
+
+def test_no_lift_off_contact_where_the_trailing_foot_lifts_off(reduced_solution, closed_loop):
+    """Thesis mode (2_velocity_small): the trailing foot leaves both impacts upwards, so on the
+    nominal orbit the floor never has to act: zero contacts with the (default) contact on."""
+    assert np.all(np.asarray(reduced_solution.trailing_foot_velocity[:, 1]) > 0)
+    for k in (0, 2):  # the lifting foot at the start of the full model's lift phases
+        x = closed_loop.x_start[k]
+        assert float(model.swing_foot_velocity(PARAMS, x[:5], x[5:])[1]) >= 0
+    report = contact_report(closed_loop)
+    assert report == {
+        "count": 0,
+        "per_cycle": [0],
+        "phases": [],
+        "max_impulse": 0.0,
+        "max_normal_impulse": 0.0,
+    }

@@ -82,9 +82,17 @@ def test_joint_trajectories_and_torques(sol, tmp_path):
 
 
 def test_stick_animation(sol, tmp_path):
-    plots.stick_animation(sol, tmp_path / "walk.gif", frames=8)
+    fig = plots.stick_animation(sol, tmp_path / "walk.gif", frames=8)
     data = (tmp_path / "walk.gif").read_bytes()
     assert data[:3] == b"GIF" and len(data) > 1000
+    # Both axis labels lie inside the saved canvas (the y label used to be clipped).
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    width, height = fig.canvas.get_width_height()
+    ax = fig.axes[0]
+    for label in (ax.yaxis.label, ax.xaxis.label):
+        box = label.get_window_extent(renderer)
+        assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= width and box.y1 <= height
 
 
 def test_stick_frames_walk_forward(sol):
@@ -104,7 +112,10 @@ def test_transverse_and_tolerance(tmp_path):
         name: dict(sizes=[0.01, 0.1, 0.5], directions=["thetadot", "q2"], survival=np.random.rand(2, 3))
         for name in ("constant", "LQR", "SDP")
     }
-    plots.tolerance_map(res, path=tmp_path / "tol.png")
+    fig = plots.tolerance_map(res, path=tmp_path / "tol.png")
+    # A panel per direction, a line per law.
+    assert len(fig.axes) == 2 and all(len(ax.lines) == 3 for ax in fig.axes)
+    assert [t.get_text() for t in fig.axes[1].get_legend().get_texts()] == ["constant", "LQR", "SDP"]
     _png(tmp_path / "tr.png")
     _png(tmp_path / "tol.png")
     with pytest.raises(ValueError, match="survival"):

@@ -230,7 +230,7 @@ def build_controller(
     )
     t_pol = time.perf_counter() - t0
     t0 = time.perf_counter()
-    constant = ric.constant_gain(tm)
+    constant, constant_info = ric.place_constant_gain(tm)
     t_const = time.perf_counter() - t0
     t0 = time.perf_counter()
     lqr = ric.pointwise_lqr(tm)
@@ -261,6 +261,7 @@ def build_controller(
         "spectral_radius_sdp_polished": rho["sdp_polished"],
         "spectral_radius_lqr": rho["lqr"],
         "spectral_radius_constant": rho["constant"],
+        "constant_gain_placement": constant_info,
         "closed_loop_multipliers_abs": {
             name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
             for name, g in gains.items()
@@ -382,6 +383,16 @@ def _summary_text(s: dict) -> str:
         ("constant gain", "constant"),
     ):
         lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
+    placement = s.get("constant_gain_placement")
+    if placement:
+        lines.append(
+            "  constant gain (a comparison only): poles of A(0) + B(0)K placed at −6…−10, "
+            + (
+                f"to {placement['max_pole_error']:.1e}"
+                if placement["converged"]
+                else f"scipy's place_poles did not converge (largest pole error {placement['max_pole_error']:.2g})"
+            )
+        )
     sec = s["seconds"]
     lines += [
         f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",

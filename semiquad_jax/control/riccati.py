@@ -20,6 +20,7 @@ of the differential equation for any (H, Ḣ).
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import diffrax
@@ -37,6 +38,7 @@ __all__ = [
     "Weights",
     "RiccatiSolution",
     "constant_gain",
+    "place_constant_gain",
     "pointwise_lqr",
     "periodic_riccati",
     "riccati_gain",
@@ -74,14 +76,41 @@ def riccati_gain(b, h, r):
     return -np.linalg.solve(r, np.swapaxes(b, -1, -2) @ h)
 
 
-def constant_gain(tm: TransverseModel, poles=None) -> np.ndarray:
+def place_constant_gain(tm: TransverseModel, poles=None) -> tuple[np.ndarray, dict]:
     """One gain for the cycle: poles of A(0) + B(0)K of phase 1 placed at `poles` (default 9 real
-    poles from −6 to −10, thesis §9.2.1); returned tiled as (4, N, 4, 9)."""
+    poles from −6 to −10, thesis §9.2.1); returned tiled as (4, N, 4, 9), with what was placed.
+
+    scipy's ``place_poles`` (YT method) may stop before its robustness iteration converges and then
+    warns; the warning is caught here and reported instead: ``info`` holds the requested poles,
+    the eigenvalues of A(0) + B(0)K actually obtained (sorted by real part), the largest distance
+    between the two, whether the iteration converged, and its message.  The constant gain is a
+    comparison only (a frozen-time design at one instant of the cycle); its closed-loop spectral
+    radius over the cycle is what says whether it stabilises anything.
+    """
     poles = np.linspace(-6.0, -10.0, N_PERP) if poles is None else np.asarray(poles)
     a0, b0 = np.asarray(tm.a[0, 0]), np.asarray(tm.b[0, 0])
-    placed = scipy.signal.place_poles(a0, b0, poles)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        placed = scipy.signal.place_poles(a0, b0, poles)
     gain = -placed.gain_matrix
-    return np.broadcast_to(gain, (4, tm.samples, 4, N_PERP)).copy()
+    achieved = np.linalg.eigvals(a0 + b0 @ gain)
+    achieved = achieved[np.argsort(achieved.real)]
+    wanted = np.sort(np.asarray(poles, dtype=complex))
+    error = float(np.max(np.abs(np.sort_complex(achieved) - np.sort_complex(wanted))))
+    messages = [str(w.message) for w in caught]
+    info = {
+        "requested_poles": [float(p.real) for p in wanted],
+        "achieved_poles": [[float(p.real), float(p.imag)] for p in achieved],
+        "max_pole_error": error,
+        "converged": not any("onvergence" in m for m in messages),
+        "messages": messages,
+    }
+    return np.broadcast_to(gain, (4, tm.samples, 4, N_PERP)).copy(), info
+
+
+def constant_gain(tm: TransverseModel, poles=None) -> np.ndarray:
+    """The gain of :func:`place_constant_gain` alone."""
+    return place_constant_gain(tm, poles)[0]
 
 
 def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarray:
