@@ -230,7 +230,7 @@ def build_controller(
     )
     t_pol = time.perf_counter() - t0
     t0 = time.perf_counter()
-    constant = ric.constant_gain(tm)
+    constant, constant_info = ric.place_constant_gain(tm)
     t_const = time.perf_counter() - t0
     t0 = time.perf_counter()
     lqr = ric.pointwise_lqr(tm)
@@ -261,6 +261,7 @@ def build_controller(
         "spectral_radius_sdp_polished": rho["sdp_polished"],
         "spectral_radius_lqr": rho["lqr"],
         "spectral_radius_constant": rho["constant"],
+        "constant_gain_placement": constant_info,
         "closed_loop_multipliers_abs": {
             name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
             for name, g in gains.items()
@@ -382,6 +383,16 @@ def _summary_text(s: dict) -> str:
         ("constant gain", "constant"),
     ):
         lines.append(f"    {name:<30} {s['spectral_radius_' + key]:.6g}")
+    placement = s.get("constant_gain_placement")
+    if placement:
+        lines.append(
+            "  constant gain (a comparison only): poles of A(0) + B(0)K placed at −6…−10, "
+            + (
+                f"to {placement['max_pole_error']:.1e}"
+                if placement["converged"]
+                else f"scipy's place_poles did not converge (largest pole error {placement['max_pole_error']:.2g})"
+            )
+        )
     sec = s["seconds"]
     lines += [
         f"  Riccati: {s['riccati_sweeps']} sweeps, residual {s['riccati_residual']:.2e}, {sec['reference']:.1f} s",
@@ -516,7 +527,7 @@ def make_law(name: str, tm, gains):
 
 
 def closedloop_run(
-    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=False
+    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=True
 ):
     """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
     import jax.numpy as jnp
@@ -590,6 +601,7 @@ def cmd_closedloop(args) -> int:
         "initial_swing_foot_vy": r["initial_swing_foot_vy"],
         "lift_off_contact": bool(args.lift_off_contact),
         "max_contact_impulse": r["max_contact_impulse"],
+        "contacts": r["contacts"],
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
@@ -613,10 +625,12 @@ def cmd_closedloop(args) -> int:
             print(
                 f"  note: the lifting foot starts moving down ({1000 * out['initial_swing_foot_vy']:.1f} mm/s); "
                 "the law has to reverse that at once (the model has no double-support phase; "
-                "--lift-off-contact lets the floor stop it)"
+                "without --no-lift-off-contact the floor stops it)"
             )
         if args.lift_off_contact:
-            print(f"  lift-off contact: largest impulse {out['max_contact_impulse']:.3g} N s")
+            from ..summary import contact_line
+
+            print("  " + contact_line(out["contacts"]))
     return 0
 
 
@@ -683,12 +697,9 @@ def register(sub) -> None:
     p.add_argument(
         "--floor", type=float, default=None, metavar="DH", help="bump of height DH [m] at the first landing"
     )
-    p.add_argument(
-        "--lift-off-contact",
-        action="store_true",
-        help="a lifting foot that starts moving into the floor is stopped by an inelastic contact "
-        "impulse (rigid floor) instead of failing",
-    )
+    from ..cli import add_lift_off_flags
+
+    add_lift_off_flags(p)
     p.add_argument("--cycles", type=int, required=True, help="number of cycles")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_closedloop)
