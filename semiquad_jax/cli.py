@@ -191,6 +191,7 @@ def _extra_commands():
         ("semiquad_jax.design.cli", "register"),
         ("semiquad_jax.control.cli", "register"),
         ("semiquad_jax.demo", "register"),
+        ("semiquad_jax.engine.cli", "register"),
     ):
         try:
             mod = __import__(module, fromlist=[name])

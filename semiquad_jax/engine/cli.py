@@ -1,0 +1,124 @@
+"""Sub-commands ``semiquad mjcf`` and ``semiquad mujoco`` (registered by semiquad_jax.cli).
+
+``mjcf --out FILE.xml``: write the MJCF model of the robot (Table 1 parameters, the contact
+settings of :class:`~semiquad_jax.engine.mjcf.ContactSettings`) for users of other tools.
+
+``mujoco GAIT.json [--controller CTRL] --law LAW``: walk the gait in MuJoCo under one of the
+toolkit's torque laws and print the per-step report (or ``--json``); ``--video`` renders it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+__all__ = ["register", "cmd_mjcf", "cmd_mujoco"]
+
+
+def _cli_error():
+    from ..cli import CliError
+
+    return CliError
+
+
+def cmd_mjcf(args) -> int:
+    from ..params import RobotParams
+    from .mjcf import mjcf_xml
+
+    try:
+        text = mjcf_xml(RobotParams(), friction=args.mu)
+    except ValueError as err:
+        raise _cli_error()(str(err)) from None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_mujoco(args) -> int:
+    from ..cli import _load
+    from ..control.cli import load_controller, parse_errors
+    from .mjcf import ContactSettings
+    from .run import mujoco_walk, report_text
+    from .walk import WalkSettings
+
+    if args.video:  # MuJoCo picks its OpenGL backend at import: headless EGL unless told otherwise
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    errors = parse_errors(args.error)
+    controller = load_controller(args.controller) if args.controller else None
+    gait_id = args.id if args.id is not None else (controller[0]["id"] if controller else None)
+    gait = _load(args.file, gait_id)
+    try:
+        settings = WalkSettings(steps=args.steps, control_period=args.control_period)
+        contact = ContactSettings(timestep=args.timestep)
+        result, summary = mujoco_walk(
+            gait, args.law, controller, args.impact, errors, args.floor, args.mu, settings, contact
+        )
+    except ValueError as err:
+        raise _cli_error()(str(err)) from None
+    if args.video:
+        from .video import save_video
+
+        summary["video"] = {
+            "path": args.video,
+            "renderer": save_video(result.mj_model, result.trace, args.video),
+        }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(report_text(summary))
+        if args.video:
+            print(f"  video: {args.video} ({summary['video']['renderer']} renderer)")
+    return 0
+
+
+def register(sub) -> None:
+    from .run import LAWS
+
+    p = sub.add_parser("mjcf", help="write the robot's MJCF model for MuJoCo")
+    p.add_argument("--out", required=True, help="output file (.xml)")
+    p.add_argument("--mu", type=float, default=None, help="foot friction (default the robot's 0.7)")
+    p.set_defaults(func=cmd_mjcf)
+
+    p = sub.add_parser("mujoco", help="walk a gait in MuJoCo under one of the toolkit's torque laws")
+    p.add_argument("file", help="gait JSON")
+    p.add_argument(
+        "--controller",
+        default=None,
+        help="controller directory from `semiquad control` (needed for gain laws)",
+    )
+    p.add_argument("--id", default=None, help="gait id (default: the controller's, else the first)")
+    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    p.add_argument(
+        "--impact",
+        choices=("rigid", "thesis"),
+        default="rigid",
+        help="impact mode of the nominal cycle without a controller (with one: the controller's)",
+    )
+    p.add_argument("--steps", type=int, default=20, help="gait cycles to walk (default 20)")
+    p.add_argument(
+        "--error",
+        action="append",
+        metavar="NAME=VALUE",
+        help="initial-state error, NAME in theta, q2..q5, thetadot, dq2..dq5 (repeatable)",
+    )
+    p.add_argument(
+        "--floor",
+        type=float,
+        default=None,
+        metavar="DH",
+        help="floor patch of height DH [m] at the first landing",
+    )
+    p.add_argument("--mu", type=float, default=None, help="foot friction μ (default the robot's 0.7)")
+    p.add_argument(
+        "--control-period",
+        type=int,
+        default=5,
+        help="physics steps per law evaluation (zero-order hold, default 5)",
+    )
+    p.add_argument("--timestep", type=float, default=1e-4, help="MuJoCo time step [s] (default 1e-4)")
+    p.add_argument("--video", default=None, metavar="FILE", help="render the walk (.gif or .mp4)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_mujoco)

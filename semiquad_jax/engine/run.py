@@ -1,0 +1,150 @@
+"""One MuJoCo walk of a gait under one of the toolkit's laws, from a gait and a controller file.
+
+:func:`prepare` builds the nominal reduced solution and the torque law exactly as ``semiquad
+closedloop`` does (the controller's polished θ̇0, its impact mode, its gains); :func:`mujoco_walk`
+walks it in MuJoCo (:func:`.walk.walk`) and :func:`report_text` prints the per-step report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import full
+from ..hybrid import SimConfig, simulate_reduced
+from ..params import RobotParams
+from .mjcf import ContactSettings
+from .walk import WalkResult, WalkSettings, walk
+
+__all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
+
+LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+GAIN_LAW = {"sdp": "sdp", "reference": "reference", "lqr": "lqr", "constant": "constant"}
+
+
+def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params: RobotParams | None = None):
+    """(nominal reduced solution, torque law) for `law_name` ∈ LAWS.
+
+    Arguments:
+        gait: the gait.
+        law_name: "open" (nominal torques), "pd" (constraint PD), or a gain of the controller
+            ("sdp", "reference", "lqr", "constant").
+        controller: (data, transverse model, gains) of ``control.cli.load_controller``; needed for
+            the gain laws; when given, its θ̇0 and impact mode are used.
+        impact: the nominal cycle's impact mode without a controller ("rigid" or "thesis").
+
+    Raises:
+        ValueError: an unknown law, a gain law without a controller or gain, or a gait whose
+            nominal cycle fails or does not match the controller.
+    """
+    from ..control.closed_loop import feedback_law
+
+    params = RobotParams() if params is None else params
+    if law_name not in LAWS:
+        raise ValueError(f"`law` must be one of {', '.join(LAWS)}, got {law_name!r}")
+    if controller is not None:
+        data, tm, gains = controller
+        impact = data["impact"]
+        gait = dataclasses.replace(gait, thetadot0=jnp.asarray(float(data["thetadot0"])))
+    sol = simulate_reduced(gait, params, SimConfig.for_impact(impact, grid=0))
+    if int(sol.status) != 0:
+        raise ValueError(f"gait {gait.name!r}: the nominal reduced cycle fails (status {int(sol.status)})")
+    if law_name == "open":
+        return sol, full.NominalTorque()
+    if law_name == "pd":
+        return sol, full.ConstraintPD()
+    if controller is None:
+        raise ValueError(f"law {law_name!r} needs a controller (semiquad control GAIT --out CTRL)")
+    if not np.allclose(np.asarray(sol.phases.duration), np.asarray(tm.duration), rtol=1e-6, atol=1e-9):
+        raise ValueError("the gait does not match the controller (phase durations differ)")
+    if law_name not in gains:
+        raise ValueError(f"the controller has no {law_name!r} gain; it has {', '.join(gains)}")
+    return sol, feedback_law(tm, gains[law_name])
+
+
+def mujoco_walk(
+    gait,
+    law_name: str = "sdp",
+    controller=None,
+    impact: str = "rigid",
+    errors: dict | None = None,
+    floor: float | None = None,
+    mu: float | None = None,
+    settings: WalkSettings | None = None,
+    contact: ContactSettings | None = None,
+    params: RobotParams | None = None,
+) -> tuple[WalkResult, dict]:
+    """Walk `gait` in MuJoCo under law `law_name` (see :func:`prepare`) from the nominal start plus
+    `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
+    under the first front-foot landing; `mu`: the feet's friction.  Returns (result, its summary
+    with the run's settings)."""
+    params = RobotParams() if params is None else params
+    if mu is not None and not (np.isfinite(mu) and mu > 0):
+        raise ValueError(f"`mu` must be > 0, got {mu}")
+    if floor is not None and not (np.isfinite(floor) and abs(floor) < 0.1):
+        raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
+    sol, law = prepare(gait, law_name, controller, impact, params)
+    x0 = full.perturb_state(full.nominal_start(sol), errors or {})
+    contact = ContactSettings() if contact is None else contact
+    settings = WalkSettings() if settings is None else settings
+    result = walk(sol, law, params, contact, settings, np.asarray(x0), mu, floor)
+    summary = {
+        "id": gait.name,
+        "law": law_name,
+        "impact": controller[0]["impact"] if controller is not None else impact,
+        "errors": errors or {},
+        "floor": floor,
+        "mu": float(params.friction if mu is None else mu),
+        "steps_requested": settings.steps,
+        "control_period_s": settings.control_period * contact.timestep,
+        "timestep_s": contact.timestep,
+        **result.summary(),
+    }
+    return result, summary
+
+
+def _fmt(v, spec, scale=1.0):
+    return "—" if v is None else format(scale * v, spec)
+
+
+def report_text(s: dict) -> str:
+    """The per-step report of a :func:`mujoco_walk` summary as text."""
+    lines = [
+        f"gait {s['id']} in MuJoCo, law {s['law']} ({s['impact']} nominal), μ = {s['mu']:g}"
+        + (f", floor patch {s['floor']:+g} m" if s["floor"] else "")
+        + (f", errors {s['errors']}" if s["errors"] else ""),
+        f"  {'walked' if s['survived'] else 'FAILED'}: {s['steps_walked']}/{s['steps_requested']} steps"
+        + ("" if s["failure"] is None else f" — {s['failure']}"),
+        f"  nominal: period {s['nominal_period']:.4f} s, step {1000 * s['nominal_step_length']:.1f} mm, "
+        f"speed {s['nominal_speed']:.4f} m/s",
+        "  step  period[s]  length[mm]  slip[mm] hind/front  max|Ft|/Fn  min Fn[N]  peak|τ|  "
+        "trailing foot after front/hind impact  ‖x−x*‖ at impacts",
+    ]
+    for st in s["steps"]:
+        slip = "/".join(f"{v:.2f}" for v in st["slip_mm"]) or "—"
+        trail = ", ".join(
+            ("lifts after " + f"{1000 * imp['double_support_s']:.1f} ms")
+            if imp["trailing_lift_off"]
+            else "stays down"
+            for imp in st["impacts"]
+        )
+        err = ", ".join(f"{imp['state_error']:.3f}" for imp in st["impacts"])
+        lines.append(
+            f"  {st['step']:>4}  {st['period']:.4f}     {1000 * st['step_length']:6.2f}      {slip:<16}"
+            f"  {_fmt(st['max_friction_ratio'], '.3f'):>9}  {_fmt(st['min_normal_force'], '7.1f')}  "
+            f"{st['peak_torque']:6.2f}   {trail:<38} {err}"
+        )
+    lines.append(
+        f"  mean speed {_fmt(s['mean_speed'], '.4f')} m/s ({_fmt(s['speed_error'], '+.2%')} of nominal), worst "
+        f"step-length error {_fmt(s['step_length_error_mm'], '.2f')} mm, worst slip {_fmt(s['max_slip_mm'], '.2f')} mm, "
+        f"max friction ratio {s['max_friction_ratio']:.3f}, min normal force {s['min_normal_force']:.1f} N, "
+        f"peak |τ| {s['peak_torque']:.2f} N m"
+    )
+    lines.append(
+        f"  {s['sim_time_s']:.2f} s simulated in {s['wall_time_s']:.1f} s wall "
+        f"({s['wall_time_per_step_s']:.2f} s per step; control period {1000 * s['control_period_s']:g} ms, "
+        f"dt {1000 * s['timestep_s']:g} ms)"
+    )
+    return "\n".join(lines)
