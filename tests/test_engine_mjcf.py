@@ -132,7 +132,7 @@ def test_debounce_ignores_chatter_and_keeps_the_onset():
     flag = Debounced(False, hold=0.002)
     times = np.arange(1, 60) * 1e-4
     raw = [True, False] * 5 + [True] * 49  # 1 ms of chatter, then a steady contact from t = 1.1 ms
-    changes = [t for t, r in zip(times, raw) if flag.update(r, t)]
+    changes = [t for t, r in zip(times, raw, strict=True) if flag.update(r, t)]
     assert len(changes) == 1 and flag.on
     assert flag.onset == pytest.approx(times[10])
     assert changes[0] == pytest.approx(times[10] + 0.002)
