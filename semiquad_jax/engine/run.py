@@ -119,11 +119,14 @@ def report_text(s: dict) -> str:
         + ("" if s["failure"] is None else f" — {s['failure']}"),
         f"  nominal: period {s['nominal_period']:.4f} s, step {1000 * s['nominal_step_length']:.1f} mm, "
         f"speed {s['nominal_speed']:.4f} m/s",
-        "  step  period[s]  length[mm]  slip[mm] hind/front  max|Ft|/Fn  min Fn[N]  peak|τ|  "
+        "  step  period[s]  length[mm]  slip[mm] (h/f)     max|Ft|/Fn  min Fn[N]  peak|τ|  "
         "trailing foot after front/hind impact  ‖x−x*‖ at impacts",
     ]
     for st in s["steps"]:
-        slip = "/".join(f"{v:.2f}" for v in st["slip_mm"]) or "—"
+        slip = (
+            " ".join(f"{leg[0]} {v:.2f}" for leg, v in zip(st["stance_legs"], st["slip_mm"], strict=True))
+            or "—"
+        )
         trail = ", ".join(
             ("lifts after " + f"{1000 * imp['double_support_s']:.1f} ms")
             if imp["trailing_lift_off"]

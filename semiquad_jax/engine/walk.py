@@ -153,14 +153,23 @@ def nominal_cycle(sol: HybridSolution, params: RobotParams):
 
 
 class _Stance:
-    """One stance of one foot: touchdown to lift-off."""
+    """One stance of one foot: touchdown to lift-off.
 
-    def __init__(self, leg, t_on, x_on):
-        self.leg, self.t_on, self.x_on = leg, t_on, x_on
+    The spherical foot (radius r) turns with its shank, by the shank's absolute angle a; rolling
+    moves its centre by −r Δa without any sliding.  The slip is the sliding of the contact point,
+    Δx + r Δa; the travel of the centre (the toolkit's foot point), Δx, is kept beside it."""
+
+    def __init__(self, leg, t_on, x_on, angle_on, radius):
+        self.leg, self.t_on, self.x_on, self.angle_on, self.radius = leg, t_on, x_on, angle_on, radius
         self.t_off = None
         self.max_slip = 0.0
+        self.max_travel = 0.0
         self.max_ratio = 0.0
         self.min_normal = math.inf
+
+    def update(self, x, angle):
+        self.max_travel = max(self.max_travel, abs(x - self.x_on))
+        self.max_slip = max(self.max_slip, abs(x - self.x_on + self.radius * (angle - self.angle_on)))
 
     def as_dict(self):
         return {
@@ -168,6 +177,7 @@ class _Stance:
             "t_on": self.t_on,
             "t_off": self.t_off,
             "slip_mm": 1000.0 * self.max_slip,
+            "foot_travel_mm": 1000.0 * self.max_travel,
             "max_friction_ratio": self.max_ratio if self.max_ratio > 0 else None,
             "min_normal_force": None if math.isinf(self.min_normal) else self.min_normal,
         }
@@ -221,7 +231,16 @@ def walk(
 
     forces = foot_forces(mujoco, mj_model, data, feet, buffer)
     touching = {leg: Debounced(True, hold) for leg in LEGS}  # double support at the nominal start
-    stance_of = {leg: _Stance(leg, 0.0, float(data.site_xpos[foot_site[leg]][0])) for leg in LEGS}
+    radius = contact.foot_radius
+
+    def shank_angle(leg):  # absolute angle of the shank up to a constant
+        a, b = rate_index[leg]
+        return float(data.qpos[2] + data.qpos[a] + data.qpos[b])
+
+    def new_stance(leg, t_on):
+        return _Stance(leg, t_on, float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg), radius)
+
+    stance_of = {leg: new_stance(leg, 0.0) for leg in LEGS}
     stances, impacts, steps = [], [], []
     k, phase_t, z = 0, 0.0, law_fn.nominal_start(0)
     pending_impact = None  # the swing foot's first contact, not yet confirmed
@@ -261,12 +280,10 @@ def walk(
         for leg in LEGS:
             st = stance_of.get(leg)
             if changed[leg] and touching[leg].on:
-                st = stance_of[leg] = _Stance(
-                    leg, touching[leg].onset, float(data.site_xpos[foot_site[leg]][0])
-                )
+                st = stance_of[leg] = new_stance(leg, touching[leg].onset)
             if st is None:
                 continue
-            st.max_slip = max(st.max_slip, abs(float(data.site_xpos[foot_site[leg]][0]) - st.x_on))
+            st.update(float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg))
             if changed[leg] and not touching[leg].on:
                 st.t_off = touching[leg].onset
                 stances.append(st.as_dict())
@@ -330,7 +347,11 @@ def walk(
             pending_impact = None  # a graze or a bounce before confirmation: not an impact yet
         if pending_impact is not None and touching[swing].on:
             impacts.append(pending_impact)
-            trailing[stance] = {"impact": pending_impact, "t_impact": pending_impact["t"]}
+            if touching[stance].on:  # the old stance foot is now the trailing foot: watch it lift
+                trailing[stance] = {"impact": pending_impact, "t_impact": pending_impact["t"]}
+            else:  # it left the floor while the landing was being confirmed
+                pending_impact["trailing_lift_off"] = True
+                pending_impact["double_support_s"] = touching[stance].onset - pending_impact["t"]
             n_impacts += 1
             if k == 3:
                 x_h = pending_impact["x"]
@@ -411,6 +432,7 @@ def _step_record(index, t_start, t_end, advance, peak, impacts, stances, period_
         "step_length_nominal": abs(d_nom),
         "speed": length / period,
         "slip_mm": [s["slip_mm"] for s in mine],
+        "stance_legs": [s["leg"] for s in mine],
         "max_friction_ratio": max(ratios) if ratios else None,
         "min_normal_force": min(normals) if normals else None,
         "peak_torque": peak,
