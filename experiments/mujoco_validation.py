@@ -11,7 +11,7 @@ is missing) under θ̇0 errors ±0.05…±0.2, μ 0.5…1.0 and floor patches ±
 and the sensitivity of the result to MuJoCo's settings (control period, contact stiffness, the
 default contact, the no-slip solver, the time step).  Controllers come from ``semiquad control``
 (cached in OUT/ctrl_* or --ctrl-cache DIR).  Writes OUT/mujoco_validation.{json,md} and, for the first walking SDP run of
-the realisable gait, OUT/mujoco_walk.gif.
+the realisable gait (without it: the first walking PD run), OUT/mujoco_walk.gif.
 
     python experiments/mujoco_validation.py [--quick] [--realisable FILE] --out DIR
 """
@@ -141,7 +141,8 @@ def main() -> None:
             res, row = one(gait, law, ctrl, log, f"{name}, {law}", settings=settings)
             row["gait_class"] = name
             rows.append(row)
-            if not video_done and path == realisable and law == "sdp" and row["survived"]:
+            wanted = (path == realisable and law == "sdp") if realisable.exists() else law == "pd"
+            if not video_done and wanted and row["survived"]:
                 row["video"] = str(out / "mujoco_walk.gif")
                 row["video_renderer"] = save_video(
                     res.mj_model, res.trace, out / "mujoco_walk.gif", fps=10, size=(288, 180)

@@ -139,6 +139,13 @@ def report_text(s: dict) -> str:
             f"  {_fmt(st['max_friction_ratio'], '.3f'):>9}  {_fmt(st['min_normal_force'], '7.1f')}  "
             f"{st['peak_torque']:6.2f}   {trail:<38} {err}"
         )
+    late = s["impacts"][2 * len(s["steps"]) :] if len(s["impacts"]) > 2 * len(s["steps"]) else []
+    for imp in late:
+        trail = "lifts" if imp["trailing_lift_off"] else "stays down"
+        lines.append(
+            f"  then: {imp['foot']} foot landed at t = {imp['t']:.4f} s, ‖x−x*‖ {imp['state_error']:.3f}, "
+            f"trailing foot {trail}"
+        )
     lines.append(
         f"  mean speed {_fmt(s['mean_speed'], '.4f')} m/s ({_fmt(s['speed_error'], '+.2%')} of nominal), worst "
         f"step-length error {_fmt(s['step_length_error_mm'], '.2f')} mm, worst slip {_fmt(s['max_slip_mm'], '.2f')} mm, "

@@ -8,7 +8,9 @@ switch on events of MuJoCo's state, as in the toolkit's hybrid model:
 
 * lift phases 1/3 end when θ̇ (toolkit coordinates) reaches 0;
 * swing phases 2/4 end when the swing foot's contact is confirmed (normal force above
-  `contact_force` for `debounce` seconds); the stance label then passes to the landed foot.
+  `contact_force` for `debounce` seconds) after it had left the floor (confirmed likewise); the
+  stance label then passes to the landed foot.  A trailing foot that never leaves the floor
+  leaves the robot in double support, and the swing phase times out.
 
 A gait *step* here is one cycle of the gait (both feet land once; its step length is the toolkit's
 d, the advance per cycle).  Per step the report gives the period and step length against the
@@ -241,6 +243,7 @@ def walk(
         return _Stance(leg, t_on, float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg), radius)
 
     stance_of = {leg: new_stance(leg, 0.0) for leg in LEGS}
+    airborne = dict.fromkeys(LEGS, False)  # a foot lands only after it has left the floor
     stances, impacts, steps = [], [], []
     k, phase_t, z = 0, 0.0, law_fn.nominal_start(0)
     pending_impact = None  # the swing foot's first contact, not yet confirmed
@@ -281,10 +284,12 @@ def walk(
             st = stance_of.get(leg)
             if changed[leg] and touching[leg].on:
                 st = stance_of[leg] = new_stance(leg, touching[leg].onset)
+                airborne[leg] = False
             if st is None:
                 continue
             st.update(float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg))
             if changed[leg] and not touching[leg].on:
+                airborne[leg] = True
                 st.t_off = touching[leg].onset
                 stances.append(st.as_dict())
                 stance_of[leg] = None
@@ -311,7 +316,11 @@ def walk(
         elif min(float(data.site_xpos[s][2]) for s in joint_sites) < 0.0:
             failure = f"fell: a knee or hip reached the floor in phase {k + 1}"
         elif phase_t > settings.max_phase_time:
-            failure = f"phase {k + 1} did not end within {settings.max_phase_time:g} s"
+            failure = f"phase {k + 1} did not end within {settings.max_phase_time:g} s" + (
+                ""
+                if airborne[swing]
+                else f": the {swing} foot never left the floor (stuck in double support)"
+            )
         if not (raw["hind"] or raw["front"]):
             flight_since = t if flight_since is None else flight_since
             if t - flight_since > settings.flight_time:
@@ -331,7 +340,7 @@ def walk(
                 k, phase_t = k + 1, 0.0
                 z = law_fn.nominal_start(k)
             continue
-        if raw[swing] and pending_impact is None:
+        if raw[swing] and pending_impact is None and airborne[swing]:
             q, qd = toolkit_state(qpos_before, qvel_before, stance)
             x_mj = np.concatenate([q, qd])
             pending_impact = {
