@@ -109,7 +109,7 @@ def _link(name, length, com, mass, inertia, rgba):
     i = max(float(inertia), _MIN_INERTIA)
     return (
         f'<inertial pos="{_f(com)} 0 0" mass="{_f(mass)}" diaginertia="{_f([i, i, i])}"/>'
-        f'<geom name="{name}" type="capsule" fromto="0 0 0 {_f(length)} 0 0" size="0.008" '
+        f'<geom name="{name}" type="capsule" fromto="0 0 0 {_f(length)} 0 0" size="0.012" '
         f'contype="0" conaffinity="0" rgba="{rgba}" group="1"/>'
     )
 
@@ -141,9 +141,9 @@ def _leg(side, params, hip_pos, turned, contact, mu):
 
 def _floor(contact: ContactSettings, step: FloorStep | None) -> str:
     r = contact.foot_radius
-    common = 'contype="0" conaffinity="1" condim="3" rgba="0.75 0.75 0.7 1"'
+    common = 'contype="0" conaffinity="1" condim="3" material="grid"'
     if step is None:
-        return f'<geom name="floor" type="plane" pos="0 0 {_f(-r)}" size="0 0 1" {common}/>'
+        return f'<geom name="floor" type="plane" pos="0 0 {_f(-r)}" size="20 1 0.1" {common}/>'
     # Three boxes of depth 0.5 m: before, on and after the step; their tops at 0, height, 0 (minus r).
     far, half_depth = 100.0, 0.25
     parts = []
@@ -199,7 +199,11 @@ def mjcf_xml(
         f'cone="{contact.cone}" impratio="{_f(contact.impratio)}" solver="{contact.solver}" '
         f'tolerance="{_f(contact.tolerance)}" iterations="{int(contact.iterations)}" '
         f'integrator="{contact.integrator}"{noslip}/>'
-        '<visual><global offwidth="640" offheight="480"/></visual>'
+        '<visual><global offwidth="640" offheight="480"/>'
+        '<headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6"/></visual>'
+        '<asset><texture name="grid" type="2d" builtin="checker" width="64" height="64" '
+        'rgb1="0.92 0.92 0.9" rgb2="0.78 0.78 0.76"/>'
+        '<material name="grid" texture="grid" texrepeat="200 10"/></asset>'
         "<worldbody>"
         '<light pos="0 -2 3" dir="0 1 -1.5" diffuse="0.8 0.8 0.8"/>'
         + _floor(contact, floor_step)

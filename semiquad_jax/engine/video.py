@@ -23,7 +23,7 @@ def _render_mujoco(mj_model, qpos, size):
     data = mujoco.MjData(mj_model)
     renderer = mujoco.Renderer(mj_model, size[1], size[0])
     camera = mujoco.MjvCamera()
-    camera.azimuth, camera.elevation, camera.distance = 90.0, -8.0, 1.1
+    camera.azimuth, camera.elevation, camera.distance = 90.0, -4.0, 0.95
     frames = []
     for qp in qpos:
         data.qpos[:] = qp
