@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["register", "cmd_design"]
 
 _OBJECTIVES = {
@@ -52,12 +54,57 @@ def register(sub) -> None:
         default=None,
         help="fraction of the 40 N m limit kept free for a controller, in [0, 0.9] (default 0.02)",
     )
+    p.add_argument(
+        "--lift-off-margin",
+        type=float,
+        default=None,
+        metavar="M/S",
+        help="trailing-foot v_y after both impacts >= this [m/s] (default 0)",
+    )
+    p.add_argument(
+        "--friction-margin", type=float, default=None, metavar="F", help="mu used = mu - F (default 0)"
+    )
+    p.add_argument(
+        "--normal-force-margin",
+        type=float,
+        default=None,
+        metavar="N",
+        help="stance normal force >= this [N] in every phase (default 0)",
+    )
+    p.add_argument(
+        "--clearance-margin",
+        type=float,
+        default=None,
+        metavar="M",
+        help="swing-foot clearance [m] (default 2e-4)",
+    )
+    p.add_argument(
+        "--joint-height-margin",
+        type=float,
+        default=None,
+        metavar="M",
+        help="knees and hips above the floor by this [m] (default 0.02)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=("auto", "constrained", "penalty"),
+        default="auto",
+        help="constrained: batched augmented Lagrangian + SLSQP polish on the exact rows; penalty: "
+        "Adam on the penalty objective; auto (default): constrained for --realisable with a free "
+        "configuration, penalty otherwise",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid")
     p.add_argument("--steps", type=int, default=None, help="Adam steps (default 600, --quick 40)")
-    p.add_argument("--save", type=int, default=3, help="how many feasible gaits to save (default 3)")
+    p.add_argument(
+        "--save",
+        type=int,
+        default=3,
+        help="how many gaits to save: feasible ones (penalty) or simulator-confirmed realisable ones "
+        "with the margins (constrained); default 3",
+    )
     p.add_argument("--quick", action="store_true", help="a fast smoke run (few starts and steps)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
@@ -107,7 +154,137 @@ def _space(args):
         raise CliError(str(err)) from None
 
 
+def _margins(args):
+    """Margins of the flags (None where not given) as a Margins, or a CliError naming the flag."""
+    from ..cli import CliError
+    from .constraints import Margins
+
+    flags = dict(
+        lift_off=("--lift-off-margin", args.lift_off_margin),
+        friction=("--friction-margin", args.friction_margin),
+        normal_force=("--normal-force-margin", args.normal_force_margin),
+        torque=("--torque-margin", args.torque_margin),
+        clearance=("--clearance-margin", args.clearance_margin),
+        joint_height=("--joint-height-margin", args.joint_height_margin),
+    )
+    given = {k: v for k, (_, v) in flags.items() if v is not None}
+    for key, (flag, value) in flags.items():
+        if value is None:
+            continue
+        try:
+            Margins(**{key: value})
+        except ValueError as err:
+            raise CliError(f"{flag}: {err}") from None
+    return Margins(**given), given
+
+
+def _solver(args, space) -> str:
+    if args.solver != "auto":
+        return args.solver
+    return "constrained" if args.realisable and space.free_configuration else "penalty"
+
+
 def cmd_design(args) -> int:
+    space = _space(args)
+    margins, given = _margins(args)
+    if _solver(args, space) == "constrained":
+        return _cmd_constrained(args, space, margins)
+    return _cmd_penalty(args, space, margins, given)
+
+
+def _cmd_constrained(args, space, margins) -> int:
+    from ..cli import CliError
+    from .multistart import CheckpointError
+    from .search import MARGIN_KEYS, SearchSettings, constrained_design
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise CliError(f"cannot create --out {args.out}: {err}") from None
+    if args.save < 0:
+        raise CliError(f"--save must be >= 0, got {args.save}")
+    if args.seed_gait:
+        raise CliError("--seed-gait works with --solver penalty only")
+    starts = min(args.starts, 4) if args.quick else args.starts
+    settings = SearchSettings()
+    if args.steps is not None:
+        settings = SearchSettings(warm_steps=args.steps)
+    if args.quick:
+        from .alsolver import ALSettings
+
+        settings = SearchSettings(
+            warm_steps=args.steps if args.steps is not None else 25,
+            polish=starts,
+            polish_iterations=50,
+            al=ALSettings(outer_iterations=3, inner_iterations=3),
+        )
+    t0 = time.perf_counter()
+    command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
+    try:
+        res = constrained_design(
+            space,
+            _OBJECTIVES[args.objective],
+            margins,
+            starts=starts,
+            seed=args.seed,
+            settings=settings,
+            save_dir=out,
+            save=args.save,
+            checkpoint=checkpoint,
+            resume=args.resume,
+            command=command or f"semiquad design {vars(args)}",
+        )
+    except CheckpointError as err:
+        raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
+    wall = time.perf_counter() - t0
+    gaits = res["results"]
+
+    def spread(key):
+        vals = [r["margins"][key] for r in gaits]
+        if not vals:
+            return None
+        q = np.quantile(vals, [0.0, 0.25, 0.5, 0.75, 1.0])
+        return dict(min=q[0], q25=q[1], median=q[2], q75=q[3], max=q[4])
+
+    best = gaits[0] if gaits else None
+    summary = dict(
+        space=res["space"],
+        objective=args.objective,
+        solver="constrained",
+        margins=res["margins"],
+        seed=args.seed,
+        starts=res["counts"]["starts"],
+        counts=res["counts"],
+        realisable_rate=res["counts"]["realisable"] / res["counts"]["starts"],
+        wall_s=wall,
+        timings=res["timings"],
+        margins_achieved={k: spread(k) for k in MARGIN_KEYS},
+        best=None
+        if best is None
+        else dict(cost=best["cost"], metrics=best["metrics"], margins=best["margins"], start=best["start"]),
+        failures=res["failures"],
+        saved=res["saved"],
+        devices=res["devices"],
+        command=res["command"],
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    print(
+        json.dumps(
+            dict(
+                counts=res["counts"],
+                wall_s=round(wall, 1),
+                best_cost=best and best["cost"],
+                saved=res["saved"][:5] + (["..."] if len(res["saved"]) > 5 else []),
+            ),
+            default=float,
+        )
+    )
+    return 0
+
+
+def _cmd_penalty(args, space, margins, given) -> int:
 
     from .. import plots
     from ..cli import CliError
@@ -116,7 +293,6 @@ def cmd_design(args) -> int:
     from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
     from .objective import ObjectiveWeights
 
-    space = _space(args)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -131,10 +307,22 @@ def cmd_design(args) -> int:
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
     weights = None
-    if args.torque_margin is not None:
-        if not 0.0 <= args.torque_margin <= 0.9:
-            raise CliError(f"--torque-margin must be in [0, 0.9], got {args.torque_margin}")
-        weights = ObjectiveWeights(torque_margin=args.torque_margin)
+    if given:
+        from .search import penalty_weights
+
+        full = penalty_weights(margins)
+        names = dict(
+            torque="torque_margin",
+            clearance="clearance_margin",
+            joint_height="joint_margin",
+            normal_force="normal_margin",
+            friction="friction_margin",
+            lift_off="trailing_margin",
+        )
+        kw = {names[k]: getattr(full, names[k]) for k in given}
+        if "lift_off" in given:
+            kw["lift_off_margin"] = margins.lift_off
+        weights = ObjectiveWeights(**kw)
     seed_gaits = []
     for path in args.seed_gait:
         try:

@@ -1,0 +1,258 @@
+"""The design problem as data: cost f(x), equalities h(x) = 0 and inequalities g(x) ≤ 0.
+
+Built on the θ-domain fast path (:func:`~semiquad_jax.design.fast.fast_cycle`, through
+``space.cycle``), in the *physical* parameters x of a :class:`~.space.DesignSpace` (its box is a
+bound constraint of the solver, x[0] = θ̇0 is ignored: the fast path derives it).  Every row is
+scaled to O(1) (a unit violation is a physically large one) and every margin is a parameter of
+:class:`Margins`.  Rows, with their scales (``ROW_SCALES``):
+
+equalities
+    periodicity (θ̇ after the closing impact − θ̇0 [rad/s]; θ closes by construction), the phase-3
+    stop residual r₃ (relative), and with a free configuration the step length (d − d* [cm]).
+inequalities (each ≤ 0)
+    * ``speed``: no early stop, `speed_margin` − Y/w² ≤ 0 at every node w > 0, and at θ̇0²;
+    * ``torque``: ±τ_i/τ_max − (1 − torque margin) ≤ 0 at every node (two smooth rows);
+    * ``clearance``: clearance margin − h/(1 − w²) [cm] ≤ 0 at every node but the touch-down;
+    * ``joint_height``: joint-height margin − min height of knees and hips [cm] ≤ 0;
+    * ``theta``: θ inside the simulator's bounds by 0.05 rad; ``ordering``: θ*₁ > θ0, θ*₃ < θ⁺;
+    * with ``realisable``: ``normal_force`` (N margin − F_n)/(m g) ≤ 0 at every node;
+      ``friction_stance`` (±F_t − μ′F_n)/(m g) ≤ 0 at every node (μ′ = μ − friction margin);
+      ``impulse_normal`` 1e-3 − I_n [N s] and ``friction_impact`` ±I_t − μ′I_n [N s] at both
+      impacts (rigid impact only); ``lift_off`` (lift-off margin − v_y) [cm/s] ≤ 0 of the
+      trailing foot after both impacts.
+
+:func:`make_constraints` returns a :class:`ConstrainedProblem` of pure, jit-, vmap- and
+differentiable functions; :func:`achieved_margins` reads the margins a gait achieves from the
+same samples (the simulator-side ones are :mod:`semiquad_jax.metrics`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..hybrid import SimConfig
+from ..params import RobotParams
+from .objective import COST_KINDS, ObjectiveWeights
+from .space import DesignSpace
+
+__all__ = ["Margins", "ConstrainedProblem", "make_constraints", "achieved_margins", "ROW_SCALES"]
+
+# Physical size of a unit row violation.
+ROW_SCALES = dict(length=0.01, lift_off=0.01, impulse=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Margins:
+    """Margins of the constraints (SI units unless stated).
+
+    lift_off: trailing-foot v_y after both impacts ≥ this [m/s]; friction: μ used = μ − this;
+    normal_force: stance F_n ≥ this [N]; torque: |τ| ≤ (1 − this)·τ_max (a fraction);
+    clearance: swing-foot height/(1 − w²) ≥ this [m]; joint_height: knees and hips ≥ this [m];
+    speed: Y/w² ≥ this [rad²/s²] (no early stop).
+    """
+
+    lift_off: float = 0.0
+    friction: float = 0.0
+    normal_force: float = 0.0
+    torque: float = 0.02
+    clearance: float = 2e-4
+    joint_height: float = 0.02
+    speed: float = 0.02
+    theta: float = 0.05
+
+    def __post_init__(self):
+        checks = dict(
+            lift_off=(0.0, 1.0),
+            friction=(0.0, 0.55),
+            normal_force=(0.0, 130.0),
+            torque=(0.0, 0.9),
+            clearance=(0.0, 0.1),
+            joint_height=(0.0, 0.2),
+            speed=(0.0, 1.0),
+            theta=(0.0, 0.5),
+        )
+        for name, (lo, hi) in checks.items():
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"margin `{name}` must be in [{lo}, {hi}], got {v!r}")
+
+
+class ConstrainedProblem(NamedTuple):
+    """``evaluate(x)`` → dict(f, h, g, terms); ``f``, ``h``, ``g`` alone; names of the rows;
+    the bounds of x and the space."""
+
+    evaluate: Callable
+    f: Callable
+    h: Callable
+    g: Callable
+    h_names: tuple
+    g_names: tuple
+    lower: np.ndarray
+    upper: np.ndarray
+    space: DesignSpace
+    margins: Margins
+
+
+def _cost(kind, f, mg, safe_step, torque_scale):
+    costs = dict(
+        energy=f["work_positive"] / (mg * safe_step),
+        torque=f["torque_squared"] / safe_step / torque_scale,
+        speed=jnp.minimum(f["T_tot"], 20.0),
+    )
+    if isinstance(kind, str):
+        if kind not in COST_KINDS:
+            raise ValueError(f"`kind` must be one of {COST_KINDS} or a dict of weights, got {kind!r}")
+        weights = {} if kind == "periodicity" else {kind: 1.0}
+    else:
+        bad = [k for k in kind if k not in COST_KINDS]
+        if bad:
+            raise ValueError(f"`kind` weights must be named from {COST_KINDS}, got {bad}")
+        weights = {k: float(v) for k, v in kind.items() if k != "periodicity"}
+    total = sum(w * costs[k] for k, w in weights.items()) if weights else jnp.zeros(())
+    return total, costs
+
+
+def make_constraints(
+    space: DesignSpace,
+    kind="energy",
+    realisable: bool = True,
+    margins: Margins | None = None,
+    params: RobotParams | None = None,
+    nodes: int = 33,
+) -> ConstrainedProblem:
+    """The cost, equality and inequality rows of a design space (see the module docstring).
+
+    Arguments:
+        space: the design space (x are its physical parameters).
+        kind: a cost name of `COST_KINDS` or a dict of weights.
+        realisable: add the contact rows (forces, impulses, lift-off).
+        margins: :class:`Margins` (default: no realisability margins, the design defaults).
+        nodes: Chebyshev nodes per phase.
+    """
+    params = RobotParams() if params is None else params
+    margins = Margins() if margins is None else margins
+    lo_th, hi_th = SimConfig.for_impact(space.impact).theta_bounds
+    mg = float(np.sum(params.mass)) * params.gravity
+    tau_max = float(params.torque_limit)
+    mu = float(params.friction) - margins.friction
+    torque_scale = ObjectiveWeights().torque_scale
+    rigid = space.impact == "rigid"
+    length, lift, imp = ROW_SCALES["length"], ROW_SCALES["lift_off"], ROW_SCALES["impulse"]
+
+    def evaluate(x):
+        gait = space.physical_to_gait(x)
+        f = space.cycle(gait, params, nodes)
+        s = f["samples"]
+        wn = f["nodes_w"]
+        not_rest = (wn > 0)[None, :]
+        not_end = (wn < 1)[None, :]
+        step = f["step_length"]
+        cost, costs = _cost(kind, f, mg, jnp.maximum(step, 1e-3), torque_scale)
+        y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
+        clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
+        tau = s["torque"] / tau_max
+        eq = dict(
+            # θ after the closing impact equals θ0 by construction (the hind-impact configuration
+            # is the relabelled start): its row would be identically zero, a singular Jacobian row.
+            periodicity=jnp.reshape(f["periodicity"], (1,)),
+            stop=jnp.reshape(f["stop_residual_3"], (1,)),
+        )
+        if space.free_configuration:
+            eq["step_length"] = jnp.reshape((step - space.step_length) / length, (1,))
+        # Rows that a node cannot violate by construction are set to a satisfied value (−1),
+        # so every space has the same row count.
+        ineq = dict(
+            speed=jnp.concatenate(
+                [
+                    jnp.where(not_rest, margins.speed - y_ratio, -1.0).ravel(),
+                    jnp.reshape(margins.speed - f["y0"], (1,)),
+                ]
+            ),
+            torque=jnp.concatenate(
+                [(tau - (1 - margins.torque)).ravel(), (-tau - (1 - margins.torque)).ravel()]
+            ),
+            clearance=jnp.where(not_end, (margins.clearance - clear) / length, -1.0).ravel(),
+            joint_height=((margins.joint_height - s["joint_height"]) / length).ravel(),
+            theta=jnp.concatenate(
+                [
+                    (lo_th + margins.theta - s["theta"]).ravel(),
+                    (s["theta"] - hi_th + margins.theta).ravel(),
+                ]
+            ),
+            ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
+        )
+        if realisable:
+            fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
+            ineq["normal_force"] = (margins.normal_force / mg - fn).ravel()
+            ineq["friction_stance"] = jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()])
+            if rigid:
+                i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
+                ineq["impulse_normal"] = (1e-3 - i_n) / imp
+                ineq["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
+            ineq["lift_off"] = (margins.lift_off - f["trailing_vy"]) / lift
+        terms = dict(
+            cost=cost,
+            T_tot=f["T_tot"],
+            step_length=step,
+            thetadot0=f["thetadot0"],
+            **{f"cost_{k}": v for k, v in costs.items()},
+        )
+        return dict(f=cost, h=eq, g=ineq, terms=terms, fast=f)
+
+    def flat(d):
+        return jnp.concatenate([jnp.ravel(v) for v in d.values()])
+
+    def f_fn(x):
+        return evaluate(x)["f"]
+
+    def h_fn(x):
+        return flat(evaluate(x)["h"])
+
+    def g_fn(x):
+        return flat(evaluate(x)["g"])
+
+    # Row names, from one evaluation's shapes (numpy, outside any trace).
+    import jax
+
+    shapes = jax.eval_shape(lambda x: (evaluate(x)["h"], evaluate(x)["g"]), jnp.asarray(space.lower))
+    h_names = tuple(k for k, v in shapes[0].items() for _ in range(int(np.prod(v.shape))))
+    g_names = tuple(k for k, v in shapes[1].items() for _ in range(int(np.prod(v.shape))))
+    return ConstrainedProblem(
+        evaluate,
+        f_fn,
+        h_fn,
+        g_fn,
+        h_names,
+        g_names,
+        space.lower.copy(),
+        space.upper.copy(),
+        space,
+        margins,
+    )
+
+
+def achieved_margins(fast: dict, params: RobotParams | None = None) -> dict:
+    """Margins a fast-path cycle achieves, under the keys of ``metrics`` (numpy floats):
+    lift_off (min trailing v_y [m/s]), friction_stance / friction_impact (max |F_t|/F_n, |I_t|/I_n),
+    normal_force (min stance F_n [N]), torque (1 − max|τ|/τ_max), clearance (min swing-foot
+    height between lift-off and touch-down [m]), joint_height (min knee/hip height [m])."""
+    params = RobotParams() if params is None else params
+    s = fast["samples"]
+    wn = np.asarray(fast["nodes_w"])
+    imp = np.asarray(fast["impulse"])
+    interior = (wn > 0) & (wn < 1)
+    fn, ft = np.asarray(s["normal_force"]), np.asarray(s["tangential_force"])
+    return dict(
+        lift_off=float(np.min(fast["trailing_vy"])),
+        friction_stance=float(np.max(np.abs(ft) / np.maximum(fn, 1e-12))),
+        friction_impact=float(np.max(np.abs(imp[:, 0]) / np.maximum(imp[:, 1], 1e-12))),
+        normal_force=float(np.min(fn)),
+        torque=float(1.0 - np.max(np.abs(s["torque"])) / float(params.torque_limit)),
+        clearance=float(np.min(np.asarray(s["foot_height"])[:, interior])),
+        joint_height=float(np.min(s["joint_height"])),
+    )

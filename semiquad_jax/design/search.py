@@ -1,0 +1,455 @@
+"""The constrained gait search, in stages with one job each (DESIGN.md §12):
+
+1. **starts** (:func:`warm_starts`): K random starts ``space.random_start``; a few Adam steps on
+   the penalty objective (:func:`.objective.make_objective`, with the closing-impact rule relaxed
+   first, :func:`.continuation.closing_warm_start`) bring them near the feasible set, where the
+   exact rows have sensible values;
+2. **constrained solve** (:func:`constrained_solve`): the batched PHR augmented Lagrangian
+   (:mod:`.alsolver`) on the rows of :func:`.constraints.make_constraints`, all starts at once
+   under jit(vmap), sharded over the JAX devices, with a checkpoint after every outer iteration
+   and progress on stderr;
+3. **polish** (:func:`.polish.SlsqpPolisher`): SLSQP with exact Jacobians on the best K members;
+4. **verify**: the simulator of record (:func:`.multistart.verify`, rtol 1e-12) and the margins
+   it measures (:func:`confirmed`);
+5. **rank and save** (:func:`rank_and_save`): distinct confirmed gaits by cost, each saved with
+   its achieved margins.
+
+:func:`constrained_design` runs them in order and returns a JSON-able result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import metrics
+from ..gait import Gait, save_gait
+from ..params import RobotParams
+from .alsolver import ALSettings, ALSolver, ALState, ALStatus
+from .constraints import Margins, make_constraints
+from .objective import ObjectiveWeights, make_objective
+from .polish import SlsqpPolisher
+from .space import DesignSpace
+
+__all__ = [
+    "SearchSettings",
+    "constrained_design",
+    "warm_starts",
+    "constrained_solve",
+    "confirmed",
+    "simulator_margins",
+    "penalty_weights",
+]
+
+# Margins are imposed a little tighter than requested: the rows are sampled on Chebyshev nodes,
+# the verification on the simulator's dense grid.
+SAMPLING_ALLOWANCE = dict(lift_off=5e-4, friction=0.005, normal_force=1.0, torque=0.005)
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchSettings:
+    """Settings of :func:`constrained_design`."""
+
+    warm_steps: int = 150  # Adam steps on the penalty objective (0: start the solver from the random starts)
+    learning_rate: float = 0.03
+    chunk: int = 25
+    nodes: int = 17  # Chebyshev nodes per phase in the batched solve
+    polish_nodes: int = 33  # in the polish (and the fast-path part of the verification)
+    polish: int = 96  # how many members are polished with SLSQP
+    polish_iterations: int = 200
+    polish_tol: float = 1e-9
+    al: ALSettings = dataclasses.field(default_factory=ALSettings)
+
+
+def penalty_weights(margins: Margins) -> ObjectiveWeights:
+    """Weights of the penalty objective with the margins of `margins` (the warm start)."""
+    mg = float(np.sum(RobotParams().mass)) * RobotParams().gravity
+    mu = float(RobotParams().friction)
+    return ObjectiveWeights(
+        torque_margin=margins.torque,
+        clearance_margin=margins.clearance,
+        joint_margin=margins.joint_height,
+        normal_margin=margins.normal_force / mg,
+        friction_margin=margins.friction / mu,
+        trailing_margin=max(margins.lift_off, 1e-4),
+        trailing_velocity=1e6,
+    )
+
+
+def _log(t0, message):
+    print(f"[design {time.perf_counter() - t0:7.1f} s] {message}", file=sys.stderr, flush=True)
+
+
+def tightened(margins: Margins) -> Margins:
+    """`margins` plus :data:`SAMPLING_ALLOWANCE` (the margins the solver imposes)."""
+    return dataclasses.replace(margins, **{k: getattr(margins, k) + v for k, v in SAMPLING_ALLOWANCE.items()})
+
+
+# ---------------------------------------------------------------------------- stage 1
+def warm_starts(space, keys, kind, margins, params, settings: SearchSettings, t0) -> jax.Array:
+    """Random starts, with `warm_steps` Adam steps on the penalty objective (z of `space`)."""
+    from .continuation import closing_warm_start
+    from .multistart import _adam_runner
+
+    z = jax.vmap(space.random_start)(keys)
+    if settings.warm_steps <= 0:
+        return z
+    weights = penalty_weights(margins)
+    chunk = max(1, min(settings.chunk, settings.warm_steps))
+    if space.hzd_closing:
+        z, _ = closing_warm_start(
+            space, keys, kind, True, params, weights, settings.warm_steps, (10.0,),
+            settings.learning_rate, chunk, settings.polish_nodes, True,
+        )  # fmt: skip
+    loss_fn, _ = make_objective(space, kind, True, params, weights, settings.polish_nodes)
+    opt, run = _adam_runner(loss_fn, settings.learning_rate, chunk)
+    state = jax.vmap(opt.init)(z)
+    best_z, best_loss = z, jnp.full((z.shape[0],), jnp.inf, dtype=z.dtype)
+    for i in range(-(-settings.warm_steps // chunk)):
+        z, state, best_z, best_loss = jax.block_until_ready(run(z, state, best_z, best_loss))
+        _log(
+            t0,
+            f"warm start adam {(i + 1) * chunk}/{settings.warm_steps}: median loss {np.median(best_loss):.4g}",
+        )
+    return best_z
+
+
+# ---------------------------------------------------------------------------- stage 2
+def _solver_fun(problem):
+    space = problem.space
+
+    def fun(z):
+        d = problem.evaluate(space.to_physical(z))
+        flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
+        return d["f"], flat(d["h"]), flat(d["g"])
+
+    return fun
+
+
+def _save_state(path: Path, state: ALState, identity: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "wb") as f:
+        np.savez(f, identity=np.array(identity), **{k: np.asarray(v) for k, v in state._asdict().items()})
+    os.replace(tmp, path)
+
+
+def _load_state(path: Path, identity: str) -> ALState | None:
+    from .multistart import CheckpointError
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["identity"]) != identity:
+                raise CheckpointError(f"checkpoint {path} belongs to another run (identity differs)")
+            return ALState(**{k: jnp.asarray(data[k]) for k in ALState._fields})
+    except CheckpointError:
+        raise
+    except (OSError, KeyError, ValueError) as err:
+        raise CheckpointError(f"cannot read checkpoint {path}: {err}") from None
+
+
+def constrained_solve(
+    problem, z0, settings: ALSettings, t0, checkpoint=None, resume=False, identity=""
+) -> ALState:
+    """The batched AL solve of every start (stage 2), sharded over the devices when there are
+    several; checkpointed after every outer iteration, progress on stderr."""
+    from .multistart import _batch_sharding, _pad_batch
+
+    solver = ALSolver(_solver_fun(problem), settings)
+    init, step = solver.batched()
+    k = z0.shape[0]
+    state = None
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        state = _load_state(Path(checkpoint), identity)
+        _log(
+            t0,
+            f"resumed the constrained solve from {checkpoint} at outer iteration {int(np.max(state.outer))}",
+        )
+    if state is None:
+        state = init(z0)
+    devices = jax.devices()
+    sharding = _batch_sharding(devices)
+    if sharding is not None:
+        padded = -(-k // len(devices)) * len(devices)
+        state = jax.device_put(_pad_batch(state, padded), sharding)
+    while True:
+        status = np.asarray(state.status)[:k]
+        if np.all(status != ALStatus.RUNNING):
+            break
+        state = jax.block_until_ready(step(state))
+        status = np.asarray(state.status)[:k]
+        feas = np.asarray(state.feasibility)[:k]
+        _log(
+            t0,
+            f"constrained solve outer {int(np.max(np.asarray(state.outer)[:k]))}/{settings.outer_iterations}: "
+            f"converged {int(np.sum(status == ALStatus.CONVERGED))}, running {int(np.sum(status == 0))}, "
+            f"feasibility ≤ 1e-4: {int(np.sum(feas <= 1e-4))}, median {np.median(feas):.3g}",
+        )
+        if checkpoint is not None:
+            _save_state(
+                Path(checkpoint), jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], state), identity
+            )
+    return jax.tree_util.tree_map(lambda v: jnp.asarray(np.asarray(v)[:k]), state)
+
+
+# ---------------------------------------------------------------------------- stage 4
+def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> dict:
+    """The margins the simulator of record measures for member j of :func:`.multistart.verify`
+    (keys of issue 12): min trailing v_y, max stance / impulse friction ratio, min stance F_n,
+    1 − max|τ|/τ_max, min clearance, min knee/hip height."""
+    params = RobotParams() if params is None else params
+    if int(met["status"][j]) != 0:
+        return {k: None for k in MARGIN_KEYS}
+    return dict(
+        lift_off=float(np.min(met["trailing_foot_vy"][j])),
+        friction_stance=float(met["max_friction_ratio"][j]),
+        friction_impact=float(np.max(met["impact_friction_ratio"][j])),
+        normal_force=float(met["min_normal_force"][j]),
+        torque=float(1.0 - met["max_abs_torque"][j] / float(params.torque_limit)),
+        clearance=float(met["min_clearance"][j]),
+        joint_height=float(met["min_joint_height"][j]),
+    )
+
+
+MARGIN_KEYS = (
+    "lift_off",
+    "friction_stance",
+    "friction_impact",
+    "normal_force",
+    "torque",
+    "clearance",
+    "joint_height",
+)
+
+
+def confirmed(
+    achieved: dict, margins: Margins, realisable_flag: bool, params: RobotParams | None = None
+) -> tuple[bool, str]:
+    """Whether simulator margins meet the requested ones; (ok, the first one that fails or '')."""
+    params = RobotParams() if params is None else params
+    if not realisable_flag or achieved["lift_off"] is None:
+        return False, "not realisable in the simulator"
+    mu = float(params.friction) - margins.friction
+    checks = [
+        ("lift_off", achieved["lift_off"] >= margins.lift_off),
+        ("friction_stance", achieved["friction_stance"] <= mu),
+        ("friction_impact", achieved["friction_impact"] <= mu),
+        ("normal_force", achieved["normal_force"] >= margins.normal_force),
+        ("torque", achieved["torque"] >= margins.torque),
+        ("joint_height", achieved["joint_height"] >= margins.joint_height - 1e-9),
+    ]
+    for name, ok in checks:
+        if not ok:
+            return False, name
+    return True, ""
+
+
+# ---------------------------------------------------------------------------- stages 3–5
+def _order(state: ALState) -> np.ndarray:
+    """Members by promise: converged first, then by feasibility, then by cost."""
+    status = np.asarray(state.status)
+    feas = np.asarray(state.feasibility)
+    f = np.asarray(state.f)
+    key = np.lexsort(
+        (
+            np.where(np.isfinite(f), f, np.inf),
+            np.where(np.isfinite(feas), feas, np.inf),
+            status != ALStatus.CONVERGED,
+        )
+    )
+    return key
+
+
+def rank_and_save(space, records, save_dir, save: int, metadata: dict) -> tuple[list, list]:
+    """Distinct confirmed gaits by cost (two are the same gait when cost and T_tot agree to 1e-6),
+    the best `save` of them written to `save_dir`; returns (distinct records, saved paths)."""
+    good = sorted((r for r in records if r["confirmed"]), key=lambda r: r["cost"])
+    distinct = []
+    for r in good:
+        t = r["metrics"]["T_tot"]
+        if not any(
+            abs(r["cost"] - u["cost"]) <= 1e-6 * max(1.0, abs(u["cost"]))
+            and abs(t - u["metrics"]["T_tot"]) <= 1e-6 * max(1.0, t)
+            for u in distinct
+        ):
+            distinct.append(r)
+    saved = []
+    if save_dir is not None:
+        Path(save_dir).mkdir(parents=True, exist_ok=True)
+        for r in distinct[:save]:
+            name = f"{space.impact}_{space.step_name}_deg{space.degree}_realisable_{r['start']}"
+            path = Path(save_dir) / f"{name}.json"
+            g = r["gait"]
+            gait = Gait(
+                jnp.asarray(g["points"]), g["thetadot0"], g["theta_e1"], g["theta_e3"], space.rules, name
+            )
+            save_gait(
+                gait,
+                path,
+                metadata=dict(metadata, metrics=r["metrics"], margins=r["margins"], start=r["start"]),
+            )
+            saved.append(str(path))
+    return distinct, saved
+
+
+def constrained_design(
+    space: DesignSpace,
+    kind="energy",
+    margins: Margins | None = None,
+    starts: int = 64,
+    seed: int = 0,
+    settings: SearchSettings | None = None,
+    params: RobotParams | None = None,
+    save_dir=None,
+    save: int = 1,
+    checkpoint=None,
+    resume: bool = False,
+    command: str | None = None,
+) -> dict:
+    """The constrained search (module docstring), all stages; returns a JSON-able dict with
+    ``counts`` (starts, solver_converged, polished, polish_converged, feasible, realisable — the
+    simulator-confirmed gaits with the requested margins —, distinct), ``timings``, ``results``
+    (the distinct confirmed gaits by cost, each with metrics and ``margins``), ``failures``
+    (status and binding row of every start that the solver did not converge), ``saved``.
+
+    Raises:
+        ValueError: `starts` < 1 or `save` < 0.
+    """
+    from .multistart import verify
+
+    if int(starts) < 1:
+        raise ValueError(f"`starts` must be >= 1, got {starts}")
+    if int(save) < 0:
+        raise ValueError(f"`save` must be >= 0, got {save}")
+    settings = SearchSettings() if settings is None else settings
+    margins = Margins() if margins is None else margins
+    params = RobotParams() if params is None else params
+    t0 = time.perf_counter()
+    timings = {}
+    keys = jax.random.split(jax.random.PRNGKey(seed), int(starts))
+    z = warm_starts(space, keys, kind, margins, params, settings, t0)
+    timings["warm_start_s"] = time.perf_counter() - t0
+
+    imposed = tightened(margins)
+    problem = make_constraints(space, kind, True, imposed, params, settings.nodes)
+    identity = json.dumps(
+        dict(space=space.describe(), kind=str(kind), margins=dataclasses.asdict(margins), seed=seed, starts=int(starts),
+             settings=dataclasses.asdict(settings)), sort_keys=True, default=str,
+    )  # fmt: skip
+    t1 = time.perf_counter()
+    state = constrained_solve(problem, z, settings.al, t0, checkpoint, resume, identity)
+    timings["constrained_solve_s"] = time.perf_counter() - t1
+    names = problem.h_names + problem.g_names
+    status = np.asarray(state.status)
+
+    # Polish the most promising members with SLSQP on the exact rows (more nodes).
+    t2 = time.perf_counter()
+    order = _order(state)[: min(settings.polish, int(starts))]
+    fine = make_constraints(space, kind, True, imposed, params, settings.polish_nodes)
+    polisher = SlsqpPolisher(fine, settings.polish_tol, settings.polish_iterations)
+    x_al = np.asarray(jax.vmap(space.to_physical)(state.z))
+    pol = []
+    for n_done, i in enumerate(order):
+        r = polisher.run(x_al[i])
+        pol.append(r)
+        if (n_done + 1) % 16 == 0:
+            _log(t0, f"polished {n_done + 1}/{len(order)}: converged {sum(p['success'] for p in pol)}")
+    timings["polish_s"] = time.perf_counter() - t2
+    ok = [j for j, r in enumerate(pol) if r["success"]]
+    _log(t0, f"polish: {len(ok)} of {len(order)} satisfy every row to {settings.polish_tol:g}")
+
+    # Verify with the simulator of record.
+    t3 = time.perf_counter()
+    records = []
+    if ok:
+        z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([pol[j]["x"] for j in ok])))
+        met = verify(space, z_ok, params, nodes=settings.polish_nodes)
+        for jj, j in enumerate(ok):
+            mj = metrics.metrics_to_json(
+                {
+                    k: met[k][jj]
+                    for k in met
+                    if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
+                }
+            )
+            ach = simulator_margins(met, jj, params)
+            good, why = confirmed(ach, margins, bool(met["realisable"][jj]), params)
+            records.append(
+                dict(
+                    start=int(order[j]),
+                    solver_status=ALStatus(int(status[order[j]])).name.lower(),
+                    cost=float(pol[j]["f"]),
+                    feasible=bool(met["feasible"][jj]),
+                    realisable=bool(met["realisable"][jj]),
+                    confirmed=good,
+                    rejected_by=why,
+                    binding=pol[j]["binding"],
+                    margins=ach,
+                    metrics=mj,
+                    gait=dict(
+                        points=np.asarray(met["points"][jj]).tolist(),
+                        thetadot0=float(met["thetadot0"][jj]),
+                        theta_e1=float(met["theta_e1"][jj]),
+                        theta_e3=float(met["theta_e3"][jj]),
+                    ),
+                )
+            )
+    timings["verify_s"] = time.perf_counter() - t3
+    metadata = dict(
+        space=space.describe(),
+        objective=str(kind),
+        seed=seed,
+        margins_requested=dataclasses.asdict(margins),
+        command=command,
+        verified_with="simulate_reduced rtol=atol=1e-12",
+        solver="PHR augmented Lagrangian (batched) + SLSQP polish",
+    )
+    distinct, saved = rank_and_save(space, records, save_dir, save, metadata)
+    timings["total_s"] = time.perf_counter() - t0
+    failures = [
+        dict(start=int(i), status=ALStatus(int(status[i])).name.lower(), binding=names[int(state.binding[i])],
+             feasibility=float(state.feasibility[i]))
+        for i in range(int(starts)) if status[i] != ALStatus.CONVERGED
+    ]  # fmt: skip
+    counts = dict(
+        starts=int(starts),
+        solver_converged=int(np.sum(status == ALStatus.CONVERGED)),
+        polished=len(order),
+        polish_converged=len(ok),
+        feasible=sum(r["feasible"] for r in records),
+        realisable=len(distinct),
+        realisable_with_duplicates=sum(r["confirmed"] for r in records),
+    )
+    _log(
+        t0,
+        f"verified {len(records)}: feasible {counts['feasible']}, realisable with the margins {counts['realisable']} distinct",
+    )
+    return dict(
+        space=space.describe(),
+        objective=kind if isinstance(kind, str | dict) else str(kind),
+        seed=seed,
+        margins=dataclasses.asdict(margins),
+        margins_imposed=dataclasses.asdict(imposed),
+        settings=dataclasses.asdict(settings),
+        devices=[str(d) for d in jax.devices()],
+        counts=counts,
+        timings=timings,
+        results=distinct,
+        rejected=[
+            dict(start=r["start"], rejected_by=r["rejected_by"], margins=r["margins"])
+            for r in records
+            if not r["confirmed"]
+        ],
+        failures=failures,
+        saved=saved,
+        command=command,
+    )

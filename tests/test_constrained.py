@@ -1,0 +1,233 @@
+"""The constrained design path: the constraint rows against the simulator of record, the PHR
+augmented-Lagrangian updates and solver on a problem with a known KKT point, the SLSQP polish on
+a tiny problem, no NaN under vmap, failing starts that report their status and binding row, and
+the ``semiquad design`` margin flags (the search itself replaced by a fake: its compiles dominate).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import semiquad_jax
+from semiquad_jax import cli, metrics
+from semiquad_jax.design import search
+from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
+from semiquad_jax.design.constraints import ConstrainedProblem, Margins, make_constraints
+from semiquad_jax.design.multistart import verify_config
+from semiquad_jax.design.polish import SlsqpPolisher
+from semiquad_jax.design.space import DesignSpace
+from semiquad_jax.gait import PhaseCurve, load_gait
+from semiquad_jax.hybrid import simulate_reduced
+from semiquad_jax.params import RobotParams
+
+REALISABLE = Path(semiquad_jax.__file__).parent / "data" / "realisable_medium_deg3.json"
+
+
+# ---------------------------------------------------------------------------- a small KKT problem
+def _kkt_problem(z):
+    """min (z0 − 2)² + (z1 − 1)² + 0.1 z2²  s.t.  z0 + z1 = 2,  z0 − z1 ≤ 0.5,  1 − z2 ≤ 0.
+    KKT point z* = (1.25, 0.75, 1), λ* = 1, μ* = (0.5, 0.2) (both inequalities active)."""
+    f = (z[0] - 2.0) ** 2 + (z[1] - 1.0) ** 2 + 0.1 * z[2] ** 2
+    return f, jnp.array([z[0] + z[1] - 2.0]), jnp.array([z[0] - z[1] - 0.5, 1.0 - z[2]])
+
+
+def test_phr_update_rules():
+    """λ ← λ + ρh, μ ← max(0, μ + ρg), ρ ← 10ρ unless the measure halved, capped; safeguards."""
+    h, g = jnp.array([0.1]), jnp.array([0.2, -0.3])
+    lam, mu, rho, measure = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 1.0, 1e8, 1e6)
+    np.testing.assert_allclose(lam, [2.0])
+    np.testing.assert_allclose(mu, [2.5, 0.0])  # 1 + 10·(−0.3) < 0 → 0
+    # max(‖h‖∞ 0.1, g₊ 0.2, |min(−g, μ/ρ)| = |min(−0.2, 0.05)|, |min(0.3, 0.1)| → 0.2)
+    assert float(measure) == pytest.approx(0.2)
+    assert float(rho) == 10.0  # 0.3 ≤ 0.5·1: halved, no increase
+    _, _, rho2, _ = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 0.3, 1e8, 1e6)
+    assert float(rho2) == 100.0
+    _, _, rho3, _ = phr_update(h, g, jnp.zeros(1), jnp.zeros(2), 5e7, 0.1, 1e8, 1e6)
+    assert float(rho3) == 1e8
+    lam4, mu4, _, _ = phr_update(
+        jnp.array([jnp.nan]), jnp.array([1e9, 0.0]), jnp.zeros(1), jnp.zeros(2), 1.0, 1.0, 1e8, 1e6
+    )
+    assert float(lam4[0]) == 0.0 and float(mu4[0]) == 1e6
+
+
+def test_al_solver_reaches_the_kkt_point_from_several_starts():
+    solver = ALSolver(_kkt_problem, ALSettings(outer_iterations=30, tol=1e-10))
+    init, step = solver.batched()
+    state = init(jnp.array([[0.0, 0.0, 0.0], [5.0, -3.0, 2.0], [-4.0, 7.0, -1.0]]))
+    for _ in range(30):
+        state = step(state)
+    assert np.all(np.asarray(state.status) == ALStatus.CONVERGED)
+    np.testing.assert_allclose(state.z, np.tile([1.25, 0.75, 1.0], (3, 1)), atol=1e-8)
+    np.testing.assert_allclose(state.lam, np.ones((3, 1)), atol=1e-5)
+    np.testing.assert_allclose(state.mu, np.tile([0.5, 0.2], (3, 1)), atol=1e-5)
+    # A converged member no longer changes.
+    again = step(state)
+    np.testing.assert_array_equal(again.z, state.z)
+
+
+def test_al_solver_reports_an_infeasible_start_and_its_binding_row():
+    """h: z0 = 1 and z0 = 2 at once cannot hold; the member stops with a status other than
+    converged and names an equality row (index 0 or 1) as binding; no NaN."""
+
+    def bad(z):
+        return z[0] ** 2 + z[1] ** 2, jnp.array([z[0] - 1.0, z[0] - 2.0]), jnp.array([-1.0 - z[1]])
+
+    init, step = ALSolver(bad, ALSettings(outer_iterations=6, rho_max=1e4)).batched()
+    state = init(jnp.zeros((2, 2)))
+    for _ in range(6):
+        state = step(state)
+    status = np.asarray(state.status)
+    assert np.all((status == ALStatus.MAX_ITERATIONS) | (status == ALStatus.STALLED))
+    assert set(np.asarray(state.binding).tolist()) <= {0, 1}
+    assert np.all(np.isfinite(np.asarray(state.z)))
+
+
+def _tiny_constrained_problem():
+    """x = (fixed, a, b): min a + b s.t. a² + b² = 2, −a ≤ 0.  Without the inequality the
+    minimum would be a = b = −1; with it, a = 0, b = −√2 (the inequality active)."""
+
+    def evaluate(x):
+        return dict(
+            f=x[1] + x[2],
+            h=dict(circle=jnp.reshape(x[1] ** 2 + x[2] ** 2 - 2.0, (1,))),
+            g=dict(positive=jnp.reshape(-x[1], (1,))),
+        )
+
+    lower, upper = np.array([0.0, -3.0, -3.0]), np.array([1.0, 3.0, 3.0])
+    return ConstrainedProblem(
+        evaluate, None, None, None, ("circle",), ("positive",), lower, upper, None, None
+    )
+
+
+def test_slsqp_polish_on_a_tiny_problem():
+    pol = SlsqpPolisher(_tiny_constrained_problem(), tol=1e-9)
+    res = pol.run([0.5, 1.0, 0.5])
+    assert res["success"]
+    np.testing.assert_allclose(res["x"][1:], [0.0, -np.sqrt(2.0)], atol=1e-6)
+    assert res["x"][0] == 0.5  # the fixed entry
+    assert res["binding"] == "positive"
+    # An infeasible problem (the circle out of the box) says which row is violated.
+    far = pol.run([0.5, 3.0, 3.0])
+    assert far["success"] or far["binding"] in ("circle", "positive")
+
+
+# ---------------------------------------------------------------------------- the design rows
+@pytest.fixture(scope="module")
+def realisable_gait():
+    if not REALISABLE.exists():
+        pytest.skip(f"bundled gait {REALISABLE} missing")
+    return load_gait(REALISABLE)
+
+
+def test_bundled_realisable_gait_has_its_margins(realisable_gait):
+    """The bundled gait meets the must-show margins in the simulator of record."""
+    sol = simulate_reduced(realisable_gait, config=verify_config("rigid"))
+    m = metrics.gait_metrics(sol)
+    assert bool(m["realisable"])
+    assert float(jnp.min(m["trailing_foot_vy"])) >= 0.01
+    assert float(m["max_friction_ratio"]) <= 0.6 and float(jnp.max(m["impact_friction_ratio"])) <= 0.6
+    assert float(m["max_abs_torque"]) <= 38.0
+    assert float(m["min_normal_force"]) >= 60.0
+
+
+def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
+    """At the fast path's nodes (θ, θ̇), the torques and stance forces of the rows equal those of
+    ``metrics.phase_samples`` (the simulator's functions) to 1e-6; the impulses and trailing-foot
+    velocity equal the simulator's at its impacts to 1e-6; the row values are the scaled margins."""
+    space = DesignSpace(3, 0.0636, "rigid")
+    params = RobotParams()
+    m = Margins(lift_off=0.01, friction=0.1, normal_force=30.0, torque=0.05)
+    prob = make_constraints(space, "energy", True, m, params, nodes=17)
+    x = jnp.asarray(space.gait_to_physical(realisable_gait))
+    d = jax.jit(prob.evaluate)(x)
+    fast = d["fast"]
+    s = fast["samples"]
+    sol = simulate_reduced(realisable_gait, params, verify_config("rigid"))
+    ph = sol.phases
+    curves = [PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k]) for k in range(4)]
+    direction = np.array([-1.0, -1.0, 1.0, 1.0])  # θ̇ sign per phase (PHASE_DIRECTION)
+    for k in range(4):
+        theta = s["theta"][k]
+        thetadot = direction[k] * jnp.sqrt(jnp.maximum(s["y"][k], 0.0))
+        ref = jax.vmap(lambda th, td, c=curves[k]: metrics.phase_samples(params, c, th, td))(theta, thetadot)
+        np.testing.assert_allclose(s["torque"][k], ref["torque"], atol=1e-6)
+        np.testing.assert_allclose(s["normal_force"][k], ref["normal_force"], atol=1e-6)
+        np.testing.assert_allclose(s["tangential_force"][k], ref["tangential_force"], atol=1e-6)
+    np.testing.assert_allclose(fast["impulse"], sol.impulse, atol=1e-6)
+    np.testing.assert_allclose(fast["trailing_vy"], sol.trailing_foot_velocity[:, 1], atol=1e-6)
+    mg = float(jnp.sum(params.mass)) * params.gravity
+    np.testing.assert_allclose(d["g"]["normal_force"], ((30.0 - s["normal_force"]) / mg).ravel(), atol=1e-12)
+    np.testing.assert_allclose(d["g"]["lift_off"], (0.01 - fast["trailing_vy"]) / 0.01, atol=1e-12)
+    # On a realisable gait with these margins every inequality row holds and the equalities vanish.
+    assert float(jnp.max(prob.g(x))) <= 1e-6
+    assert float(jnp.max(jnp.abs(prob.h(x)))) <= 1e-6
+    # The margins the simulator reports on its dense grid agree with the nodes' within the
+    # sampling error (the grid and the nodes differ; 1 N and 0.01 in the ratios).
+    met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol, params).items()}
+    sim = search.simulator_margins(met, 0, params)
+    assert abs(sim["normal_force"] - float(jnp.min(s["normal_force"]))) <= 1.0
+    assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
+
+
+def test_no_nan_under_vmap_from_random_starts():
+    """Random starts (far from feasible) give finite rows or are caught by the solver's guards:
+    the AL state after one outer step is finite for every member."""
+    space = DesignSpace(3, 0.0636, "rigid")
+    prob = make_constraints(space, "energy", True, Margins(lift_off=0.01), nodes=9)
+    fun = search._solver_fun(prob)
+    init, step = ALSolver(fun, ALSettings(outer_iterations=1, inner_iterations=1)).batched()
+    z = jax.vmap(space.random_start)(jax.random.split(jax.random.PRNGKey(3), 3))
+    state = step(init(z))
+    for name in ("z", "lam", "mu", "rho", "feasibility"):
+        assert np.all(np.isfinite(np.asarray(getattr(state, name)))), name
+    assert np.all(np.asarray(state.status) != ALStatus.RUNNING)  # one outer iteration allowed
+    names = prob.h_names + prob.g_names
+    assert all(0 <= int(b) < len(names) for b in np.asarray(state.binding))
+
+
+# ---------------------------------------------------------------------------- the command line
+def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
+    """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
+    gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
+    one-line error naming the flag."""
+    monkeypatch.setattr(cli, "_enable_cache", lambda: None)
+    calls = []
+    ach = dict(lift_off=0.02, friction_stance=0.5, friction_impact=0.4, normal_force=40.0, torque=0.1,
+               clearance=0.01, joint_height=0.05)  # fmt: skip
+
+    def fake(space, kind, margins, **kwargs):
+        calls.append((space, margins, kwargs))
+        rec = dict(cost=1.0, metrics=dict(T_tot=0.4), margins=ach, start=0)
+        return dict(space=space.describe(), margins=dict(margins.__dict__), counts=dict(starts=kwargs["starts"], realisable=1),
+                    timings={}, results=[rec], failures=[dict(start=1, status="stalled", binding="lift_off")],
+                    saved=[], devices=["cpu"], command="x")  # fmt: skip
+
+    monkeypatch.setattr(search, "constrained_design", fake)
+    out = tmp_path / "out"
+    argv = ["design", "--step-length", "0.0636", "--free-configuration", "--realisable", "--starts", "4",
+            "--lift-off-margin", "0.01", "--friction-margin", "0.1", "--torque-margin", "0.05",
+            "--normal-force-margin", "30", "--save", "7", "--out", str(out)]  # fmt: skip
+    assert cli.main(argv) == 0
+    space, margins, kwargs = calls[-1]
+    assert space.free_configuration and kwargs["save"] == 7
+    assert (margins.lift_off, margins.friction, margins.torque, margins.normal_force) == (
+        0.01,
+        0.1,
+        0.05,
+        30.0,
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["realisable"] == 1 and summary["solver"] == "constrained"
+    assert set(summary["margins_achieved"]) == set(ach)
+    assert summary["margins_achieved"]["normal_force"]["min"] == 40.0
+    assert summary["failures"][0]["binding"] == "lift_off"
+    capsys.readouterr()
+    assert cli.main(argv[:-2] + ["--friction-margin", "0.9", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--friction-margin" in err and len(err.splitlines()) == 1
