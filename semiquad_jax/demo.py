@@ -1,10 +1,12 @@
 """`semiquad demo`: the whole pipeline end to end on built-in defaults.
 
-1. design a rigid-impact gait from random starts (``semiquad design``);
+1. design a realisable rigid-impact gait with margins from random starts (``semiquad design
+   --free-configuration --realisable`` with lift-off, friction, torque and normal-force margins:
+   the constrained solver), falling back to the bundled realisable gait;
 2. verify it with the event-based simulator and in the 10-state model under constraint control;
 3. synthesise the orbitally stabilising controller (``semiquad control``: Riccati reference, SDP);
-4. run a perturbed closed-loop simulation (``semiquad closedloop``, θ̇0 error, 40 N m saturation,
-   lift-off contact);
+4. run perturbed closed-loop simulations (``semiquad closedloop``, θ̇0 errors of ±0.1 rad/s for
+   10 cycles, 40 N m saturation, lift-off contact);
 5. write the gait, a summary and the figures to the output folder.
 
 Every stage is the corresponding CLI command run in-process, so the demo shows exactly what a
@@ -23,7 +25,9 @@ from pathlib import Path
 
 __all__ = ["run_demo", "register"]
 
-BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "rigid_medium_deg3.json"
+BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "realisable_medium_deg3.json"
+# Margins of the demo's design: those of the bundled gait's search (README, "Realisable gaits").
+DEMO_MARGINS = dict(lift_off=0.01, friction=0.1, torque=0.05, normal_force=60.0)
 
 
 def _say(t0, message):
@@ -48,7 +52,7 @@ def _run_json(argv) -> tuple[int, dict | None, str]:
     return rc, data, "" if rc == 0 else f"`semiquad {argv[0]}` exited with code {rc} (see the messages above)"
 
 
-def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False) -> dict:
+def run_demo(out="out", starts: int = 16, steps: int = 150, quick: bool = False) -> dict:
     """Run the demo; returns the summary dict (also written to OUT/summary.json)."""
     import numpy as np
 
@@ -64,30 +68,40 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     summary: dict = {"stages": {}}
 
     # 1. Design.
+    m = DEMO_MARGINS
     _say(
         t0,
-        f"1/5 designing a rigid-impact gait (degree 3, medium step, energy, 25 % torque margin) from {starts} random starts …",
+        f"1/5 designing a realisable rigid-impact gait (degree 3, d = 0.0636 m, free configuration, energy; "
+        f"margins: lift-off {m['lift_off']} m/s, friction {m['friction']}, torque {m['torque']:.0%}, "
+        f"normal force {m['normal_force']:g} N) from {starts} random starts …",
     )
     design_dir = out / "design"
     argv = [
         "design",
         "--order",
         "3",
-        "--step",
-        "medium",
+        "--step-length",
+        "0.0636",
+        "--free-configuration",
+        "--realisable",
         "--objective",
         "energy",
-        # A quarter of the torque limit kept for the controller: without it the cheapest-energy
-        # gait of this search ran at 39.1 N m, and under the 40 N m saturation a +0.1 rad/s
-        # error then never reached the impact.
+        "--lift-off-margin",
+        str(m["lift_off"]),
+        "--friction-margin",
+        str(m["friction"]),
         "--torque-margin",
-        "0.25",
+        str(m["torque"]),
+        "--normal-force-margin",
+        str(m["normal_force"]),
         "--starts",
         str(starts),
         "--seed",
         "0",
         "--impact",
         "rigid",
+        "--save",
+        "1",
         "--out",
         str(design_dir),
         "--steps",
@@ -101,8 +115,10 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     found = Path(saved[0]) if rc == 0 and saved else None
     if found is None:
         if not BUNDLED_GAIT.exists():
-            raise RuntimeError(f"the design stage found no feasible gait and no bundled gait exists:\n{err}")
-        _say(t0, "   no feasible gait from these starts; using the bundled designed gait instead")
+            raise RuntimeError(
+                f"the design stage found no realisable gait and no bundled gait exists:\n{err}"
+            )
+        _say(t0, "   no realisable gait with these margins from these starts; using the bundled one instead")
         found = BUNDLED_GAIT
         summary["gait_source"] = f"bundled ({BUNDLED_GAIT.name}); the search found none"
     else:
@@ -146,11 +162,16 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
     # 4. Perturbed closed loop.
     # The SDP gain where it is verified stabilising, else the periodic Riccati reference.
     law = "sdp" if control and control.get("spectral_radius_sdp", 2.0) < 1.0 else "reference"
+    cycles = 10
     _say(
         t0,
-        f"4/5 closed loop ({law} law) with θ̇0 + 0.1 rad/s, 40 N m saturation, lift-off contact, 5 cycles …",
+        f"4/5 closed loop ({law} law) with θ̇0 ± 0.1 rad/s, 40 N m saturation, lift-off contact, {cycles} cycles …",
     )
-    if rc == 0:
+    summary["stages"]["closedloop"] = {}
+    for error in ("0.1", "-0.1"):
+        if rc != 0:
+            summary["stages"]["closedloop"][error] = {"skipped": "no controller"}
+            continue
         rc2, loop, err2 = _run_json(
             [
                 "closedloop",
@@ -162,17 +183,16 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
                 "--law",
                 law,
                 "--error",
-                "thetadot=0.1",
+                f"thetadot={error}",
                 "--cycles",
-                "5",
+                str(cycles),
                 "--json",
-                # With the thesis's configurations the trailing foot leaves the closing impact
-                # moving into the floor (README, "The trailing foot after the closing impact");
-                # perturbed, the single-foot model then puts the lifting foot through it.
+                # A realisable gait needs no contact on its orbit; perturbed, the floor may have
+                # to hold a lifting foot (the single-foot model would put it through).
                 "--lift-off-contact",
             ]
         )
-        summary["stages"]["closedloop"] = {
+        summary["stages"]["closedloop"][error] = {
             "exit_code": rc2,
             "result": loop,
             **({"error": err2.strip()} if rc2 else {}),
@@ -186,11 +206,9 @@ def run_demo(out="out", starts: int = 64, steps: int = 300, quick: bool = False)
             )
             _say(
                 t0,
-                f"   survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, transverse error "
-                f"{loop.get('initial_transverse_error'):.3g} → {ending}",
+                f"   θ̇0 {error:>4} rad/s: survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, "
+                f"transverse error {loop.get('initial_transverse_error'):.3g} → {ending}",
             )
-    else:
-        summary["stages"]["closedloop"] = {"skipped": "no controller"}
 
     # 5. Figures.
     _say(t0, "5/5 figures …")
@@ -232,7 +250,9 @@ def _cmd_demo(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole pipeline end to end on built-in defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--starts", type=int, default=64, help="random starts of the gait search (default 64)")
-    p.add_argument("--steps", type=int, default=300, help="Adam steps of the gait search (default 300)")
+    p.add_argument("--starts", type=int, default=16, help="random starts of the gait search (default 16)")
+    p.add_argument(
+        "--steps", type=int, default=150, help="warm-start Adam steps of the gait search (default 150)"
+    )
     p.add_argument("--quick", action="store_true", help="a smaller search (for tests)")
     p.set_defaults(func=_cmd_demo)

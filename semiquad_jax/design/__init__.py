@@ -12,4 +12,4 @@ from .objective import make_objective as make_objective
 from .objective import make_sim_objective as make_sim_objective
 from .space import STEP_CONFIGURATIONS as STEP_CONFIGURATIONS
 from .space import DesignSpace as DesignSpace
-from .space import stops_at_interval_ends as stops_at_interval_ends
+from .verify import stops_at_interval_ends as stops_at_interval_ends

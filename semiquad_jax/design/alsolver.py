@@ -4,9 +4,10 @@ For min f(z) s.t. h(z) = 0, g(z) ≤ 0 (rows scaled to O(1)), each member minimi
 
     L(z) = f + ρ/2 Σ (h + λ/ρ)² + ρ/2 Σ max(0, g + μ/ρ)²
 
-with a damped Gauss–Newton / Levenberg–Marquardt inner solve (the Hessian of f, its negative
-eigenvalues clipped, plus ρ JᵀJ over the equalities and the active inequalities; several damping
-values tried per iteration, the first that lowers L taken), then updates (ALGENCAN style)
+with a damped Gauss–Newton / Levenberg–Marquardt inner solve (ρ JᵀJ over the equalities and
+the active inequalities from one forward-mode Jacobian of (f, h, g), plus a damping δ·max diag;
+several damping values tried per iteration, the first that lowers L taken), then updates
+(ALGENCAN style)
 
     λ ← λ + ρh,   μ ← max(0, μ + ρg),   ρ ← 10ρ  when max(‖h‖∞, ‖g₊‖∞, ‖min(−g, μ/ρ)‖∞)
     did not fall below half its previous value,
@@ -115,12 +116,6 @@ class ALSolver:
         self.fun = fun
         self.settings = ALSettings() if settings is None else settings
 
-        def grad_rows(z):
-            f, h, g = fun(z)
-            return jax.grad(lambda zz: fun(zz)[0])(z), h, g
-
-        self._grad_rows = grad_rows
-
     # ------------------------------------------------------------------ pieces
     def _clean(self, z):
         f, h, g = self.fun(z)
@@ -138,20 +133,19 @@ class ALSolver:
 
     def _inner_step(self, z, lam, mu, rho, damping):
         """One LM iteration of the AL's inner problem. Returns (z, damping, ‖∇L‖∞)."""
-        grad_f, h, g = self._grad_rows(z)
-        hess_f, jac_h, jac_g = jax.jacfwd(self._grad_rows)(z)
+        f, h, g = self.fun(z)
+        jac_f, jac_h, jac_g = jax.jacfwd(self.fun)(z)  # forward mode: one pass per entry of z
         clean = lambda a: jnp.where(jnp.isfinite(a), a, 0.0)  # noqa: E731
-        grad_f, hess_f, jac_h, jac_g = clean(grad_f), clean(hess_f), clean(jac_h), clean(jac_g)
+        grad_f, jac_h, jac_g = clean(jac_f), clean(jac_h), clean(jac_g)
         h = jnp.where(jnp.isfinite(h), h, 1e6)
         g = jnp.where(jnp.isfinite(g), g, 1e6)
         shifted_h = h + lam / rho
         shifted_g = g + mu / rho
         active = (shifted_g > 0).astype(z.dtype)
         grad = grad_f + rho * (jac_h.T @ shifted_h) + rho * (jac_g.T @ (active * shifted_g))
-        hs = 0.5 * (hess_f + hess_f.T)
-        evals, evecs = jnp.linalg.eigh(hs)
-        hs = (evecs * jnp.maximum(evals, 0.0)) @ evecs.T
-        gn = hs + rho * (jac_h.T @ jac_h) + rho * ((jac_g * active[:, None]).T @ jac_g)
+        # Gauss–Newton on the penalty terms; the cost enters through its gradient (its curvature
+        # is left to the damping: the polish takes care of optimality).
+        gn = rho * (jac_h.T @ jac_h) + rho * ((jac_g * active[:, None]).T @ jac_g)
         scale = jnp.maximum(jnp.max(jnp.abs(jnp.diag(gn))), 1.0)
         eye = jnp.eye(z.shape[0])
         l0 = self._lagrangian(z, lam, mu, rho)

@@ -4,7 +4,7 @@ Pipeline of :func:`design`:
 
 1. K random starts ``space.random_start`` (vmap over keys); in a space with the closing-impact
    rule they are first optimised with the rule relaxed into a penalty
-   (:func:`.continuation.closing_warm_start`, ``closing_warmup`` steps, not checkpointed);
+   (:func:`.warmstart.closing_warm_start`, ``closing_warmup`` steps, not checkpointed);
    otherwise optionally screen·K drawn and the K
    with the lowest loss kept.
 2. Adam (optax) on the smooth fast-path objective (:func:`.objective.make_objective`), all starts
@@ -49,16 +49,15 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .. import metrics
 from ..gait import Gait, save_gait
-from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
-from .continuation import closing_warm_start
-from .objective import ObjectiveWeights, fast_gait, make_objective
+from .batch import _BIG, _adam_runner, _batch_sharding, _lbfgs_runner, _pad_batch, _placement, _sanitise  # noqa: F401
+from .objective import ObjectiveWeights, make_objective
 from .space import DesignSpace
+from .verify import _gait_batch, verify, verify_config  # noqa: F401  (re-exported)
+from .warmstart import closing_warm_start
 
 __all__ = [
     "design",
@@ -72,7 +71,6 @@ __all__ = [
     "load_checkpoint",
 ]
 
-_BIG = 50.0
 _CHECKPOINT_VERSION = 1
 
 
@@ -119,67 +117,6 @@ class DesignInterrupted(RuntimeError):
             + (f"; checkpoint {checkpoint}" if checkpoint is not None else "")
         )
         self.chunk, self.n_chunks, self.checkpoint = chunk, n_chunks, checkpoint
-
-
-def _sanitise(loss, grad):
-    bad = ~jnp.isfinite(loss)
-    grad = jnp.where(jnp.isfinite(grad) & ~bad, grad, 0.0)
-    return jnp.where(bad, _BIG, loss), grad
-
-
-def _adam_runner(loss_fn, learning_rate, chunk, sharding=None, member_scale=None):
-    """(optimiser, jitted chunk of Adam steps); with `sharding` every argument and result is
-    placed with it (the batch axis sharded).  `member_scale` (one factor per batch row, padding
-    included) scales each member's steps, e.g. smaller steps for seeded members."""
-    opt = optax.adam(learning_rate)
-    vg = jax.vmap(jax.value_and_grad(loss_fn))
-    scale = None if member_scale is None else jnp.asarray(member_scale, dtype=float)[:, None]
-
-    def batch_step(carry, _):
-        z, state, best_z, best_loss = carry
-        loss, grad = jax.vmap(_sanitise)(*vg(z))
-        better = loss < best_loss
-        best_z = jnp.where(better[:, None], z, best_z)
-        best_loss = jnp.where(better, loss, best_loss)
-        updates, state = jax.vmap(opt.update)(grad, state, z)
-        if scale is not None:
-            updates = updates * scale
-        z_new = jnp.clip(optax.apply_updates(z, updates), -12.0, 12.0)
-        return (z_new, state, best_z, best_loss), None
-
-    def run(z, state, best_z, best_loss):
-        carry, _ = jax.lax.scan(batch_step, (z, state, best_z, best_loss), None, chunk)
-        return carry
-
-    if sharding is None:
-        return opt, jax.jit(run)
-    return opt, jax.jit(run, in_shardings=(sharding,) * 4, out_shardings=sharding)
-
-
-# ---------------------------------------------------------------------------- devices
-def _batch_sharding(devices):
-    """NamedSharding of the leading (batch) axis over `devices`; None for a single device."""
-    if len(devices) < 2:
-        return None
-    return NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
-
-
-def _pad_batch(tree, size: int):
-    """Every leaf padded along axis 0 to `size` rows by repeating rows 0, 1, … ."""
-
-    def pad(x):
-        k = x.shape[0]
-        return x if k == size else jnp.concatenate([x, x[np.arange(size - k) % k]])
-
-    return jax.tree_util.tree_map(pad, tree)
-
-
-def _placement(x) -> dict:
-    """Where the rows of a batch array live: devices and rows per shard."""
-    shards = sorted(x.addressable_shards, key=lambda s: s.index[0].start or 0)
-    return dict(
-        shard_rows=[int(s.data.shape[0]) for s in shards], shard_devices=[str(s.device) for s in shards]
-    )
 
 
 # ---------------------------------------------------------------------------- checkpoints
@@ -296,28 +233,6 @@ def load_checkpoint(path) -> dict:
         raise CheckpointError(f"cannot read checkpoint {path}: {err}") from None
 
 
-def _lbfgs_runner(loss_fn, steps):
-    opt = optax.lbfgs()
-    vg_state = optax.value_and_grad_from_state(loss_fn)
-
-    def member(z):
-        state = opt.init(z)
-
-        def step(carry, _):
-            z, state = carry
-            loss, grad = vg_state(z, state=state)
-            loss, grad = _sanitise(loss, grad)
-            updates, state = opt.update(grad, state, z, value=loss, grad=grad, value_fn=loss_fn)
-            z_new = optax.apply_updates(z, updates)
-            z_new = jnp.where(jnp.all(jnp.isfinite(z_new)), jnp.clip(z_new, -12.0, 12.0), z)
-            return (z_new, state), loss
-
-        (z, _), losses = jax.lax.scan(step, (z, state), None, steps)
-        return z, losses[-1]
-
-    return jax.jit(jax.vmap(member))
-
-
 def _fast_residual(space, params, nodes):
 
     def residual(z):
@@ -372,81 +287,6 @@ def polish_periodicity(
         return z, jnp.max(jnp.abs(r))
 
     return jax.jit(jax.vmap(member))(zs)
-
-
-def verify_config(impact: str, **kwargs) -> SimConfig:
-    """The simulator settings of the verification (rtol = atol = 1e-12)."""
-    kwargs.setdefault("rtol", 1e-12)
-    kwargs.setdefault("atol", 1e-12)
-    kwargs.setdefault("max_steps", 8192)
-    return SimConfig.for_impact(impact, **kwargs)
-
-
-def _gait_batch(space, zs, params, nodes):
-    """Simulator-ready gaits of a batch: (points, θ̇0, θe¹, θe³) arrays."""
-
-    def member(z):
-        g = fast_gait(space, z, params=params, nodes=nodes)
-        return g.points, g.thetadot0, g.theta_e1, g.theta_e3
-
-    return jax.jit(jax.vmap(member))(zs)
-
-
-def verify(
-    space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3, thetadot0=None
-) -> dict:
-    """Simulator-of-record metrics of every member (see the module docstring).
-
-    Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
-    verified gait) and ``secant_steps_used``.
-    """
-    params = RobotParams() if params is None else params
-    config = verify_config(space.impact) if config is None else config
-    pts, td0, e1, e3 = _gait_batch(space, zs, params, nodes)
-    if thetadot0 is not None:
-        td0 = jnp.asarray(thetadot0)
-    rules = space.rules
-
-    def member(p, t, a, b):
-        sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
-        return metrics.gait_metrics(sol, params)
-
-    run = jax.jit(jax.vmap(member))
-    met = jax.device_get(run(pts, td0, e1, e3))
-    td0 = np.array(td0, dtype=float)
-    used = np.zeros(len(td0), int)
-    # Secant on θ̇0 of the simulator's θ̇ residual for nearly periodic members.
-    res = np.abs(np.asarray(met["periodicity_residual_thetadot"]))
-    ok = np.asarray(met["status"]) == 0
-    todo = ok & (res >= metrics.FEASIBILITY_TOL) & (res < 1e-5)
-    if secant_steps and np.any(todo):
-        r0 = np.asarray(met["periodicity_residual_thetadot"], dtype=float)
-        t_prev, r_prev = td0.copy(), r0.copy()
-        t_cur = td0 + np.where(todo, 1e-7, 0.0)
-        for _ in range(secant_steps):
-            m2 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
-            r_cur = np.asarray(m2["periodicity_residual_thetadot"], dtype=float)
-            denom = r_cur - r_prev
-            good = todo & (np.asarray(m2["status"]) == 0) & (np.abs(denom) > 0)
-            t_next = np.where(good, t_cur - r_cur * (t_cur - t_prev) / np.where(good, denom, 1.0), t_cur)
-            t_prev, r_prev, t_cur = t_cur, r_cur, t_next
-            used += good
-        m3 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
-        n_old = np.max(
-            np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0
-        )
-        n_new = np.max(
-            np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0
-        )
-        take = todo & (np.asarray(m3["status"]) == 0) & (n_new < n_old)
-        met = {k: np.where(take.reshape((-1,) + (1,) * (np.ndim(met[k]) - 1)), m3[k], met[k]) for k in met}
-        td0 = np.where(take, t_cur, td0)
-    met["points"] = np.asarray(pts)
-    met["thetadot0"] = td0
-    met["theta_e1"] = np.asarray(e1)
-    met["theta_e3"] = np.asarray(e3)
-    met["secant_steps_used"] = used
-    return met
 
 
 def _violation(terms_row: dict) -> tuple[float, str]:
@@ -887,7 +727,7 @@ def seed_starts(space: DesignSpace, gaits, repack: bool = True) -> tuple[jax.Arr
     Raises:
         ValueError: a gait of higher degree than the space.
     """
-    from .space import stops_at_interval_ends
+    from .verify import stops_at_interval_ends
 
     zs, clips, degrees, shifts, notes = [], [], [], [], []
     for g in gaits:

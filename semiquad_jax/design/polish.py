@@ -18,7 +18,7 @@ from scipy.optimize import minimize
 
 from .constraints import ConstrainedProblem
 
-__all__ = ["SlsqpPolisher", "polish_slsqp"]
+__all__ = ["SlsqpPolisher", "IpoptPolisher", "polish_slsqp"]
 
 
 class SlsqpPolisher:
@@ -129,3 +129,100 @@ def polish_slsqp(problem: ConstrainedProblem, xs, tol: float = 1e-9, max_iter: i
     """:meth:`SlsqpPolisher.run` on every row of `xs` (physical parameters)."""
     polisher = SlsqpPolisher(problem, tol, max_iter)
     return [polisher.run(x) for x in np.atleast_2d(np.asarray(xs, dtype=float))]
+
+
+class IpoptPolisher(SlsqpPolisher):
+    """The same rows solved by IPOPT (casadi's wheel, MUMPS; limited-memory Hessian) with the
+    exact JAX Jacobians through casadi callbacks: a filter line search that, unlike SLSQP's merit
+    function, copes with starts whose rows are far from satisfied."""
+
+    def __init__(self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 300):
+        super().__init__(problem, tol, max_iter)
+        import casadi as ca
+
+        self._ca = ca
+        n = len(problem.lower)
+        nh, ng = len(problem.h_names), len(problem.g_names)
+        owner = self
+
+        class _Fn(ca.Callback):
+            def __init__(self, name, which, rows, jac=None):
+                ca.Callback.__init__(self)
+                self.which, self.rows, self.jac_fn = which, rows, jac
+                self.construct(name, {"enable_fd": False})
+
+            def get_n_in(self):
+                return 1 if self.which != "jac" else 2
+
+            def get_n_out(self):
+                return 1
+
+            def get_sparsity_in(self, i):
+                return ca.Sparsity.dense(n, 1) if i == 0 else ca.Sparsity.dense(self.rows, 1)
+
+            def get_sparsity_out(self, i):
+                return (
+                    ca.Sparsity.dense(self.rows, n)
+                    if self.which == "jac"
+                    else ca.Sparsity.dense(self.rows, 1)
+                )
+
+            def eval(self, arg):
+                c = owner._eval(np.asarray(arg[0], dtype=float).ravel())
+                if self.which == "f":
+                    return [c[0]]
+                if self.which == "g":
+                    return [np.concatenate([c[1], c[2]])]
+                return [np.vstack([c[4], c[5]]) if self.rows > 1 else np.atleast_2d(c[3])]
+
+            def has_jacobian(self):
+                return self.jac_fn is not None
+
+            def get_jacobian(self, name, inames, onames, opts):
+                return self.jac_fn
+
+        self._jf = _Fn("jf", "jac", 1)
+        self._jg = _Fn("jg", "jac", nh + ng)
+        self._f = _Fn("f", "f", 1, self._jf)
+        self._g = _Fn("g", "g", nh + ng, self._jg)
+        x = ca.MX.sym("x", n)
+        self._nlp = {"x": x, "f": self._f(x), "g": self._g(x)}
+        self._lbg = np.concatenate([np.zeros(nh), np.full(ng, -np.inf)])
+        self._ubg = np.zeros(nh + ng)
+        self._solver = ca.nlpsol(
+            "polish",
+            "ipopt",
+            self._nlp,
+            {
+                "ipopt.hessian_approximation": "limited-memory",
+                "ipopt.tol": self.tol,
+                "ipopt.constr_viol_tol": self.tol,
+                "ipopt.max_iter": self.max_iter,
+                "ipopt.print_level": 0,
+                "print_time": False,
+                "ipopt.sb": "yes",
+            },
+        )
+
+    def run(self, x0) -> dict:
+        x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
+        lbx, ubx = self.problem.lower.copy(), self.problem.upper.copy()
+        lbx[0] = ubx[0] = x0[0]
+        t0 = time.perf_counter()
+        sol = self._solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        stats = self._solver.stats()
+        x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
+        viol, name = self.violation(x)
+        f, _, g, *_ = self._eval(x)
+        if viol <= self.tol:
+            name = self.problem.g_names[int(np.argmax(g))] if g.size else ""
+        return dict(
+            x=x,
+            f=float(f),
+            violation=viol,
+            binding=name,
+            success=bool(viol <= self.tol and np.isfinite(f)),
+            iterations=int(stats.get("iter_count", -1)),
+            message=str(stats.get("return_status", "")),
+            wall_s=time.perf_counter() - t0,
+        )

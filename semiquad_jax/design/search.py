@@ -2,14 +2,14 @@
 
 1. **starts** (:func:`warm_starts`): K random starts ``space.random_start``; a few Adam steps on
    the penalty objective (:func:`.objective.make_objective`, with the closing-impact rule relaxed
-   first, :func:`.continuation.closing_warm_start`) bring them near the feasible set, where the
+   first, :func:`.warmstart.closing_warm_start`) bring them near the feasible set, where the
    exact rows have sensible values;
 2. **constrained solve** (:func:`constrained_solve`): the batched PHR augmented Lagrangian
    (:mod:`.alsolver`) on the rows of :func:`.constraints.make_constraints`, all starts at once
    under jit(vmap), sharded over the JAX devices, with a checkpoint after every outer iteration
    and progress on stderr;
 3. **polish** (:func:`.polish.SlsqpPolisher`): SLSQP with exact Jacobians on the best K members;
-4. **verify**: the simulator of record (:func:`.multistart.verify`, rtol 1e-12) and the margins
+4. **verify**: the simulator of record (:func:`.verify.verify`, rtol 1e-12) and the margins
    it measures (:func:`confirmed`);
 5. **rank and save** (:func:`rank_and_save`): distinct confirmed gaits by cost, each saved with
    its achieved margins.
@@ -35,10 +35,13 @@ from .. import metrics
 from ..gait import Gait, save_gait
 from ..params import RobotParams
 from .alsolver import ALSettings, ALSolver, ALState, ALStatus
+from .batch import _adam_runner, _batch_sharding, _pad_batch
 from .constraints import Margins, make_constraints
 from .objective import ObjectiveWeights, make_objective
 from .polish import SlsqpPolisher
 from .space import DesignSpace
+from .verify import verify
+from .warmstart import closing_warm_start
 
 __all__ = [
     "SearchSettings",
@@ -97,9 +100,6 @@ def tightened(margins: Margins) -> Margins:
 # ---------------------------------------------------------------------------- stage 1
 def warm_starts(space, keys, kind, margins, params, settings: SearchSettings, t0) -> jax.Array:
     """Random starts, with `warm_steps` Adam steps on the penalty objective (z of `space`)."""
-    from .continuation import closing_warm_start
-    from .multistart import _adam_runner
-
     z = jax.vmap(space.random_start)(keys)
     if settings.warm_steps <= 0:
         return z
@@ -162,8 +162,6 @@ def constrained_solve(
 ) -> ALState:
     """The batched AL solve of every start (stage 2), sharded over the devices when there are
     several; checkpointed after every outer iteration, progress on stderr."""
-    from .multistart import _batch_sharding, _pad_batch
-
     solver = ALSolver(_solver_fun(problem), settings)
     init, step = solver.batched()
     k = z0.shape[0]
@@ -203,7 +201,7 @@ def constrained_solve(
 
 # ---------------------------------------------------------------------------- stage 4
 def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> dict:
-    """The margins the simulator of record measures for member j of :func:`.multistart.verify`
+    """The margins the simulator of record measures for member j of :func:`.verify.verify`
     (keys of issue 12): min trailing v_y, max stance / impulse friction ratio, min stance F_n,
     1 − max|τ|/τ_max, min clearance, min knee/hip height."""
     params = RobotParams() if params is None else params
@@ -324,8 +322,6 @@ def constrained_design(
     Raises:
         ValueError: `starts` < 1 or `save` < 0.
     """
-    from .multistart import verify
-
     if int(starts) < 1:
         raise ValueError(f"`starts` must be >= 1, got {starts}")
     if int(save) < 0:

@@ -44,7 +44,6 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ..bezier import reparametrise
 from ..gait import ColumnRules, Gait, double_support_angle
 from ..impact import IMPACT_MODES
 from ..params import RobotParams
@@ -54,7 +53,6 @@ __all__ = [
     "STEP_CONFIGURATIONS",
     "START_CONFIGURATION",
     "STEP_LENGTHS",
-    "stops_at_interval_ends",
 ]
 
 # Thesis design choices (DESIGN.md §7): start configuration (first column of P1) and the
@@ -358,54 +356,3 @@ class DesignSpace:
         if self.free_configuration:
             x = jnp.concatenate([x, start, front])
         return self.from_physical(x, margin=1e-3)
-
-
-def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None = None) -> tuple[Gait, dict]:
-    """The same gait written so that each lift phase stops exactly at its interval end.
-
-    A design space identifies θe¹, θe³ with the stop points θ*₁, θ*₃ (the fast path's variables,
-    DESIGN.md §5), while a gait in general (the thesis's, for one) stops before or beyond them:
-    packed as it is, it would be a different gait.  Here the gait is simulated (the verification
-    settings of `impact`); P1 and P3 are re-written over [θ0, θ*₁] and [θ⁺, θ*₃]
-    (:func:`~semiquad_jax.bezier.reparametrise`, the same polynomials), every run-time column is
-    replaced by its effective value, and θe¹, θe³ become the stops.  The reduced orbit is unchanged.
-
-    Returns:
-        (gait, info) with info the old interval ends, the stops, and the differences of the
-        simulated cycle time (``dT``) and of the rate after the cycle (``dthetadot``) between the two.
-
-    Raises:
-        ValueError: the gait does not complete its cycle (names the phase and why), or the
-            re-written gait is not the same cycle to 1e-8.
-    """
-    from ..hybrid import Status, simulate_reduced, status_message
-    from .multistart import verify_config
-
-    params = RobotParams() if params is None else params
-    config = verify_config(impact)
-    sol = simulate_reduced(gait, params, config)
-    if int(sol.status) != Status.OK:
-        raise ValueError(
-            f"gait {gait.name!r} fails in phase {int(sol.failed_phase)} under the {impact} impact: "
-            f"{status_message(int(sol.status))}"
-        )
-    ph = sol.phases
-    points = np.array(ph.points)
-    for k in (0, 2):
-        a, b, stop = float(ph.theta_a[k]), float(ph.theta_b[k]), float(ph.theta_end[k])
-        points[k] = np.asarray(reparametrise(points[k], 0.0, (stop - a) / (b - a)))
-    stops = (float(ph.theta_end[0]), float(ph.theta_end[2]))
-    out = Gait(points, gait.thetadot0, stops[0], stops[1], gait.rules, gait.name)
-    check = simulate_reduced(out, params, config)
-    info = dict(
-        interval_ends=[float(gait.theta_e1), float(gait.theta_e3)],
-        stops=list(stops),
-        dT=abs(float(check.total_time) - float(sol.total_time)),
-        dthetadot=abs(float(check.thetadot_final) - float(sol.thetadot_final)),
-    )
-    if int(check.status) != Status.OK or not (info["dT"] < 1e-8 and info["dthetadot"] < 1e-8):
-        raise ValueError(
-            f"gait {gait.name!r} re-written to end at its stops is not the same cycle "
-            f"({status_message(int(check.status))}; ΔT {info['dT']:.2e} s, Δθ̇ {info['dthetadot']:.2e} rad/s)"
-        )
-    return out, info

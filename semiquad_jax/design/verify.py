@@ -1,0 +1,144 @@
+"""Verification with the simulator of record: the settings (rtol = atol = 1e-12), the batched
+verification of designed members (:func:`verify`: the fast path's effective gait simulated by
+``simulate_reduced`` and scored by ``metrics.gait_metrics``, with secant steps on θ̇0 for nearly
+periodic members), and :func:`stops_at_interval_ends` (a gait re-written to stop at its interval
+ends, verified to be the same cycle)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import metrics
+from ..bezier import reparametrise
+from ..gait import Gait
+from ..hybrid import SimConfig, Status, simulate_reduced, status_message
+from ..params import RobotParams
+from .objective import fast_gait
+from .space import DesignSpace
+
+__all__ = ["verify", "verify_config", "stops_at_interval_ends"]
+
+
+def verify_config(impact: str, **kwargs) -> SimConfig:
+    """The simulator settings of the verification (rtol = atol = 1e-12)."""
+    kwargs.setdefault("rtol", 1e-12)
+    kwargs.setdefault("atol", 1e-12)
+    kwargs.setdefault("max_steps", 8192)
+    return SimConfig.for_impact(impact, **kwargs)
+
+
+def _gait_batch(space, zs, params, nodes):
+    """Simulator-ready gaits of a batch: (points, θ̇0, θe¹, θe³) arrays."""
+
+    def member(z):
+        g = fast_gait(space, z, params=params, nodes=nodes)
+        return g.points, g.thetadot0, g.theta_e1, g.theta_e3
+
+    return jax.jit(jax.vmap(member))(zs)
+
+
+def verify(
+    space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3, thetadot0=None
+) -> dict:
+    """Simulator-of-record metrics of every member (see the module docstring).
+
+    Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
+    verified gait) and ``secant_steps_used``.
+    """
+    params = RobotParams() if params is None else params
+    config = verify_config(space.impact) if config is None else config
+    pts, td0, e1, e3 = _gait_batch(space, zs, params, nodes)
+    if thetadot0 is not None:
+        td0 = jnp.asarray(thetadot0)
+    rules = space.rules
+
+    def member(p, t, a, b):
+        sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
+        return metrics.gait_metrics(sol, params)
+
+    run = jax.jit(jax.vmap(member))
+    met = jax.device_get(run(pts, td0, e1, e3))
+    td0 = np.array(td0, dtype=float)
+    used = np.zeros(len(td0), int)
+    # Secant on θ̇0 of the simulator's θ̇ residual for nearly periodic members.
+    res = np.abs(np.asarray(met["periodicity_residual_thetadot"]))
+    ok = np.asarray(met["status"]) == 0
+    todo = ok & (res >= metrics.FEASIBILITY_TOL) & (res < 1e-5)
+    if secant_steps and np.any(todo):
+        r0 = np.asarray(met["periodicity_residual_thetadot"], dtype=float)
+        t_prev, r_prev = td0.copy(), r0.copy()
+        t_cur = td0 + np.where(todo, 1e-7, 0.0)
+        for _ in range(secant_steps):
+            m2 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+            r_cur = np.asarray(m2["periodicity_residual_thetadot"], dtype=float)
+            denom = r_cur - r_prev
+            good = todo & (np.asarray(m2["status"]) == 0) & (np.abs(denom) > 0)
+            t_next = np.where(good, t_cur - r_cur * (t_cur - t_prev) / np.where(good, denom, 1.0), t_cur)
+            t_prev, r_prev, t_cur = t_cur, r_cur, t_next
+            used += good
+        m3 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+        n_old = np.max(
+            np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0
+        )
+        n_new = np.max(
+            np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0
+        )
+        take = todo & (np.asarray(m3["status"]) == 0) & (n_new < n_old)
+        met = {k: np.where(take.reshape((-1,) + (1,) * (np.ndim(met[k]) - 1)), m3[k], met[k]) for k in met}
+        td0 = np.where(take, t_cur, td0)
+    met["points"] = np.asarray(pts)
+    met["thetadot0"] = td0
+    met["theta_e1"] = np.asarray(e1)
+    met["theta_e3"] = np.asarray(e3)
+    met["secant_steps_used"] = used
+    return met
+
+
+def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None = None) -> tuple[Gait, dict]:
+    """The same gait written so that each lift phase stops exactly at its interval end.
+
+    A design space identifies θe¹, θe³ with the stop points θ*₁, θ*₃ (the fast path's variables,
+    DESIGN.md §5), while a gait in general (the thesis's, for one) stops before or beyond them:
+    packed as it is, it would be a different gait.  Here the gait is simulated (the verification
+    settings of `impact`); P1 and P3 are re-written over [θ0, θ*₁] and [θ⁺, θ*₃]
+    (:func:`~semiquad_jax.bezier.reparametrise`, the same polynomials), every run-time column is
+    replaced by its effective value, and θe¹, θe³ become the stops.  The reduced orbit is unchanged.
+
+    Returns:
+        (gait, info) with info the old interval ends, the stops, and the differences of the
+        simulated cycle time (``dT``) and of the rate after the cycle (``dthetadot``) between the two.
+
+    Raises:
+        ValueError: the gait does not complete its cycle (names the phase and why), or the
+            re-written gait is not the same cycle to 1e-8.
+    """
+    params = RobotParams() if params is None else params
+    config = verify_config(impact)
+    sol = simulate_reduced(gait, params, config)
+    if int(sol.status) != Status.OK:
+        raise ValueError(
+            f"gait {gait.name!r} fails in phase {int(sol.failed_phase)} under the {impact} impact: "
+            f"{status_message(int(sol.status))}"
+        )
+    ph = sol.phases
+    points = np.array(ph.points)
+    for k in (0, 2):
+        a, b, stop = float(ph.theta_a[k]), float(ph.theta_b[k]), float(ph.theta_end[k])
+        points[k] = np.asarray(reparametrise(points[k], 0.0, (stop - a) / (b - a)))
+    stops = (float(ph.theta_end[0]), float(ph.theta_end[2]))
+    out = Gait(points, gait.thetadot0, stops[0], stops[1], gait.rules, gait.name)
+    check = simulate_reduced(out, params, config)
+    info = dict(
+        interval_ends=[float(gait.theta_e1), float(gait.theta_e3)],
+        stops=list(stops),
+        dT=abs(float(check.total_time) - float(sol.total_time)),
+        dthetadot=abs(float(check.thetadot_final) - float(sol.thetadot_final)),
+    )
+    if int(check.status) != Status.OK or not (info["dT"] < 1e-8 and info["dthetadot"] < 1e-8):
+        raise ValueError(
+            f"gait {gait.name!r} re-written to end at its stops is not the same cycle "
+            f"({status_message(int(check.status))}; ΔT {info['dT']:.2e} s, Δθ̇ {info['dthetadot']:.2e} rad/s)"
+        )
+    return out, info
