@@ -68,7 +68,7 @@ def _render_sticks(mj_model, qpos, size):
 
 
 def save_video(
-    mj_model, trace: dict, path, fps: float = 12.0, size=(320, 200), max_seconds=None, renderer: str = "auto"
+    mj_model, trace: dict, path, fps: float = 10.0, size=(288, 180), max_seconds=None, renderer: str = "auto"
 ) -> str:
     """Write the walk `trace` (t, qpos samples of :func:`.walk.walk`) as a GIF or MP4.
 
