@@ -51,7 +51,10 @@ def controller(gait_path, gait_id, impact, cache: Path, log):
         ]
         if gait_id:
             cmd += ["--id", gait_id]
-        subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if done.returncode != 0:
+            log(f"no controller for {gait_path}: {done.stderr.strip().splitlines()[-1:]}")
+            return None
     return load_controller(folder)
 
 
@@ -82,6 +85,9 @@ def table(rows, title) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        if "skipped" in r:
+            lines.append(f"| {r['label']} | — | — | — | — | — | — | — | not run: {r['skipped']} |")
+            continue
         lines.append(
             f"| {r['label']} | {r['steps_walked']}/{r['steps_requested']} | {_fmt(r['max_slip_mm'], '.2f')} | "
             f"{_fmt(r['speed_error'], '+.1%')} | {_fmt(r['step_length_error_mm'], '.2f')} | "
@@ -138,6 +144,11 @@ def main() -> None:
         gait = sq.load_gait(path, gait_id)
         ctrl = controller(path, gait_id, impact, cache, log)
         for law in laws:
+            if ctrl is None and law not in ("open", "pd"):
+                rows.append(
+                    {"label": f"{name}, {law}", "gait_class": name, "skipped": "semiquad control failed"}
+                )
+                continue
             res, row = one(gait, law, ctrl, log, f"{name}, {law}", settings=settings)
             row["gait_class"] = name
             rows.append(row)
@@ -157,6 +168,8 @@ def main() -> None:
     else:
         sweep_gait, sweep_path, sweep_law = sq.load_gait(RIGID_GAIT), RIGID_GAIT, "pd"
     ctrl = controller(sweep_path, None, "rigid", cache, log)
+    if ctrl is None:
+        sweep_law = "pd"
     cases = []
     sizes = (0.1,) if args.quick else (0.05, 0.1, 0.2)
     for size in sizes:
