@@ -19,28 +19,39 @@ DATA = Path(sq.__file__).parent / "data"
 RIGID = DATA / "rigid_medium_deg3.json"
 
 
-def test_first_impact_matches_the_toolkits_full_model():
+# (gait, μ, bound on |Δt| [s], on max |Δq| [rad], on ‖Δx‖), measured values in the docstring.
+FIRST_IMPACT = [
+    pytest.param(RIGID, 2.0, 2e-3, 1.5e-3, 0.5, id="bundled-mu2"),
+    pytest.param(DATA / "realisable_medium_deg3.json", 0.7, 1e-3, 8e-3, 1.8, id="realisable-mu0.7"),
+]
+
+
+@pytest.mark.parametrize("path, mu, dt_bound, dq_bound, dx_bound", FIRST_IMPACT)
+def test_first_impact_matches_the_toolkits_full_model(path, mu, dt_bound, dq_bound, dx_bound):
     """Constraint PD from the nominal start to the first (front-foot) impact, in MuJoCo and in the
     toolkit's 10-state model (pinned stance foot, rigid floor).  The toolkit's full model under the
-    constraint PD started on the orbit stays on it (tests/test_full.py; the nominal orbit is its
-    exact solution), so its pre-impact state is the nominal one, taken here from the reduced
-    solution without compiling the full simulator.  μ = 2 keeps the bundled gait's
-    stance foot from sliding (at μ = 0.7 it needs friction ratios up to 0.98 and slides 11 mm,
-    which is the point of the MuJoCo study, not of this test).  Measured (5 physics steps per law
-    call): impact 0.7 ms later, configuration within 6e-4 rad, ‖Δx‖ = 0.24 (rates within 0.17 rad/s
-    of up to 12 rad/s: the compliant, slightly creeping contact); the bounds are about twice that."""
-    sol, law = prepare(sq.load_gait(RIGID), "pd")
+    constraint PD started on the orbit stays on it (tests/test_full.py; both gaits are HZD-invariant,
+    so the nominal orbit is its exact solution), so its pre-impact state is the nominal one, taken
+    here from the reduced solution without compiling the full simulator.  Measured (5 physics steps
+    per law call): bundled gait at μ = 2 (at μ = 0.7 it needs friction ratios up to 0.98 and slides
+    11 mm, the point of the MuJoCo study, not of this test): impact 0.7 ms late, configuration within
+    6e-4 rad, ‖Δx‖ = 0.24; realisable gait at μ = 0.7: impact 0.07 ms late, configuration within
+    3.9e-3 rad, ‖Δx‖ = 0.92 (rates within 0.76 rad/s: the compliant contact and a 1.1 mm slip).
+    The bounds are about twice these."""
+    if not Path(path).exists():
+        pytest.skip(f"{Path(path).name} is not bundled")
+    sol, law = prepare(sq.load_gait(path), "pd")
     _, pre_impact, _, _ = nominal_cycle(sol, sq.RobotParams())
     x_ref = pre_impact[0]
     t_ref = float(sol.phases.duration[0] + sol.phases.duration[1])
-    res = walk(sol, law, settings=WalkSettings(steps=1, stop_after_impacts=1), friction=2.0)
+    res = walk(sol, law, settings=WalkSettings(steps=1, stop_after_impacts=1), friction=mu)
     assert res.survived and len(res.impacts) == 1
     impact = res.impacts[0]
     x = np.asarray(impact["state"])
     assert impact["foot"] == "front"
-    assert abs(impact["t"] - t_ref) < 2e-3
-    assert np.max(np.abs(x[:5] - x_ref[:5])) < 1.5e-3
-    assert np.linalg.norm(x - x_ref) < 0.5
+    assert abs(impact["t"] - t_ref) < dt_bound
+    assert np.max(np.abs(x[:5] - x_ref[:5])) < dq_bound
+    assert np.linalg.norm(x - x_ref) < dx_bound
     assert res.peak_torque <= 40.0
 
 
