@@ -36,6 +36,8 @@ def controller(gait_path, gait_id, impact, cache: Path, log):
     from semiquad_jax.control.cli import load_controller
 
     folder = cache / f"ctrl_{gait_id or Path(gait_path).stem}"
+    if (folder / "FAILED").exists():
+        return None
     if not (folder / "controller.json").exists():
         log(f"semiquad control {gait_path} ({impact}) → {folder}")
         cmd = [
@@ -54,6 +56,8 @@ def controller(gait_path, gait_id, impact, cache: Path, log):
         done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         if done.returncode != 0:
             log(f"no controller for {gait_path}: {done.stderr.strip().splitlines()[-1:]}")
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "FAILED").write_text(done.stderr)
             return None
     return load_controller(folder)
 
