@@ -18,7 +18,7 @@ import semiquad_jax
 from semiquad_jax import cli, metrics
 from semiquad_jax.design import search
 from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
-from semiquad_jax.design.constraints import ConstrainedProblem, Margins, make_constraints
+from semiquad_jax.design.constraints import SOFT_SCALE, ConstrainedProblem, Margins, make_constraints
 from semiquad_jax.design.multistart import verify_config
 from semiquad_jax.design.polish import SlsqpPolisher
 from semiquad_jax.design.space import DesignSpace
@@ -92,7 +92,7 @@ def _tiny_constrained_problem():
     """x = (fixed, a, b): min a + b s.t. a² + b² = 2, −a ≤ 0.  Without the inequality the
     minimum would be a = b = −1; with it, a = 0, b = −√2 (the inequality active)."""
 
-    def evaluate(x):
+    def evaluate(x, mv=None):
         return dict(
             f=x[1] + x[2],
             h=dict(circle=jnp.reshape(x[1] ** 2 + x[2] ** 2 - 2.0, (1,))),
@@ -162,8 +162,11 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     np.testing.assert_allclose(fast["impulse"], sol.impulse, atol=1e-6)
     np.testing.assert_allclose(fast["trailing_vy"], sol.trailing_foot_velocity[:, 1], atol=1e-6)
     mg = float(jnp.sum(params.mass)) * params.gravity
-    np.testing.assert_allclose(d["g"]["normal_force"], ((30.0 - s["normal_force"]) / mg).ravel(), atol=1e-12)
-    np.testing.assert_allclose(d["g"]["lift_off"], (0.01 - fast["trailing_vy"]) / 0.01, atol=1e-12)
+    soft = lambda v: SOFT_SCALE * np.arcsinh(np.asarray(v) / SOFT_SCALE)  # noqa: E731
+    np.testing.assert_allclose(
+        d["g"]["normal_force"], soft(((30.0 - s["normal_force"]) / mg).ravel()), atol=1e-12
+    )
+    np.testing.assert_allclose(d["g"]["lift_off"], soft((0.01 - fast["trailing_vy"]) / 0.01), atol=1e-12)
     # On a realisable gait with these margins every inequality row holds and the equalities vanish.
     assert float(jnp.max(prob.g(x))) <= 1e-6
     assert float(jnp.max(jnp.abs(prob.h(x)))) <= 1e-6

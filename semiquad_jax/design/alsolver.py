@@ -49,8 +49,8 @@ class ALStatus(enum.IntEnum):
 class ALSettings:
     """Settings of :class:`ALSolver`."""
 
-    outer_iterations: int = 12
-    inner_iterations: int = 8
+    outer_iterations: int = 10
+    inner_iterations: int = 6
     tol: float = 1e-6  # feasibility and complementarity (scaled rows)
     stationarity_tol: float = 1e-3  # ‖∇L‖∞ / max(1, ρ)
     inner_tol0: float = 1e-2

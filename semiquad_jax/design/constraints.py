@@ -22,7 +22,9 @@ inequalities (each ≤ 0)
       trailing foot after both impacts.
 
 :func:`make_constraints` returns a :class:`ConstrainedProblem` of pure, jit-, vmap- and
-differentiable functions; :func:`achieved_margins` reads the margins a gait achieves from the
+differentiable functions.  Every row and the cost pass through c·asinh(·/c) (c = `SOFT_SCALE`):
+the same feasible set and minimiser, identical near 0, but a start near a singular α whose rows
+reach 1e30 gets values and gradients of sensible size.  :func:`achieved_margins` reads the margins a gait achieves from the
 same samples (the simulator-side ones are :mod:`semiquad_jax.metrics`).
 """
 
@@ -32,6 +34,7 @@ import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,8 +43,18 @@ from ..params import RobotParams
 from .objective import COST_KINDS, ObjectiveWeights
 from .space import DesignSpace
 
-__all__ = ["Margins", "ConstrainedProblem", "make_constraints", "achieved_margins", "ROW_SCALES"]
+__all__ = [
+    "MARGIN_FIELDS",
+    "margin_vector",
+    "Margins",
+    "ConstrainedProblem",
+    "make_constraints",
+    "achieved_margins",
+    "ROW_SCALES",
+]
 
+# Rows and the cost pass through c·asinh(·/c) with this c (identity to 1e-3 relative below 0.4).
+SOFT_SCALE = 10.0
 # Physical size of a unit row violation.
 ROW_SCALES = dict(length=0.01, lift_off=0.01, impulse=1.0)
 
@@ -80,6 +93,23 @@ class Margins:
             v = getattr(self, name)
             if not (np.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"margin `{name}` must be in [{lo}, {hi}], got {v!r}")
+
+
+MARGIN_FIELDS = (
+    "lift_off",
+    "friction",
+    "normal_force",
+    "torque",
+    "clearance",
+    "joint_height",
+    "speed",
+    "theta",
+)
+
+
+def margin_vector(margins: Margins):
+    """The margins as a float64 array in `MARGIN_FIELDS` order."""
+    return jnp.asarray([float(getattr(margins, k)) for k in MARGIN_FIELDS])
 
 
 class ConstrainedProblem(NamedTuple):
@@ -124,6 +154,7 @@ def make_constraints(
     margins: Margins | None = None,
     params: RobotParams | None = None,
     nodes: int = 33,
+    invariance: bool = False,
 ) -> ConstrainedProblem:
     """The cost, equality and inequality rows of a design space (see the module docstring).
 
@@ -133,18 +164,27 @@ def make_constraints(
         realisable: add the contact rows (forces, impulses, lift-off).
         margins: :class:`Margins` (default: no realisability margins, the design defaults).
         nodes: Chebyshev nodes per phase.
+        invariance: add the closing impact's HZD invariance residual (4 equality rows, rad/s):
+            for a space without the closing rule (``hzd_closing=False``), whose solutions then
+            map exactly into the space with the rule (:func:`.warmstart.to_space`).
     """
+    if invariance and space.hzd_closing:
+        raise ValueError("`invariance` rows need a space without the closing rule (hzd_closing=False)")
     params = RobotParams() if params is None else params
     margins = Margins() if margins is None else margins
     lo_th, hi_th = SimConfig.for_impact(space.impact).theta_bounds
     mg = float(np.sum(params.mass)) * params.gravity
     tau_max = float(params.torque_limit)
-    mu = float(params.friction) - margins.friction
     torque_scale = ObjectiveWeights().torque_scale
     rigid = space.impact == "rigid"
     length, lift, imp = ROW_SCALES["length"], ROW_SCALES["lift_off"], ROW_SCALES["impulse"]
 
-    def evaluate(x):
+    def evaluate(x, mv=None):
+        """Rows at x; `mv` (optional) the margins as an array in MARGIN_FIELDS order (traced, so
+        that one compile serves every margin: a continuation in the margins)."""
+        mv = margin_vector(margins) if mv is None else mv
+        mm = dict(zip(MARGIN_FIELDS, (mv[i] for i in range(len(MARGIN_FIELDS))), strict=True))
+        mu = float(params.friction) - mm["friction"]
         gait = space.physical_to_gait(x)
         f = space.cycle(gait, params, nodes)
         s = f["samples"]
@@ -162,6 +202,8 @@ def make_constraints(
             periodicity=jnp.reshape(f["periodicity"], (1,)),
             stop=jnp.reshape(f["stop_residual_3"], (1,)),
         )
+        if invariance:
+            eq["invariance"] = f["invariance_residual"]
         if space.free_configuration:
             eq["step_length"] = jnp.reshape((step - space.step_length) / length, (1,))
         # Rows that a node cannot violate by construction are set to a satisfied value (−1),
@@ -169,32 +211,30 @@ def make_constraints(
         ineq = dict(
             speed=jnp.concatenate(
                 [
-                    jnp.where(not_rest, margins.speed - y_ratio, -1.0).ravel(),
-                    jnp.reshape(margins.speed - f["y0"], (1,)),
+                    jnp.where(not_rest, mm["speed"] - y_ratio, -1.0).ravel(),
+                    jnp.reshape(mm["speed"] - f["y0"], (1,)),
                 ]
             ),
-            torque=jnp.concatenate(
-                [(tau - (1 - margins.torque)).ravel(), (-tau - (1 - margins.torque)).ravel()]
-            ),
-            clearance=jnp.where(not_end, (margins.clearance - clear) / length, -1.0).ravel(),
-            joint_height=((margins.joint_height - s["joint_height"]) / length).ravel(),
+            torque=jnp.concatenate([(tau - (1 - mm["torque"])).ravel(), (-tau - (1 - mm["torque"])).ravel()]),
+            clearance=jnp.where(not_end, (mm["clearance"] - clear) / length, -1.0).ravel(),
+            joint_height=((mm["joint_height"] - s["joint_height"]) / length).ravel(),
             theta=jnp.concatenate(
                 [
-                    (lo_th + margins.theta - s["theta"]).ravel(),
-                    (s["theta"] - hi_th + margins.theta).ravel(),
+                    (lo_th + mm["theta"] - s["theta"]).ravel(),
+                    (s["theta"] - hi_th + mm["theta"]).ravel(),
                 ]
             ),
             ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
         )
         if realisable:
             fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
-            ineq["normal_force"] = (margins.normal_force / mg - fn).ravel()
+            ineq["normal_force"] = (mm["normal_force"] / mg - fn).ravel()
             ineq["friction_stance"] = jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()])
             if rigid:
                 i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
                 ineq["impulse_normal"] = (1e-3 - i_n) / imp
                 ineq["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
-            ineq["lift_off"] = (margins.lift_off - f["trailing_vy"]) / lift
+            ineq["lift_off"] = (mm["lift_off"] - f["trailing_vy"]) / lift
         terms = dict(
             cost=cost,
             T_tot=f["T_tot"],
@@ -202,7 +242,16 @@ def make_constraints(
             thetadot0=f["thetadot0"],
             **{f"cost_{k}": v for k, v in costs.items()},
         )
-        return dict(f=cost, h=eq, g=ineq, terms=terms, fast=f)
+        # Far from feasible (near a singular α) rows reach 1e30 and more; c·asinh(·/c) keeps their
+        # sign (the feasible set) and their value and slope near 0, and grows only logarithmically.
+        soft = lambda v: SOFT_SCALE * jnp.arcsinh(v / SOFT_SCALE)  # noqa: E731
+        return dict(
+            f=soft(cost),
+            h={k: soft(v) for k, v in eq.items()},
+            g={k: soft(v) for k, v in ineq.items()},
+            terms=terms,
+            fast=f,
+        )
 
     def flat(d):
         return jnp.concatenate([jnp.ravel(v) for v in d.values()])
@@ -216,12 +265,18 @@ def make_constraints(
     def g_fn(x):
         return flat(evaluate(x)["g"])
 
-    # Row names, from one evaluation's shapes (numpy, outside any trace).
-    import jax
+    # Row names, from one abstract evaluation: the order of the dicts as built (a pytree of a
+    # dict would come back with its keys sorted, not in the order `flat` concatenates them).
+    order = {}
 
-    shapes = jax.eval_shape(lambda x: (evaluate(x)["h"], evaluate(x)["g"]), jnp.asarray(space.lower))
-    h_names = tuple(k for k, v in shapes[0].items() for _ in range(int(np.prod(v.shape))))
-    g_names = tuple(k for k, v in shapes[1].items() for _ in range(int(np.prod(v.shape))))
+    def shapes(x):
+        d = evaluate(x)
+        order["h"], order["g"] = list(d["h"]), list(d["g"])
+        return [d["h"][k] for k in order["h"]], [d["g"][k] for k in order["g"]]
+
+    sh = jax.eval_shape(shapes, jnp.asarray(space.lower))
+    h_names = tuple(k for k, v in zip(order["h"], sh[0], strict=True) for _ in range(int(np.prod(v.shape))))
+    g_names = tuple(k for k, v in zip(order["g"], sh[1], strict=True) for _ in range(int(np.prod(v.shape))))
     return ConstrainedProblem(
         evaluate,
         f_fn,

@@ -37,26 +37,36 @@ class SlsqpPolisher:
             raise ValueError(f"`max_iter` must be >= 1, got {max_iter}")
         self.problem, self.tol, self.max_iter = problem, float(tol), int(max_iter)
 
-        def rows(x):
-            d = problem.evaluate(x)
+        def rows(x, mv):
+            d = problem.evaluate(x, mv)
             flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
             return d["f"], flat(d["h"]), flat(d["g"])
 
         self._rows = jax.jit(rows)
         self._jac = jax.jit(jax.jacfwd(rows))
         self._cache_x = None
+        self.cost_weight = 1.0
+        self.set_margins(problem.margins)
+
+    def set_margins(self, margins) -> None:
+        """Solve with these margins from now on (a :class:`Margins`; no recompile)."""
+        from .constraints import margin_vector
+
+        self._mv = None if margins is None else margin_vector(margins)
+        self._cache_x = None
 
     def _eval(self, x):
         if self._cache_x is None or not np.array_equal(self._cache_x, x):
             xj = jnp.asarray(x)
-            vals = jax.device_get(self._rows(xj))
-            jacs = jax.device_get(self._jac(xj))
+            vals = jax.device_get(self._rows(xj, self._mv))
+            jacs = jax.device_get(self._jac(xj, self._mv))
             clean = lambda a, fill: np.where(np.isfinite(a), a, fill)  # noqa: E731
+            w = self.cost_weight
             self._cache = (
-                float(clean(vals[0], 1e6)),
+                w * float(clean(vals[0], 1e6)),
                 clean(vals[1], 1e3),
                 clean(vals[2], 1e3),
-                clean(jacs[0], 0.0),
+                w * clean(jacs[0], 0.0),
                 clean(jacs[1], 0.0),
                 clean(jacs[2], 0.0),
             )
@@ -72,7 +82,31 @@ class SlsqpPolisher:
             return float(vh.max()), self.problem.h_names[int(np.argmax(vh))]
         return float(vg.max()), self.problem.g_names[int(np.argmax(vg))]
 
-    def run(self, x0) -> dict:
+    def run(self, x0, optimise: bool = True) -> dict:
+        """Two phases from x0: the rows alone (cost weight 0: a feasibility problem, which the
+        solver settles far more reliably), then, if that succeeded and `optimise`, the cost too
+        from there; the second result is kept where it is feasible, else the first."""
+        self.cost_weight, self._cache_x = 0.0, None
+        first = self._solve(x0)
+        self.cost_weight, self._cache_x = 1.0, None
+        if not first["success"]:
+            first["f"] = float(self._eval(first["x"])[0])
+            first["phase"] = "feasibility"
+            return first
+        if not optimise:
+            first["f"] = float(self._eval(first["x"])[0])
+            first["phase"] = "feasibility"
+            return first
+        second = self._solve(first["x"])
+        second["phase"] = "optimality"
+        if second["success"]:
+            second["iterations"] += first["iterations"]
+            return second
+        first["f"] = float(self._eval(first["x"])[0])
+        first["phase"] = "feasibility (the cost phase lost feasibility)"
+        return first
+
+    def _solve(self, x0) -> dict:
         """SLSQP from x0 (physical). Returns x, f, violation, binding (the row with the largest
         violation, or the most nearly active inequality when feasible), success, iterations, message."""
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
@@ -195,8 +229,13 @@ class IpoptPolisher(SlsqpPolisher):
             self._nlp,
             {
                 "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.tol": self.tol,
+                # Feasibility to `tol`; optimality only loosely (the rows decide realisability,
+                # the cost ranks): stop at an acceptable point after 3 such iterations.
+                "ipopt.tol": 1e-6,
                 "ipopt.constr_viol_tol": self.tol,
+                "ipopt.acceptable_tol": 1e-3,
+                "ipopt.acceptable_constr_viol_tol": self.tol,
+                "ipopt.acceptable_iter": 3,
                 "ipopt.max_iter": self.max_iter,
                 "ipopt.print_level": 0,
                 "print_time": False,
@@ -204,7 +243,7 @@ class IpoptPolisher(SlsqpPolisher):
             },
         )
 
-    def run(self, x0) -> dict:
+    def _solve(self, x0) -> dict:
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
         lbx, ubx = self.problem.lower.copy(), self.problem.upper.copy()
         lbx[0] = ubx[0] = x0[0]

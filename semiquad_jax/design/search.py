@@ -1,14 +1,16 @@
 """The constrained gait search, in stages with one job each (DESIGN.md §12):
 
-1. **starts** (:func:`warm_starts`): K random starts ``space.random_start``; a few Adam steps on
-   the penalty objective (:func:`.objective.make_objective`, with the closing-impact rule relaxed
-   first, :func:`.warmstart.closing_warm_start`) bring them near the feasible set, where the
-   exact rows have sensible values;
+1. **starts** (:func:`warm_starts`): K random starts of the space without the closing-impact
+   rule (:func:`relaxed_space`); a few Adam steps on the penalty objective
+   (:func:`.objective.make_objective`, the closing invariance a penalty) bring them near the
+   feasible set, where the exact rows have sensible values;
 2. **constrained solve** (:func:`constrained_solve`): the batched PHR augmented Lagrangian
-   (:mod:`.alsolver`) on the rows of :func:`.constraints.make_constraints`, all starts at once
+   (:mod:`.alsolver`) on the rows of :func:`.constraints.make_constraints` in that space, the
+   closing invariance as 4 equality rows (a solution maps exactly into the space with the rule,
+   :func:`.warmstart.to_space`, where the polish runs), all starts at once
    under jit(vmap), sharded over the JAX devices, with a checkpoint after every outer iteration
    and progress on stderr;
-3. **polish** (:func:`.polish.SlsqpPolisher`): SLSQP with exact Jacobians on the best K members;
+3. **polish** (:class:`.polish.IpoptPolisher`, or SLSQP): IPOPT with exact Jacobians on the best K members;
 4. **verify**: the simulator of record (:func:`.verify.verify`, rtol 1e-12) and the margins
    it measures (:func:`confirmed`);
 5. **rank and save** (:func:`rank_and_save`): distinct confirmed gaits by cost, each saved with
@@ -38,10 +40,10 @@ from .alsolver import ALSettings, ALSolver, ALState, ALStatus
 from .batch import _adam_runner, _batch_sharding, _pad_batch
 from .constraints import Margins, make_constraints
 from .objective import ObjectiveWeights, make_objective
-from .polish import SlsqpPolisher
+from .polish import IpoptPolisher, SlsqpPolisher
 from .space import DesignSpace
 from .verify import verify
-from .warmstart import closing_warm_start
+from .warmstart import to_space
 
 __all__ = [
     "SearchSettings",
@@ -65,11 +67,12 @@ class SearchSettings:
     warm_steps: int = 150  # Adam steps on the penalty objective (0: start the solver from the random starts)
     learning_rate: float = 0.03
     chunk: int = 25
-    nodes: int = 17  # Chebyshev nodes per phase in the batched solve
+    nodes: int = 13  # Chebyshev nodes per phase in the batched solve
     polish_nodes: int = 33  # in the polish (and the fast-path part of the verification)
-    polish: int = 96  # how many members are polished with SLSQP
+    polish: int = 96  # how many members are polished
     polish_iterations: int = 200
     polish_tol: float = 1e-9
+    polisher: str = "ipopt"  # or "slsqp"
     al: ALSettings = dataclasses.field(default_factory=ALSettings)
 
 
@@ -98,19 +101,27 @@ def tightened(margins: Margins) -> Margins:
 
 
 # ---------------------------------------------------------------------------- stage 1
+def relaxed_space(space: DesignSpace) -> DesignSpace:
+    """The space without the closing-impact rule (P1's second column free), or `space` itself
+    when it has none: the constrained solve runs there with the invariance as 4 equality rows."""
+    if not space.hzd_closing:
+        return space
+    step = space.step_length if space.free_configuration else space.step_name
+    return DesignSpace(
+        space.degree, step, space.impact, space.rules.hzd_invariance, space.rules.c1_at_stop, False
+    )
+
+
 def warm_starts(space, keys, kind, margins, params, settings: SearchSettings, t0) -> jax.Array:
-    """Random starts, with `warm_steps` Adam steps on the penalty objective (z of `space`)."""
-    z = jax.vmap(space.random_start)(keys)
+    """Random starts of :func:`relaxed_space`, with `warm_steps` Adam steps on the penalty
+    objective there (the closing invariance a penalty of weight 10); z of the relaxed space."""
+    relaxed = relaxed_space(space)
+    z = jax.vmap(relaxed.random_start)(keys)
     if settings.warm_steps <= 0:
         return z
-    weights = penalty_weights(margins)
+    weights = dataclasses.replace(penalty_weights(margins), invariance=10.0 if relaxed is not space else 0.0)
     chunk = max(1, min(settings.chunk, settings.warm_steps))
-    if space.hzd_closing:
-        z, _ = closing_warm_start(
-            space, keys, kind, True, params, weights, settings.warm_steps, (10.0,),
-            settings.learning_rate, chunk, settings.polish_nodes, True,
-        )  # fmt: skip
-    loss_fn, _ = make_objective(space, kind, True, params, weights, settings.polish_nodes)
+    loss_fn, _ = make_objective(relaxed, kind, True, params, weights, settings.polish_nodes)
     opt, run = _adam_runner(loss_fn, settings.learning_rate, chunk)
     state = jax.vmap(opt.init)(z)
     best_z, best_loss = z, jnp.full((z.shape[0],), jnp.inf, dtype=z.dtype)
@@ -336,7 +347,10 @@ def constrained_design(
     timings["warm_start_s"] = time.perf_counter() - t0
 
     imposed = tightened(margins)
-    problem = make_constraints(space, kind, True, imposed, params, settings.nodes)
+    relaxed = relaxed_space(space)
+    problem = make_constraints(
+        relaxed, kind, True, imposed, params, settings.nodes, invariance=relaxed is not space
+    )
     identity = json.dumps(
         dict(space=space.describe(), kind=str(kind), margins=dataclasses.asdict(margins), seed=seed, starts=int(starts),
              settings=dataclasses.asdict(settings)), sort_keys=True, default=str,
@@ -351,8 +365,11 @@ def constrained_design(
     t2 = time.perf_counter()
     order = _order(state)[: min(settings.polish, int(starts))]
     fine = make_constraints(space, kind, True, imposed, params, settings.polish_nodes)
-    polisher = SlsqpPolisher(fine, settings.polish_tol, settings.polish_iterations)
-    x_al = np.asarray(jax.vmap(space.to_physical)(state.z))
+    if settings.polisher not in ("ipopt", "slsqp"):
+        raise ValueError(f"`settings.polisher` must be 'ipopt' or 'slsqp', got {settings.polisher!r}")
+    cls = IpoptPolisher if settings.polisher == "ipopt" else SlsqpPolisher
+    polisher = cls(fine, settings.polish_tol, settings.polish_iterations)
+    x_al = np.asarray(jax.vmap(space.to_physical)(to_space(relaxed, space, state.z)))
     pol = []
     for n_done, i in enumerate(order):
         r = polisher.run(x_al[i])
@@ -407,7 +424,7 @@ def constrained_design(
         margins_requested=dataclasses.asdict(margins),
         command=command,
         verified_with="simulate_reduced rtol=atol=1e-12",
-        solver="PHR augmented Lagrangian (batched) + SLSQP polish",
+        solver=f"PHR augmented Lagrangian (batched) + {settings.polisher} polish",
     )
     distinct, saved = rank_and_save(space, records, save_dir, save, metadata)
     timings["total_s"] = time.perf_counter() - t0
