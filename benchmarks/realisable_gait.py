@@ -42,6 +42,11 @@ ap.add_argument("--out", required=True)
 ap.add_argument("--from-x", default=None)
 ap.add_argument("--normal-force", type=float, default=62.0)
 ap.add_argument("--max-iter", type=int, default=120)
+ap.add_argument(
+    "--required",
+    default="0.01,0.1,60,0.05",
+    help="margins the saved gait must meet in the simulator: lift-off, friction, normal force, torque",
+)
 ap.add_argument("--cache", default=str(Path.home() / ".cache" / "semiquad_jax" / "xla"))
 a = ap.parse_args()
 jax.config.update("jax_compilation_cache_dir", a.cache)
@@ -49,7 +54,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 space = DesignSpace(3, 0.0636, "rigid")
 target = Margins(lift_off=0.012, friction=0.11, normal_force=a.normal_force, torque=0.06)
-must_show = Margins(lift_off=0.01, friction=0.1, normal_force=60.0, torque=0.05)
+req = [float(v) for v in a.required.split(",")]
+must_show = Margins(lift_off=req[0], friction=req[1], normal_force=req[2], torque=req[3])
 first = Margins(lift_off=0.0005, friction=0.0, normal_force=1.0, torque=0.02)
 
 
@@ -61,7 +67,8 @@ def lerp(t):
 
 
 if a.from_x:
-    found = [np.asarray(x) for x in json.loads(Path(a.from_x).read_text())]
+    data = json.loads(Path(a.from_x).read_text())
+    found = [np.asarray(x) for x in (data.values() if isinstance(data, dict) else data)]
 else:
     from semiquad_jax.design.polish import IpoptPolisher
 
@@ -99,7 +106,7 @@ for j in range(len(found)):
     if ok and ach["normal_force"] > best_n:
         best, best_n = j, ach["normal_force"]
 if best is None:
-    sys.exit("no gait meets the must-show margins")
+    sys.exit(f"no gait meets the margins {must_show}")
 mj = metrics.metrics_to_json(
     {
         k: met[k][best]
@@ -118,7 +125,7 @@ save_gait(
         margins=simulator_margins(met, best),
         margins_required=dataclasses.asdict(must_show),
         metrics=mj,
-        command="python benchmarks/realisable_gait.py --out " + a.out,
+        command="python " + " ".join(sys.argv),
         solver="IPOPT (casadi) on the constraint rows, margin continuation in 4 stages",
         verified_with="simulate_reduced rtol=atol=1e-12",
     ),

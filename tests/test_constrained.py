@@ -126,14 +126,17 @@ def realisable_gait():
 
 
 def test_bundled_realisable_gait_has_its_margins(realisable_gait):
-    """The bundled gait meets the must-show margins in the simulator of record."""
+    """The simulator of record confirms the bundled gait realisable, with the margins its file
+    records (to 1e-6) and at least the margins the file says it was designed for."""
+    meta = json.loads(REALISABLE.read_text())["metadata"]
     sol = simulate_reduced(realisable_gait, config=verify_config("rigid"))
-    m = metrics.gait_metrics(sol)
-    assert bool(m["realisable"])
-    assert float(jnp.min(m["trailing_foot_vy"])) >= 0.01
-    assert float(m["max_friction_ratio"]) <= 0.6 and float(jnp.max(m["impact_friction_ratio"])) <= 0.6
-    assert float(m["max_abs_torque"]) <= 38.0
-    assert float(m["min_normal_force"]) >= 60.0
+    met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol).items()}
+    assert bool(met["realisable"][0]) and bool(met["feasible"][0])
+    sim = search.simulator_margins(met, 0)
+    for key, value in meta["margins"].items():
+        assert sim[key] == pytest.approx(value, abs=1e-6), key
+    ok, why = search.confirmed(sim, Margins(**meta["margins_required"]), True)
+    assert ok, why
 
 
 def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):

@@ -69,7 +69,8 @@ class SearchSettings:
     chunk: int = 25
     nodes: int = 13  # Chebyshev nodes per phase in the batched solve
     polish_nodes: int = 33  # in the polish (and the fast-path part of the verification)
-    polish: int = 96  # how many members are polished
+    polish: int = 32  # how many members are polished (the most promising, feasibility <= polish_from)
+    polish_from: float = 1.0  # largest scaled violation after the AL that is still polished
     polish_iterations: int = 200
     polish_tol: float = 1e-9
     polisher: str = "ipopt"  # or "slsqp"
@@ -364,6 +365,7 @@ def constrained_design(
     # Polish the most promising members with SLSQP on the exact rows (more nodes).
     t2 = time.perf_counter()
     order = _order(state)[: min(settings.polish, int(starts))]
+    order = order[np.asarray(state.feasibility)[order] <= settings.polish_from]
     fine = make_constraints(space, kind, True, imposed, params, settings.polish_nodes)
     if settings.polisher not in ("ipopt", "slsqp"):
         raise ValueError(f"`settings.polisher` must be 'ipopt' or 'slsqp', got {settings.polisher!r}")
