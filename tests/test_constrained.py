@@ -145,8 +145,9 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     velocity equal the simulator's at its impacts to 1e-6; the row values are the scaled margins."""
     space = DesignSpace(3, 0.0636, "rigid")
     params = RobotParams()
-    m = Margins(lift_off=0.01, friction=0.1, normal_force=30.0, torque=0.05)
-    prob = make_constraints(space, "energy", True, m, params, nodes=17)
+    # The margins the bundled gait was designed for, on the polish's 33 nodes.
+    m = Margins(**json.loads(REALISABLE.read_text())["metadata"]["margins_required"])
+    prob = make_constraints(space, "energy", True, m, params, nodes=33)
     x = jnp.asarray(space.gait_to_physical(realisable_gait))
     d = jax.jit(prob.evaluate)(x)
     fast = d["fast"]
@@ -167,9 +168,9 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     mg = float(jnp.sum(params.mass)) * params.gravity
     soft = lambda v: SOFT_SCALE * np.arcsinh(np.asarray(v) / SOFT_SCALE)  # noqa: E731
     np.testing.assert_allclose(
-        d["g"]["normal_force"], soft(((30.0 - s["normal_force"]) / mg).ravel()), atol=1e-12
+        d["g"]["normal_force"], soft(((m.normal_force - s["normal_force"]) / mg).ravel()), atol=1e-12
     )
-    np.testing.assert_allclose(d["g"]["lift_off"], soft((0.01 - fast["trailing_vy"]) / 0.01), atol=1e-12)
+    np.testing.assert_allclose(d["g"]["lift_off"], soft((m.lift_off - fast["trailing_vy"]) / 0.01), atol=1e-12)
     # On a realisable gait with these margins every inequality row holds and the equalities vanish.
     assert float(jnp.max(prob.g(x))) <= 1e-6
     assert float(jnp.max(jnp.abs(prob.h(x)))) <= 1e-6

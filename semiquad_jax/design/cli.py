@@ -3,7 +3,15 @@
     semiquad design --order 3 --step medium --objective energy --starts 256 --seed 0 \
         --impact rigid --out runs/rigid_medium_deg3
 
-Writes to --out: the best gaits (gait JSON, simulator-verified; realisable ones first),
+With --realisable and a free configuration (--step-length, or --free-configuration) the
+constrained solver runs (``design/search.py``: warm start, batched augmented Lagrangian, IPOPT
+polish, simulator of record) with the margins of --lift-off-margin, --friction-margin,
+--normal-force-margin, --torque-margin, --clearance-margin, --joint-height-margin; --save K saves
+the K best distinct gaits that the simulator confirms realisable with those margins (each with the
+``margins`` it achieves) and ``summary.json`` counts them under ``counts.realisable``.
+--solver penalty keeps the Adam search on the penalty objective (the margins become its weights).
+
+Writes to --out (penalty path): the best gaits (gait JSON, simulator-verified; realisable ones first),
 ``summary.json`` (success rate, best metrics, wall time, evaluations/s; with nothing feasible the
 best violation and the binding constraint), ``phase_portrait.png`` of the best gait
 (simulator of record, default grid) and ``checkpoint.npz`` (or --checkpoint FILE), the optimiser
