@@ -301,7 +301,7 @@ def test_published_gait_repacked_at_its_stops_is_the_same_cycle(thesis_gaits_fil
     the same curves ending at the stops (`stops_at_interval_ends`) it is the same cycle in the
     simulator of record, and packed into the thesis-mode design space its fast-path cycle is the
     simulator's (stop residual 0, T_tot and θ̇ after the cycle), which the gait as published is not."""
-    from semiquad_jax.design.space import stops_at_interval_ends
+    from semiquad_jax.design.verify import stops_at_interval_ends
 
     gait = load_gait(thesis_gaits_file, "2_velocity_small")
     sol = simulate_reduced(gait, config=verify_config("thesis"))
