@@ -139,6 +139,7 @@ def test_bundled_realisable_gait_has_its_margins(realisable_gait):
     assert ok, why
 
 
+@pytest.mark.slow  # compiles the fast path on 33 nodes and the simulator (minutes on 2 shared cores)
 def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     """At the fast path's nodes (θ, θ̇), the torques and stance forces of the rows equal those of
     ``metrics.phase_samples`` (the simulator's functions) to 1e-6; the impulses and trailing-foot
@@ -170,7 +171,9 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     np.testing.assert_allclose(
         d["g"]["normal_force"], soft(((m.normal_force - s["normal_force"]) / mg).ravel()), atol=1e-12
     )
-    np.testing.assert_allclose(d["g"]["lift_off"], soft((m.lift_off - fast["trailing_vy"]) / 0.01), atol=1e-12)
+    np.testing.assert_allclose(
+        d["g"]["lift_off"], soft((m.lift_off - fast["trailing_vy"]) / 0.01), atol=1e-12
+    )
     # On a realisable gait with these margins every inequality row holds and the equalities vanish.
     assert float(jnp.max(prob.g(x))) <= 1e-6
     assert float(jnp.max(jnp.abs(prob.h(x)))) <= 1e-6
@@ -182,6 +185,7 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
 
 
+@pytest.mark.slow  # compiles the batched AL step on the design rows
 def test_no_nan_under_vmap_from_random_starts():
     """Random starts (far from feasible) give finite rows or are caught by the solver's guards:
     the AL state after one outer step is finite for every member."""
