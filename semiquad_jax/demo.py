@@ -52,7 +52,7 @@ def _run_json(argv) -> tuple[int, dict | None, str]:
     return rc, data, "" if rc == 0 else f"`semiquad {argv[0]}` exited with code {rc} (see the messages above)"
 
 
-def run_demo(out="out", starts: int = 16, steps: int = 150, quick: bool = False) -> dict:
+def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -> dict:
     """Run the demo; returns the summary dict (also written to OUT/summary.json)."""
     import numpy as np
 
@@ -250,9 +250,9 @@ def _cmd_demo(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole pipeline end to end on built-in defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--starts", type=int, default=16, help="random starts of the gait search (default 16)")
+    p.add_argument("--starts", type=int, default=8, help="random starts of the gait search (default 8)")
     p.add_argument(
-        "--steps", type=int, default=150, help="warm-start Adam steps of the gait search (default 150)"
+        "--steps", type=int, default=50, help="warm-start Adam steps of the gait search (default 50)"
     )
     p.add_argument("--quick", action="store_true", help="a smaller search (for tests)")
     p.set_defaults(func=_cmd_demo)
