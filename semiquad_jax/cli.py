@@ -111,7 +111,7 @@ def _print_summary(out: dict) -> None:
 
 def _print_table(rows: list) -> None:
     """One line per gait of a multi-gait file."""
-    print(f"{'id':<22} {'status':<20} {'T_tot [s]':>10} {'|Δθ̇| [rad/s]':>14}  feasible / realisable")
+    print(f"{'id':<22} {'status':<20} {'T_tot [s]':>10} {'Δθ̇ [rad/s]':>14}  feasible / realisable")
     for r in rows:
         if r["status"] == "invalid":
             print(f"{r['id']:<22} {'invalid':<20} {'—':>10} {'—':>14}  —   ({r['message']})")
@@ -119,7 +119,7 @@ def _print_table(rows: list) -> None:
         status = r["status"] if r["status"] == "ok" else f"{r['status']} (ph {r['failed_phase']})"
         t_tot = "—" if r.get("T_tot") is None else f"{r['T_tot']:.4f}"
         per = r["periodicity_residual"]["thetadot"]
-        per = "—" if per is None or r["status"] != "ok" else f"{abs(per):.1e}"
+        per = "—" if per is None or r["status"] != "ok" else f"{per:+.1e}"
         flags = f"{r['feasible']} / {r['realisable']}"
         if r["status"] == "ok" and r.get("min_clearance") is not None and r["min_clearance"] < 0:
             flags += f"   (swing foot dips {-1000.0 * r['min_clearance']:.2f} mm, within ε)"

@@ -266,9 +266,12 @@ def gait_margins(sol: HybridSolution, params: RobotParams | None = None) -> dict
 
     ``lift_off`` and ``friction_impact`` are exact (impact quantities).  The other five are
     extrema over the dense grid of ``SimConfig.grid`` points per phase (uniform in time), so they
-    can only overstate a margin; with the default 48 points the grid extremum lies within about
-    1e-3 of its value on a 4000-point grid for the bundled gait (measured by
-    ``benchmarks/margins_grid.py``, whose table is in its docstring).  A failed cycle's margins
+    can only overstate a margin (clearance: up to the interpolation at its cut, either sign).
+    Measured sampling error of the default 48-point grid against a 2022-point one, largest over
+    the bundled gait (rigid) and the five published gaits (thesis), ``python
+    benchmarks/margins_grid.py --out benchmarks/results/margins_grid.json``: friction_stance
+    1.9e-3, torque 2.5e-4 (0.01 N m), clearance 5.1e-5 m; normal_force and joint_height 0 (their
+    extrema sat on phase ends, which every grid has); at 96 points 1.0e-3, 4.5e-5, 1.5e-5.  A failed cycle's margins
     describe no gait (see :func:`margins_to_json`).
     """
     return margins_from_metrics(gait_metrics(sol, params), params)

@@ -246,3 +246,21 @@ def test_closed_loop_survives_where_open_loop_falls(setup, reference):
     assert closed["survived"] and closed["cycles_completed"] == 3
     assert closed["final_error"] < closed["initial_error"]
     assert closed["max_abs_torque"] <= 40.0 + 1e-9
+
+
+def test_constant_gain_catches_the_place_poles_warning():
+    """scipy's place_poles warns when its robustness iteration stops early (it does on this random
+    9-state, 4-input system); the warning is caught and reported, the poles checked independently."""
+    import types
+    import warnings
+
+    rng = np.random.default_rng(0)
+    fake = types.SimpleNamespace(a=rng.normal(size=(4, 3, 9, 9)), b=rng.normal(size=(4, 3, 9, 4)), samples=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing may escape
+        gain, info = ric.place_constant_gain(fake)
+    assert gain.shape == (4, 3, 4, 9) and np.all(gain == gain[0, 0])
+    assert not info["converged"] and "Convergence" in info["messages"][0]
+    eig = np.sort(np.linalg.eigvals(fake.a[0, 0] + fake.b[0, 0] @ gain[0, 0]).real)
+    np.testing.assert_allclose(eig, np.linspace(-10.0, -6.0, 9), atol=1e-8)
+    assert info["max_pole_error"] < 1e-8

@@ -18,6 +18,7 @@ from semiquad_jax import cli
 from semiquad_jax.bezier import reparametrise
 from semiquad_jax.gait import Gait, load_gait, save_gait
 from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
+from semiquad_jax.metrics import trajectory
 from semiquad_jax.summary import simulate_summary, verification_config
 
 GAIT = "2_velocity_small"
@@ -103,11 +104,11 @@ def test_a_broken_entry_blocks_none_of_the_others(tmp_path, thesis_gaits_file, c
 
 
 def dipping_gait(thesis_gaits) -> Gait:
-    """The published gait with the middle column of P2's first joint lowered by 0.05 rad: its
-    swing foot then dips ≈ 4.3 mm below the floor in phase 2 before the θ_end impact."""
+    """The published gait with the middle column of P2's second joint (q3) lowered by 0.05 rad: its
+    swing foot then dips ≈ 4.3 mm below the floor before an impact."""
     gait = thesis_gaits[GAIT]
     points = np.array(gait.points)
-    points[1, 0, 1] -= 0.05
+    points[1, 1, 1] -= 0.05
     return dataclasses.replace(gait, points=jnp.asarray(points), name="dipping")
 
 
@@ -130,7 +131,10 @@ def test_thesis_floor_tolerance(thesis_gaits, tmp_path, capsys):
         cli.main(["simulate", str(path), "--impact", "thesis", "--floor-tolerance", "0.001", "--json"]) == 0
     )
     outside = json.loads(capsys.readouterr().out)
-    assert outside["status"] == "foot_through_floor" and outside["failed_phase"] == 2
+    sol = simulate_reduced(gait, config=verification_config("thesis"))
+    heights = np.asarray(trajectory(sol)["foot_height"])[:, 1:-1]
+    deepest = int(np.argmin(heights.min(axis=1))) + 1
+    assert outside["status"] == "foot_through_floor" and outside["failed_phase"] == deepest
     assert outside["margins"] is None
 
 

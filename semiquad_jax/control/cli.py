@@ -386,11 +386,13 @@ def _summary_text(s: dict) -> str:
     placement = s.get("constant_gain_placement")
     if placement:
         lines.append(
-            "  constant gain (a comparison only): poles of A(0) + B(0)K placed at −6…−10, "
+            "  constant gain (a comparison only): poles of A(0) + B(0)K placed at −6…−10 to "
+            f"{placement['max_pole_error']:.1e}"
             + (
-                f"to {placement['max_pole_error']:.1e}"
+                ""
                 if placement["converged"]
-                else f"scipy's place_poles did not converge (largest pole error {placement['max_pole_error']:.2g})"
+                else " (scipy's place_poles stopped its robustness iteration early: the poles are placed, "
+                "the eigenvectors are less well conditioned than it aims for)"
             )
         )
     sec = s["seconds"]

@@ -81,9 +81,11 @@ def place_constant_gain(tm: TransverseModel, poles=None) -> tuple[np.ndarray, di
     poles from −6 to −10, thesis §9.2.1); returned tiled as (4, N, 4, 9), with what was placed.
 
     scipy's ``place_poles`` (YT method) may stop before its robustness iteration converges and then
-    warns; the warning is caught here and reported instead: ``info`` holds the requested poles,
-    the eigenvalues of A(0) + B(0)K actually obtained (sorted by real part), the largest distance
-    between the two, whether the iteration converged, and its message.  The constant gain is a
+    warns ("Convergence was not reached"); that iteration only improves the conditioning of the
+    closed-loop eigenvectors, the poles are placed all the same.  The warning is caught here and
+    reported instead: ``info`` holds the requested poles, the eigenvalues of A(0) + B(0)K actually
+    obtained (sorted by real part), the largest distance between the two, whether the iteration
+    converged, and its message.  The constant gain is a
     comparison only (a frozen-time design at one instant of the cycle); its closed-loop spectral
     radius over the cycle is what says whether it stabilises anything.
     """
