@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 from _common import Progress, parser, run_studies, setup
@@ -27,10 +28,52 @@ from _common import Progress, parser, run_studies, setup
 FLOORS = (0.005, -0.005, 0.01, -0.01, 0.05, -0.05)
 
 
+def tolerance_figure(sweep: dict, gait_name: str, impact: str, cycles: int, contact: bool, path):
+    """Survival against |θ̇0 error|, a line per law (plots.tolerance_map), from a sweep's dict."""
+    from semiquad_jax import plots
+
+    maps = {
+        name: {
+            "sizes": sweep["sizes"],
+            "directions": sweep["directions"],
+            "survival": [[e["survival"] for e in entry["per_size"]]],
+        }
+        for name, entry in sweep["laws"].items()
+    }
+    return plots.tolerance_map(
+        maps,
+        path=path,
+        title=f"survival over {cycles} cycles, θ̇0 errors\n({gait_name}, {impact} impact"
+        f"{', lift-off contact' if contact else ''})",
+    )
+
+
+def redraw(results: Path, out: Path) -> list:
+    """The figures of a results JSON of this experiment again, without simulating."""
+    import json
+
+    import matplotlib.pyplot as plt
+
+    data = json.loads(Path(results).read_text())
+    paths = []
+    for st in data["studies"]:
+        if "tolerance" not in st:
+            continue
+        tag = "_lift_off_contact" if st.get("lift_off_contact") else ""
+        path = out / f"ch10_tolerance_{st['impact']}_{st['gait']}{tag}.png"
+        plt.close(
+            tolerance_figure(
+                st["tolerance"], st["gait"], st["impact"], st["cycles"], st.get("lift_off_contact"), path
+            )
+        )
+        paths.append(path)
+    return paths
+
+
 def study(gait, impact, quick, out, log, contact=False):
     import matplotlib.pyplot as plt
 
-    from semiquad_jax import full, plots
+    from semiquad_jax import full
     from semiquad_jax.control import closed_loop as cl
     from semiquad_jax.control.cli import build_controller
     from semiquad_jax.hybrid import SimConfig
@@ -71,20 +114,9 @@ def study(gait, impact, quick, out, log, contact=False):
             for e in entry["per_size"]
         )
         log(f"  {name:<14} survival (median final ‖x⊥‖) per |θ̇0 error|: {cells}")
-    maps = {
-        name: {
-            "sizes": sweep["sizes"],
-            "directions": sweep["directions"],
-            "survival": [[e["survival"] for e in entry["per_size"]]],
-        }
-        for name, entry in sweep["laws"].items()
-    }
     plt.close(
-        plots.tolerance_map(
-            maps,
-            path=out / f"ch10_tolerance_{impact}_{gait.name}{tag}.png",
-            title=f"survival over {cycles} cycles, θ̇0 errors ({gait.name}, {impact} impact"
-            f"{', lift-off contact' if contact else ''})",
+        tolerance_figure(
+            sweep, gait.name, impact, cycles, contact, out / f"ch10_tolerance_{impact}_{gait.name}{tag}.png"
         )
     )
     floors = []
@@ -144,8 +176,18 @@ def main(argv=None):
     p.add_argument("--lift-off-contact", dest="lift_off_contact", action="store_true", help="the default")
     p.set_defaults(lift_off_contact=True)
     p.add_argument("--rigid-only", action="store_true", help="skip the thesis-mode study")
+    p.add_argument(
+        "--redraw",
+        default=None,
+        metavar="JSON",
+        help="only redraw the figures of a results file of this experiment",
+    )
     args = p.parse_args(argv)
     out = setup(args)
+    if args.redraw:
+        for path in redraw(Path(args.redraw), out):
+            print(path)
+        return
     log = Progress("ch10")
     name = "ch10_tolerance" + ("_lift_off_contact" if args.lift_off_contact else "")
     run_studies(

@@ -442,7 +442,7 @@ def tolerance_map(results_dict, path=None, title=None):
         ax.set_ylim(-0.06, 1.06)
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("survival fraction (both signs)")
-    axes[0, -1].legend(fontsize=8, loc="lower left", frameon=True)
+    axes[0, -1].legend(fontsize=8, loc="upper right", frameon=True)  # large errors: all at 0
     if title:
         fig.suptitle(title, fontsize=10)
     return save_figure(fig, path)
