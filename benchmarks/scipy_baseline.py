@@ -404,6 +404,7 @@ def simulate_cycle(
     max_phase_time: float = 2.0,
     theta_bounds: tuple[float, float] | None = None,
     touchdown_tol: float = 1e-6,
+    floor_tolerance: float | None = None,
 ) -> CycleResult:
     """Simulate one cycle of the four-phase hybrid zero dynamics with `solve_ivp` and events.
 
@@ -417,6 +418,10 @@ def simulate_cycle(
             default follows semiquad_jax.hybrid.SimConfig.
         theta_bounds: (θmin, θmax); default (0, π) in rigid mode and (0, 3.5) in thesis mode.
         touchdown_tol: rigid mode: the impact must happen within this distance [rad] of θ_end.
+        floor_tolerance: None: the guards above (rigid: the swing-foot height's root).  A value
+            ε [m]: semiquad_jax.hybrid's rule since its floor tolerance: every swing phase ends
+            where θ reaches θ_end (both modes), and the swing foot going below −ε fails the
+            phase as FOOT_THROUGH_FLOOR (every phase, both modes).
     """
     if impact not in ("rigid", "thesis"):
         raise ValueError(f"`impact` must be 'rigid' or 'thesis', got {impact!r}")
@@ -485,14 +490,20 @@ def simulate_cycle(
             phi = curve(y[0])[0]
             return robot.length @ np.sin(np.cumsum(np.concatenate([[y[0]], phi])))
 
-        if rigid or lift:
+        if floor_tolerance is None and (rigid or lift):
             guard = height
+        elif floor_tolerance is not None and lift:
+
+            def guard(t, y):
+                return 1.0  # no impact in a lift phase
+
         else:
 
             def guard(t, y, d=d, tb=tb):
                 return d * (tb - y[0])
 
         sign_alpha0 = float(np.sign(alpha0))
+        eps = floor_tolerance
         events = [
             _event(lambda t, y, d=d: d * y[1]),  # rest: success of a lift, failure of a swing
             _event(guard),
@@ -500,6 +511,8 @@ def simulate_cycle(
             _event(lambda t, y: hi - y[0]),
             _event(lambda t, y, curve=curve, sg=sign_alpha0: alpha_beta_gamma(robot, curve, y[0])[0] * sg),
         ]
+        if eps is not None:
+            events.append(_event(lambda t, y, height=height, eps=eps: height(t, y) + eps))
         sol = solve_ivp(
             rhs,
             (0.0, max_phase_time),
@@ -512,10 +525,13 @@ def simulate_cycle(
         )
         result.nfev += sol.nfev
         fired = [len(te) > 0 for te in sol.t_events]
-        at_rest, touched, low, high, singular = fired
+        at_rest, touched, low, high, singular = fired[:5]
+        sunk = eps is not None and fired[5]
         theta_e, thetadot_e = float(sol.y[0, -1]), float(sol.y[1, -1])
-        near_end = abs(theta_e - tb) <= touchdown_tol if rigid else True
+        near_end = abs(theta_e - tb) <= touchdown_tol if (rigid and eps is None) else True
         code = _phase_code(sol.status >= 0, lift, at_rest, touched, near_end, low or high, singular)
+        if sunk and code in (OK, NO_STOP, NO_IMPACT):
+            code = FOOT_THROUGH_FLOOR
         result.durations[k] = sol.t[-1]
         result.theta_end[k], result.thetadot_end[k] = theta_e, thetadot_e
         result.phase_status[k] = code

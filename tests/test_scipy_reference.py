@@ -57,7 +57,7 @@ def jax_gaits():
 
 
 def _scipy(gait, config):
-    """The baseline with the JAX configuration's limits (time limit, θ bounds, touchdown)."""
+    """The baseline with the JAX configuration's limits (time limit, θ bounds, floor tolerance)."""
     return sb.simulate_cycle(
         gait,
         impact=config.impact,
@@ -66,6 +66,7 @@ def _scipy(gait, config):
         max_phase_time=config.max_phase_time,
         theta_bounds=config.theta_bounds,
         touchdown_tol=config.touchdown_tol,
+        floor_tolerance=config.floor_tolerance,
     )
 
 
