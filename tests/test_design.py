@@ -211,7 +211,11 @@ def test_saved_gait_is_an_orbit_of_the_full_model():
     assert int(sol.status) == Status.OK
     assert float(jnp.max(jnp.abs(sol.invariance_residual))) < 1e-8
     x0 = nominal_start(sol)
-    fs = jax.device_get(simulate_full(sol, x0, ConstraintPD(), config=config, cycles=3))
+    # The bare single-foot model: this gait's lifting foot starts into the floor (below), so the
+    # full model's default lift-off contact would act at every cycle start and move it off the orbit.
+    fs = jax.device_get(
+        simulate_full(sol, x0, ConstraintPD(), config=config, cycles=3, lift_off_contact=False)
+    )
     assert int(fs.status) == Status.OK and int(fs.cycles_completed) == 3
     for cycle in (1, 2):
         assert np.max(np.abs(fs.x_start[4 * cycle] - np.asarray(x0))) < 1e-8, cycle
