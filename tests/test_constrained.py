@@ -18,7 +18,7 @@ import semiquad_jax
 from semiquad_jax import cli, metrics
 from semiquad_jax.design import search
 from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
-from semiquad_jax.design.constraints import ConstrainedProblem, Margins, make_constraints
+from semiquad_jax.design.constraints import SOFT_SCALE, ConstrainedProblem, Margins, make_constraints
 from semiquad_jax.design.multistart import verify_config
 from semiquad_jax.design.polish import SlsqpPolisher
 from semiquad_jax.design.space import DesignSpace
@@ -92,7 +92,7 @@ def _tiny_constrained_problem():
     """x = (fixed, a, b): min a + b s.t. a² + b² = 2, −a ≤ 0.  Without the inequality the
     minimum would be a = b = −1; with it, a = 0, b = −√2 (the inequality active)."""
 
-    def evaluate(x):
+    def evaluate(x, mv=None):
         return dict(
             f=x[1] + x[2],
             h=dict(circle=jnp.reshape(x[1] ** 2 + x[2] ** 2 - 2.0, (1,))),
@@ -126,24 +126,29 @@ def realisable_gait():
 
 
 def test_bundled_realisable_gait_has_its_margins(realisable_gait):
-    """The bundled gait meets the must-show margins in the simulator of record."""
+    """The simulator of record confirms the bundled gait realisable, with the margins its file
+    records (to 1e-6) and at least the margins the file says it was designed for."""
+    meta = json.loads(REALISABLE.read_text())["metadata"]
     sol = simulate_reduced(realisable_gait, config=verify_config("rigid"))
-    m = metrics.gait_metrics(sol)
-    assert bool(m["realisable"])
-    assert float(jnp.min(m["trailing_foot_vy"])) >= 0.01
-    assert float(m["max_friction_ratio"]) <= 0.6 and float(jnp.max(m["impact_friction_ratio"])) <= 0.6
-    assert float(m["max_abs_torque"]) <= 38.0
-    assert float(m["min_normal_force"]) >= 60.0
+    met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol).items()}
+    assert bool(met["realisable"][0]) and bool(met["feasible"][0])
+    sim = search.simulator_margins(met, 0)
+    for key, value in meta["margins"].items():
+        assert sim[key] == pytest.approx(value, abs=1e-6), key
+    ok, why = search.confirmed(sim, Margins(**meta["margins_required"]), True)
+    assert ok, why
 
 
+@pytest.mark.slow  # compiles the fast path on 33 nodes and the simulator (minutes on 2 shared cores)
 def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     """At the fast path's nodes (θ, θ̇), the torques and stance forces of the rows equal those of
     ``metrics.phase_samples`` (the simulator's functions) to 1e-6; the impulses and trailing-foot
     velocity equal the simulator's at its impacts to 1e-6; the row values are the scaled margins."""
     space = DesignSpace(3, 0.0636, "rigid")
     params = RobotParams()
-    m = Margins(lift_off=0.01, friction=0.1, normal_force=30.0, torque=0.05)
-    prob = make_constraints(space, "energy", True, m, params, nodes=17)
+    # The margins the bundled gait was designed for, on the polish's 33 nodes.
+    m = Margins(**json.loads(REALISABLE.read_text())["metadata"]["margins_required"])
+    prob = make_constraints(space, "energy", True, m, params, nodes=33)
     x = jnp.asarray(space.gait_to_physical(realisable_gait))
     d = jax.jit(prob.evaluate)(x)
     fast = d["fast"]
@@ -162,8 +167,13 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     np.testing.assert_allclose(fast["impulse"], sol.impulse, atol=1e-6)
     np.testing.assert_allclose(fast["trailing_vy"], sol.trailing_foot_velocity[:, 1], atol=1e-6)
     mg = float(jnp.sum(params.mass)) * params.gravity
-    np.testing.assert_allclose(d["g"]["normal_force"], ((30.0 - s["normal_force"]) / mg).ravel(), atol=1e-12)
-    np.testing.assert_allclose(d["g"]["lift_off"], (0.01 - fast["trailing_vy"]) / 0.01, atol=1e-12)
+    soft = lambda v: SOFT_SCALE * np.arcsinh(np.asarray(v) / SOFT_SCALE)  # noqa: E731
+    np.testing.assert_allclose(
+        d["g"]["normal_force"], soft(((m.normal_force - s["normal_force"]) / mg).ravel()), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        d["g"]["lift_off"], soft((m.lift_off - fast["trailing_vy"]) / 0.01), atol=1e-12
+    )
     # On a realisable gait with these margins every inequality row holds and the equalities vanish.
     assert float(jnp.max(prob.g(x))) <= 1e-6
     assert float(jnp.max(jnp.abs(prob.h(x)))) <= 1e-6
@@ -175,6 +185,7 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
 
 
+@pytest.mark.slow  # compiles the batched AL step on the design rows
 def test_no_nan_under_vmap_from_random_starts():
     """Random starts (far from feasible) give finite rows or are caught by the solver's guards:
     the AL state after one outer step is finite for every member."""
