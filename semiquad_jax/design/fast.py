@@ -96,6 +96,15 @@ def _chain_constants(params):
     return k, weights.T @ params.mass
 
 
+def _partial_sums(x):
+    """Cumulative sums along the first (short) axis, unrolled: `jnp.cumsum` lowers to a
+    reduce-window on CPU, which XLA does not fuse with its neighbours."""
+    out = [x[0]]
+    for row in x[1:]:
+        out.append(out[-1] + row)
+    return jnp.stack(out)
+
+
 def node_terms(params, curve: PhaseCurve, theta, basis=None) -> dict:
     """The model's terms at the nodes `theta` (N,) of one phase, in one pass: α, β, γ of the
     passive row (what the quadrature needs) and the pieces :func:`node_samples` turns into
@@ -116,20 +125,23 @@ def node_terms(params, curve: PhaseCurve, theta, basis=None) -> dict:
     d2 = (n - 1) * (d1[:, 1:] - d1[:, :-1])
     phi, dphi, ddphi = p @ b0, (d1 @ b1) / width, (d2 @ b2) / width**2  # (4, N)
     q = jnp.concatenate([theta[None], phi])
-    a = jnp.cumsum(q, axis=0)  # absolute angles (5, N)
-    rate = 1.0 + jnp.concatenate([jnp.zeros_like(theta)[None], jnp.cumsum(dphi, axis=0)])  # ȧ/θ̇
-    curv = jnp.concatenate([jnp.zeros_like(theta)[None], jnp.cumsum(ddphi, axis=0)])  # S q̄″
+    a = _partial_sums(q)  # absolute angles (5, N)
+    rate = 1.0 + jnp.concatenate([jnp.zeros_like(theta)[None], _partial_sums(dphi)])  # ȧ/θ̇
+    curv = jnp.concatenate([jnp.zeros_like(theta)[None], _partial_sums(ddphi)])  # S q̄″
     k, wm = _chain_constants(params)
     c, sn = jnp.cos(a), jnp.sin(a)
-    kc = k[:, :, None] * (c[:, None] * c[None] + sn[:, None] * sn[None])  # K ∘ cos(a_j − a_l)
-    ks = k[:, :, None] * (sn[:, None] * c[None] - c[:, None] * sn[None])  # K ∘ sin(a_j − a_l)
+    # K ∘ cos(a_j − a_l) = diag(c) K diag(c) + diag(s) K diag(s) and K ∘ sin(a_j − a_l) =
+    # diag(s) K diag(c) − diag(c) K diag(s): six products of the constant K with node vectors,
+    # no (5, 5, N) arrays.
+    sq = rate**2
+    kx = jnp.einsum("jl,mln->mjn", k, jnp.stack([c * rate, sn * rate, c * curv, sn * curv, c * sq, sn * sq]))
     inertia = params.inertia[:, None]
-    v_rate = jnp.sum(kc * rate[None], axis=1) + inertia * rate  # X S q̄′ (segment space)
-    v_curv = jnp.sum(kc * curv[None], axis=1) + inertia * curv  # X S q̄″
-    v_bias = jnp.sum(ks * (rate**2)[None], axis=1)  # (K ∘ sin) (S q̄′)², C q̄′ q̄′ before Sᵀ
+    v_rate = c * kx[0] + sn * kx[1] + inertia * rate  # X S q̄′ (segment space), X = K ∘ cos + diag I
+    v_curv = c * kx[2] + sn * kx[3] + inertia * curv  # X S q̄″
+    v_bias = sn * kx[4] - c * kx[5]  # (K ∘ sin) (S q̄′)², C q̄′ q̄′ before Sᵀ
     v_grav = params.gravity * wm[:, None] * c
     ws, wc = wm[:, None] * sn, wm[:, None] * c
-    heights = jnp.cumsum(params.length[:, None] * sn, axis=0)  # joints 1..5 (5 = swing foot)
+    heights = _partial_sums(params.length[:, None] * sn)  # joints 1..5 (5 = swing foot)
     return dict(
         theta=theta,
         dphi=dphi,
@@ -206,7 +218,7 @@ def node_samples(params, terms: dict, y, direction) -> tuple:
     del direction  # the torques and forces depend on θ̇² only
     acc = -(terms["beta"] * y + terms["gamma"]) / terms["alpha"]
     seg = terms["v_rate"] * acc + terms["v_second"] * y + terms["v_grav"]
-    generalized = jnp.cumsum(seg[::-1], axis=0)[::-1]  # Sᵀ: sums over the segments j ≥ k
+    generalized = _partial_sums(seg[::-1])[::-1]  # Sᵀ: sums over the segments j ≥ k
     qdd = terms["dphi"] * acc + terms["ddphi"] * y
     tau = generalized[1:] + params.gear_ratio * params.rotor_inertia * qdd
     mass = jnp.sum(params.mass)
