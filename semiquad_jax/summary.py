@@ -63,6 +63,43 @@ def full_summary(sol, config, cycles: int, lift_off_contact: bool = True) -> dic
     }
 
 
+def _cycle_metrics(gait, config):
+    from .hybrid import simulate_reduced
+    from .metrics import gait_metrics, margins_from_metrics
+
+    sol = simulate_reduced(gait, config=config)
+    raw = gait_metrics(sol)
+    return sol, raw, margins_from_metrics(raw)
+
+
+def _reduced_cycle_metrics(gait, config, keep_solution: bool):
+    """(solution or None, metrics, margins, θ at each phase end) of one reduced cycle, traced and
+    compiled as one function: evaluated op by op, the metrics cost more than the simulation.
+    Without `keep_solution` the function goes through a stored `jax.export` artifact
+    (:func:`~semiquad_jax.aot.exported_call`): a warm `semiquad simulate` neither traces nor
+    compiles (the persistent cache serves the compile)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from .aot import exported_call
+    from .gait import Gait
+
+    if keep_solution:
+        sol, raw, margins = eqx.filter_jit(_cycle_metrics)(gait, config)
+        return sol, raw, margins, sol.phases.theta_end
+
+    def flat(points, thetadot0, theta_e1, theta_e3):
+        g = Gait(points, thetadot0, theta_e1, theta_e3, gait.rules, "")
+        sol, raw, margins = _cycle_metrics(g, config)
+        return raw, margins, sol.phases.theta_end
+
+    args = tuple(jnp.asarray(x) for x in (gait.points, gait.thetadot0, gait.theta_e1, gait.theta_e3))
+    raw, margins, theta_end = exported_call(
+        "reduced_cycle_metrics", flat, args, static_key=(repr(config), repr(gait.rules))
+    )
+    return None, raw, margins, theta_end
+
+
 def simulate_summary(
     gait,
     impact: str = "rigid",
@@ -77,22 +114,20 @@ def simulate_summary(
     with `full`, also the full model under constraint control for `cycles` cycles from the
     nominal start (:func:`full_summary`; `lift_off_contact`: the floor holds a lifting foot,
     the default).  `floor_tolerance` [m]: see :class:`~semiquad_jax.hybrid.SimConfig`."""
-    from .hybrid import simulate_reduced
-    from .metrics import gait_metrics, margins_from_metrics, margins_to_json, metrics_to_json
+    from .metrics import margins_to_json, metrics_to_json
 
     config = verification_config(impact, floor_tolerance)
-    sol = simulate_reduced(gait, config=config)
-    raw = gait_metrics(sol)
+    sol, raw, margins, theta_end = _reduced_cycle_metrics(gait, config, keep_solution=full)
     out = metrics_to_json(raw)
     out = {"id": gait.name, "impact": impact, "degree": gait.degree, **out}
     out["floor_tolerance"] = config.floor_tolerance
     if out["status"] == "fell":
         k = out["failed_phase"] - 1
-        theta = float(np.asarray(sol.phases.theta_end)[k])
+        theta = float(np.asarray(theta_end)[k])
         lo, hi = config.theta_bounds
         out["message"] += f" (at θ = {theta:.4f} rad; bounds ({lo:.4g}, {hi:.4g}) rad)"
         out["theta_at_failure"] = theta
-    out["margins"] = margins_to_json(margins_from_metrics(raw), out["status"] == "ok")
+    out["margins"] = margins_to_json(margins, out["status"] == "ok")
     if full:
         if out["status"] != "ok":
             out["full"] = {"status": "skipped", "reason": "the reduced cycle failed"}
