@@ -46,6 +46,9 @@ FULL_BATCHES = (1, 4, 16, 64, 256, 1024, 4096)
 QUICK_BATCHES = (1, 4, 16, 64, 256)
 FULL_GRAD_BATCHES = (1, 4, 16, 64, 256)
 QUICK_GRAD_BATCHES = (1, 16, 256)
+# The θ-domain fast path is cheap per member: its batches go further (1024 in --quick too).
+FULL_THETA_BATCHES = (1, 16, 64, 256, 1024, 4096)
+QUICK_THETA_BATCHES = (1, 64, 256, 1024)
 DEFAULT_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 
 _T0 = time.perf_counter()
@@ -263,6 +266,9 @@ def main(argv=None) -> int:
     parser.add_argument("--scipy-max", type=int, default=64, help="most members timed in the scipy loop")
     parser.add_argument("--batches", type=int, nargs="*", default=None, help="override the batch sizes")
     parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
+    parser.add_argument(
+        "--theta-batches", type=int, nargs="*", default=None, help="batches of the θ-domain fast path"
+    )
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
     parser.add_argument(
@@ -284,7 +290,12 @@ def main(argv=None) -> int:
     if base is None:
         raise SystemExit(f"no gait {args.gait!r} in {args.gaits}")
     params, config, robot = RobotParams(), SimConfig.thesis(rtol=args.tol, atol=args.tol), sb.Robot()
-    points, thetadot0 = population(base, max(*FULL_BATCHES, *batches), args.scale, args.rate_scale, args.seed)
+    theta_batches = sorted(args.theta_batches) if args.theta_batches else None
+    if theta_batches is None:
+        theta_batches = list(QUICK_THETA_BATCHES if args.quick else FULL_THETA_BATCHES)
+    points, thetadot0 = population(
+        base, max(*FULL_BATCHES, *batches, *theta_batches), args.scale, args.rate_scale, args.seed
+    )
     scipy_gaits = [
         sb.BaselineGait(points[i], thetadot0[i], float(base.theta_e1), float(base.theta_e3))
         for i in range(min(args.scipy_max, len(thetadot0)))
@@ -336,21 +347,24 @@ def main(argv=None) -> int:
     # The θ-domain fast path (used by the gait optimiser), same population and batches.
     fast_value, fast_grad = theta_domain_functions(base, params)
     eps["jax_theta_domain"], eps["jax_theta_domain_value_and_grad"] = {}, {}
-    compile_s["jax_theta_domain"] = {}
-    for b in batches:
+    compile_s["jax_theta_domain"], compile_s["jax_theta_domain_value_and_grad"] = {}, {}
+    for b in theta_batches:
         k = str(b)
         batch_args = (jnp.asarray(points[:b]), jnp.asarray(thetadot0[:b]))
         c, _, r, n, _ = time_jax(fast_value, batch_args, args.min_time, args.max_repeats)
         compile_s["jax_theta_domain"][k], eps["jax_theta_domain"][k] = c, b / r
-        _, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
+        cg, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
+        compile_s["jax_theta_domain_value_and_grad"][k] = cg
         eps["jax_theta_domain_value_and_grad"][k] = b / rg
         progress(
-            f"θ-domain   batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
+            f"θ-domain   batch {b:5d}: compile {c:6.1f} / {cg:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
             f"value+grad {b / rg:9.1f} /s"
         )
 
     ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
-    ratio_fast = {k: eps["jax_theta_domain"][k] / eps["scipy"][k] for k in eps["jax_theta_domain"]}
+    # The scipy loop's rate does not depend on the batch (measured on up to --scipy-max members).
+    scipy_rate = eps["scipy"][str(batches[-1])]
+    ratio_fast = {k: eps["jax_theta_domain"][k] / scipy_rate for k in eps["jax_theta_domain"]}
     vg_cost = {k: run_s["jax_value_and_grad"][k] / run_s["jax"][k] for k in run_s["jax_value_and_grad"]}
     largest = batches[-1]
     m_largest = scipy_members[str(largest)]
@@ -387,7 +401,8 @@ def main(argv=None) -> int:
         "scipy_members_measured": scipy_members,
         "ratio_jax_over_scipy": ratio[str(largest)],
         "ratio_jax_over_scipy_by_batch": ratio,
-        "ratio_theta_domain_over_scipy": ratio_fast[str(largest)],
+        "ratio_theta_domain_over_scipy": ratio_fast[str(max(theta_batches))],
+        "theta_domain_batches": theta_batches,
         "ratio_theta_domain_over_scipy_by_batch": ratio_fast,
         "value_and_grad_time_over_value_time": vg_cost,
         "jax_fraction_ok": fraction_ok,
@@ -404,10 +419,12 @@ def main(argv=None) -> int:
     table = markdown(report)
     table += (
         "\nθ-domain fast path (design/fast.py, spectral quadrature, no ODE solver; the optimiser's path):\n\n"
-        "| batch | evals/s | value+grad /s | compile [s] | ratio to scipy |\n|---:|---:|---:|---:|---:|\n"
+        "| batch | evals/s | value+grad /s | compile [s] | v+g compile [s] | ratio to scipy |\n"
+        "|---:|---:|---:|---:|---:|---:|\n"
         + "".join(
             f"| {k} | {eps['jax_theta_domain'][k]:.1f} | {eps['jax_theta_domain_value_and_grad'][k]:.1f} | "
-            f"{compile_s['jax_theta_domain'][k]:.1f} | {ratio_fast[k]:.1f} |\n"
+            f"{compile_s['jax_theta_domain'][k]:.1f} | {compile_s['jax_theta_domain_value_and_grad'][k]:.1f} | "
+            f"{ratio_fast[k]:.1f} |\n"
             for k in eps["jax_theta_domain"]
         )
     )
