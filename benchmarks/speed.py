@@ -95,19 +95,20 @@ def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
     return value, value_and_grad
 
 
-def theta_domain_functions(base: Gait, params: RobotParams):
+def theta_domain_functions(base: Gait, params: RobotParams, chunk: int = 64):
     """The θ-domain fast path (design/fast.py: spectral quadrature, no ODE solver), batched:
     (evaluation, value-and-gradient of T_tot + periodicity²).  The lift curves end at θe¹/θe³ and
-    θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost."""
-    from semiquad_jax.design.fast import fast_cycle
+    θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost.
+    Batches over `chunk` members are evaluated `chunk` at a time (`fast.chunked_vmap`; 0: plain vmap)."""
+    from semiquad_jax.design.fast import chunked_vmap, fast_cycle
 
     def evaluate(points, thetadot0):
         gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
         out = fast_cycle(gait, params, impact="thesis", hzd=False, c1=False)
         return out["T_tot"] + out["periodicity"] ** 2
 
-    value = jax.jit(jax.vmap(evaluate))
-    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(evaluate)))
+    value = jax.jit(chunked_vmap(evaluate, chunk))
+    value_and_grad = jax.jit(chunked_vmap(jax.value_and_grad(evaluate), chunk))
     return value, value_and_grad
 
 
@@ -269,6 +270,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--theta-batches", type=int, nargs="*", default=None, help="batches of the θ-domain fast path"
     )
+    parser.add_argument(
+        "--chunk",
+        type=int,
+        default=64,
+        help="θ-domain members per vmapped chunk (0: one vmap over the batch)",
+    )
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
     parser.add_argument(
@@ -345,7 +352,7 @@ def main(argv=None) -> int:
         scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
 
     # The θ-domain fast path (used by the gait optimiser), same population and batches.
-    fast_value, fast_grad = theta_domain_functions(base, params)
+    fast_value, fast_grad = theta_domain_functions(base, params, args.chunk)
     eps["jax_theta_domain"], eps["jax_theta_domain_value_and_grad"] = {}, {}
     compile_s["jax_theta_domain"], compile_s["jax_theta_domain_value_and_grad"] = {}, {}
     for b in theta_batches:
@@ -374,6 +381,7 @@ def main(argv=None) -> int:
             "mode": "custom" if args.batches else ("quick" if args.quick else "full"),
             "batches": batches,
             "grad_batches": grad_batches,
+            "theta_domain_chunk": args.chunk,
             "tol": args.tol,
             "impact": "thesis",
             "gait_file": str(args.gaits),

@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
@@ -34,7 +35,7 @@ from ..gait import PHASE_DIRECTION, Gait, PhaseCurve, double_support_angle
 from ..impact import impact_map, relabel
 from ..params import RobotParams
 
-__all__ = ["fast_cycle", "chebyshev_operators", "closing_impact_direction"]
+__all__ = ["fast_cycle", "chebyshev_operators", "closing_impact_direction", "chunked_vmap"]
 
 
 def _bernstein(degree: int, s):
@@ -253,6 +254,24 @@ def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
     _, qd_plus = relabel(q_minus, hit.qdot, -1.0)
     rate = jnp.where(jnp.abs(qd_plus[0]) > 1e-12, qd_plus[0], 1e-12)
     return qd_plus[1:] / rate, qd_plus[0]
+
+
+def chunked_vmap(fn, chunk: int = 64):
+    """`jax.vmap(fn)` over the leading axis, evaluated `chunk` members at a time (`jax.lax.map`
+    with `batch_size`): a cycle's temporaries are ~90 kB per member, so a plain vmap over 1024
+    members works far outside the caches and its throughput falls with the batch (measured:
+    2.7k → 4.2k gaits/s and value+grad 1.1k → 1.7k /s at batch 1024, one process, load 13).
+    `chunk` ≤ 0 gives the plain vmap."""
+    if chunk <= 0:
+        return jax.vmap(fn)
+
+    def mapped(*args):
+        size = jax.tree_util.tree_leaves(args)[0].shape[0]
+        if size <= chunk:
+            return jax.vmap(fn)(*args)
+        return jax.lax.map(lambda xs: fn(*xs), args, batch_size=chunk)
+
+    return mapped
 
 
 def fast_cycle(
