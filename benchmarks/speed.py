@@ -46,6 +46,9 @@ FULL_BATCHES = (1, 4, 16, 64, 256, 1024, 4096)
 QUICK_BATCHES = (1, 4, 16, 64, 256)
 FULL_GRAD_BATCHES = (1, 4, 16, 64, 256)
 QUICK_GRAD_BATCHES = (1, 16, 256)
+# The θ-domain fast path is cheap per member: its batches go further (1024 in --quick too).
+FULL_THETA_BATCHES = (1, 16, 64, 256, 1024, 4096)
+QUICK_THETA_BATCHES = (1, 64, 256, 1024)
 DEFAULT_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 
 _T0 = time.perf_counter()
@@ -92,19 +95,20 @@ def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
     return value, value_and_grad
 
 
-def theta_domain_functions(base: Gait, params: RobotParams):
+def theta_domain_functions(base: Gait, params: RobotParams, chunk: int = 64):
     """The θ-domain fast path (design/fast.py: spectral quadrature, no ODE solver), batched:
     (evaluation, value-and-gradient of T_tot + periodicity²).  The lift curves end at θe¹/θe³ and
-    θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost."""
-    from semiquad_jax.design.fast import fast_cycle
+    θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost.
+    Batches over `chunk` members are evaluated `chunk` at a time (`fast.chunked_vmap`; 0: plain vmap)."""
+    from semiquad_jax.design.fast import chunked_vmap, fast_cycle
 
     def evaluate(points, thetadot0):
         gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
         out = fast_cycle(gait, params, impact="thesis", hzd=False, c1=False)
         return out["T_tot"] + out["periodicity"] ** 2
 
-    value = jax.jit(jax.vmap(evaluate))
-    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(evaluate)))
+    value = jax.jit(chunked_vmap(evaluate, chunk))
+    value_and_grad = jax.jit(chunked_vmap(jax.value_and_grad(evaluate), chunk))
     return value, value_and_grad
 
 
@@ -263,6 +267,15 @@ def main(argv=None) -> int:
     parser.add_argument("--scipy-max", type=int, default=64, help="most members timed in the scipy loop")
     parser.add_argument("--batches", type=int, nargs="*", default=None, help="override the batch sizes")
     parser.add_argument("--grad-batches", type=int, nargs="*", default=None, help="batches for value+grad")
+    parser.add_argument(
+        "--theta-batches", type=int, nargs="*", default=None, help="batches of the θ-domain fast path"
+    )
+    parser.add_argument(
+        "--chunk",
+        type=int,
+        default=64,
+        help="θ-domain members per vmapped chunk (0: one vmap over the batch)",
+    )
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
     parser.add_argument(
@@ -284,7 +297,12 @@ def main(argv=None) -> int:
     if base is None:
         raise SystemExit(f"no gait {args.gait!r} in {args.gaits}")
     params, config, robot = RobotParams(), SimConfig.thesis(rtol=args.tol, atol=args.tol), sb.Robot()
-    points, thetadot0 = population(base, max(*FULL_BATCHES, *batches), args.scale, args.rate_scale, args.seed)
+    theta_batches = sorted(args.theta_batches) if args.theta_batches else None
+    if theta_batches is None:
+        theta_batches = list(QUICK_THETA_BATCHES if args.quick else FULL_THETA_BATCHES)
+    points, thetadot0 = population(
+        base, max(*FULL_BATCHES, *batches, *theta_batches), args.scale, args.rate_scale, args.seed
+    )
     scipy_gaits = [
         sb.BaselineGait(points[i], thetadot0[i], float(base.theta_e1), float(base.theta_e3))
         for i in range(min(args.scipy_max, len(thetadot0)))
@@ -334,23 +352,26 @@ def main(argv=None) -> int:
         scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
 
     # The θ-domain fast path (used by the gait optimiser), same population and batches.
-    fast_value, fast_grad = theta_domain_functions(base, params)
+    fast_value, fast_grad = theta_domain_functions(base, params, args.chunk)
     eps["jax_theta_domain"], eps["jax_theta_domain_value_and_grad"] = {}, {}
-    compile_s["jax_theta_domain"] = {}
-    for b in batches:
+    compile_s["jax_theta_domain"], compile_s["jax_theta_domain_value_and_grad"] = {}, {}
+    for b in theta_batches:
         k = str(b)
         batch_args = (jnp.asarray(points[:b]), jnp.asarray(thetadot0[:b]))
         c, _, r, n, _ = time_jax(fast_value, batch_args, args.min_time, args.max_repeats)
         compile_s["jax_theta_domain"][k], eps["jax_theta_domain"][k] = c, b / r
-        _, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
+        cg, _, rg, _, _ = time_jax(fast_grad, batch_args, args.min_time, args.max_repeats)
+        compile_s["jax_theta_domain_value_and_grad"][k] = cg
         eps["jax_theta_domain_value_and_grad"][k] = b / rg
         progress(
-            f"θ-domain   batch {b:5d}: compile {c:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
+            f"θ-domain   batch {b:5d}: compile {c:6.1f} / {cg:6.1f} s, run {r:8.4f} s -> {b / r:9.1f} evals/s, "
             f"value+grad {b / rg:9.1f} /s"
         )
 
     ratio = {k: eps["jax"][k] / eps["scipy"][k] for k in eps["jax"]}
-    ratio_fast = {k: eps["jax_theta_domain"][k] / eps["scipy"][k] for k in eps["jax_theta_domain"]}
+    # The scipy loop's rate does not depend on the batch (measured on up to --scipy-max members).
+    scipy_rate = eps["scipy"][str(batches[-1])]
+    ratio_fast = {k: eps["jax_theta_domain"][k] / scipy_rate for k in eps["jax_theta_domain"]}
     vg_cost = {k: run_s["jax_value_and_grad"][k] / run_s["jax"][k] for k in run_s["jax_value_and_grad"]}
     largest = batches[-1]
     m_largest = scipy_members[str(largest)]
@@ -360,6 +381,7 @@ def main(argv=None) -> int:
             "mode": "custom" if args.batches else ("quick" if args.quick else "full"),
             "batches": batches,
             "grad_batches": grad_batches,
+            "theta_domain_chunk": args.chunk,
             "tol": args.tol,
             "impact": "thesis",
             "gait_file": str(args.gaits),
@@ -387,7 +409,8 @@ def main(argv=None) -> int:
         "scipy_members_measured": scipy_members,
         "ratio_jax_over_scipy": ratio[str(largest)],
         "ratio_jax_over_scipy_by_batch": ratio,
-        "ratio_theta_domain_over_scipy": ratio_fast[str(largest)],
+        "ratio_theta_domain_over_scipy": ratio_fast[str(max(theta_batches))],
+        "theta_domain_batches": theta_batches,
         "ratio_theta_domain_over_scipy_by_batch": ratio_fast,
         "value_and_grad_time_over_value_time": vg_cost,
         "jax_fraction_ok": fraction_ok,
@@ -404,10 +427,12 @@ def main(argv=None) -> int:
     table = markdown(report)
     table += (
         "\nθ-domain fast path (design/fast.py, spectral quadrature, no ODE solver; the optimiser's path):\n\n"
-        "| batch | evals/s | value+grad /s | compile [s] | ratio to scipy |\n|---:|---:|---:|---:|---:|\n"
+        "| batch | evals/s | value+grad /s | compile [s] | v+g compile [s] | ratio to scipy |\n"
+        "|---:|---:|---:|---:|---:|---:|\n"
         + "".join(
             f"| {k} | {eps['jax_theta_domain'][k]:.1f} | {eps['jax_theta_domain_value_and_grad'][k]:.1f} | "
-            f"{compile_s['jax_theta_domain'][k]:.1f} | {ratio_fast[k]:.1f} |\n"
+            f"{compile_s['jax_theta_domain'][k]:.1f} | {compile_s['jax_theta_domain_value_and_grad'][k]:.1f} | "
+            f"{ratio_fast[k]:.1f} |\n"
             for k in eps["jax_theta_domain"]
         )
     )
