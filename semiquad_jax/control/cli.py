@@ -167,9 +167,8 @@ def build_controller(
     t0 = time.perf_counter()
     try:
         reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
-    except Exception as err:  # noqa: BLE001 - e.g. the solver's step limit on a stiff, nearly singular orbit
-        first = str(err).strip().splitlines()[-1] if str(err).strip() else err.__class__.__name__
-        raise _cli_error()(f"periodic Riccati sweep failed on gait {gait.name!r}: {first}") from None
+    except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
+        raise _cli_error()(f"gait {gait.name!r}: {err}") from None
     t_ref = time.perf_counter() - t0
     log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
     if sdp_basis not in ("bspline", "legendre"):
@@ -220,14 +219,17 @@ def build_controller(
     t0 = time.perf_counter()
     if int(polish_sweeps) < 1:
         raise _cli_error()(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
-    polished = ric.periodic_riccati(
-        params,
-        tm,
-        ph.theta_end,
-        ph.thetadot_end,
-        h_start=jnp.asarray(res.h[0, 0]),
-        max_sweeps=int(polish_sweeps),
-    )
+    try:
+        polished = ric.periodic_riccati(
+            params,
+            tm,
+            ph.theta_end,
+            ph.thetadot_end,
+            h_start=jnp.asarray(res.h[0, 0]),
+            max_sweeps=int(polish_sweeps),
+        )
+    except ValueError as err:
+        raise _cli_error()(f"gait {gait.name!r}: polishing the SDP gain: {err}") from None
     t_pol = time.perf_counter() - t0
     t0 = time.perf_counter()
     constant = ric.constant_gain(tm)

@@ -113,26 +113,28 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
     return gains
 
 
+# The solver's step limit per phase.
+_MAX_STEPS = 16384
+
+
+def _symmetrise(h):
+    """(H + Hᵀ)/2 over the last two axes."""
+    return 0.5 * (h + jnp.swapaxes(h, -1, -2))
+
+
 @eqx.filter_jit
-def backward_phase(
-    params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol=1e-10, derivative: bool = False
-):
-    """Integrate the Riccati differential equation of one phase backwards from H(T) = `h_end`;
-    returns H at the times `ts` (increasing, from 0 to T), and with `derivative` also Ḣ there, the
-    time derivative of the solver's dense (Dopri8) interpolant — not the right-hand side, so that
-    the residual of the equation measures the solution, not the formula it was integrated with."""
+def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative):
     r_inv = jnp.linalg.inv(r)
 
     def field(s, y, args):  # s = T − t
-        theta, thetadot, h = y[0], y[1], y[2:].reshape(9, 9)
+        theta, thetadot, h = y[0], y[1], _symmetrise(y[2:].reshape(9, 9))
         a, b = linearisation(params, curve, theta, thetadot)
         acc = reduced.theta_acceleration(params, curve, theta, thetadot)
         hb = h @ b
-        dh = a.T @ h + h @ a + q - hb @ r_inv @ hb.T
-        dh = 0.5 * (dh + dh.T)
+        dh = _symmetrise(a.T @ h + h @ a + q - hb @ r_inv @ hb.T)
         return jnp.concatenate([jnp.stack([-thetadot, -acc]), dh.ravel()])
 
-    y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), h_end.ravel()])
+    y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), _symmetrise(h_end).ravel()])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
@@ -142,14 +144,59 @@ def backward_phase(
         y0=y0,
         saveat=diffrax.SaveAt(ts=(duration - ts)[::-1], dense=derivative),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
-        max_steps=16384,
+        max_steps=_MAX_STEPS,
+        throw=False,
     )
     h = sol.ys[::-1, 2:].reshape(-1, 9, 9)
+    ok = sol.result == diffrax.RESULTS.successful
+    # The step at which the solve stopped, as a fraction of the phase (t = T − s), for the message.
+    reached = 1.0 - jnp.max(jnp.where(jnp.isfinite(sol.ys[:, 0]), (duration - ts)[::-1], 0.0)) / duration
     if not derivative:
-        return h
+        return h, None, ok, reached
     # s = T − t, so dH/dt = −dH/ds.
     hdot = -jax.vmap(sol.derivative)(duration - ts)[:, 2:].reshape(-1, 9, 9)
-    return h, 0.5 * (hdot + jnp.swapaxes(hdot, -1, -2))
+    return h, _symmetrise(hdot), ok, reached
+
+
+def backward_phase(
+    params,
+    curve,
+    theta_end,
+    thetadot_end,
+    duration,
+    ts,
+    h_end,
+    q,
+    r,
+    rtol=1e-10,
+    derivative: bool = False,
+    phase: int | None = None,
+):
+    """Integrate the Riccati differential equation of one phase backwards from H(T) = `h_end`;
+    returns H at the times `ts` (increasing, from 0 to T), and with `derivative` also Ḣ there, the
+    time derivative of the solver's dense (Dopri8) interpolant — not the right-hand side, so that
+    the residual of the equation measures the solution, not the formula it was integrated with.
+
+    H is kept exactly symmetric: `h_end` and the state are symmetrised.  The flow of the
+    symmetrised equation leaves an antisymmetric part W of H unchanged and each jump maps it to
+    JᵀWJ, so over sweeps W grows like the product of the jumps (×23 per sweep on the bundled
+    realisable gait, from round-off to the solver's step limit in 10 sweeps).
+
+    Raises:
+        ValueError: naming `phase` (1-based, when given) if the integration stops (step limit,
+            non-finite H), with how far back from the phase end it got.
+    """
+    h, hdot, ok, reached = _backward_phase(
+        params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative
+    )
+    if not bool(ok) or not bool(jnp.all(jnp.isfinite(h))):
+        where = "" if phase is None else f"phase {phase}: "
+        raise ValueError(
+            f"{where}backward Riccati integration stopped (step limit {_MAX_STEPS} or non-finite H) "
+            f"with |H(T)| = {float(jnp.linalg.norm(h_end)):.3g}; H is saved down to "
+            f"t = {float(reached) * float(duration):.4g} s of T = {float(duration):.4g} s"
+        )
+    return (h, hdot) if derivative else h
 
 
 def periodic_riccati(
@@ -181,23 +228,30 @@ def periodic_riccati(
         h0_old = h_next
         for k in (3, 2, 1, 0):
             h_end = jumps[k].T @ np.asarray(h_next) @ jumps[k] + np.asarray(qj)
-            hs[k] = backward_phase(
-                params,
-                tm.curve(k),
-                theta_end[k],
-                thetadot_end[k],
-                tm.duration[k],
-                tm.t[k],
-                jnp.asarray(h_end),
-                q,
-                r,
-                rtol,
-            )
+            try:
+                hs[k] = backward_phase(
+                    params,
+                    tm.curve(k),
+                    theta_end[k],
+                    thetadot_end[k],
+                    tm.duration[k],
+                    tm.t[k],
+                    jnp.asarray(h_end),
+                    q,
+                    r,
+                    rtol,
+                    phase=k + 1,
+                )
+            except ValueError as err:
+                raise ValueError(
+                    f"periodic Riccati sweep {sweep}, {err}; the orbit may not be stabilisable"
+                ) from None
             h_next = hs[k][0]
         residual = float(jnp.linalg.norm(h_next - h0_old) / jnp.linalg.norm(h_next))
         if not np.isfinite(residual):
             raise ValueError(
-                "periodic Riccati sweep diverged (non-finite H); the orbit may not be stabilisable"
+                f"periodic Riccati sweep {sweep} diverged (non-finite H at the start of phase 1); "
+                "the orbit may not be stabilisable"
             )
         if residual < tol:
             break
@@ -306,6 +360,7 @@ def reference_on_grid(
             jnp.asarray(r),
             rtol,
             derivative=True,
+            phase=k + 1,
         )
         hs.append(np.asarray(h))
         hdots.append(np.asarray(hdot))
