@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from .multistart import DesignSettings, design, gait_of_record
+from . import multistart
+from .multistart import DesignSettings, gait_of_record
 from .objective import ObjectiveWeights, make_objective  # noqa: F401
 from .space import DesignSpace
 from .warmstart import closing_warm_start, to_space  # noqa: F401  (re-exported)
@@ -79,7 +80,7 @@ def continuation(
         nxt = 1.0 if lam + step_size > 1.0 - 1e-12 else lam + step_size
         space, weights = stage(nxt)
         t_s = time.perf_counter()
-        res = design(
+        res = multistart.design(  # through the module, so a test can substitute the stage
             space,
             objective_kind,
             starts=starts,

@@ -149,8 +149,8 @@ def report_text(s: dict) -> str:
     lines.append(
         f"  mean speed {_fmt(s['mean_speed'], '.4f')} m/s ({_fmt(s['speed_error'], '+.2%')} of nominal), worst "
         f"step-length error {_fmt(s['step_length_error_mm'], '.2f')} mm, worst slip {_fmt(s['max_slip_mm'], '.2f')} mm, "
-        f"max friction ratio {s['max_friction_ratio']:.3f}, min normal force {s['min_normal_force']:.1f} N, "
-        f"peak |τ| {s['peak_torque']:.2f} N m"
+        f"max friction ratio {_fmt(s['max_friction_ratio'], '.3f')}, min normal force {_fmt(s['min_normal_force'], '.1f')} N, "
+        f"peak |τ| {_fmt(s['peak_torque'], '.2f')} N m"
     )
     lines.append(
         f"  {s['sim_time_s']:.2f} s simulated in {s['wall_time_s']:.1f} s wall "
