@@ -143,6 +143,10 @@ class SlsqpPolisher:
                 options=dict(maxiter=self.max_iter, ftol=1e-10),
             )
         x = full(np.clip(res.x, self.problem.lower[1:], self.problem.upper[1:]))
+        return self._result(x, int(res.nit), str(res.message), t0)
+
+    def _result(self, x, iterations: int, message: str, t0: float) -> dict:
+        """The polish record of a solver's end point `x` (shared by every polisher)."""
         viol, name = self.violation(x)
         f, _, g, *_ = self._eval(x)
         if viol <= self.tol:
@@ -153,8 +157,8 @@ class SlsqpPolisher:
             violation=viol,
             binding=name,
             success=bool(viol <= self.tol and np.isfinite(f)),
-            iterations=int(res.nit),
-            message=str(res.message),
+            iterations=iterations,
+            message=message,
             wall_s=time.perf_counter() - t0,
         )
 
@@ -251,17 +255,4 @@ class IpoptPolisher(SlsqpPolisher):
         sol = self._solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
         stats = self._solver.stats()
         x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
-        viol, name = self.violation(x)
-        f, _, g, *_ = self._eval(x)
-        if viol <= self.tol:
-            name = self.problem.g_names[int(np.argmax(g))] if g.size else ""
-        return dict(
-            x=x,
-            f=float(f),
-            violation=viol,
-            binding=name,
-            success=bool(viol <= self.tol and np.isfinite(f)),
-            iterations=int(stats.get("iter_count", -1)),
-            message=str(stats.get("return_status", "")),
-            wall_s=time.perf_counter() - t0,
-        )
+        return self._result(x, int(stats.get("iter_count", -1)), str(stats.get("return_status", "")), t0)

@@ -230,15 +230,7 @@ def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> d
     )
 
 
-MARGIN_KEYS = (
-    "lift_off",
-    "friction_stance",
-    "friction_impact",
-    "normal_force",
-    "torque",
-    "clearance",
-    "joint_height",
-)
+MARGIN_KEYS = metrics.MARGIN_KEYS  # one list of margin names, the simulator's
 
 
 def confirmed(
