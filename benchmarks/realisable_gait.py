@@ -25,12 +25,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from semiquad_jax import metrics  # noqa: E402
 from semiquad_jax.design.constraints import Margins, make_constraints  # noqa: E402
 from semiquad_jax.design.search import confirmed, simulator_margins  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 from semiquad_jax.design.verify import verify  # noqa: E402
 from semiquad_jax.gait import Gait, save_gait  # noqa: E402
+from semiquad_jax.summary import refresh_gait_metadata  # noqa: E402
 
 SOURCES = (
     "design_free_0.0636_realisable_trailing_deg3_256.json",
@@ -114,13 +114,6 @@ for j in range(len(found)):
         best, best_n = j, ach["normal_force"]
 if best is None:
     sys.exit(f"no gait meets the margins {must_show}")
-mj = metrics.metrics_to_json(
-    {
-        k: met[k][best]
-        for k in met
-        if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
-    }
-)
 gait = Gait(jnp.asarray(met["points"][best]), float(met["thetadot0"][best]), float(met["theta_e1"][best]),
             float(met["theta_e3"][best]), space.rules, "realisable_medium_deg3")  # fmt: skip
 save_gait(
@@ -129,12 +122,11 @@ save_gait(
     metadata=dict(
         space=space.describe(),
         objective="energy",
-        margins=simulator_margins(met, best),
         margins_required=dataclasses.asdict(must_show),
-        metrics=mj,
         command="python " + " ".join(sys.argv),
         solver="IPOPT (casadi) on the constraint rows, margin continuation in 4 stages",
         verified_with="simulate_reduced rtol=atol=1e-12",
     ),
 )
-print("saved", a.out, simulator_margins(met, best))
+# metrics and margins as `semiquad simulate --json` reports them (rerun alone: benchmarks/gait_metadata.py)
+print("saved", a.out, refresh_gait_metadata(a.out)["margins"])

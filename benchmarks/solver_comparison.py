@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 from _machine import load_average, machine_info  # noqa: E402
 
+from semiquad_jax import metrics  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.constraints import Margins  # noqa: E402
 from semiquad_jax.design.search import confirmed, constrained_design, penalty_weights  # noqa: E402
@@ -49,19 +50,11 @@ space = DesignSpace(a.degree, a.step_length, "rigid")
 margins = Margins(lift_off=a.lift_off, friction=a.friction, torque=a.torque, normal_force=a.normal_force)
 
 
-def margins_of(mj: dict) -> dict:
-    """Simulator margins from a metrics_to_json record (the keys of search.simulator_margins)."""
+def margins_of(mj: dict) -> dict | None:
+    """Simulator margins from a metrics_to_json record (those of search.simulator_margins)."""
     if mj.get("status") != "ok":
-        return dict(lift_off=None)
-    return dict(
-        lift_off=min(mj["trailing_foot_vy"]),
-        friction_stance=mj["max_friction_ratio"],
-        friction_impact=max(mj["impact_friction_ratio"]),
-        normal_force=mj["min_normal_force"],
-        torque=1.0 - mj["max_abs_torque"] / 40.0,
-        clearance=mj["min_clearance"],
-        joint_height=mj["min_joint_height"],
-    )
+        return None
+    return metrics.margins_to_json(metrics.margins_from_metrics(mj))
 
 
 report = dict(machine=machine_info(), margins=margins.__dict__, starts=a.starts, seed=a.seed, degree=a.degree,

@@ -226,20 +226,38 @@ MARGIN_UNITS = {
     "joint_height": "m",
 }
 
+# The gait_metrics keys that the margins read.
+_MARGIN_INPUTS = (
+    "trailing_foot_vy",
+    "max_friction_ratio",
+    "impact_normal_impulse",
+    "impact_friction_ratio",
+    "min_normal_force",
+    "max_abs_torque",
+    "swing_clearance",
+    "min_joint_height",
+)
+
 
 def margins_from_metrics(metrics: dict, params: RobotParams | None = None) -> dict:
-    """The margins of :func:`gait_margins` from an already computed :func:`gait_metrics` dict."""
+    """The margins of :func:`gait_margins` from an already computed :func:`gait_metrics` dict
+    (arrays, or the lists of one :func:`metrics_to_json` record of a completed cycle).
+
+    The one definition of the margins: every saved gait and ``semiquad simulate --json`` report
+    these (through :func:`margins_to_json`); the raw ratios stay in the metrics
+    (``max_friction_ratio``, ``impact_friction_ratio``)."""
     params = RobotParams() if params is None else params
-    impulse_n = metrics["impact_normal_impulse"]
-    ratio = jnp.where(impulse_n > 0, metrics["impact_friction_ratio"], jnp.inf)
+    m = {key: jnp.asarray(metrics[key]) for key in _MARGIN_INPUTS}
+    impulse_n = m["impact_normal_impulse"]
+    ratio = jnp.where(impulse_n > 0, m["impact_friction_ratio"], jnp.inf)
     return dict(
-        lift_off=jnp.min(metrics["trailing_foot_vy"]),
-        friction_stance=params.friction - metrics["max_friction_ratio"],
+        lift_off=jnp.min(m["trailing_foot_vy"]),
+        friction_stance=params.friction - m["max_friction_ratio"],
         friction_impact=params.friction - jnp.max(ratio),
-        normal_force=metrics["min_normal_force"],
-        torque=1.0 - metrics["max_abs_torque"] / params.torque_limit,
-        clearance=metrics["swing_clearance"],
-        joint_height=metrics["min_joint_height"],
+        normal_force=m["min_normal_force"],
+        torque=1.0 - m["max_abs_torque"] / params.torque_limit,
+        clearance=m["swing_clearance"],
+        joint_height=m["min_joint_height"],
     )
 
 

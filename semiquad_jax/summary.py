@@ -4,13 +4,23 @@ benchmarks record): reduced cycle, metrics, margins and optionally the full mode
 :func:`simulate_file` is the one library call behind ``semiquad simulate FILE``: one gait (by id,
 or the only one) gives a dict, a multi-gait file without an id a list with one dict per entry, a
 malformed entry among them a dict with status ``invalid`` and the reason.
+:func:`gait_record` is what a saved gait records about itself (the same ``metrics`` and
+``margins``), :func:`refresh_gait_metadata` recomputes it in a gait file.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["simulate_summary", "simulate_file", "verification_config", "full_summary", "contact_line"]
+__all__ = [
+    "simulate_summary",
+    "simulate_file",
+    "verification_config",
+    "full_summary",
+    "contact_line",
+    "gait_record",
+    "refresh_gait_metadata",
+]
 
 
 def verification_config(impact: str, floor_tolerance: float | None = None):
@@ -178,6 +188,45 @@ def simulate_file(
         else:
             out.append(simulate_summary(gait, **kwargs))
     return out
+
+
+# Keys of simulate_summary that describe the run rather than the cycle's metrics.
+_RUN_KEYS = ("id", "impact", "degree", "floor_tolerance", "margins")
+
+
+def gait_record(gait, impact: str = "rigid") -> dict:
+    """What a saved gait records about itself: ``metrics`` and ``margins`` (the convention of
+    :func:`~semiquad_jax.metrics.margins_from_metrics`) of the simulator of record, the values that
+    ``semiquad simulate --json`` prints for it (:func:`simulate_summary`)."""
+    out = simulate_summary(gait, impact)
+    return dict(metrics={k: v for k, v in out.items() if k not in _RUN_KEYS}, margins=out["margins"])
+
+
+def refresh_gait_metadata(path, impact: str | None = None) -> dict:
+    """Recompute ``metrics`` and ``margins`` in the metadata of the one-gait file `path`
+    (:func:`gait_record`) and rewrite the file; the gait's numbers and the other metadata entries
+    are kept as they are.  `impact`: default the file's ``metadata.space.impact``, else rigid.
+    Returns the new metadata.
+
+    Raises:
+        ValueError: the file cannot be read or validated, or it holds several gaits.
+    """
+    import json
+    from pathlib import Path
+
+    from .gait import atomic_write_text, load_gait
+
+    gait = load_gait(path)
+    data = json.loads(Path(path).read_text())
+    if not isinstance(data, dict) or "gaits" in data or "phases" not in data:
+        raise ValueError(f"`path` must be a one-gait file in the semiquad_jax format, got {path}")
+    meta = data.get("metadata") or {}
+    if impact is None:
+        impact = (meta.get("space") or {}).get("impact", "rigid")
+    meta.update(gait_record(gait, impact))
+    data["metadata"] = meta
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+    return meta
 
 
 def contact_line(contacts: dict) -> str:

@@ -18,13 +18,20 @@ import semiquad_jax
 from semiquad_jax import cli, metrics
 from semiquad_jax.design import search
 from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
-from semiquad_jax.design.constraints import SOFT_SCALE, ConstrainedProblem, Margins, make_constraints
+from semiquad_jax.design.constraints import (
+    SOFT_SCALE,
+    ConstrainedProblem,
+    Margins,
+    achieved_margins,
+    make_constraints,
+)
 from semiquad_jax.design.multistart import verify_config
 from semiquad_jax.design.polish import SlsqpPolisher
 from semiquad_jax.design.space import DesignSpace
 from semiquad_jax.gait import PhaseCurve, load_gait
 from semiquad_jax.hybrid import simulate_reduced
 from semiquad_jax.params import RobotParams
+from semiquad_jax.summary import refresh_gait_metadata
 
 REALISABLE = Path(semiquad_jax.__file__).parent / "data" / "realisable_medium_deg3.json"
 
@@ -125,18 +132,93 @@ def realisable_gait():
     return load_gait(REALISABLE)
 
 
-def test_bundled_realisable_gait_has_its_margins(realisable_gait):
-    """The simulator of record confirms the bundled gait realisable, with the margins its file
-    records (to 1e-6) and at least the margins the file says it was designed for."""
-    meta = json.loads(REALISABLE.read_text())["metadata"]
+@pytest.fixture(scope="module")
+def realisable_metrics(realisable_gait):
+    """gait_metrics of the bundled gait by the simulator of record, as a batch of one (verify's)."""
     sol = simulate_reduced(realisable_gait, config=verify_config("rigid"))
-    met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol).items()}
+    return {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol).items()}
+
+
+def _margins_by_hand(m: dict, params: RobotParams) -> dict:
+    """The margins from gait_metrics values, written out: how far inside each constraint, in
+    the units of the margin flags (a path independent of metrics.margins_from_metrics)."""
+    assert np.all(m["impact_normal_impulse"] > 0)
+    return dict(
+        lift_off=float(np.min(m["trailing_foot_vy"])),
+        friction_stance=float(params.friction) - float(m["max_friction_ratio"]),
+        friction_impact=float(params.friction) - float(np.max(m["impact_friction_ratio"])),
+        normal_force=float(m["min_normal_force"]),
+        torque=1.0 - float(m["max_abs_torque"]) / float(params.torque_limit),
+        clearance=float(m["swing_clearance"]),
+        joint_height=float(m["min_joint_height"]),
+    )
+
+
+def test_bundled_realisable_gait_has_its_margins(realisable_metrics):
+    """The simulator of record confirms the bundled gait realisable, with the margins its file
+    records (to 1e-9) and at least the margins the file says it was designed for."""
+    met = realisable_metrics
+    meta = json.loads(REALISABLE.read_text())["metadata"]
     assert bool(met["realisable"][0]) and bool(met["feasible"][0])
     sim = search.simulator_margins(met, 0)
+    assert tuple(meta["margins"]) == metrics.MARGIN_KEYS
     for key, value in meta["margins"].items():
-        assert sim[key] == pytest.approx(value, abs=1e-6), key
+        assert sim[key] == pytest.approx(value, abs=1e-9), key
     ok, why = search.confirmed(sim, Margins(**meta["margins_required"]), True)
     assert ok, why
+
+
+def test_saved_margins_are_those_of_simulate_json(realisable_gait, realisable_metrics, tmp_path, capsys):
+    """One convention: the margins of the bundled file, of a gait saved by the search
+    (rank_and_save with search.simulator_margins) and of ``semiquad simulate --json`` agree with
+    the margins written out by hand from the simulator's metrics (to 1e-9)."""
+    params = RobotParams()
+    met = realisable_metrics
+    by_hand = _margins_by_hand({k: v[0] for k, v in met.items()}, params)
+    assert by_hand["friction_stance"] > 0 and by_hand["lift_off"] > 0  # a realisable gait: inside
+
+    assert cli.main(["simulate", str(REALISABLE), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)["margins"]
+
+    space = DesignSpace(3, 0.0636, "rigid")
+    gait = dict(points=np.asarray(realisable_gait.points).tolist(), thetadot0=float(realisable_gait.thetadot0),
+                theta_e1=float(realisable_gait.theta_e1), theta_e3=float(realisable_gait.theta_e3))  # fmt: skip
+    record = dict(confirmed=True, cost=1.0, start=0, metrics=dict(T_tot=float(met["T_tot"][0])),
+                  margins=search.simulator_margins(met, 0, params), gait=gait)  # fmt: skip
+    _, saved = search.rank_and_save(space, [record], tmp_path, 1, {})
+    saved_file = json.loads(Path(saved[0]).read_text())
+    np.testing.assert_array_equal(load_gait(saved[0]).points, realisable_gait.points)
+
+    bundled = json.loads(REALISABLE.read_text())["metadata"]["margins"]
+    for source in (printed, saved_file["metadata"]["margins"], bundled):
+        assert tuple(source) == metrics.MARGIN_KEYS
+        for key, value in by_hand.items():
+            assert source[key] == pytest.approx(value, abs=1e-9), key
+
+
+def test_refresh_gait_metadata_wants_one_gait(thesis_gaits_file):
+    """A multi-gait file is refused with a ValueError naming the argument, before any simulation."""
+    with pytest.raises(ValueError, match="`path` must be a one-gait file"):
+        refresh_gait_metadata(thesis_gaits_file)
+
+
+def test_confirmed_accepts_at_the_edge_and_rejects_below():
+    """confirmed: every achieved margin ≥ the requested one (friction both stance and impact
+    against the friction margin; joint height within its 1e-9 slack); the first one below, a
+    missing one (None) or an unrealisable gait rejects; clearance is not checked."""
+    req = Margins(lift_off=0.006, friction=0.05, normal_force=30.0, torque=0.04, joint_height=0.02)
+    edge = dict(lift_off=0.006, friction_stance=0.05, friction_impact=0.05, normal_force=30.0, torque=0.04,
+                clearance=-1.0, joint_height=0.02)  # fmt: skip
+    assert search.confirmed(edge, req, True) == (True, "")
+    for key in search.CONFIRMED_BY:
+        below = dict(edge, **{key: np.nextafter(edge[key], -np.inf)})
+        if key == "joint_height":
+            assert search.confirmed(below, req, True)[0]
+            below[key] = edge[key] - 2 * search.JOINT_HEIGHT_SLACK
+        assert search.confirmed(below, req, True) == (False, key), key
+        assert search.confirmed(dict(edge, **{key: None}), req, True) == (False, key), key
+    assert not search.confirmed(edge, req, False)[0]
+    assert not search.confirmed(None, req, True)[0]
 
 
 @pytest.mark.slow  # compiles the fast path on 33 nodes and the simulator (minutes on 2 shared cores)
@@ -183,6 +265,12 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     sim = search.simulator_margins(met, 0, params)
     assert abs(sim["normal_force"] - float(jnp.min(s["normal_force"]))) <= 1.0
     assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
+    # The fast path's achieved margins follow the same convention (μ − ratio, 1 − |τ|/τ_max, …).
+    fast_margins = achieved_margins(fast, params)
+    assert tuple(fast_margins) == metrics.MARGIN_KEYS
+    for key, bound in dict(lift_off=1e-6, friction_impact=1e-6, normal_force=1.0, friction_stance=0.01,
+                           torque=0.01, joint_height=1e-3).items():  # fmt: skip
+        assert abs(fast_margins[key] - sim[key]) <= bound, key
 
 
 @pytest.mark.slow  # compiles the batched AL step on the design rows

@@ -25,7 +25,7 @@ inequalities (each ≤ 0)
 differentiable functions.  Every row and the cost pass through c·asinh(·/c) (c = `SOFT_SCALE`):
 the same feasible set and minimiser, identical near 0, but a start near a singular α whose rows
 reach 1e30 gets values and gradients of sensible size.  :func:`achieved_margins` reads the margins a gait achieves from the
-same samples (the simulator-side ones are :mod:`semiquad_jax.metrics`).
+same samples, by the simulator's definition (:func:`semiquad_jax.metrics.margins_from_metrics`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import metrics
 from ..hybrid import SimConfig
 from ..params import RobotParams
 from .objective import COST_KINDS, ObjectiveWeights
@@ -292,22 +293,29 @@ def make_constraints(
 
 
 def achieved_margins(fast: dict, params: RobotParams | None = None) -> dict:
-    """Margins a fast-path cycle achieves, under the keys of ``metrics`` (numpy floats):
-    lift_off (min trailing v_y [m/s]), friction_stance / friction_impact (max |F_t|/F_n, |I_t|/I_n),
-    normal_force (min stance F_n [N]), torque (1 − max|τ|/τ_max), clearance (min swing-foot
-    height between lift-off and touch-down [m]), joint_height (min knee/hip height [m])."""
-    params = RobotParams() if params is None else params
+    """Margins a fast-path cycle achieves at its nodes, as the simulator's
+    (:func:`~semiquad_jax.metrics.margins_from_metrics`, :func:`~semiquad_jax.metrics.margins_to_json`:
+    floats, positive = inside, in the units of the margin flags), so each is how far the gait is
+    from the edge of its rows: lift_off (min trailing v_y [m/s]), friction_stance /
+    friction_impact (μ − max |F_t|/F_n, μ − max |I_t|/I_n; None without a positive normal
+    impulse), normal_force (min stance F_n [N]), torque (1 − max|τ|/τ_max), joint_height (min
+    knee/hip height [m]), and clearance the quantity of the clearance rows: min swing-foot
+    height/(1 − w²) over the nodes before the floor contact [m] (the simulator's ``clearance``
+    leaves out 10 % of the time next to each contact instead)."""
     s = fast["samples"]
     wn = np.asarray(fast["nodes_w"])
     imp = np.asarray(fast["impulse"])
-    interior = (wn > 0) & (wn < 1)
     fn, ft = np.asarray(s["normal_force"]), np.asarray(s["tangential_force"])
-    return dict(
-        lift_off=float(np.min(fast["trailing_vy"])),
-        friction_stance=float(np.max(np.abs(ft) / np.maximum(fn, 1e-12))),
-        friction_impact=float(np.max(np.abs(imp[:, 0]) / np.maximum(imp[:, 1], 1e-12))),
-        normal_force=float(np.min(fn)),
-        torque=float(1.0 - np.max(np.abs(s["torque"])) / float(params.torque_limit)),
-        clearance=float(np.min(np.asarray(s["foot_height"])[:, interior])),
-        joint_height=float(np.min(s["joint_height"])),
+    before_contact = wn < 1
+    height = np.asarray(s["foot_height"])[:, before_contact] / (1.0 - wn[before_contact] ** 2)
+    at_nodes = dict(
+        trailing_foot_vy=fast["trailing_vy"],
+        max_friction_ratio=np.max(np.abs(ft) / np.maximum(fn, 1e-12)),
+        impact_normal_impulse=imp[:, 1],
+        impact_friction_ratio=np.abs(imp[:, 0]) / np.maximum(imp[:, 1], 1e-12),
+        min_normal_force=np.min(fn),
+        max_abs_torque=np.max(np.abs(s["torque"])),
+        swing_clearance=np.min(height),
+        min_joint_height=np.min(s["joint_height"]),
     )
+    return metrics.margins_to_json(metrics.margins_from_metrics(at_nodes, params))

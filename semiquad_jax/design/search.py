@@ -212,45 +212,41 @@ def constrained_solve(
 
 
 # ---------------------------------------------------------------------------- stage 4
-def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> dict:
-    """The margins the simulator of record measures for member j of :func:`.verify.verify`
-    (keys of issue 12): min trailing v_y, max stance / impulse friction ratio, min stance F_n,
-    1 − max|τ|/τ_max, min clearance, min knee/hip height."""
-    params = RobotParams() if params is None else params
-    if int(met["status"][j]) != 0:
-        return {k: None for k in MARGIN_KEYS}
-    return dict(
-        lift_off=float(np.min(met["trailing_foot_vy"][j])),
-        friction_stance=float(met["max_friction_ratio"][j]),
-        friction_impact=float(np.max(met["impact_friction_ratio"][j])),
-        normal_force=float(met["min_normal_force"][j]),
-        torque=float(1.0 - met["max_abs_torque"][j] / float(params.torque_limit)),
-        clearance=float(met["min_clearance"][j]),
-        joint_height=float(met["min_joint_height"][j]),
-    )
+def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> dict | None:
+    """The margins the simulator of record measures for member j of :func:`.verify.verify`:
+    :func:`.metrics.margins_from_metrics` as ``semiquad simulate --json`` reports them
+    (:func:`.metrics.margins_to_json`: positive = inside, in the units of the margin flags;
+    None for a failed cycle, and for a ratio without a positive normal impulse)."""
+    member = {k: np.asarray(met[k][j]) for k in met}
+    ok = int(member["status"]) == 0
+    return metrics.margins_to_json(metrics.margins_from_metrics(member, params), ok) if ok else None
 
 
 MARGIN_KEYS = metrics.MARGIN_KEYS  # one list of margin names, the simulator's
+# The requested margin (a field of Margins) that each achieved margin must reach. `clearance` is
+# left out: its row bounds h/(1 − w²) at the fast path's nodes, another quantity than the
+# simulator's swing clearance.
+CONFIRMED_BY = dict(
+    lift_off="lift_off",
+    friction_stance="friction",
+    friction_impact="friction",
+    normal_force="normal_force",
+    torque="torque",
+    joint_height="joint_height",
+)
+# Slack of the joint-height check: its row has no sampling allowance, the polish meets it to 1e-9.
+JOINT_HEIGHT_SLACK = 1e-9
 
 
-def confirmed(
-    achieved: dict, margins: Margins, realisable_flag: bool, params: RobotParams | None = None
-) -> tuple[bool, str]:
-    """Whether simulator margins meet the requested ones; (ok, the first one that fails or '')."""
-    params = RobotParams() if params is None else params
-    if not realisable_flag or achieved["lift_off"] is None:
+def confirmed(achieved: dict | None, margins: Margins, realisable_flag: bool) -> tuple[bool, str]:
+    """Whether simulator margins (:func:`simulator_margins`) meet the requested ones: each
+    achieved margin ≥ the requested one of :data:`CONFIRMED_BY` (joint height within
+    :data:`JOINT_HEIGHT_SLACK`); (ok, the first one that fails or '')."""
+    if not realisable_flag or achieved is None:
         return False, "not realisable in the simulator"
-    mu = float(params.friction) - margins.friction
-    checks = [
-        ("lift_off", achieved["lift_off"] >= margins.lift_off),
-        ("friction_stance", achieved["friction_stance"] <= mu),
-        ("friction_impact", achieved["friction_impact"] <= mu),
-        ("normal_force", achieved["normal_force"] >= margins.normal_force),
-        ("torque", achieved["torque"] >= margins.torque),
-        ("joint_height", achieved["joint_height"] >= margins.joint_height - 1e-9),
-    ]
-    for name, ok in checks:
-        if not ok:
+    for name, field in CONFIRMED_BY.items():
+        need = getattr(margins, field) - (JOINT_HEIGHT_SLACK if name == "joint_height" else 0.0)
+        if achieved[name] is None or not achieved[name] >= need:
             return False, name
     return True, ""
 
@@ -389,7 +385,7 @@ def constrained_design(
                 }
             )
             ach = simulator_margins(met, jj, params)
-            good, why = confirmed(ach, margins, bool(met["realisable"][jj]), params)
+            good, why = confirmed(ach, margins, bool(met["realisable"][jj]))
             records.append(
                 dict(
                     start=int(order[j]),
