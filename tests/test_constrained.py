@@ -69,6 +69,11 @@ def test_al_solver_reaches_the_kkt_point_from_several_starts():
     # A converged member no longer changes.
     again = step(state)
     np.testing.assert_array_equal(again.z, state.z)
+    # The state keeps its types from step to step (a weakly typed field in the initial state
+    # compiled the step twice: minutes on the design rows).
+    assert step._cache_size() == 1
+    kinds = lambda st: [(v.dtype, v.weak_type) for v in st]  # noqa: E731
+    assert kinds(init(jnp.zeros((3, 3)))) == kinds(again)
 
 
 def test_al_solver_reports_an_infeasible_start_and_its_binding_row():

@@ -195,9 +195,12 @@ class ALSolver:
             complementarity=jnp.asarray(jnp.inf, dtype=z0.dtype),
             stationarity=jnp.asarray(jnp.inf, dtype=z0.dtype),
             f=f,
-            outer=jnp.asarray(0),
-            status=jnp.asarray(int(ALStatus.RUNNING)),
-            binding=jnp.asarray(0),
+            # Integer fields with their dtype given (not weakly typed): the state after a step, or
+            # one read from a checkpoint, then has the types of this one and the jitted step
+            # compiles once per run (a weak type here compiled the whole step a second time).
+            outer=jnp.asarray(0, dtype=int),
+            status=jnp.asarray(int(ALStatus.RUNNING), dtype=int),
+            binding=jnp.asarray(0, dtype=int),
         )
 
     def terminate(self, state: ALState):
