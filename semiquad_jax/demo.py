@@ -26,6 +26,9 @@ from pathlib import Path
 __all__ = ["run_demo", "register"]
 
 BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "realisable_medium_deg3.json"
+# Cycles of the 10-state model under constraint control, in the verification and the figures
+# (the same run, so the full model is compiled once).
+FULL_CYCLES = 2
 # Margins of the demo's design: those of the bundled gait's search (README, "Realisable gaits").
 DEMO_MARGINS = dict(lift_off=0.01, friction=0.1, torque=0.05, normal_force=60.0)
 
@@ -60,7 +63,7 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
     from .cli import simulate_summary
     from .full import ConstraintPD, nominal_start, simulate_full
     from .gait import load_gait
-    from .hybrid import SimConfig, simulate_reduced
+    from .summary import verification_config, verified_solution
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -130,7 +133,7 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
     # 2. Verification.
     _say(t0, "2/5 verifying with the event-based simulator and the 10-state model …")
     gait = load_gait(gait_path)
-    verification = simulate_summary(gait, "rigid", full=True)
+    verification = simulate_summary(gait, "rigid", full=True, cycles=FULL_CYCLES)
     summary["stages"]["verify"] = verification
     _say(
         t0,
@@ -212,9 +215,11 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
 
     # 5. Figures.
     _say(t0, "5/5 figures …")
-    config = SimConfig()
-    sol = simulate_reduced(gait, config=config)
-    full = simulate_full(sol, nominal_start(sol), ConstraintPD(), config=config, cycles=2)
+    # The verification's simulator of record and full-model run again: the compiled functions
+    # of stage 2 (another configuration would compile both simulators anew).
+    config = verification_config("rigid")
+    sol = verified_solution(gait, "rigid")
+    full = simulate_full(sol, nominal_start(sol), ConstraintPD(), config=config, cycles=FULL_CYCLES)
     figures = {
         "phase_portrait": out / "phase_portrait.png",
         "joints": out / "joints.png",

@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["simulate_summary", "simulate_file", "verification_config", "full_summary", "contact_line"]
+__all__ = [
+    "simulate_summary",
+    "simulate_file",
+    "verification_config",
+    "verified_solution",
+    "full_summary",
+    "contact_line",
+]
 
 
 def verification_config(impact: str, floor_tolerance: float | None = None):
@@ -21,6 +28,13 @@ def verification_config(impact: str, floor_tolerance: float | None = None):
 
     extra = {} if floor_tolerance is None else {"floor_tolerance": float(floor_tolerance)}
     return SimConfig.for_impact(impact, rtol=1e-12, atol=1e-12, **extra)
+
+
+def verified_solution(gait, impact: str = "rigid"):
+    """The reduced cycle of the simulator of record (:func:`verification_config`), from the same
+    compiled function as :func:`simulate_summary` with `full` (a caller that verified a gait and
+    then wants its solution, the demo's figures, compiles nothing more)."""
+    return _reduced_cycle_metrics(gait, verification_config(impact), keep_solution=True)[0]
 
 
 def _status_name(code) -> str:
