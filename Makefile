@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test install lint bench clean
+.PHONY: run test install lint bench aot clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,11 +26,16 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 tests
 
 lint: $(STAMP)
-	$(BIN)/ruff check semiquad_jax tests benchmarks experiments
-	$(BIN)/ruff format --check semiquad_jax tests benchmarks experiments
+	$(BIN)/ruff check semiquad_jax tests benchmarks experiments scripts
+	$(BIN)/ruff format --check semiquad_jax tests benchmarks experiments scripts
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/speed.py --quick --out benchmarks/results/speed_quick.json
+
+# The exports that ship with the package (semiquad_jax/data/aot): rebuild after changing the
+# simulator or the metrics (tests/test_aot.py says when they are stale).
+aot: $(STAMP)
+	$(BIN)/python scripts/ship_exports.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .jax_cache

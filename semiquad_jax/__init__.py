@@ -7,7 +7,13 @@ The public API (the pipeline from the bottom up):
 * :func:`simulate_reduced`, :class:`SimConfig`, :class:`Status` — the hybrid zero dynamics.
 * :func:`gait_metrics` — timing, periodicity, torques, energy, realisability.
 * :func:`simulate_full`, :class:`ConstraintPD`, :class:`NominalTorque` — the 10-state model.
+
+The names are loaded on first use (module ``__getattr__``): ``import semiquad_jax`` costs only
+JAX, so that a command that needs one module (``semiquad simulate``) does not import the others
+and their dependencies (diffrax, cvxpy, scipy, mujoco).
 """
+
+import importlib as _importlib
 
 import jax as _jax
 
@@ -15,20 +21,37 @@ import jax as _jax
 # before any array is created, hence at import of the package.
 _jax.config.update("jax_enable_x64", True)
 
-from .full import ConstraintPD as ConstraintPD  # noqa: E402
-from .full import NominalTorque as NominalTorque  # noqa: E402
-from .full import nominal_start as nominal_start  # noqa: E402
-from .full import perturb_state as perturb_state  # noqa: E402
-from .full import simulate_full as simulate_full  # noqa: E402
-from .gait import ColumnRules as ColumnRules  # noqa: E402
-from .gait import Gait as Gait  # noqa: E402
-from .gait import load_gait as load_gait  # noqa: E402
-from .gait import load_gaits as load_gaits  # noqa: E402
-from .gait import save_gait as save_gait  # noqa: E402
-from .hybrid import SimConfig as SimConfig  # noqa: E402
-from .hybrid import Status as Status  # noqa: E402
-from .hybrid import simulate_reduced as simulate_reduced  # noqa: E402
-from .metrics import gait_metrics as gait_metrics  # noqa: E402
-from .params import RobotParams as RobotParams  # noqa: E402
+# Public name -> the module (of this package) that defines it.
+_PUBLIC = {
+    "ConstraintPD": "full",
+    "NominalTorque": "full",
+    "nominal_start": "full",
+    "perturb_state": "full",
+    "simulate_full": "full",
+    "ColumnRules": "gait",
+    "Gait": "gait",
+    "load_gait": "gait",
+    "load_gaits": "gait",
+    "save_gait": "gait",
+    "SimConfig": "hybrid",
+    "Status": "hybrid",
+    "simulate_reduced": "hybrid",
+    "gait_metrics": "metrics",
+    "RobotParams": "params",
+}
 
+__all__ = sorted(_PUBLIC)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))

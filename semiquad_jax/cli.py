@@ -171,7 +171,10 @@ def add_lift_off_flags(p) -> None:
     p.set_defaults(lift_off_contact=True)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extra: bool = True) -> argparse.ArgumentParser:
+    """The parser of every command; without `extra`, of ``simulate`` only (the design, control,
+    demo and engine layers, whose modules import diffrax, optax, cvxpy and mujoco, are then not
+    imported)."""
     parser = argparse.ArgumentParser(prog="semiquad", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -202,8 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object (a list for a multi-gait file)")
     p.set_defaults(func=cmd_simulate)
 
-    for register in _extra_commands():
-        register(sub)
+    if extra:
+        for register in _extra_commands():
+            register(sub)
     return parser
 
 
@@ -225,7 +229,9 @@ def _extra_commands():
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # `simulate` is parsed by the core parser alone: building the others' would import their layers.
+    parser = build_parser(extra=not argv or argv[0] != "simulate")
     args = parser.parse_args(argv)
     _enable_cache()
     try:

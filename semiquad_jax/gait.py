@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -174,7 +175,11 @@ class Gait(eqx.Module):
                 raise ValueError(f"`{label}` must be a number, got {value!r}") from None
             if not (np.isfinite(v) and lo < v < hi):
                 raise ValueError(f"`{label}` must be in ({lo:.6g}, {hi:.6g}), got {v}")
-        return cls(arr, float(thetadot0), float(theta_e1), float(theta_e3), ColumnRules(*rules), name)
+        # device_put, not the fields' jnp.asarray: the same arrays (float64, the scalars weakly
+        # typed), but jnp.asarray of host data compiles a copy per shape (0.1-0.3 s of a warm
+        # `semiquad simulate`).
+        arrays = jax.device_put((arr, float(thetadot0), float(theta_e1), float(theta_e3)))
+        return cls(*arrays, ColumnRules(*rules), name)
 
     # ---------------------------------------------------------------- file formats
     def to_dict(self) -> dict:

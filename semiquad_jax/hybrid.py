@@ -19,11 +19,9 @@ import dataclasses
 import enum
 import math
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from . import model
 from .gait import LIFT_PHASES, PHASE_DIRECTION, Gait, PhaseCurve, double_support_angle
@@ -267,6 +265,11 @@ def simulate_reduced(
 
 @eqx.filter_jit
 def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolution:
+    # Imported here, not at the top: a warm `semiquad simulate` runs a stored executable and never
+    # traces this function, and diffrax is a second of its start-up.
+    import diffrax
+    import optimistix as optx
+
     degree = gait.degree
     theta_lo, theta_hi = config.theta_bounds
     impact_fn = impact_map(config.impact)

@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["simulate_summary", "simulate_file", "verification_config", "full_summary", "contact_line"]
+__all__ = [
+    "simulate_summary",
+    "simulate_file",
+    "verification_config",
+    "full_summary",
+    "contact_line",
+    "ship_exports",
+]
 
 
 def verification_config(impact: str, floor_tolerance: float | None = None):
@@ -72,32 +79,63 @@ def _cycle_metrics(gait, config):
     return sol, raw, margins_from_metrics(raw)
 
 
-def _reduced_cycle_metrics(gait, config, keep_solution: bool):
-    """(solution or None, metrics, margins, θ at each phase end) of one reduced cycle, traced and
-    compiled as one function: evaluated op by op, the metrics cost more than the simulation.
-    Without `keep_solution` the function goes through a stored `jax.export` artifact
-    (:func:`~semiquad_jax.aot.exported_call`): a warm `semiquad simulate` neither traces nor
-    compiles (the persistent cache serves the compile)."""
-    import equinox as eqx
+def _cycle_call(gait, config):
+    """One reduced cycle's metrics as an exportable function of arrays: (name, fn, args,
+    static_key) for :func:`~semiquad_jax.aot.exported_call` (the gait's arrays are the arguments;
+    its rules and the simulator settings are static)."""
     import jax.numpy as jnp
 
-    from .aot import exported_call
     from .gait import Gait
 
-    if keep_solution:
-        sol, raw, margins = eqx.filter_jit(_cycle_metrics)(gait, config)
-        return sol, raw, margins, sol.phases.theta_end
+    rules = gait.rules
 
     def flat(points, thetadot0, theta_e1, theta_e3):
-        g = Gait(points, thetadot0, theta_e1, theta_e3, gait.rules, "")
+        g = Gait(points, thetadot0, theta_e1, theta_e3, rules, "")
         sol, raw, margins = _cycle_metrics(g, config)
         return raw, margins, sol.phases.theta_end
 
     args = tuple(jnp.asarray(x) for x in (gait.points, gait.thetadot0, gait.theta_e1, gait.theta_e3))
-    raw, margins, theta_end = exported_call(
-        "reduced_cycle_metrics", flat, args, static_key=(repr(config), repr(gait.rules))
-    )
+    return "reduced_cycle_metrics", flat, args, (repr(config), repr(rules))
+
+
+def _reduced_cycle_metrics(gait, config, keep_solution: bool):
+    """(solution or None, metrics, margins, θ at each phase end) of one reduced cycle, traced and
+    compiled as one function: evaluated op by op, the metrics cost more than the simulation.
+    Without `keep_solution` the function goes through the stored artifacts
+    (:func:`~semiquad_jax.aot.exported_call`): a warm `semiquad simulate` loads a compiled
+    executable and neither traces nor compiles."""
+    if keep_solution:
+        import equinox as eqx
+
+        sol, raw, margins = eqx.filter_jit(_cycle_metrics)(gait, config)
+        return sol, raw, margins, sol.phases.theta_end
+
+    from .aot import exported_call
+
+    raw, margins, theta_end = exported_call(*_cycle_call(gait, config))
     return None, raw, margins, theta_end
+
+
+def ship_exports(gaits, impacts=("rigid", "thesis"), directory=None) -> list:
+    """Export the reduced cycle of :func:`simulate_summary` for every distinct (shape, rules) of
+    `gaits` under every impact mode of `impacts` (default floor tolerance) into `directory`
+    (default: the package's shipped exports, :data:`~semiquad_jax.aot.SHIPPED_DIR`), so that a
+    first ``semiquad simulate`` of such a gait compiles but does not trace; returns the paths."""
+    from .aot import SHIPPED_DIR, write_export
+
+    seen, paths = set(), []
+    for gait in gaits:
+        for impact in impacts:
+            config = verification_config(impact)
+            name, fn, args, static_key = _cycle_call(gait, config)
+            key = (tuple(gait.points.shape), static_key)
+            if key in seen:
+                continue
+            seen.add(key)
+            paths.append(
+                write_export(name, fn, args, static_key, SHIPPED_DIR if directory is None else directory)
+            )
+    return paths
 
 
 def simulate_summary(
