@@ -97,9 +97,26 @@ def register(sub) -> None:
         "--solver",
         choices=("auto", "constrained", "penalty"),
         default="auto",
-        help="constrained: batched augmented Lagrangian + SLSQP polish on the exact rows; penalty: "
-        "Adam on the penalty objective; auto (default): constrained for --realisable with a free "
-        "configuration, penalty otherwise",
+        help="constrained: the exact rows solved by --method; penalty: Adam on the penalty "
+        "objective; auto (default): constrained for --realisable with a free configuration, "
+        "penalty otherwise",
+    )
+    p.add_argument(
+        "--method",
+        choices=("ipopt", "al"),
+        default="ipopt",
+        help="the constrained solver: ipopt (default): screened random starts, each solved by IPOPT "
+        "(rows, then cost) in --workers processes; al: Adam warm start, the batched augmented "
+        "Lagrangian, IPOPT polish of the best 32",
+    )
+    p.add_argument(
+        "--draws",
+        type=int,
+        default=None,
+        help="random draws per start; the one nearest to feasible is kept (--method ipopt; default 64)",
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="IPOPT processes (--method ipopt; default: the CPU count)"
     )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
@@ -215,21 +232,25 @@ def _cmd_constrained(args, space, margins) -> int:
     if args.seed_gait:
         raise CliError("--seed-gait works with --solver penalty only")
     starts = min(args.starts, 4) if args.quick else args.starts
-    settings = SearchSettings()
+    for flag, value in (("--draws", args.draws), ("--workers", args.workers)):
+        if value is not None and value < 1:
+            raise CliError(f"{flag} must be >= 1, got {value}")
+    given = dict(method=args.method, workers=args.workers)
+    if args.draws is not None:
+        given["draws"] = args.draws
     if args.steps is not None:
-        settings = SearchSettings(warm_steps=args.steps)
+        given["warm_steps"] = args.steps
     if args.quick:
         from .alsolver import ALSettings
 
-        settings = SearchSettings(
-            warm_steps=args.steps if args.steps is not None else 25,
-            polish=starts,
-            polish_iterations=50,
-            al=ALSettings(outer_iterations=3, inner_iterations=3),
-        )
+        given.update(polish=starts, polish_iterations=50, ipopt_iterations=50)
+        given.setdefault("warm_steps", 25)
+        given["al"] = ALSettings(outer_iterations=3, inner_iterations=3)
+    settings = SearchSettings(**given)
     t0 = time.perf_counter()
     command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
-    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
+    default_ck = "checkpoint.jsonl" if args.method == "ipopt" else "checkpoint.npz"  # a line a start
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out / default_ck
     try:
         res = constrained_design(
             space,

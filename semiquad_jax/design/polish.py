@@ -106,6 +106,16 @@ class SlsqpPolisher:
         first["phase"] = "feasibility (the cost phase lost feasibility)"
         return first
 
+    def solve(self, x0, cost: bool = True) -> dict:
+        """One solve from x0: rows and cost (`cost`), or the rows alone; the record's ``f`` is
+        the cost either way."""
+        self.cost_weight, self._cache_x = (1.0 if cost else 0.0), None
+        rec = self._solve(x0)
+        self.cost_weight, self._cache_x = 1.0, None
+        rec["f"] = float(self._eval(rec["x"])[0])
+        rec["phase"] = "optimality" if cost else "feasibility"
+        return rec
+
     def _solve(self, x0) -> dict:
         """SLSQP from x0 (physical). Returns x, f, violation, binding (the row with the largest
         violation, or the most nearly active inequality when feasible), success, iterations, message."""

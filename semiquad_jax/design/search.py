@@ -75,6 +75,22 @@ class SearchSettings:
     polish_tol: float = 1e-9
     polisher: str = "ipopt"  # or "slsqp"
     al: ALSettings = dataclasses.field(default_factory=ALSettings)
+    # method "ipopt" (default): screened random starts, each solved by IPOPT in worker processes;
+    # "al": Adam warm start, the batched augmented Lagrangian, IPOPT polish of the best `polish`.
+    method: str = "ipopt"
+    draws: int = 64  # random draws per start, the best (smallest largest violation) kept
+    spread: float = 0.1  # std [rad] of the random starts' interior control points
+    ipopt_nodes: int = 17  # Chebyshev nodes per phase of the screening and the rows-only phase
+    ipopt_iterations: int = 200  # per phase
+    workers: int | None = None  # processes (default: the CPU count)
+
+    def __post_init__(self):
+        if self.method not in ("ipopt", "al"):
+            raise ValueError(f"`method` must be 'ipopt' or 'al', got {self.method!r}")
+        if self.draws < 1:
+            raise ValueError(f"`draws` must be >= 1, got {self.draws}")
+        if self.workers is not None and self.workers < 1:
+            raise ValueError(f"`workers` must be >= 1, got {self.workers}")
 
 
 def penalty_weights(margins: Margins) -> ObjectiveWeights:
@@ -133,6 +149,31 @@ def warm_starts(space, keys, kind, margins, params, settings: SearchSettings, t0
             f"warm start adam {(i + 1) * chunk}/{settings.warm_steps}: median loss {np.median(best_loss):.4g}",
         )
     return best_z
+
+
+def screened_starts(space, problem, keys, draws: int, spread: float = 0.1, chunk: int = 256):
+    """Stage 1 of the IPOPT method: start i is the best of `draws` random draws of `space`
+    (:meth:`~.space.DesignSpace.random_start`, keys ``fold_in(keys[i], j)``), the one whose
+    largest scaled row violation of `problem` is smallest.  A draw whose ankle dynamics is
+    singular somewhere (α crosses zero) has rows of 1e3 and more and leads IPOPT nowhere; the
+    screen keeps the draws near a well-posed gait.  Returns (x (K, n) physical, score (K,))."""
+    from .fast import chunked_vmap
+
+    def score(key):
+        x = space.to_physical(space.random_start(key, spread))
+        d = problem.evaluate(x)
+        h = jnp.concatenate([jnp.ravel(v) for v in d["h"].values()])
+        g = jnp.concatenate([jnp.ravel(v) for v in d["g"].values()])
+        worst = jnp.maximum(jnp.max(jnp.abs(h)), jnp.max(jnp.maximum(g, 0.0)))
+        return x, jnp.where(jnp.isfinite(worst), worst, jnp.inf)
+
+    k = keys.shape[0]
+    sub = jax.vmap(lambda key: jax.vmap(lambda j: jax.random.fold_in(key, j))(jnp.arange(draws)))(keys)
+    xs, sc = jax.jit(chunked_vmap(score, chunk))(sub.reshape(k * draws, *keys.shape[1:]))
+    xs = np.asarray(xs).reshape(k, draws, -1)
+    sc = np.asarray(sc).reshape(k, draws)
+    best = np.argmin(sc, axis=1)
+    return xs[np.arange(k), best], sc[np.arange(k), best]
 
 
 # ---------------------------------------------------------------------------- stage 2
@@ -299,6 +340,120 @@ def rank_and_save(space, records, save_dir, save: int, metadata: dict) -> tuple[
     return distinct, saved
 
 
+def _solve_al(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
+    """Stages 1–3 of the AL method: Adam warm start, batched AL, IPOPT/SLSQP polish of the most
+    promising members.  Returns (polish records, their start indices, solver status names of
+    every start, failures, solver_converged)."""
+    starts = keys.shape[0]
+    z = warm_starts(space, keys, kind, margins, params, settings, t0)
+    timings["warm_start_s"] = time.perf_counter() - t0
+    imposed = tightened(margins)
+    relaxed = relaxed_space(space)
+    problem = make_constraints(
+        relaxed, kind, True, imposed, params, settings.nodes, invariance=relaxed is not space
+    )
+    t1 = time.perf_counter()
+    state = constrained_solve(problem, z, settings.al, t0, checkpoint, resume, identity)
+    timings["constrained_solve_s"] = time.perf_counter() - t1
+    names = problem.h_names + problem.g_names
+    status = np.asarray(state.status)
+    t2 = time.perf_counter()
+    order = _order(state)[: min(settings.polish, starts)]
+    order = order[np.asarray(state.feasibility)[order] <= settings.polish_from]
+    fine = make_constraints(space, kind, True, imposed, params, settings.polish_nodes)
+    if settings.polisher not in ("ipopt", "slsqp"):
+        raise ValueError(f"`settings.polisher` must be 'ipopt' or 'slsqp', got {settings.polisher!r}")
+    cls = IpoptPolisher if settings.polisher == "ipopt" else SlsqpPolisher
+    polisher = cls(fine, settings.polish_tol, settings.polish_iterations)
+    x_al = np.asarray(jax.vmap(space.to_physical)(to_space(relaxed, space, state.z)))
+    pol = []
+    for n_done, i in enumerate(order):
+        pol.append(polisher.run(x_al[i]))
+        if (n_done + 1) % 16 == 0:
+            _log(t0, f"polished {n_done + 1}/{len(order)}: converged {sum(p['success'] for p in pol)}")
+    timings["polish_s"] = time.perf_counter() - t2
+    status_names = [ALStatus(int(v)).name.lower() for v in status]
+    failures = [
+        dict(start=int(i), status=status_names[i], binding=names[int(state.binding[i])],
+             feasibility=float(state.feasibility[i]))
+        for i in range(starts) if status[i] != ALStatus.CONVERGED
+    ]  # fmt: skip
+    return pol, [int(i) for i in order], status_names, failures, int(np.sum(status == ALStatus.CONVERGED))
+
+
+def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
+    """Stages 1–3 of the IPOPT method: screened random starts (:func:`screened_starts`), then
+    every start by IPOPT, rows then cost (:func:`.pool.solve_starts`, worker processes).
+    Returns what :func:`_solve_al` does."""
+    from .pool import ProblemSpec, solve_starts
+
+    imposed = tightened(margins)
+    coarse = make_constraints(space, kind, True, imposed, params, settings.ipopt_nodes)
+    xs, score = screened_starts(space, coarse, keys, settings.draws, settings.spread)
+    timings["screen_s"] = time.perf_counter() - t0
+    _log(
+        t0,
+        f"screened {settings.draws} draws a start: median largest violation of the kept draws "
+        f"{np.median(score):.3g}",
+    )
+    spec = ProblemSpec(
+        space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
+        kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, 1e-8,
+        settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
+    )  # fmt: skip
+    workers = settings.workers
+    if spec.space().describe() != space.describe():
+        workers = 1  # a space the workers cannot rebuild from the spec: solve it here
+        spec = dataclasses.replace(spec, space_object=space)
+    t1 = time.perf_counter()
+    pol = solve_starts(spec, xs, workers, checkpoint, resume, identity, lambda m: _log(t0, m))
+    timings["solve_s"] = time.perf_counter() - t1
+    status_names = ["converged" if r["success"] else "failed" for r in pol]
+    failures = [
+        dict(start=i, status=f"failed in the {r['phase']} phase ({r['message']})", binding=r["binding"],
+             feasibility=float(r["violation"]))
+        for i, r in enumerate(pol) if not r["success"]
+    ]  # fmt: skip
+    return pol, list(range(len(pol))), status_names, failures, sum(r["success"] for r in pol)
+
+
+def _verify_records(space, pol, order, status_names, margins, params, nodes) -> list[dict]:
+    """Stage 4: the simulator of record on every polished start that satisfies its rows, and
+    the margins it measures (:func:`confirmed`)."""
+    ok = [j for j, r in enumerate(pol) if r["success"]]
+    if not ok:
+        return []
+    z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([pol[j]["x"] for j in ok])))
+    met = verify(space, z_ok, params, nodes=nodes)
+    skip = ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
+    records = []
+    for jj, j in enumerate(ok):
+        mj = metrics.metrics_to_json({k: met[k][jj] for k in met if k not in skip})
+        ach = simulator_margins(met, jj, params)
+        good, why = confirmed(ach, margins, bool(met["realisable"][jj]))
+        records.append(
+            dict(
+                start=int(order[j]),
+                solver_status=status_names[order[j]],
+                cost=float(pol[j]["f"]),
+                feasible=bool(met["feasible"][jj]),
+                realisable=bool(met["realisable"][jj]),
+                confirmed=good,
+                rejected_by=why,
+                binding=pol[j]["binding"],
+                margins=ach,
+                metrics=mj,
+                gait=dict(
+                    points=np.asarray(met["points"][jj]).tolist(),
+                    thetadot0=float(met["thetadot0"][jj]),
+                    theta_e1=float(met["theta_e1"][jj]),
+                    theta_e3=float(met["theta_e3"][jj]),
+                ),
+            )
+        )
+    return records
+
+
 def constrained_design(
     space: DesignSpace,
     kind="energy",
@@ -315,7 +470,7 @@ def constrained_design(
 ) -> dict:
     """The constrained search (module docstring), all stages; returns a JSON-able dict with
     ``counts`` (starts, solver_converged, polished, polish_converged, feasible, realisable — the
-    simulator-confirmed gaits with the requested margins —, distinct), ``timings``, ``results``
+    simulator-confirmed gaits with the requested margins, distinct —), ``timings``, ``results``
     (the distinct confirmed gaits by cost, each with metrics and ``margins``), ``failures``
     (status and binding row of every start that the solver did not converge), ``saved``.
 
@@ -332,81 +487,25 @@ def constrained_design(
     t0 = time.perf_counter()
     timings = {}
     keys = jax.random.split(jax.random.PRNGKey(seed), int(starts))
-    z = warm_starts(space, keys, kind, margins, params, settings, t0)
-    timings["warm_start_s"] = time.perf_counter() - t0
-
-    imposed = tightened(margins)
-    relaxed = relaxed_space(space)
-    problem = make_constraints(
-        relaxed, kind, True, imposed, params, settings.nodes, invariance=relaxed is not space
-    )
     identity = json.dumps(
         dict(space=space.describe(), kind=str(kind), margins=dataclasses.asdict(margins), seed=seed, starts=int(starts),
              settings=dataclasses.asdict(settings)), sort_keys=True, default=str,
     )  # fmt: skip
-    t1 = time.perf_counter()
-    state = constrained_solve(problem, z, settings.al, t0, checkpoint, resume, identity)
-    timings["constrained_solve_s"] = time.perf_counter() - t1
-    names = problem.h_names + problem.g_names
-    status = np.asarray(state.status)
+    solve = _solve_ipopt if settings.method == "ipopt" else _solve_al
+    pol, order, status_names, failures, converged = solve(
+        space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings
+    )
+    n_ok = sum(r["success"] for r in pol)
+    _log(t0, f"solved: {n_ok} of {len(pol)} satisfy every row to {settings.polish_tol:g}")
 
-    # Polish the most promising members with SLSQP on the exact rows (more nodes).
-    t2 = time.perf_counter()
-    order = _order(state)[: min(settings.polish, int(starts))]
-    order = order[np.asarray(state.feasibility)[order] <= settings.polish_from]
-    fine = make_constraints(space, kind, True, imposed, params, settings.polish_nodes)
-    if settings.polisher not in ("ipopt", "slsqp"):
-        raise ValueError(f"`settings.polisher` must be 'ipopt' or 'slsqp', got {settings.polisher!r}")
-    cls = IpoptPolisher if settings.polisher == "ipopt" else SlsqpPolisher
-    polisher = cls(fine, settings.polish_tol, settings.polish_iterations)
-    x_al = np.asarray(jax.vmap(space.to_physical)(to_space(relaxed, space, state.z)))
-    pol = []
-    for n_done, i in enumerate(order):
-        r = polisher.run(x_al[i])
-        pol.append(r)
-        if (n_done + 1) % 16 == 0:
-            _log(t0, f"polished {n_done + 1}/{len(order)}: converged {sum(p['success'] for p in pol)}")
-    timings["polish_s"] = time.perf_counter() - t2
-    ok = [j for j, r in enumerate(pol) if r["success"]]
-    _log(t0, f"polish: {len(ok)} of {len(order)} satisfy every row to {settings.polish_tol:g}")
-
-    # Verify with the simulator of record.
     t3 = time.perf_counter()
-    records = []
-    if ok:
-        z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([pol[j]["x"] for j in ok])))
-        met = verify(space, z_ok, params, nodes=settings.polish_nodes)
-        for jj, j in enumerate(ok):
-            mj = metrics.metrics_to_json(
-                {
-                    k: met[k][jj]
-                    for k in met
-                    if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
-                }
-            )
-            ach = simulator_margins(met, jj, params)
-            good, why = confirmed(ach, margins, bool(met["realisable"][jj]))
-            records.append(
-                dict(
-                    start=int(order[j]),
-                    solver_status=ALStatus(int(status[order[j]])).name.lower(),
-                    cost=float(pol[j]["f"]),
-                    feasible=bool(met["feasible"][jj]),
-                    realisable=bool(met["realisable"][jj]),
-                    confirmed=good,
-                    rejected_by=why,
-                    binding=pol[j]["binding"],
-                    margins=ach,
-                    metrics=mj,
-                    gait=dict(
-                        points=np.asarray(met["points"][jj]).tolist(),
-                        thetadot0=float(met["thetadot0"][jj]),
-                        theta_e1=float(met["theta_e1"][jj]),
-                        theta_e3=float(met["theta_e3"][jj]),
-                    ),
-                )
-            )
+    records = _verify_records(space, pol, order, status_names, margins, params, settings.polish_nodes)
     timings["verify_s"] = time.perf_counter() - t3
+    solver = (
+        f"IPOPT from screened random starts ({settings.draws} draws a start)"
+        if settings.method == "ipopt"
+        else f"PHR augmented Lagrangian (batched) + {settings.polisher} polish"
+    )
     metadata = dict(
         space=space.describe(),
         objective=str(kind),
@@ -414,20 +513,15 @@ def constrained_design(
         margins_requested=dataclasses.asdict(margins),
         command=command,
         verified_with="simulate_reduced rtol=atol=1e-12",
-        solver=f"PHR augmented Lagrangian (batched) + {settings.polisher} polish",
+        solver=solver,
     )
     distinct, saved = rank_and_save(space, records, save_dir, save, metadata)
     timings["total_s"] = time.perf_counter() - t0
-    failures = [
-        dict(start=int(i), status=ALStatus(int(status[i])).name.lower(), binding=names[int(state.binding[i])],
-             feasibility=float(state.feasibility[i]))
-        for i in range(int(starts)) if status[i] != ALStatus.CONVERGED
-    ]  # fmt: skip
     counts = dict(
         starts=int(starts),
-        solver_converged=int(np.sum(status == ALStatus.CONVERGED)),
+        solver_converged=int(converged),
         polished=len(order),
-        polish_converged=len(ok),
+        polish_converged=n_ok,
         feasible=sum(r["feasible"] for r in records),
         realisable=len(distinct),
         realisable_with_duplicates=sum(r["confirmed"] for r in records),
@@ -441,8 +535,10 @@ def constrained_design(
         objective=kind if isinstance(kind, str | dict) else str(kind),
         seed=seed,
         margins=dataclasses.asdict(margins),
-        margins_imposed=dataclasses.asdict(imposed),
+        margins_imposed=dataclasses.asdict(tightened(margins)),
         settings=dataclasses.asdict(settings),
+        method=settings.method,
+        solver=solver,
         devices=[str(d) for d in jax.devices()],
         counts=counts,
         timings=timings,

@@ -69,7 +69,7 @@ STEP_LENGTHS = {"small": 0.0211, "medium": 0.0636, "long": 0.0925}
 # Joint boxes [rad] for control points of phases 1–2 (hind leg in stance, q2..q5); phases 3–4
 # use the relabelled box (q ↦ −reverse(q)).  Wide enough to hold every published gait.
 _JOINT_BOX_12 = np.array([[-2.8, -0.3], [-1.8, 0.6], [-1.8, 0.6], [-2.8, 0.2]])
-_CONFIG_HALF_WIDTH = 0.35  # box half-width [rad] of a free start / front-impact configuration
+_CONFIG_HALF_WIDTH = 0.7  # box half-width [rad] of a free start / front-impact configuration (0.35 held no gait with lift-off 0.01 m/s)
 _THETADOT0_BOX = (0.5, 6.0)
 _THETA_E1_BOX = (2.3, 3.1)
 _THETA_E3_BOX = (0.05, 0.95)

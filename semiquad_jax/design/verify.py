@@ -49,9 +49,15 @@ def verify(
     """
     params = RobotParams() if params is None else params
     config = verify_config(space.impact) if config is None else config
+    zs = jnp.atleast_2d(jnp.asarray(zs))
+    k = zs.shape[0]
+    # Batches padded to a power of two (the last member repeated): a search verifies a different
+    # number of gaits each time, and one compile per bucket serves them all (persistent cache).
+    bucket = 1 << max(0, (k - 1).bit_length())
+    zs = jnp.concatenate([zs, jnp.repeat(zs[-1:], bucket - k, axis=0)])
     pts, td0, e1, e3 = _gait_batch(space, zs, params, nodes)
     if thetadot0 is not None:
-        td0 = jnp.asarray(thetadot0)
+        td0 = jnp.concatenate([jnp.asarray(thetadot0, dtype=td0.dtype).reshape(-1), td0[k:]])
     rules = space.rules
 
     def member(p, t, a, b):
@@ -93,7 +99,7 @@ def verify(
     met["theta_e1"] = np.asarray(e1)
     met["theta_e3"] = np.asarray(e3)
     met["secant_steps_used"] = used
-    return met
+    return {key: np.asarray(v)[:k] for key, v in met.items()}
 
 
 def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None = None) -> tuple[Gait, dict]:

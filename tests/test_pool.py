@@ -1,0 +1,97 @@
+"""The IPOPT method of the constrained search: screened random starts keep the best of their
+draws (checked against an independent evaluation of every draw), the per-start pool writes and
+resumes its checkpoint, and two worker processes give the same records as one."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from semiquad_jax.design import pool
+from semiquad_jax.design.constraints import Margins, make_constraints
+from semiquad_jax.design.multistart import CheckpointError
+from semiquad_jax.design.search import screened_starts
+from semiquad_jax.design.space import DesignSpace
+
+SPACE = DesignSpace(3, 0.0636, "rigid")
+
+
+def test_screened_starts_keep_the_draw_nearest_to_feasible():
+    problem = make_constraints(SPACE, "energy", True, Margins(lift_off=0.01), nodes=9)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    xs, score = screened_starts(SPACE, problem, keys, draws=4)
+    assert xs.shape == (3, len(SPACE.lower)) and score.shape == (3,)
+    rows = jax.jit(lambda x: problem.evaluate(x))
+    for i in range(3):
+        worst = []
+        for j in range(4):
+            x = SPACE.to_physical(SPACE.random_start(jax.random.fold_in(keys[i], j)))
+            d = rows(x)
+            h = np.concatenate([np.ravel(v) for v in d["h"].values()])
+            g = np.concatenate([np.ravel(v) for v in d["g"].values()])
+            worst.append(max(np.max(np.abs(h)), np.max(np.maximum(g, 0.0))))
+        j = int(np.argmin(worst))
+        assert score[i] == pytest.approx(worst[j], rel=1e-9)
+        np.testing.assert_allclose(
+            xs[i], SPACE.to_physical(SPACE.random_start(jax.random.fold_in(keys[i], j)))
+        )
+        assert score[i] <= min(worst) + 1e-12
+
+
+class _FakeSolver:
+    calls: list = []
+
+    def __init__(self, spec):
+        self.spec = spec
+
+    def __call__(self, x0):
+        _FakeSolver.calls.append(float(x0[1]))
+        x = np.asarray(x0, dtype=float) * 2.0
+        ok = bool(x0[1] > 0)
+        return dict(x=x, f=float(x.sum()), violation=0.0 if ok else 1.0, binding="torque", success=ok,
+                    phase="rows", iterations=3, message="fake", wall_s=0.0)  # fmt: skip
+
+
+def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
+    monkeypatch.setattr(pool, "StartSolver", _FakeSolver)
+    _FakeSolver.calls = []
+    spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {})
+    xs = np.array([[0.0, 1.0, 2.0], [0.0, -1.0, 3.0], [0.0, 2.0, 4.0]])
+    ck = tmp_path / "ck.jsonl"
+    first = pool.solve_starts(spec, xs, workers=1, checkpoint=ck, identity="run A", log=lambda m: None)
+    assert _FakeSolver.calls == [1.0, -1.0, 2.0]
+    assert [r["success"] for r in first] == [True, False, True]
+    lines = ck.read_text().splitlines()
+    assert json.loads(lines[0]) == {"identity": "run A"} and len(lines) == 4
+    # Interrupted after two starts (the third line cut short): resume solves only the third.
+    ck.write_text("\n".join(lines[:3]) + "\n" + lines[3][:20])
+    _FakeSolver.calls = []
+    again = pool.solve_starts(
+        spec, xs, workers=1, checkpoint=ck, resume=True, identity="run A", log=lambda m: None
+    )
+    assert _FakeSolver.calls == [2.0]
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a["x"], b["x"])
+        assert a["success"] == b["success"] and a["f"] == b["f"]
+    with pytest.raises(CheckpointError, match="another run"):
+        pool.solve_starts(
+            spec, xs, workers=1, checkpoint=ck, resume=True, identity="run B", log=lambda m: None
+        )
+    with pytest.raises(ValueError, match="`workers`"):
+        pool.solve_starts(spec, xs, workers=0)
+
+
+def test_two_worker_processes_return_every_record_in_order():
+    """The pool's processes (spawned, each building its solver once from the spec) give the
+    records that one process does, in the order of the starts."""
+    spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_FakeSolver")
+    xs = np.stack([np.array([0.0, v, 1.0]) for v in (1.0, -2.0, 3.0, 0.5, -1.0)])
+    one = pool.solve_starts(spec, xs, workers=1, log=lambda m: None)
+    two = pool.solve_starts(spec, xs, workers=2, log=lambda m: None)
+    for a, b, x in zip(one, two, xs, strict=True):
+        np.testing.assert_array_equal(b["x"], 2.0 * x)
+        np.testing.assert_array_equal(a["x"], b["x"])
+        assert a["success"] == b["success"] == bool(x[1] > 0)
