@@ -1,4 +1,13 @@
-"""The constrained gait search, in stages with one job each (DESIGN.md §12):
+"""The constrained gait search, in stages with one job each (DESIGN.md §12).
+
+Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
+
+1. **starts** (:func:`screened_starts`): each start the best of ``draws`` random draws of the
+   space, by its largest scaled row violation (batched on the fast path);
+2. **solve** (:mod:`.pool`): IPOPT on every start, the rows on ``ipopt_nodes`` nodes, then rows
+   and cost on ``polish_nodes``, in worker processes, a checkpoint line per start.
+
+Method ``"al"`` (:func:`_solve_al`):
 
 1. **starts** (:func:`warm_starts`): K random starts of the space without the closing-impact
    rule (:func:`relaxed_space`); a few Adam steps on the penalty objective
@@ -10,9 +19,12 @@
    :func:`.warmstart.to_space`, where the polish runs), all starts at once
    under jit(vmap), sharded over the JAX devices, with a checkpoint after every outer iteration
    and progress on stderr;
-3. **polish** (:class:`.polish.IpoptPolisher`, or SLSQP): IPOPT with exact Jacobians on the best K members;
-4. **verify**: the simulator of record (:func:`.verify.verify`, rtol 1e-12) and the margins
-   it measures (:func:`confirmed`);
+3. **polish** (:class:`.polish.IpoptPolisher`, or SLSQP): IPOPT with exact Jacobians on the best K members.
+
+Then, for both:
+
+4. **verify** (:func:`_verify_records`): the simulator of record (:func:`.verify.verify`, rtol
+   1e-12) and the margins it measures (:func:`confirmed`);
 5. **rank and save** (:func:`rank_and_save`): distinct confirmed gaits by cost, each saved with
    its achieved margins.
 
