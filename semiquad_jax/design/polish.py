@@ -86,23 +86,13 @@ class SlsqpPolisher:
         """Two phases from x0: the rows alone (cost weight 0: a feasibility problem, which the
         solver settles far more reliably), then, if that succeeded and `optimise`, the cost too
         from there; the second result is kept where it is feasible, else the first."""
-        self.cost_weight, self._cache_x = 0.0, None
-        first = self._solve(x0)
-        self.cost_weight, self._cache_x = 1.0, None
-        if not first["success"]:
-            first["f"] = float(self._eval(first["x"])[0])
-            first["phase"] = "feasibility"
+        first = self.solve(x0, cost=False)
+        if not first["success"] or not optimise:
             return first
-        if not optimise:
-            first["f"] = float(self._eval(first["x"])[0])
-            first["phase"] = "feasibility"
-            return first
-        second = self._solve(first["x"])
-        second["phase"] = "optimality"
+        second = self.solve(first["x"], cost=True)
         if second["success"]:
             second["iterations"] += first["iterations"]
             return second
-        first["f"] = float(self._eval(first["x"])[0])
         first["phase"] = "feasibility (the cost phase lost feasibility)"
         return first
 

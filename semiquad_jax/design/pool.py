@@ -54,8 +54,6 @@ class ProblemSpec:
         import importlib
 
         module, _, name = self.solver.partition(":")
-        if self.solver == ProblemSpec.solver:
-            return StartSolver  # this module's own (a test may substitute the name)
         return getattr(importlib.import_module(module), name)
 
     def space(self):

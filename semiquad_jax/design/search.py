@@ -413,12 +413,11 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
         kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, 1e-8,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
     )  # fmt: skip
-    workers = settings.workers
     if spec.space().describe() != space.describe():
-        workers = 1  # a space the workers cannot rebuild from the spec: solve it here
+        # A space the workers cannot rebuild from the spec: solved in this process (solve_starts).
         spec = dataclasses.replace(spec, space_object=space)
     t1 = time.perf_counter()
-    pol = solve_starts(spec, xs, workers, checkpoint, resume, identity, lambda m: _log(t0, m))
+    pol = solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, lambda m: _log(t0, m))
     timings["solve_s"] = time.perf_counter() - t1
     status_names = ["converged" if r["success"] else "failed" for r in pol]
     failures = [
