@@ -129,6 +129,41 @@ def test_slsqp_polish_on_a_tiny_problem():
     assert far["success"] or far["binding"] in ("circle", "positive")
 
 
+@pytest.mark.parametrize("cls", ["slsqp", "ipopt"])
+def test_nearest_feasible_point_on_a_tiny_problem(cls):
+    """`nearest`: the feasible point nearest to the start (the box widths are equal here, so the
+    Euclidean projection onto the circle's arc a ≥ 0), reported with the design cost a + b."""
+    from semiquad_jax.design.polish import IpoptPolisher
+
+    problem = _tiny_constrained_problem()
+    pol = SlsqpPolisher(problem, tol=1e-9) if cls == "slsqp" else IpoptPolisher(problem, tol=1e-9)
+    start = np.array([0.5, 1.5, 0.5])
+    res = pol.solve(start, cost=False, nearest=True)
+    assert res["success"], res
+    expected = np.sqrt(2.0) * start[1:] / np.linalg.norm(start[1:])
+    np.testing.assert_allclose(res["x"][1:], expected, atol=1e-6)
+    assert res["f"] == pytest.approx(expected.sum(), abs=1e-6)
+    # Afterwards the polisher minimises the design cost again.
+    assert pol.solve(start, cost=True)["x"][1] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_ipopt_gives_up_a_start_by_its_schedule():
+    """A start still violating its rows by more than v at iteration k stops there, named so."""
+    from semiquad_jax.design.polish import IpoptPolisher
+
+    problem = _tiny_constrained_problem()
+    pol = IpoptPolisher(problem, tol=1e-9, give_up=((2, 1e-3),))
+    res = pol.solve([0.5, 3.0, 3.0], cost=False)
+    assert not res["success"]
+    assert res["message"].startswith("given up at iteration 2 (violation ")
+    assert len(pol.history) == 3 and pol.history[-1] > 1e-3
+    # Without the schedule the same start converges.
+    free = IpoptPolisher(problem, tol=1e-9, share=pol)
+    assert free.solve([0.5, 3.0, 3.0], cost=False)["success"]
+    with pytest.raises(ValueError, match="same problem"):
+        SlsqpPolisher(_tiny_constrained_problem(), share=pol)
+
+
 # ---------------------------------------------------------------------------- the design rows
 @pytest.fixture(scope="module")
 def realisable_gait():
@@ -335,3 +370,9 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert cli.main(argv[:-2] + ["--friction-margin", "0.9", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--friction-margin" in err and len(err.splitlines()) == 1
+    # Without --torque-margin the design keeps the default path's room for a controller.
+    from semiquad_jax.design.cli import DEFAULT_TORQUE_MARGIN
+
+    no_torque = [a for a in argv if a not in ("--torque-margin", "0.05")]
+    assert cli.main(no_torque) == 0
+    assert calls[-1][1].torque == DEFAULT_TORQUE_MARGIN == 0.15

@@ -31,6 +31,10 @@ import numpy as np
 
 __all__ = ["register", "cmd_design"]
 
+# The torque margin when --torque-margin is not given (34 N m of the 40): the default path
+# (design, control, closed loop at +-0.1 rad/s) needs room for the feedback.
+DEFAULT_TORQUE_MARGIN = 0.15
+
 _OBJECTIVES = {
     "energy": "energy",
     "speed": "speed",
@@ -60,7 +64,9 @@ def register(sub) -> None:
         "--torque-margin",
         type=float,
         default=None,
-        help="fraction of the 40 N m limit kept free for a controller, in [0, 0.9] (default 0.02)",
+        help="fraction of the 40 N m limit kept free for a controller, in [0, 0.9] (default "
+        f"{DEFAULT_TORQUE_MARGIN}: a gait at the limit leaves the controller nothing, and its "
+        "closed loop falls at a 0.1 rad/s error)",
     )
     p.add_argument(
         "--lift-off-margin",
@@ -193,6 +199,7 @@ def _margins(args):
         joint_height=("--joint-height-margin", args.joint_height_margin),
     )
     given = {k: v for k, (_, v) in flags.items() if v is not None}
+    given.setdefault("torque", DEFAULT_TORQUE_MARGIN)
     for key, (flag, value) in flags.items():
         if value is None:
             continue

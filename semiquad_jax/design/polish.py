@@ -21,6 +21,11 @@ from .constraints import ConstrainedProblem
 __all__ = ["SlsqpPolisher", "IpoptPolisher", "polish_slsqp"]
 
 
+def _clean(a, fill):
+    """`a` with its non-finite entries replaced by `fill`."""
+    return np.where(np.isfinite(a), a, fill)
+
+
 class SlsqpPolisher:
     """Jitted value/Jacobian functions of a problem, and :meth:`run` on one start.
 
@@ -30,7 +35,7 @@ class SlsqpPolisher:
         max_iter: SLSQP iterations.
     """
 
-    def __init__(self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 200):
+    def __init__(self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 200, share=None):
         if tol <= 0:
             raise ValueError(f"`tol` must be > 0, got {tol}")
         if max_iter < 1:
@@ -42,10 +47,17 @@ class SlsqpPolisher:
             flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
             return d["f"], flat(d["h"]), flat(d["g"])
 
-        self._rows = jax.jit(rows)
-        self._jac = jax.jit(jax.jacfwd(rows))
-        self._cache_x = None
+        if share is not None:  # another polisher of the same problem: its compiled functions
+            if share.problem is not problem:
+                raise ValueError("`share` must be a polisher of the same problem")
+            self._rows, self._jac = share._rows, share._jac
+        else:
+            self._rows = jax.jit(rows)
+            self._jac = jax.jit(jax.jacfwd(rows))
+        self._cache_x = self._vx = None
         self.cost_weight = 1.0
+        self._anchor = None  # with a point here, the cost is ½‖(x − anchor)/width‖² (`nearest`)
+        self._width = np.maximum(problem.upper - problem.lower, 1e-12)
         self.set_margins(problem.margins)
 
     def set_margins(self, margins) -> None:
@@ -53,29 +65,43 @@ class SlsqpPolisher:
         from .constraints import margin_vector
 
         self._mv = None if margins is None else margin_vector(margins)
-        self._cache_x = None
+        self._reset()
+
+    def _values(self, x):
+        """(w·f, h, g) at x: non-finite entries replaced by large values; cached for the last x."""
+        if self._vx is None or not np.array_equal(self._vx, x):
+            vals = jax.device_get(self._rows(jnp.asarray(x), self._mv))
+            w = self.cost_weight
+            f = w * float(_clean(vals[0], 1e6))
+            if self._anchor is not None:
+                f = 0.5 * float(np.sum(((x - self._anchor) / self._width) ** 2))
+            self._vcache = (f, _clean(vals[1], 1e3), _clean(vals[2], 1e3))
+            self._vx = np.array(x)
+        return self._vcache
+
+    def _jacobians(self, x):
+        """(w·∇f, ∂h/∂x, ∂g/∂x) at x (non-finite entries 0); cached for the last x.  Kept apart
+        from :meth:`_values`: a line search asks for values at trial points it rejects."""
+        if self._cache_x is None or not np.array_equal(self._cache_x, x):
+            jacs = jax.device_get(self._jac(jnp.asarray(x), self._mv))
+            w = self.cost_weight
+            grad = w * _clean(jacs[0], 0.0)
+            if self._anchor is not None:
+                grad = (x - self._anchor) / self._width**2
+            self._jcache = (grad, _clean(jacs[1], 0.0), _clean(jacs[2], 0.0))
+            self._cache_x = np.array(x)
+        return self._jcache
 
     def _eval(self, x):
-        if self._cache_x is None or not np.array_equal(self._cache_x, x):
-            xj = jnp.asarray(x)
-            vals = jax.device_get(self._rows(xj, self._mv))
-            jacs = jax.device_get(self._jac(xj, self._mv))
-            clean = lambda a, fill: np.where(np.isfinite(a), a, fill)  # noqa: E731
-            w = self.cost_weight
-            self._cache = (
-                w * float(clean(vals[0], 1e6)),
-                clean(vals[1], 1e3),
-                clean(vals[2], 1e3),
-                w * clean(jacs[0], 0.0),
-                clean(jacs[1], 0.0),
-                clean(jacs[2], 0.0),
-            )
-            self._cache_x = np.array(x)
-        return self._cache
+        """Values and Jacobians at x: (w·f, h, g, w·∇f, ∂h/∂x, ∂g/∂x)."""
+        return self._values(x) + self._jacobians(x)
+
+    def _reset(self) -> None:
+        self._cache_x = self._vx = None
 
     def violation(self, x) -> tuple[float, str]:
         """Largest scaled violation max(‖h‖∞, max g₊) at x and the name of its row."""
-        _, h, g, *_ = self._eval(np.asarray(x, dtype=float))
+        _, h, g = self._values(np.asarray(x, dtype=float))
         vh = np.abs(h)
         vg = np.maximum(g, 0.0)
         if vh.size and vh.max() >= (vg.max() if vg.size else 0.0):
@@ -96,19 +122,30 @@ class SlsqpPolisher:
         first["phase"] = "feasibility (the cost phase lost feasibility)"
         return first
 
-    def solve(self, x0, cost: bool = True) -> dict:
-        """One solve from x0: rows and cost (`cost`), or the rows alone; the record's ``f`` is
-        the cost either way."""
-        self.cost_weight, self._cache_x = (1.0 if cost else 0.0), None
-        rec = self._solve(x0)
-        self.cost_weight, self._cache_x = 1.0, None
-        rec["f"] = float(self._eval(rec["x"])[0])
-        rec["phase"] = "optimality" if cost else "feasibility"
+    def solve(self, x0, cost: bool = True, nearest: bool = False, max_iter: int | None = None) -> dict:
+        """One solve from x0: rows and cost (`cost`), the rows alone, or (`nearest`) the
+        feasible point nearest to x0 (cost ½‖(x − x0)/width‖², width the box: a projection that
+        keeps what an optimality phase gained, where the rows alone would drift to the middle
+        of the feasible set); at most `max_iter` iterations (default: the polisher's).  The
+        record's ``f`` is the design cost either way."""
+        self.cost_weight = 1.0 if cost else 0.0
+        self._anchor = (
+            np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper) if nearest else None
+        )
+        self._reset()
+        try:
+            rec = self._solve(x0, self.max_iter if max_iter is None else int(max_iter))
+        finally:
+            self.cost_weight, self._anchor = 1.0, None
+            self._reset()
+        rec["f"] = float(self._values(rec["x"])[0])
+        rec["phase"] = "nearest feasible point" if nearest else ("optimality" if cost else "feasibility")
         return rec
 
-    def _solve(self, x0) -> dict:
-        """SLSQP from x0 (physical). Returns x, f, violation, binding (the row with the largest
-        violation, or the most nearly active inequality when feasible), success, iterations, message."""
+    def _solve(self, x0, max_iter: int) -> dict:
+        """SLSQP from x0 (physical), at most `max_iter` iterations. Returns x, f, violation,
+        binding (the row with the largest violation, or the most nearly active inequality when
+        feasible), success, iterations, message."""
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
         fixed = x0[0]
 
@@ -116,17 +153,18 @@ class SlsqpPolisher:
             return np.concatenate([[fixed], y])
 
         def fun(y):
-            c = self._eval(full(y))
-            return c[0], c[3][1:]
+            return self._values(full(y))[0], self._jacobians(full(y))[0][1:]
 
         cons = [
             dict(
-                type="eq", fun=lambda y: self._eval(full(y))[1], jac=lambda y: self._eval(full(y))[4][:, 1:]
+                type="eq",
+                fun=lambda y: self._values(full(y))[1],
+                jac=lambda y: self._jacobians(full(y))[1][:, 1:],
             ),
             dict(
                 type="ineq",
-                fun=lambda y: -self._eval(full(y))[2],
-                jac=lambda y: -self._eval(full(y))[5][:, 1:],
+                fun=lambda y: -self._values(full(y))[2],
+                jac=lambda y: -self._jacobians(full(y))[2][:, 1:],
             ),
         ]
         bounds = list(zip(self.problem.lower[1:], self.problem.upper[1:], strict=True))
@@ -140,7 +178,7 @@ class SlsqpPolisher:
                 method="SLSQP",
                 bounds=bounds,
                 constraints=cons,
-                options=dict(maxiter=self.max_iter, ftol=1e-10),
+                options=dict(maxiter=max_iter, ftol=1e-10),
             )
         x = full(np.clip(res.x, self.problem.lower[1:], self.problem.upper[1:]))
         return self._result(x, int(res.nit), str(res.message), t0)
@@ -148,7 +186,7 @@ class SlsqpPolisher:
     def _result(self, x, iterations: int, message: str, t0: float) -> dict:
         """The polish record of a solver's end point `x` (shared by every polisher)."""
         viol, name = self.violation(x)
-        f, _, g, *_ = self._eval(x)
+        f, _, g = self._values(x)
         if viol <= self.tol:
             name = self.problem.g_names[int(np.argmax(g))] if g.size else ""
         return dict(
@@ -174,9 +212,17 @@ class IpoptPolisher(SlsqpPolisher):
     exact JAX Jacobians through casadi callbacks: a filter line search that, unlike SLSQP's merit
     function, copes with starts whose rows are far from satisfied."""
 
-    def __init__(self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 300):
-        super().__init__(problem, tol, max_iter)
+    def __init__(
+        self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 300, give_up=(), share=None
+    ):
+        super().__init__(problem, tol, max_iter, share)
         import casadi as ca
+
+        # (iteration, violation) pairs: a solve stops (status "given_up") at the first iteration
+        # >= k whose largest scaled violation still exceeds v (starts that lead nowhere, cut
+        # early instead of at max_iter).
+        self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
+        self.history: list[float] = []  # the largest scaled violation of each iteration, last solve
 
         self._ca = ca
         n = len(problem.lower)
@@ -206,12 +252,13 @@ class IpoptPolisher(SlsqpPolisher):
                 )
 
             def eval(self, arg):
-                c = owner._eval(np.asarray(arg[0], dtype=float).ravel())
+                x = np.asarray(arg[0], dtype=float).ravel()
                 if self.which == "f":
-                    return [c[0]]
+                    return [owner._values(x)[0]]
                 if self.which == "g":
-                    return [np.concatenate([c[1], c[2]])]
-                return [np.vstack([c[4], c[5]]) if self.rows > 1 else np.atleast_2d(c[3])]
+                    return [np.concatenate(owner._values(x)[1:])]
+                c = owner._jacobians(x)
+                return [np.vstack([c[1], c[2]]) if self.rows > 1 else np.atleast_2d(c[0])]
 
             def has_jacobian(self):
                 return self.jac_fn is not None
@@ -223,36 +270,90 @@ class IpoptPolisher(SlsqpPolisher):
         self._jg = _Fn("jg", "jac", nh + ng)
         self._f = _Fn("f", "f", 1, self._jf)
         self._g = _Fn("g", "g", nh + ng, self._jg)
+
+        class _Progress(ca.Callback):
+            """IPOPT's iteration callback: records the violation, asks to stop per `give_up`."""
+
+            def __init__(self):
+                ca.Callback.__init__(self)
+                self.construct("progress", {})
+
+            def get_n_in(self):
+                return ca.nlpsol_n_out()
+
+            def get_n_out(self):
+                return 1
+
+            def get_name_in(self, i):
+                return ca.nlpsol_out(i)
+
+            def get_name_out(self, i):
+                return "ret"
+
+            def get_sparsity_in(self, i):
+                name = ca.nlpsol_out(i)
+                if name == "f":
+                    return ca.Sparsity.scalar()
+                if name in ("x", "lam_x"):
+                    return ca.Sparsity.dense(n)
+                if name in ("g", "lam_g"):
+                    return ca.Sparsity.dense(nh + ng)
+                return ca.Sparsity(0, 0)
+
+            def eval(self, arg):
+                rows = np.asarray(arg[ca.nlpsol_out().index("g")], dtype=float).ravel()
+                viol = max(
+                    float(np.max(np.abs(rows[:nh]), initial=0.0)),
+                    float(np.max(rows[nh:], initial=0.0)),
+                )
+                owner.history.append(viol)
+                k = len(owner.history) - 1
+                stop = any(k >= it and viol > v for it, v in owner.give_up)
+                return [1 if stop else 0]
+
+        self._progress = _Progress()
         x = ca.MX.sym("x", n)
         self._nlp = {"x": x, "f": self._f(x), "g": self._g(x)}
         self._lbg = np.concatenate([np.zeros(nh), np.full(ng, -np.inf)])
         self._ubg = np.zeros(nh + ng)
-        self._solver = ca.nlpsol(
-            "polish",
-            "ipopt",
-            self._nlp,
-            {
-                "ipopt.hessian_approximation": "limited-memory",
-                # Feasibility to `tol`; optimality only loosely (the rows decide realisability,
-                # the cost ranks): stop at an acceptable point after 3 such iterations.
-                "ipopt.tol": 1e-6,
-                "ipopt.constr_viol_tol": self.tol,
-                "ipopt.acceptable_tol": 1e-3,
-                "ipopt.acceptable_constr_viol_tol": self.tol,
-                "ipopt.acceptable_iter": 3,
-                "ipopt.max_iter": self.max_iter,
-                "ipopt.print_level": 0,
-                "print_time": False,
-                "ipopt.sb": "yes",
-            },
-        )
+        self._solvers = {}
 
-    def _solve(self, x0) -> dict:
+    def _nlpsol(self, max_iter: int):
+        """The casadi IPOPT solver with this iteration limit (built once, kept)."""
+        if max_iter not in self._solvers:
+            self._solvers[max_iter] = self._ca.nlpsol(
+                "polish",
+                "ipopt",
+                self._nlp,
+                {
+                    "ipopt.hessian_approximation": "limited-memory",
+                    # Feasibility to `tol`; optimality only loosely (the rows decide realisability,
+                    # the cost ranks): stop at an acceptable point after 3 such iterations.
+                    "ipopt.tol": 1e-6,
+                    "ipopt.constr_viol_tol": self.tol,
+                    "ipopt.acceptable_tol": 1e-3,
+                    "ipopt.acceptable_constr_viol_tol": self.tol,
+                    "ipopt.acceptable_iter": 3,
+                    "ipopt.max_iter": max_iter,
+                    "ipopt.print_level": 0,
+                    "print_time": False,
+                    "ipopt.sb": "yes",
+                    "iteration_callback": self._progress,
+                },
+            )
+        return self._solvers[max_iter]
+
+    def _solve(self, x0, max_iter: int) -> dict:
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
         lbx, ubx = self.problem.lower.copy(), self.problem.upper.copy()
         lbx[0] = ubx[0] = x0[0]
         t0 = time.perf_counter()
-        sol = self._solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-        stats = self._solver.stats()
+        self.history = []
+        solver = self._nlpsol(max_iter)
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        stats = solver.stats()
         x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
-        return self._result(x, int(stats.get("iter_count", -1)), str(stats.get("return_status", "")), t0)
+        status = str(stats.get("return_status", ""))
+        if status == "User_Requested_Stop" and self.history:
+            status = f"given up at iteration {len(self.history) - 1} (violation {self.history[-1]:.3g})"
+        return self._result(x, int(stats.get("iter_count", -1)), status, t0)

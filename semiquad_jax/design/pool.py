@@ -1,8 +1,8 @@
 """IPOPT on many starts, one start at a time, in worker processes (the cores of the machine).
 
-Each start is solved in two phases (:meth:`.polish.IpoptPolisher.run`): the rows alone on a coarse
-node set (a feasibility problem), then, where that succeeded, rows and cost on the fine node set
-from there.  A worker builds its problem once from a :class:`ProblemSpec` (the space, the cost, the
+Each start is solved in phases (:class:`StartSolver`): the rows alone on a coarse node set (a
+feasibility problem, IPOPT), then, where that succeeded, a short cost phase on the same nodes and
+the nearest point that satisfies the rows on the fine node set (SLSQP).  A worker builds its problem once from a :class:`ProblemSpec` (the space, the cost, the
 margins: plain data, so that it pickles) and keeps it, jitted, for every start it is given; the
 compiles come from the persistent cache after the first worker.
 
@@ -48,6 +48,7 @@ class ProblemSpec:
     params: object = None  # RobotParams (default: the robot's)
     space_object: object = None  # a DesignSpace to use as it is (one process only)
     solver: str = "semiquad_jax.design.pool:StartSolver"  # the per-start solver, "module:name"
+    cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
 
     def solver_class(self):
         """The class named by `solver` (imported here, or in a worker)."""
@@ -64,48 +65,77 @@ class ProblemSpec:
         return DesignSpace(self.degree, self.step, self.impact)
 
 
+# A rows-only solve stops early where its largest scaled violation is still above v at iteration
+# k (k, v): starts that lead nowhere (measured: the feasible ones are below these by then).
+GIVE_UP = ((60, 50.0), (100, 3.0), (150, 0.5))
+
+
 class StartSolver:
-    """The IPOPT phases of one start (built once per process): the rows on `nodes`, then rows and
-    cost on `polish_nodes` (the rows alone there where the cost phase loses feasibility)."""
+    """The phases of one start (built once per process):
+
+    1. IPOPT on the rows alone on `nodes` (a feasibility problem; its filter line search copes
+       with starts far from feasible; hopeless ones are given up per `GIVE_UP`);
+    2. SLSQP on rows and cost on `nodes` from there, at most `cost_iterations` (an active-set
+       method: from a feasible point it lowers the cost in a few iterations, each cheaper than
+       one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
+    3. SLSQP to the feasible point on `polish_nodes` nearest to where phase 2 stopped (a
+       projection: a handful of iterations, the cost kept); where that fails, IPOPT from the
+       same point, then from phase 1's point.
+
+    Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
+    with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
+    time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
+    iterations, 5–8 s, to the same point.
+    """
 
     def __init__(self, spec: ProblemSpec):
         from .constraints import Margins, make_constraints
-        from .polish import IpoptPolisher
+        from .polish import IpoptPolisher, SlsqpPolisher
 
         self.spec = spec
         space = spec.space()
         margins = Margins(**spec.margins)
         rows = dict(kind=spec.kind, realisable=spec.realisable, margins=margins, params=spec.params)
-        self.coarse = IpoptPolisher(
-            make_constraints(space, **rows, nodes=spec.nodes), spec.tol, spec.max_iter
-        )
-        self.fine = IpoptPolisher(
-            make_constraints(space, **rows, nodes=spec.polish_nodes),
-            spec.polish_tol,
-            spec.polish_iter,
-        )
+        coarse = make_constraints(space, **rows, nodes=spec.nodes)
+        fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
+        self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP)
+        self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows)
+        self.project = SlsqpPolisher(fine, spec.polish_tol, spec.polish_iter)
+        self.rescue = IpoptPolisher(fine, spec.polish_tol, spec.polish_iter, share=self.project)
 
     def __call__(self, x0) -> dict:
         """Record of one start: x (the end point), f, violation, binding, success, phase,
-        iterations, message, wall_s (both phases)."""
+        iterations, message, wall_s (all phases)."""
         t0 = time.perf_counter()
-        rec = self.coarse.solve(np.asarray(x0, dtype=float), cost=False)
+        rec = self.rows.solve(np.asarray(x0, dtype=float), cost=False)
         if not rec["success"]:
             rec["phase"] = f"rows ({self.spec.nodes} nodes)"
-        else:
-            # From a point that satisfies the coarse rows: rows and cost on the fine nodes; where
-            # that loses feasibility, the fine rows alone from the same point.
-            n_rows = rec["iterations"]
-            fine = self.fine.solve(rec["x"], cost=True)
-            if not fine["success"]:
-                fine = self.fine.solve(rec["x"], cost=False)
-                fine["phase"] = f"rows ({self.spec.polish_nodes} nodes; the cost phase lost feasibility)"
-                if not fine["success"]:
-                    fine["phase"] = f"rows ({self.spec.polish_nodes} nodes)"
-            fine["iterations"] += n_rows
-            rec = fine
-        rec["wall_s"] = time.perf_counter() - t0
-        return rec
+            rec["wall_s"] = time.perf_counter() - t0
+            return rec
+        iterations = rec["iterations"]
+        fine = f"{self.spec.polish_nodes} nodes"
+        attempts = []
+        if self.spec.cost_iterations > 0:
+            opt = self.cost.solve(rec["x"], cost=True)
+            iterations += opt["iterations"]
+            attempts += [
+                (self.project, opt["x"], "the cost phase's end"),
+                (self.rescue, opt["x"], "the cost phase's end"),
+            ]
+        attempts += [
+            (self.project, rec["x"], "the rows' solution"),
+            (self.rescue, rec["x"], "the rows' solution"),
+        ]
+        for polisher, start, what in attempts:
+            final = polisher.solve(start, nearest=True)
+            iterations += final["iterations"]
+            solver = "SLSQP" if polisher is self.project else "IPOPT"
+            final["phase"] = f"nearest feasible point ({fine}, {solver}) to {what}"
+            if final["success"]:
+                break
+        final["iterations"] = iterations
+        final["wall_s"] = time.perf_counter() - t0
+        return final
 
 
 _WORKER: StartSolver | None = None
@@ -123,17 +153,31 @@ def _init_worker(spec: ProblemSpec, cache: str | None) -> None:
     _WORKER = spec.solver_class()(spec)
 
 
+# A worker's linear algebra (IPOPT's MUMPS, numpy's BLAS) on one thread: the workers are the
+# parallelism, and threads beside them contend for the same cores (measured: twice the CPU time).
+_ONE_THREAD = dict(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+
+
 class _PlainMain:
     """While active, `__main__` is an empty module: a spawned worker then imports only this
     package, not the caller's script (a script without an ``if __name__ == "__main__"`` guard
-    would otherwise run again in every worker)."""
+    would otherwise run again in every worker); and the environment asks for one BLAS thread
+    (`_ONE_THREAD`, unless the caller set those variables), which the workers inherit."""
 
     def __enter__(self):
         self._main = sys.modules["__main__"]
         sys.modules["__main__"] = types.ModuleType("__main__")
+        self._env = {k: os.environ.get(k) for k in _ONE_THREAD}
+        for k, v in _ONE_THREAD.items():
+            os.environ.setdefault(k, v)
 
     def __exit__(self, *exc):
         sys.modules["__main__"] = self._main
+        for k, v in self._env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _solve_one(i: int, x0) -> tuple[int, dict]:

@@ -4,8 +4,10 @@ Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
 
 1. **starts** (:func:`screened_starts`): each start the best of ``draws`` random draws of the
    space, by its largest scaled row violation (batched on the fast path);
-2. **solve** (:mod:`.pool`): IPOPT on every start, the rows on ``ipopt_nodes`` nodes, then rows
-   and cost on ``polish_nodes``, in worker processes, a checkpoint line per start.
+2. **solve** (:class:`.pool.StartSolver` on every start, in worker processes, a checkpoint line
+   per start): IPOPT on the rows alone on ``ipopt_nodes`` nodes (hopeless starts given up
+   early), SLSQP on rows and cost there for a few iterations, then SLSQP to the nearest point
+   that satisfies the rows on ``polish_nodes``.
 
 Method ``"al"`` (:func:`_solve_al`):
 
@@ -69,7 +71,7 @@ __all__ = [
 
 # Margins are imposed a little tighter than requested: the rows are sampled on Chebyshev nodes,
 # the verification on the simulator's dense grid.
-SAMPLING_ALLOWANCE = dict(lift_off=5e-4, friction=0.005, normal_force=1.0, torque=0.005)
+SAMPLING_ALLOWANCE = dict(lift_off=5e-4, friction=0.01, normal_force=1.0, torque=0.005)
 
 
 @dataclasses.dataclass(frozen=True)
