@@ -376,3 +376,26 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     no_torque = [a for a in argv if a not in ("--torque-margin", "0.05")]
     assert cli.main(no_torque) == 0
     assert calls[-1][1].torque == DEFAULT_TORQUE_MARGIN == 0.15
+
+
+def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypatch):
+    """The thesis-configuration search without margin flags (the default path: design, control,
+    closed loop at ±0.1 rad/s) imposes the 15 % torque margin and 5 mm of swing-foot clearance;
+    a flag given overrides its default."""
+    from semiquad_jax.design import cli as design_cli
+    from semiquad_jax.design import multistart
+
+    monkeypatch.setattr(cli, "_enable_cache", lambda: None)
+    seen = []
+
+    def fake(space, kind, **kwargs):
+        seen.append(kwargs["weights"])
+        raise multistart.CheckpointError("stopped by the test")
+
+    monkeypatch.setattr(multistart, "design", fake)
+    out = str(tmp_path / "out")
+    assert cli.main(["design", "--order", "3", "--step", "medium", "--out", out]) == 2
+    assert seen[-1].torque_margin == design_cli.DEFAULT_TORQUE_MARGIN == 0.15
+    assert seen[-1].clearance_margin == design_cli.DEFAULT_PENALTY_CLEARANCE == 0.005
+    assert cli.main(["design", "--step", "medium", "--clearance-margin", "0.001", "--out", out]) == 2
+    assert seen[-1].clearance_margin == 0.001 and seen[-1].torque_margin == 0.15

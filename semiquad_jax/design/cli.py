@@ -22,6 +22,7 @@ or settings) is refused with exit code 2.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -34,6 +35,11 @@ __all__ = ["register", "cmd_design"]
 # The torque margin when --torque-margin is not given (34 N m of the 40): the default path
 # (design, control, closed loop at +-0.1 rad/s) needs room for the feedback.
 DEFAULT_TORQUE_MARGIN = 0.15
+# The swing-foot clearance of the thesis-configuration (penalty) search when --clearance-margin is
+# not given: at 0.2 mm a 0.1 rad/s error put the swing foot through the floor in the first cycles;
+# at 5 mm the default path's closed loop survived 10 cycles at +-0.1 rad/s.  (The constrained
+# path keeps the exact rows' default, 0.2 mm: its gaits reach 2-3 mm by themselves.)
+DEFAULT_PENALTY_CLEARANCE = 0.005
 
 _OBJECTIVES = {
     "energy": "energy",
@@ -90,7 +96,8 @@ def register(sub) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="swing-foot clearance [m] (default 2e-4)",
+        help=f"swing-foot clearance [m] (default {DEFAULT_PENALTY_CLEARANCE} for the thesis-configuration "
+        "search, 2e-4 on the constrained path)",
     )
     p.add_argument(
         "--joint-height-margin",
@@ -221,6 +228,9 @@ def cmd_design(args) -> int:
     margins, given = _margins(args)
     if _solver(args, space) == "constrained":
         return _cmd_constrained(args, space, margins)
+    if "clearance" not in given:
+        given["clearance"] = DEFAULT_PENALTY_CLEARANCE
+        margins = dataclasses.replace(margins, clearance=DEFAULT_PENALTY_CLEARANCE)
     return _cmd_penalty(args, space, margins, given)
 
 
