@@ -26,6 +26,15 @@ def _clean(a, fill):
     return np.where(np.isfinite(a), a, fill)
 
 
+def _largest_violation(h, g) -> tuple[float, str, int]:
+    """max(‖h‖∞, max g₊) of scaled rows and where it is: ("h" or "g", the row's index)."""
+    vh, vg = np.abs(h), np.maximum(g, 0.0)
+    top_h, top_g = float(vh.max(initial=0.0)), float(vg.max(initial=0.0))
+    if vh.size and top_h >= top_g:
+        return top_h, "h", int(np.argmax(vh))
+    return top_g, "g", int(np.argmax(vg)) if vg.size else -1
+
+
 class SlsqpPolisher:
     """Jitted value/Jacobian functions of a problem, and :meth:`run` on one start.
 
@@ -92,21 +101,14 @@ class SlsqpPolisher:
             self._cache_x = np.array(x)
         return self._jcache
 
-    def _eval(self, x):
-        """Values and Jacobians at x: (w·f, h, g, w·∇f, ∂h/∂x, ∂g/∂x)."""
-        return self._values(x) + self._jacobians(x)
-
     def _reset(self) -> None:
         self._cache_x = self._vx = None
 
     def violation(self, x) -> tuple[float, str]:
         """Largest scaled violation max(‖h‖∞, max g₊) at x and the name of its row."""
         _, h, g = self._values(np.asarray(x, dtype=float))
-        vh = np.abs(h)
-        vg = np.maximum(g, 0.0)
-        if vh.size and vh.max() >= (vg.max() if vg.size else 0.0):
-            return float(vh.max()), self.problem.h_names[int(np.argmax(vh))]
-        return float(vg.max()), self.problem.g_names[int(np.argmax(vg))]
+        value, kind, i = _largest_violation(h, g)
+        return value, (self.problem.h_names if kind == "h" else self.problem.g_names)[i]
 
     def run(self, x0, optimise: bool = True) -> dict:
         """Two phases from x0: the rows alone (cost weight 0: a feasibility problem, which the
@@ -302,10 +304,7 @@ class IpoptPolisher(SlsqpPolisher):
 
             def eval(self, arg):
                 rows = np.asarray(arg[ca.nlpsol_out().index("g")], dtype=float).ravel()
-                viol = max(
-                    float(np.max(np.abs(rows[:nh]), initial=0.0)),
-                    float(np.max(rows[nh:], initial=0.0)),
-                )
+                viol = _largest_violation(rows[:nh], rows[nh:])[0]
                 owner.history.append(viol)
                 k = len(owner.history) - 1
                 stop = any(k >= it and viol > v for it, v in owner.give_up)

@@ -2,9 +2,10 @@
 
 Each start is solved in phases (:class:`StartSolver`): the rows alone on a coarse node set (a
 feasibility problem, IPOPT), then, where that succeeded, a short cost phase on the same nodes and
-the nearest point that satisfies the rows on the fine node set (SLSQP).  A worker builds its problem once from a :class:`ProblemSpec` (the space, the cost, the
-margins: plain data, so that it pickles) and keeps it, jitted, for every start it is given; the
-compiles come from the persistent cache after the first worker.
+the nearest point that satisfies the rows on the fine node set (SLSQP).  A worker builds its
+problem once from a :class:`ProblemSpec` (the space, the cost, the margins: plain data, so that it
+pickles) and keeps it, jitted, for every start it is given; the compiles come from the persistent
+cache after the first worker.
 
 :func:`solve_starts` returns one record per start in the order of the starts, with progress on
 stderr and, given a checkpoint file, resumes where an interrupted run stopped (one JSON line per
