@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test install lint bench aot clean
+.PHONY: run test test-slow install lint bench aot clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,11 +19,16 @@ run: $(STAMP)
 
 # Two pytest-xdist workers (the 2 cores), each test file on one worker (module fixtures built once);
 # the compilation cache in .jax_cache/ is shared by the workers and kept between runs (tests/conftest.py).
-# Slow tests included; `$(BIN)/python -m pytest -m "not slow" tests` skips them.
+# `make test`: every test but the few marked slow (each a minute or more of compiling, cold);
+# `make test-slow`: those (CI runs both, .ci/run).
 TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 tests
+	$(PYTEST) -m "not slow" tests
+
+test-slow: $(STAMP)
+	$(PYTEST) -m slow tests
 
 lint: $(STAMP)
 	$(BIN)/ruff check semiquad_jax tests benchmarks experiments scripts

@@ -150,8 +150,9 @@ def test_linearisation_formula_matches_autodiff_of_full_model(setup):
         xd = full.full_dynamics(params, x, u)
         return jax.jvp(lambda x_: tr.transverse_coordinates(params, curve, th_s, thd_s, x_), (x,), (xd,))[1]
 
-    a_auto = jax.jacfwd(rate)(x_star, jnp.zeros(4)) @ w
-    b_auto = jax.jacfwd(rate, argnums=1)(x_star, jnp.zeros(4))
+    # One jitted program for both Jacobians (op by op, the nested jvp dispatches thousands of ops).
+    a_auto, b_auto = jax.jit(jax.jacfwd(rate, argnums=(0, 1)))(x_star, jnp.zeros(4))
+    a_auto = a_auto @ w
     assert _rel(np.asarray(tm.a[k, i]), np.asarray(a_auto)) < 1e-8
     assert _rel(np.asarray(tm.b[k, i]), np.asarray(b_auto)) < 1e-8
 

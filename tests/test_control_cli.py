@@ -26,6 +26,7 @@ def controller(tmp_path_factory):
     return tmp_path_factory.mktemp("ctrl") / "CTRL"
 
 
+@pytest.mark.slow  # the whole `semiquad control` (linearisation, Riccati, SDP): ~70 s cold
 def test_control_writes_controller(controller, capsys):
     out = _json(
         capsys,
@@ -56,6 +57,7 @@ def test_control_writes_controller(controller, capsys):
     assert set(data["gains"]) >= {"sdp", "reference", "lqr", "constant"}
 
 
+@pytest.mark.slow  # needs the controller of the test above
 def test_closedloop_reduces_transverse_error(controller, capsys):
     if not (controller / "controller.json").exists():
         pytest.skip("control did not write the controller")

@@ -195,6 +195,7 @@ print("RESULT " + json.dumps(dict(devices=[str(d) for d in jax.devices()], res=r
 """
 
 
+@pytest.mark.slow  # a second process compiles the design run for two devices: ~100 s cold
 def test_sharded_batch_matches_one_device(straight, tmp_path):
     """With two (forced) CPU devices the batch is sharded two ways, and the result equals that of
     one device; an odd batch is padded and the padding is dropped from the checkpoint."""

@@ -153,6 +153,7 @@ def test_lift_off_contact_catches_a_foot_moving_into_the_floor():
     assert res.phase_status[0] == Status.OK
 
 
+@pytest.mark.slow  # two full-model configurations compiled: ~30 s cold
 def test_a_designed_gait_whose_lifting_foot_sinks_is_reported_so():
     """A designed rigid gait (degree 3, small step) whose trailing foot leaves the closing impact
     at −3.7 mm/s — a property of the thesis's configurations, where lift-off would need an

@@ -230,6 +230,7 @@ def gradient_problem(thesis_gaits):
     return value_and_vjp, len(GRAD_ENTRIES) + 1
 
 
+@pytest.mark.slow  # compiles the simulator's VJP: ~30 s cold
 def test_gradients_match_finite_differences(gradient_problem):
     value_and_vjp, n = gradient_problem
     v0 = jnp.zeros(n)
