@@ -19,8 +19,9 @@ directory at import changes it for every test after it.
 Fixtures that compile (a jitted simulator, a designed gait) should be `scope="session"` or
 `"module"` and live where their users are; with `--dist loadfile` a module runs in one worker, so
 a module-scoped fixture is built once per run.  Mark a test `@pytest.mark.slow` only when it is
-genuinely long (over ~30 s on an idle machine) and cannot be made cheaper; `make test` and CI run
-the slow tests too (`pytest -m "not slow"` skips them locally).
+genuinely long (over ~30 s cold on an idle machine) and cannot be made cheaper: `make test` leaves
+the slow tests out (so that a cold run stays inside 10 minutes), `make test-slow` runs them, and CI
+(`.ci/run`) runs both.
 """
 
 import os

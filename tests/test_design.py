@@ -172,6 +172,7 @@ def test_objective_finite_far_from_feasible():
     assert np.all(np.isfinite(np.asarray(values))) and np.all(np.isfinite(np.asarray(grads)))
 
 
+@pytest.mark.slow  # the simulator of record and the fast path compiled for one gait: ~40 s cold
 def test_saved_gait_is_periodic_and_fast_path_agrees():
     """The saved rigid medium degree-3 gait: periodic to 1e-9 in the simulator of record, and the
     θ-domain fast path reproduces its phase times, θ̇0 and cost."""
