@@ -69,6 +69,9 @@ class ProblemSpec:
 # A rows-only solve stops early where its largest scaled violation is still above v at iteration
 # k (k, v): starts that lead nowhere (measured: the feasible ones are below these by then).
 GIVE_UP = ((60, 50.0), (100, 3.0), (150, 0.5))
+# IPOPT's projection, the last resort of phase 3, stops here (it needed 43–73 iterations where it
+# succeeded; see StartSolver).
+RESCUE_ITERATIONS = 100
 
 
 class StartSolver:
@@ -80,13 +83,16 @@ class StartSolver:
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
     3. SLSQP to the feasible point on `polish_nodes` nearest to where phase 2 stopped (a
-       projection: a handful of iterations, the cost kept); where that fails, IPOPT from the
-       same point, then from phase 1's point.
+       projection: a handful of iterations, the cost kept); where that fails, SLSQP from phase
+       1's point, then IPOPT from it (at most `RESCUE_ITERATIONS`, given up per `GIVE_UP`).
 
     Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
     with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
     time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
-    iterations, 5–8 s, to the same point.
+    iterations, 5–8 s, to the same point.  In the four 256-start runs of the README (degrees 3
+    and 4) every projection that succeeded was SLSQP's; IPOPT, tried after SLSQP failed, ran to
+    its 200 iterations on 33 nodes seven times (about 40 s each) and succeeded never — hence SLSQP
+    from the rows' solution first, and IPOPT last and capped.
     """
 
     def __init__(self, spec: ProblemSpec):
@@ -102,7 +108,8 @@ class StartSolver:
         self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP)
         self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows)
         self.project = SlsqpPolisher(fine, spec.polish_tol, spec.polish_iter)
-        self.rescue = IpoptPolisher(fine, spec.polish_tol, spec.polish_iter, share=self.project)
+        rescue_iter = min(spec.polish_iter, RESCUE_ITERATIONS)
+        self.rescue = IpoptPolisher(fine, spec.polish_tol, rescue_iter, GIVE_UP, share=self.project)
 
     def __call__(self, x0) -> dict:
         """Record of one start: x (the end point), f, violation, binding, success, phase,
@@ -119,10 +126,7 @@ class StartSolver:
         if self.spec.cost_iterations > 0:
             opt = self.cost.solve(rec["x"], cost=True)
             iterations += opt["iterations"]
-            attempts += [
-                (self.project, opt["x"], "the cost phase's end"),
-                (self.rescue, opt["x"], "the cost phase's end"),
-            ]
+            attempts.append((self.project, opt["x"], "the cost phase's end"))
         attempts += [
             (self.project, rec["x"], "the rows' solution"),
             (self.rescue, rec["x"], "the rows' solution"),
