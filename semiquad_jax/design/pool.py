@@ -69,8 +69,10 @@ class ProblemSpec:
 # A rows-only solve stops early where its largest scaled violation is still above v at iteration
 # k (k, v): starts that lead nowhere (measured: the feasible ones are below these by then).
 GIVE_UP = ((60, 50.0), (100, 3.0), (150, 0.5))
-# IPOPT's projection, the last resort of phase 3, stops here (it needed 43–73 iterations where it
-# succeeded; see StartSolver).
+# Phase 3's iteration limits: SLSQP's projection needed 4–12 iterations where it succeeded, IPOPT's
+# 43–73 (see StartSolver); a projection that fails ran to its limit, and on degree 4 three such
+# starts took 67–93 s each with 200 SLSQP iterations an attempt.
+PROJECTION_ITERATIONS = 50
 RESCUE_ITERATIONS = 100
 
 
@@ -83,8 +85,9 @@ class StartSolver:
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
     3. SLSQP to the feasible point on `polish_nodes` nearest to where phase 2 stopped (a
-       projection: a handful of iterations, the cost kept); where that fails, SLSQP from phase
-       1's point, then IPOPT from it (at most `RESCUE_ITERATIONS`, given up per `GIVE_UP`).
+       projection: a handful of iterations, at most `PROJECTION_ITERATIONS`, the cost kept);
+       where that fails, SLSQP from phase 1's point, then IPOPT from it (at most
+       `RESCUE_ITERATIONS`, given up per `GIVE_UP`).
 
     Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
     with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
@@ -107,7 +110,7 @@ class StartSolver:
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
         self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP)
         self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows)
-        self.project = SlsqpPolisher(fine, spec.polish_tol, spec.polish_iter)
+        self.project = SlsqpPolisher(fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS))
         rescue_iter = min(spec.polish_iter, RESCUE_ITERATIONS)
         self.rescue = IpoptPolisher(fine, spec.polish_tol, rescue_iter, GIVE_UP, share=self.project)
 
