@@ -6,7 +6,7 @@
 For each law: MuJoCo from the nominal start to the first and to the second confirmed impact (no
 landing before the first), and the toolkit's 10-state model over one cycle from the same start.
 Per impact: the time against the nominal, the largest configuration error [rad], ‖x − x*‖ against
-the nominal pre-impact state, the peak torque.  A law that stays near the orbit in the toolkit's
+the nominal pre-impact state; per law the peak torque (MuJoCo: up to the second impact or the fall).  A law that stays near the orbit in the toolkit's
 model and leaves it in MuJoCo before the first landing reacts to MuJoCo's own differences (soft
 contact, slip), not to the landing.
 """
@@ -46,18 +46,19 @@ def main(argv=None) -> int:
             sol, sq.nominal_start(sol), law, params, SimConfig.for_impact("rigid", grid=4), 1
         )
         x_full = np.asarray(full.x_end)[[1, 3]]
+        # One walk to the second impact; the first impact is on its way.
+        settings = WalkSettings(steps=1, stop_after_impacts=2, control_period=args.control_period)
+        res = walk(sol, law, params, settings=settings, friction=args.mu)
         for n in (1, 2):
-            settings = WalkSettings(steps=1, stop_after_impacts=n, control_period=args.control_period)
-            res = walk(sol, law, params, settings=settings, friction=args.mu)
             row = dict(law=name, impact=n, toolkit_dx=float(np.linalg.norm(x_full[n - 1] - pre[n - 1])),
-                       toolkit_peak_torque=float(full.max_abs_torque))  # fmt: skip
+                       toolkit_peak_torque=float(full.max_abs_torque), mujoco_peak_torque=res.peak_torque)  # fmt: skip
             if len(res.impacts) < n:
                 row.update(mujoco_failure=res.failure)
             else:
                 imp, x = res.impacts[n - 1], np.asarray(res.impacts[n - 1]["state"])
                 t_ref = float(np.sum(np.asarray(sol.phases.duration)[: 2 * n]))
                 row.update(mujoco_dt_ms=1e3 * (imp["t"] - t_ref), mujoco_max_dq=float(np.max(np.abs(x[:5] - pre[n - 1][:5]))),
-                           mujoco_dx=float(np.linalg.norm(x - pre[n - 1])), mujoco_peak_torque=res.peak_torque)  # fmt: skip
+                           mujoco_dx=float(np.linalg.norm(x - pre[n - 1])))  # fmt: skip
             rows.append(row)
             print(json.dumps(row), flush=True)
     if args.out:

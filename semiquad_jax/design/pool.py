@@ -70,8 +70,8 @@ class ProblemSpec:
 # k (k, v): starts that lead nowhere (measured: the feasible ones are below these by then).
 GIVE_UP = ((60, 50.0), (100, 3.0), (150, 0.5))
 # Phase 3's iteration limits: SLSQP's projection needed 4–12 iterations where it succeeded, IPOPT's
-# 43–73 (see StartSolver); a projection that fails ran to its limit, and on degree 4 three such
-# starts took 67–93 s each with 200 SLSQP iterations an attempt.
+# 43–73 (see StartSolver); a projection that fails runs to its limit: on degree 4, three such
+# starts took 93 s each with 200 iterations for both, 67 s with IPOPT's at 100.
 PROJECTION_ITERATIONS = 50
 RESCUE_ITERATIONS = 100
 
@@ -94,8 +94,8 @@ class StartSolver:
     time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
     iterations, 5–8 s, to the same point.  In the four 256-start runs of the README (degrees 3
     and 4) every projection that succeeded was SLSQP's; IPOPT, tried after SLSQP failed, ran to
-    its 200 iterations on 33 nodes seven times (about 40 s each) and succeeded never — hence SLSQP
-    from the rows' solution first, and IPOPT last and capped.
+    its 200 iterations on 33 nodes seven times and succeeded never — hence SLSQP from the rows'
+    solution first, and IPOPT last and capped.
     """
 
     def __init__(self, spec: ProblemSpec):
