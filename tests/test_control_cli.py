@@ -91,3 +91,29 @@ def test_closedloop_rejects_bad_error(controller, capsys, bad):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("semiquad closedloop: error:") and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "weights, needle",
+    [
+        (["0", "100", "1", "0.01"], "Q_I"),
+        (["10", "100", "1", "nan"], "R"),
+        (["10", "-1", "1", "0.01"], "Q_Y"),
+    ],
+)
+def test_control_rejects_bad_weights(tmp_path, capsys, weights, needle):
+    argv = ["control", str(GAITS_FILE), "--id", "2_velocity_small", "--out", str(tmp_path / "c")]
+    assert cli.main([*argv, "--weights", *weights]) == 2
+    assert f"--weights {needle}" in capsys.readouterr().err
+
+
+def test_weights_flag_builds_the_cost_matrices():
+    from semiquad_jax.control.cli import parse_weights
+    from semiquad_jax.control.riccati import Weights
+
+    default, parsed = Weights(), parse_weights([10, 100, 1, 0.01])
+    for a, b in zip(default, parsed, strict=True):
+        np.testing.assert_array_equal(a, b)
+    w = parse_weights([0.1, 400, 2, 0.02])
+    np.testing.assert_array_equal(np.diag(w.q), [0.1] + [400.0] * 4 + [2.0] * 4)
+    np.testing.assert_array_equal(w.r, 0.02 * np.eye(4))

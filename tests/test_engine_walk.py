@@ -99,3 +99,64 @@ def test_cli_mujoco_one_step_json(capsys):
 def test_cli_mujoco_bad_input(argv, message, capsys):
     assert cli.main(["mujoco", str(RIGID), *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_initial_sink_gives_contact_from_the_first_physics_step():
+    """The nominal start has both feet exactly on the floor, where MuJoCo's contact does not act
+    yet: with no sink the first physics step is a free fall (no normal force on the stance foot),
+    with the default 20 µm both feet carry the robot from the first step, and θ̇ keeps its value
+    instead of jumping by the unloaded links' spin (0.35 rad/s on the realisable gait)."""
+    from semiquad_jax import full
+    from semiquad_jax.engine.contact import foot_forces
+    from semiquad_jax.engine.mapping import mujoco_state, mujoco_torque, toolkit_state
+    from semiquad_jax.engine.mjcf import LEGS, build_model
+
+    params = sq.RobotParams()
+    sol, _ = prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")
+    x0 = np.asarray(full.nominal_start(sol))
+    z0 = np.array([x0[0], x0[5]])
+    u0 = np.asarray(full.NominalTorque()(params, 0, sol.phases.curve(0), 0.0, x0[:5], x0[5:], z0))
+    normal, jump = {}, {}
+    for sink in (0.0, WalkSettings().initial_sink):
+        m = build_model(params)
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = mujoco_state(params, x0[:5], x0[5:], "hind", 0.0)
+        d.qpos[1] -= sink
+        d.ctrl[:] = mujoco_torque(u0, "hind")
+        mujoco.mj_step(m, d)
+        feet = {leg: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
+        normal[sink] = foot_forces(mujoco, m, d, feet, np.zeros(6)).normal["hind"]
+        jump[sink] = abs(toolkit_state(d.qpos, d.qvel, "hind")[1][0] - x0[5])
+    free, pressed = normal
+    assert normal[free] == 0.0 and jump[free] > 0.2
+    assert normal[pressed] > 50.0 and jump[pressed] < 0.05
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"initial_sink": -1e-3}, "initial_sink"), ({"law_switch": "late"}, "law_switch")],
+)
+def test_walk_settings_reject_bad_values(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        WalkSettings(**kwargs)
+
+
+@pytest.mark.slow
+def test_sdp_walks_with_the_pd_outside_single_support(tmp_path, capsys):
+    """The SDP law of a controller with q_I = 0.1 walks 3 steps in MuJoCo when the constraint PD
+    takes over outside single support (the default) and falls within them when the SDP law acts
+    throughout (`--support same`): its integral-of-motion feedback chatters at the torque limit
+    while the landed foot and the trailing foot share the floor."""
+    gait = str(DATA / "realisable_medium_deg3.json")
+    ctrl = tmp_path / "ctrl"
+    argv = ["control", gait, "--out", str(ctrl), "--weights", "0.1", "100", "1", "0.01", "--json"]
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    runs = {}
+    for support in ("pd", "same"):
+        argv = ["mujoco", gait, "--controller", str(ctrl), "--law", "sdp", "--steps", "3"]
+        assert cli.main([*argv, "--support", support, "--json"]) == 0
+        runs[support] = json.loads(capsys.readouterr().out)
+    assert runs["pd"]["survived"] and runs["pd"]["steps_walked"] == 3
+    assert runs["pd"]["support_law"] == "pd" and runs["same"]["support_law"] == "sdp"
+    assert not runs["same"]["survived"]

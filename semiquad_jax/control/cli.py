@@ -115,6 +115,7 @@ def build_controller(
     sdp_grading: float | None = None,
     dense_factor: int = 10,
     polish_sweeps: int = 2,
+    weights=None,
 ):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
@@ -134,6 +135,8 @@ def build_controller(
         polish_sweeps: backward Riccati sweeps (with the jump updates) from the SDP's H at the
             cycle end, giving the "sdp_polished" gain.  On the bundled rigid gait one sweep leaves
             the spectral radius 4e-3 above the reference's, two 1e-5.
+        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights; default
+            its defaults: q_I 10, q_y 100, q_ẏ 1, R 0.01 I).  Every gain is computed with them.
         log: callable for progress lines.
 
     Raises:
@@ -148,6 +151,7 @@ def build_controller(
     from . import transverse as tr
 
     log = log or (lambda msg: None)
+    w = ric.Weights() if weights is None else weights
     params = RobotParams()
     config = SimConfig.for_impact(impact, grid=0)
     theta_dot_input = float(gait.thetadot0)
@@ -166,7 +170,7 @@ def build_controller(
     ph = sol.phases
     t0 = time.perf_counter()
     try:
-        reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end)
+        reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
     except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
         raise _cli_error()(f"gait {gait.name!r}: {err}") from None
     t_ref = time.perf_counter() - t0
@@ -198,10 +202,11 @@ def build_controller(
                     positive="coefficients",
                     lmi_samples=(times, *(v[:, ::dense_factor] for v in dense_ab)),
                     backend="clarabel",
+                    weights=w,
                 )
             else:
                 dense_ab = None
-                res = sdp.solve_sdp(tm, degree=size, samples=sdp_samples)
+                res = sdp.solve_sdp(tm, degree=size, samples=sdp_samples, weights=w)
             break
         except Exception as err:  # noqa: BLE001 - a solver failure is reported, then retried
             failures.append(f"{'functions' if spline else 'degree'} {size}, {sdp_samples} samples: {err}")
@@ -212,7 +217,15 @@ def build_controller(
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
     check = sdp.dense_check(
-        params, tm, ph.theta_end, ph.thetadot_end, reference, res, factor=dense_factor, linearisation=dense_ab
+        params,
+        tm,
+        ph.theta_end,
+        ph.thetadot_end,
+        reference,
+        res,
+        factor=dense_factor,
+        weights=w,
+        linearisation=dense_ab,
     )
     t_dense = time.perf_counter() - t0
     log(f"dense check ({check.times.shape[1]} points/phase) in {t_dense:.1f} s")
@@ -227,6 +240,7 @@ def build_controller(
             ph.thetadot_end,
             h_start=jnp.asarray(res.h[0, 0]),
             max_sweeps=int(polish_sweeps),
+            weights=w,
         )
     except ValueError as err:
         raise _cli_error()(f"gait {gait.name!r}: polishing the SDP gain: {err}") from None
@@ -235,7 +249,7 @@ def build_controller(
     constant, constant_info = ric.place_constant_gain(tm)
     t_const = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lqr = ric.pointwise_lqr(tm)
+    lqr = ric.pointwise_lqr(tm, w)
     t_lqr = time.perf_counter() - t0
     gains = {
         "sdp": np.asarray(res.gain),
@@ -247,7 +261,6 @@ def build_controller(
     rho = {name: _rho(params, tm, g) for name, g in gains.items()}
     rho_open = tr.spectral_radius(mono)
     mults = tr.multipliers(mono)
-    w = ric.Weights()
     summary = {
         "id": gait.name,
         "impact": impact,
@@ -450,6 +463,9 @@ def cmd_control(args) -> int:
                 f"--sdp-samples must be in [{low}, {high}] for the {args.sdp_basis} basis, "
                 f"got {args.sdp_samples}"
             )
+    weights = None
+    if args.weights is not None:
+        weights = parse_weights(args.weights)
     summary, data, *_ = build_controller(
         gait,
         args.impact,
@@ -461,6 +477,7 @@ def cmd_control(args) -> int:
         sdp_samples=args.sdp_samples,
         sdp_grading=args.sdp_grading,
         polish_sweeps=args.polish_sweeps,
+        weights=weights,
     )
     out.mkdir(parents=True, exist_ok=True)
     (out / "controller.json").write_text(json.dumps(data))
@@ -473,6 +490,20 @@ def cmd_control(args) -> int:
         print(text)
         print(f"wrote {out / 'controller.json'} and {out / 'summary.txt'}")
     return 0
+
+
+def parse_weights(values):
+    """riccati.Weights from (q_I, q_y, q_ẏ, r), each finite and > 0 (CliError otherwise)."""
+    from .riccati import N_PERP, Weights
+
+    names = ("Q_I", "Q_Y", "Q_YDOT", "R")
+    for name, v in zip(names, values, strict=True):
+        if not (np.isfinite(v) and v > 0):
+            raise _cli_error()(f"--weights {name} must be finite and > 0, got {v}")
+    q_i, q_y, q_ydot, r = (float(v) for v in values)
+    return Weights(
+        q=np.diag([q_i] + [q_y] * 4 + [q_ydot] * 4), r=r * np.eye(4), q_jump=np.zeros((N_PERP, N_PERP))
+    )
 
 
 def load_controller(path):
@@ -675,6 +706,16 @@ def register(sub) -> None:
         type=int,
         default=2,
         help="Riccati sweeps from the SDP solution for the polished gain (default 2)",
+    )
+    p.add_argument(
+        "--weights",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("Q_I", "Q_Y", "Q_YDOT", "R"),
+        help="weights of the transverse cost: Q = diag(q_I, q_y I4, q_ydot I4), R = r I4 "
+        "(default 10 100 1 0.01); the constraint loop alone then behaves like kp = sqrt(q_y/r), "
+        "kd = sqrt(q_ydot/r + 2 kp)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_control)

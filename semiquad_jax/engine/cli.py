@@ -51,10 +51,21 @@ def cmd_mujoco(args) -> int:
     gait_id = args.id if args.id is not None else (controller[0]["id"] if controller else None)
     gait = _load(args.file, gait_id)
     try:
-        settings = WalkSettings(steps=args.steps, control_period=args.control_period)
+        settings = WalkSettings(
+            steps=args.steps, control_period=args.control_period, law_switch=args.law_switch
+        )
         contact = ContactSettings(timestep=args.timestep)
         result, summary = mujoco_walk(
-            gait, args.law, controller, args.impact, errors, args.floor, args.mu, settings, contact
+            gait,
+            args.law,
+            controller,
+            args.impact,
+            errors,
+            args.floor,
+            args.mu,
+            settings,
+            contact,
+            support=args.support,
         )
     except ValueError as err:
         raise _cli_error()(str(err)) from None
@@ -75,7 +86,7 @@ def cmd_mujoco(args) -> int:
 
 
 def register(sub) -> None:
-    from .run import LAWS
+    from .run import LAWS, SUPPORT
 
     p = sub.add_parser("mjcf", help="write the robot's MJCF model for MuJoCo")
     p.add_argument("--out", required=True, help="output file (.xml)")
@@ -91,6 +102,13 @@ def register(sub) -> None:
     )
     p.add_argument("--id", default=None, help="gait id (default: the controller's, else the first)")
     p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    p.add_argument(
+        "--support",
+        choices=SUPPORT,
+        default="pd",
+        help="law of a gain law outside single support (stance foot off the floor or both feet "
+        "on it): the constraint PD (default) or the same law",
+    )
     p.add_argument(
         "--impact",
         choices=("rigid", "thesis"),
@@ -117,6 +135,13 @@ def register(sub) -> None:
         type=int,
         default=5,
         help="physics steps per law evaluation (zero-order hold, default 5)",
+    )
+    p.add_argument(
+        "--law-switch",
+        choices=("contact", "confirmed"),
+        default="contact",
+        help="the law passes to the next phase at the swing foot's first contact (default) or "
+        "after the debounced confirmation",
     )
     p.add_argument("--timestep", type=float, default=1e-4, help="MuJoCo time step [s] (default 1e-4)")
     p.add_argument("--video", default=None, metavar="FILE", help="render the walk (.gif or .mp4)")

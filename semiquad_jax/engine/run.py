@@ -21,6 +21,7 @@ from .walk import WalkResult, WalkSettings, walk
 __all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
 
 LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+SUPPORT = ("pd", "same")
 GAIN_LAW = {"sdp": "sdp", "reference": "reference", "lqr": "lqr", "constant": "constant"}
 
 
@@ -75,30 +76,39 @@ def mujoco_walk(
     settings: WalkSettings | None = None,
     contact: ContactSettings | None = None,
     params: RobotParams | None = None,
+    support: str = "pd",
 ) -> tuple[WalkResult, dict]:
     """Walk `gait` in MuJoCo under law `law_name` (see :func:`prepare`) from the nominal start plus
     `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
-    under the first front-foot landing; `mu`: the feet's friction.  Returns (result, its summary
-    with the run's settings)."""
+    under the first front-foot landing; `mu`: the feet's friction; `support`: the law of a gain
+    law outside single support, "pd" (the constraint PD, default) or "same" (the gain law
+    throughout; :func:`.walk.walk`'s `support_law`).  Returns (result, its summary with the run's
+    settings)."""
     params = RobotParams() if params is None else params
     if mu is not None and not (np.isfinite(mu) and mu > 0):
         raise ValueError(f"`mu` must be > 0, got {mu}")
     if floor is not None and not (np.isfinite(floor) and abs(floor) < 0.1):
         raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
+    if support not in SUPPORT:
+        raise ValueError(f"`support` must be one of {', '.join(SUPPORT)}, got {support!r}")
     sol, law = prepare(gait, law_name, controller, impact, params)
+    gain_law = law_name in GAIN_LAW
+    support_law = full.ConstraintPD() if gain_law and support == "pd" else None
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     contact = ContactSettings() if contact is None else contact
     settings = WalkSettings() if settings is None else settings
-    result = walk(sol, law, params, contact, settings, np.asarray(x0), mu, floor)
+    result = walk(sol, law, params, contact, settings, np.asarray(x0), mu, floor, support_law)
     summary = {
         "id": gait.name,
         "law": law_name,
+        "support_law": "pd" if support_law is not None else law_name,
         "impact": controller[0]["impact"] if controller is not None else impact,
         "errors": errors or {},
         "floor": floor,
         "mu": float(params.friction if mu is None else mu),
         "steps_requested": settings.steps,
         "control_period_s": settings.control_period * contact.timestep,
+        "law_switch": settings.law_switch,
         "timestep_s": contact.timestep,
         **result.summary(),
     }
@@ -112,7 +122,9 @@ def _fmt(v, spec, scale=1.0):
 def report_text(s: dict) -> str:
     """The per-step report of a :func:`mujoco_walk` summary as text."""
     lines = [
-        f"gait {s['id']} in MuJoCo, law {s['law']} ({s['impact']} nominal), μ = {s['mu']:g}"
+        f"gait {s['id']} in MuJoCo, law {s['law']}"
+        + (f" ({s['support_law']} outside single support)" if s["support_law"] != s["law"] else "")
+        + f" ({s['impact']} nominal), μ = {s['mu']:g}"
         + (f", floor patch {s['floor']:+g} m" if s["floor"] else "")
         + (f", errors {s['errors']}" if s["errors"] else ""),
         f"  {'walked' if s['survived'] else 'FAILED'}: {s['steps_walked']}/{s['steps_requested']} steps"

@@ -10,7 +10,13 @@ switch on events of MuJoCo's state, as in the toolkit's hybrid model:
 * swing phases 2/4 end when the swing foot's contact is confirmed (normal force above
   `contact_force` for `debounce` seconds) after it had left the floor (confirmed likewise); the
   stance label then passes to the landed foot.  A trailing foot that never leaves the floor
-  leaves the robot in double support, and the swing phase times out.
+  leaves the robot in double support, and the swing phase times out.  By default the *law*
+  switches at the swing foot's first contact, as the toolkit's impact does: from then on it is the
+  next phase's law in the landed foot's coordinates (`WalkSettings.law_switch`).
+
+Outside single support (the stance foot off the floor, or both feet on it) the law can be
+replaced by another one (`support_law`, e.g. the constraint PD): the transverse laws' feedback of
+the integral of motion needs the pinned stance foot of their model.
 
 A gait *step* here is one cycle of the gait (both feet land once; its step length is the toolkit's
 d, the advance per cycle).  Per step the report gives the period and step length against the
@@ -42,6 +48,8 @@ from .mjcf import LEGS, ContactSettings, FloorStep, build_model
 
 __all__ = ["WalkSettings", "WalkResult", "walk", "nominal_cycle"]
 
+_OTHER = {"hind": "front", "front": "hind"}
+
 
 @dataclasses.dataclass(frozen=True)
 class WalkSettings:
@@ -57,6 +65,20 @@ class WalkSettings:
         theta_bounds: (θmin, θmax) [rad] of the stance ankle; outside, the robot fell.
         record_every: physics steps between stored trace samples (for plots and video), ≥ 1.
         stop_after_impacts: end the walk after this many confirmed impacts (None: `steps` cycles).
+        initial_sink: the robot starts this much [m] lower than the nominal start, both feet pressed
+            into the floor, ≥ 0.  MuJoCo's contact acts only at negative distance, and the nominal
+            start has both feet exactly on the floor: with 0 the first physics step is a free fall
+            of the whole robot, in which the torques spin the unloaded links (θ̇ falls from 3.71 to
+            3.36 rad/s in 0.1 ms on the bundled realisable gait) and a transverse law fires.  The
+            default, 20 µm, is what the stiff contact pushes out within a few steps; 0.2 mm delays
+            the first impact by 2.5 ms instead of 0.6 ms.
+        law_switch: when the law passes to the next phase at a landing: "contact", at the swing
+            foot's first contact (the toolkit's impact; the phase's report still waits for the
+            confirmation), or "confirmed", after the debounce (the law tracks the finished swing
+            for those 2 ms).  On the bundled realisable gait (20 steps, 5 physics steps per law
+            call) the SDP law of a q_I = 0.1 controller walks 20 with "contact" and falls in step 2
+            with "confirmed"; the constraint PD walks 14 with "contact" and 5 with "confirmed",
+            with a worst step-length error of 58 mm against 7.5 mm.
     """
 
     steps: int = 20
@@ -68,6 +90,8 @@ class WalkSettings:
     theta_bounds: tuple[float, float] = (0.0, math.pi)
     record_every: int = 20
     stop_after_impacts: int | None = None
+    initial_sink: float = 2e-5
+    law_switch: str = "contact"
 
     def __post_init__(self):
         if int(self.steps) < 1:
@@ -80,6 +104,10 @@ class WalkSettings:
             )
         if not self.max_phase_time > 0 or not self.flight_time > 0:
             raise ValueError("`max_phase_time` and `flight_time` must be > 0 s")
+        if not 0.0 <= self.initial_sink < 0.01:
+            raise ValueError(f"`initial_sink` must be in [0, 0.01) m, got {self.initial_sink}")
+        if self.law_switch not in ("contact", "confirmed"):
+            raise ValueError(f"`law_switch` must be 'contact' or 'confirmed', got {self.law_switch!r}")
         if int(self.record_every) < 1:
             raise ValueError(f"`record_every` must be >= 1, got {self.record_every}")
 
@@ -194,6 +222,7 @@ def walk(
     x0=None,
     friction: float | None = None,
     floor_height: float | None = None,
+    support_law=None,
 ) -> WalkResult:
     """Walk `settings.steps` gait cycles in MuJoCo under `law` (module docstring).
 
@@ -205,6 +234,10 @@ def walk(
         friction: μ of the feet (default params.friction).
         floor_height: a floor patch of this height [m] (±) around the first front-foot landing
             point (±2 cm): the front foot lands on it, the hind foot and the next landings do not.
+        support_law: the law outside single support, when the stance foot is off the floor or the
+            other foot is on it (None: `law` throughout).  The transverse laws assume a pinned
+            stance foot and a free swing foot; outside that their integral-of-motion feedback
+            acts on a θ̇ that the torques move directly, and it chatters at the torque limit.
     """
     import mujoco
 
@@ -219,10 +252,14 @@ def walk(
     mj_model = build_model(params, contact, friction, step_patch)
     data = mujoco.MjData(mj_model)
     data.qpos[:], data.qvel[:] = mujoco_state(params, x0[:5], x0[5:], "hind", 0.0)
+    data.qpos[1] -= settings.initial_sink  # both feet pressed into the floor: contact from step one
     mujoco.mj_forward(mj_model, data)
 
     dt = float(mj_model.opt.timestep)
     law_fn = CompiledLaw(law, sol, params, settings.control_period * dt)
+    support_fn = (
+        None if support_law is None else CompiledLaw(support_law, sol, params, settings.control_period * dt)
+    )
     feet = {leg: mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
     foot_site = {leg: data.site(f"{leg}_foot_site").id for leg in LEGS}
     joint_sites = [data.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")]
@@ -232,6 +269,7 @@ def walk(
     hold = settings.debounce
 
     forces = foot_forces(mujoco, mj_model, data, feet, buffer)
+    raw = dict.fromkeys(LEGS, True)  # the feet's raw contacts after the last physics step
     touching = {leg: Debounced(True, hold) for leg in LEGS}  # double support at the nominal start
     radius = contact.foot_radius
 
@@ -246,6 +284,7 @@ def walk(
     airborne = dict.fromkeys(LEGS, False)  # a foot lands only after it has left the floor
     stances, impacts, steps = [], [], []
     k, phase_t, z = 0, 0.0, law_fn.nominal_start(0)
+    z_phase = 0
     pending_impact = None  # the swing foot's first contact, not yet confirmed
     cycle_start_t, cycle_start_x, cycle_peak = 0.0, float(data.site_xpos[foot_site["hind"]][0]), 0.0
     trailing = {"hind": None, "front": {"impact": None, "t_impact": 0.0}}  # a foot that must lift off
@@ -260,9 +299,20 @@ def walk(
         stance = stance_of_phase(k)
         swing = "front" if stance == "hind" else "hind"
         if i % settings.control_period == 0:
-            q, qd = toolkit_state(data.qpos, data.qvel, stance)
-            u, z = law_fn(k, phase_t, q, qd, z)
-            data.ctrl[:] = mujoco_torque(u, stance)
+            # From the swing foot's first contact on, the law is the next phase's, in the landed
+            # foot's coordinates, as in the toolkit's hybrid model (the report still waits for
+            # the debounced confirmation; a graze that is not confirmed hands back the phase).
+            kc, tc = k, phase_t
+            if pending_impact is not None and settings.law_switch == "contact":
+                kc, tc = (k + 1) % 4, t - pending_impact["t"]
+            if kc != z_phase:
+                z, z_phase = law_fn.nominal_start(kc), kc
+            sc = stance_of_phase(kc)
+            q, qd = toolkit_state(data.qpos, data.qvel, sc)
+            single = raw[sc] and not raw[_OTHER[sc]]
+            fn = law_fn if support_fn is None or single else support_fn
+            u, z = fn(kc, tc, q, qd, z)
+            data.ctrl[:] = mujoco_torque(u, sc)
             peak = max(peak, float(np.max(np.abs(u))))
             cycle_peak = max(cycle_peak, float(np.max(np.abs(u))))
         if i % settings.record_every == 0:
@@ -338,7 +388,7 @@ def walk(
             thetadot = float(data.qvel[2] + data.qvel[a] + data.qvel[b])
             if PHASE_DIRECTION[k] * thetadot <= 0.0:
                 k, phase_t = k + 1, 0.0
-                z = law_fn.nominal_start(k)
+                z, z_phase = law_fn.nominal_start(k), k
             continue
         if raw[swing] and pending_impact is None and airborne[swing]:
             q, qd = toolkit_state(qpos_before, qvel_before, stance)
@@ -374,9 +424,11 @@ def walk(
                     )
                 )
                 cycle_start_t, cycle_start_x, cycle_peak = pending_impact["t"], x_h, 0.0
+            t_touch = pending_impact["t"]
             pending_impact = None
-            k, phase_t = (k + 1) % 4, 0.0
-            z = law_fn.nominal_start(k)
+            k, phase_t = (k + 1) % 4, (t - t_touch if settings.law_switch == "contact" else 0.0)
+            if z_phase != k:
+                z, z_phase = law_fn.nominal_start(k), k
             if len(steps) >= settings.steps or (
                 settings.stop_after_impacts is not None and n_impacts >= settings.stop_after_impacts
             ):
