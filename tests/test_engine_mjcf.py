@@ -104,7 +104,8 @@ def test_motor_torques_do_the_toolkits_virtual_work(stance):
 
 
 def test_contact_settings_reach_the_model():
-    m = build_model(contact=ContactSettings(), friction=0.55)
+    c = ContactSettings(timestep=1e-4, solref=(0.002, 1.0))
+    m = build_model(contact=c, friction=0.55)
     assert m.opt.timestep == 1e-4 and m.opt.impratio == 100.0
     assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
     foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "hind_foot")
@@ -119,9 +120,11 @@ def test_contact_settings_reach_the_model():
 def test_floor_step_and_bad_input():
     m = build_model(floor_step=FloorStep(0.4, 0.44, 0.005))
     top = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor_step")
-    assert m.geom_pos[top][2] + m.geom_size[top][2] == pytest.approx(0.005 - 0.0015)
+    assert m.geom_pos[top][2] + m.geom_size[top][2] == pytest.approx(0.005 - ContactSettings().foot_radius)
     with pytest.raises(ValueError, match="timestep"):
         ContactSettings(timestep=0.0)
+    with pytest.raises(ValueError, match="solref"):  # MuJoCo would clamp it to 2 time steps
+        ContactSettings(timestep=1e-4, solref=(1.5e-4, 1.0))
     with pytest.raises(ValueError, match="friction"):
         mjcf_xml(friction=-1.0)
     with pytest.raises(ValueError, match="stance"):

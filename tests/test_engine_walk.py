@@ -12,6 +12,7 @@ mujoco = pytest.importorskip("mujoco")
 import semiquad_jax as sq  # noqa: E402
 from semiquad_jax import cli  # noqa: E402
 from semiquad_jax.engine import WalkSettings, walk  # noqa: E402
+from semiquad_jax.engine.mjcf import ContactSettings  # noqa: E402
 from semiquad_jax.engine.run import prepare  # noqa: E402
 from semiquad_jax.engine.walk import nominal_cycle  # noqa: E402
 
@@ -21,8 +22,8 @@ RIGID = DATA / "rigid_medium_deg3.json"
 
 # (gait, μ, bound on |Δt| [s], on max |Δq| [rad], on ‖Δx‖), measured values in the docstring.
 FIRST_IMPACT = [
-    pytest.param(RIGID, 2.0, 2e-3, 1.5e-3, 0.5, id="bundled-mu2"),
-    pytest.param(DATA / "realisable_medium_deg3.json", 0.7, 1e-3, 8e-3, 1.8, id="realisable-mu0.7"),
+    pytest.param(RIGID, 2.0, 2e-3, 1.5e-3, 1.2, id="bundled-mu2"),
+    pytest.param(DATA / "realisable_medium_deg3.json", 0.7, 1e-3, 3e-3, 0.5, id="realisable-mu0.7"),
 ]
 
 
@@ -32,12 +33,12 @@ def test_first_impact_matches_the_toolkits_full_model(path, mu, dt_bound, dq_bou
     toolkit's 10-state model (pinned stance foot, rigid floor).  The toolkit's full model under the
     constraint PD started on the orbit stays on it (tests/test_full.py; both gaits are HZD-invariant,
     so the nominal orbit is its exact solution), so its pre-impact state is the nominal one, taken
-    here from the reduced solution without compiling the full simulator.  Measured (5 physics steps
-    per law call): bundled gait at μ = 2 (at μ = 0.7 it needs friction ratios up to 0.98 and slides
-    11 mm, the point of the MuJoCo study, not of this test): impact 0.7 ms late, configuration within
-    6e-4 rad, ‖Δx‖ = 0.24; realisable gait at μ = 0.7: impact 0.07 ms late, configuration within
-    3.9e-3 rad, ‖Δx‖ = 0.92 (rates within 0.76 rad/s: the compliant contact and a 1.1 mm slip).
-    The bounds are about twice these."""
+    here from the reduced solution without compiling the full simulator.  Measured (the default
+    contact, 5 physics steps per law call): bundled gait at μ = 2 (at μ = 0.7 it needs friction
+    ratios up to 0.98 and slides 11 mm, the point of the MuJoCo study, not of this test): impact
+    0.98 ms late, configuration within 6.1e-4 rad, ‖Δx‖ = 0.56 (rates within 0.45 rad/s);
+    realisable gait at μ = 0.7: impact 0.08 ms early, configuration within 1.3e-3 rad, ‖Δx‖ = 0.23
+    (rates within 0.2 rad/s; slips 0.36 and 0.29 mm).  The bounds are about twice these."""
     if not Path(path).exists():
         pytest.skip(f"{Path(path).name} is not bundled")
     sol, law = prepare(sq.load_gait(path), "pd")
@@ -64,7 +65,8 @@ def test_cli_mjcf_writes_a_model_mujoco_loads(tmp_path, capsys):
 
 
 def test_cli_mujoco_one_step_json(capsys):
-    code = cli.main(["mujoco", str(RIGID), "--law", "pd", "--steps", "1", "--json"])
+    gait = DATA / "realisable_medium_deg3.json"
+    code = cli.main(["mujoco", str(gait), "--law", "pd", "--steps", "1", "--json"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     for key in (
@@ -105,7 +107,8 @@ def test_initial_sink_gives_contact_from_the_first_physics_step():
     """The nominal start has both feet exactly on the floor, where MuJoCo's contact does not act
     yet: with no sink the first physics step is a free fall (no normal force on the stance foot),
     with the default 20 µm both feet carry the robot from the first step, and θ̇ keeps its value
-    instead of jumping by the unloaded links' spin (0.35 rad/s on the realisable gait)."""
+    instead of jumping by the unloaded links' spin (0.18 rad/s in the 0.05 ms step on the
+    realisable gait, 0.35 rad/s in a 0.1 ms one)."""
     from semiquad_jax import full
     from semiquad_jax.engine.contact import foot_forces
     from semiquad_jax.engine.mapping import mujoco_state, mujoco_torque, toolkit_state
@@ -128,7 +131,7 @@ def test_initial_sink_gives_contact_from_the_first_physics_step():
         normal[sink] = foot_forces(mujoco, m, d, feet, np.zeros(6)).normal["hind"]
         jump[sink] = abs(toolkit_state(d.qpos, d.qvel, "hind")[1][0] - x0[5])
     free, pressed = normal
-    assert normal[free] == 0.0 and jump[free] > 0.2
+    assert normal[free] == 0.0 and jump[free] > 0.1
     assert normal[pressed] > 50.0 and jump[pressed] < 0.05
 
 
@@ -141,22 +144,51 @@ def test_walk_settings_reject_bad_values(kwargs, message):
         WalkSettings(**kwargs)
 
 
+def test_landing_foot_does_not_bounce_with_the_default_contact():
+    """With the contact of DESIGN.md §13 (solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s) the front
+    foot bounces off the floor at its landing (on for ~8 ms, then off for ~11 ms, under any law:
+    here the constraint PD), and every step came out 5–10 mm long; with the defaults (solref
+    (0.0003, 2), r = 0.5 mm, dt = 5e-5 s) it lands once and stays."""
+    sol, law = prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")
+    old = ContactSettings(timestep=1e-4, solref=(0.002, 1.0), foot_radius=0.0015)
+    front = {}
+    for name, contact in (("old", old), ("default", ContactSettings())):
+        settings = WalkSettings(steps=1, stop_after_impacts=2)
+        res = walk(sol, law, contact=contact, settings=settings)
+        assert len(res.impacts) == 2, res.failure
+        front[name] = [s for s in res.stances if s["leg"] == "front" and s["t_on"] > 0.1]
+    assert len(front["old"]) >= 2 and front["old"][0]["t_off"] - front["old"][0]["t_on"] < 0.03
+    assert len(front["default"]) == 1
+
+
 @pytest.mark.slow
-def test_sdp_walks_with_the_pd_outside_single_support(tmp_path, capsys):
-    """The SDP law of a controller with q_I = 0.1 walks 3 steps in MuJoCo when the constraint PD
-    takes over outside single support (the default) and falls within them when the SDP law acts
-    throughout (`--support same`): its integral-of-motion feedback chatters at the torque limit
-    while the landed foot and the trailing foot share the floor."""
+def test_sdp_walks_within_the_must_show_bounds(tmp_path, capsys):
+    """The SDP law of a controller with q_I = 0.1 and the PD's output stiffness (q_y = 1600,
+    q_ẏ = 8) walks 3 steps in MuJoCo at μ = 0.7, each step within 2 mm of the toolkit's step length
+    and 5 % of its period, slip below 1 mm a stance (20 steps: README "MuJoCo")."""
     gait = str(DATA / "realisable_medium_deg3.json")
     ctrl = tmp_path / "ctrl"
-    argv = ["control", gait, "--out", str(ctrl), "--weights", "0.1", "100", "1", "0.01", "--json"]
+    argv = ["control", gait, "--out", str(ctrl), "--weights", "0.1", "1600", "8", "0.01", "--json"]
     assert cli.main(argv) == 0
     capsys.readouterr()
-    runs = {}
-    for support in ("pd", "same"):
-        argv = ["mujoco", gait, "--controller", str(ctrl), "--law", "sdp", "--steps", "3"]
-        assert cli.main([*argv, "--support", support, "--json"]) == 0
-        runs[support] = json.loads(capsys.readouterr().out)
-    assert runs["pd"]["survived"] and runs["pd"]["steps_walked"] == 3
-    assert runs["pd"]["support_law"] == "pd" and runs["same"]["support_law"] == "sdp"
-    assert not runs["same"]["survived"]
+    argv = ["mujoco", gait, "--controller", str(ctrl), "--law", "sdp", "--steps", "3", "--json"]
+    assert cli.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["survived"] and out["steps_walked"] == 3 and out["support_law"] == "sdp"
+    for step in out["steps"]:
+        assert abs(step["step_length"] - out["nominal_step_length"]) < 2e-3
+        assert step["period"] == pytest.approx(out["nominal_period"], rel=0.05)
+    assert out["max_slip_mm"] < 1.0
+
+
+def test_a_non_finite_torque_ends_the_walk_with_a_clear_failure():
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    class Broken(eqx.Module):
+        def __call__(self, params, k, curve, t, q, qdot, z):
+            return jnp.where(t > 0.01, jnp.nan, 0.0) * jnp.ones(4)
+
+    sol, _ = prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")
+    res = walk(sol, Broken(), settings=WalkSettings(steps=1))
+    assert not res.survived and "non-finite torque in phase 1" in res.failure

@@ -54,7 +54,7 @@ def cmd_mujoco(args) -> int:
         settings = WalkSettings(
             steps=args.steps, control_period=args.control_period, law_switch=args.law_switch
         )
-        contact = ContactSettings(timestep=args.timestep)
+        contact = ContactSettings() if args.timestep is None else ContactSettings(timestep=args.timestep)
         result, summary = mujoco_walk(
             gait,
             args.law,
@@ -105,9 +105,9 @@ def register(sub) -> None:
     p.add_argument(
         "--support",
         choices=SUPPORT,
-        default="pd",
+        default="same",
         help="law of a gain law outside single support (stance foot off the floor or both feet "
-        "on it): the constraint PD (default) or the same law",
+        "on it): the same law (default) or the constraint PD",
     )
     p.add_argument(
         "--impact",
@@ -143,7 +143,7 @@ def register(sub) -> None:
         help="the law passes to the next phase at the swing foot's first contact (default) or "
         "after the debounced confirmation",
     )
-    p.add_argument("--timestep", type=float, default=1e-4, help="MuJoCo time step [s] (default 1e-4)")
+    p.add_argument("--timestep", type=float, default=None, help="MuJoCo time step [s] (default 5e-5)")
     p.add_argument("--video", default=None, metavar="FILE", help="render the walk (.gif or .mp4)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_mujoco)

@@ -13,7 +13,7 @@ symmetric, Appendix C; the toolkit uses l − s from the proximal joint for link
 Point feet are spheres of radius r at the shank tips; the floor plane is lowered by r so that the
 foot centre, the toolkit's foot point, rests at z = 0.  Contact settings (DESIGN.md §13) make the
 contact close to the rigid, inelastic, no-slip one of the toolkit: elliptic cone, large impratio,
-Newton with a tight tolerance, dt = 1e-4 s, a stiff solref; the feet carry priority 1 so that
+Newton with a tight tolerance, dt = 5e-5 s, a stiff and overdamped solref; the feet carry priority 1 so that
 their μ (the robot's) is used, not a mix with the floor's default.
 """
 
@@ -34,7 +34,14 @@ _MIN_INERTIA = 1e-9  # MuJoCo needs a positive inertia; a link with I_i = 0 gets
 
 @dataclasses.dataclass(frozen=True)
 class ContactSettings:
-    """MuJoCo solver and foot-contact settings (DESIGN.md §13 for the defaults).
+    """MuJoCo solver and foot-contact settings.
+
+    The defaults are DESIGN.md §13's, made stiffer and overdamped after the walks of the bundled
+    realisable gait (README "MuJoCo"): with solref (0.002, 1), r = 1.5 mm and dt = 1e-4 s every
+    landing foot bounced off the floor (8 ms on, 11 ms off) and every step came out 5–10 mm long;
+    with solref (0.0003, 2) no foot bounces, and r = 0.5 mm with dt = 5e-5 s brings the rolling of
+    the spherical foot (r Δa a stance, counted in the step) below 1 mm a cycle.  The time constant
+    stays ≥ 2 time steps, the least MuJoCo accepts without clamping it.
 
     Arguments:
         timestep: physics step [s], in (0, 0.01].
@@ -48,15 +55,15 @@ class ContactSettings:
         integrator: "Euler", "implicitfast", "implicit" or "RK4".
     """
 
-    timestep: float = 1e-4
+    timestep: float = 5e-5
     cone: str = "elliptic"
     impratio: float = 100.0
     solver: str = "Newton"
     tolerance: float = 1e-10
     iterations: int = 100
-    solref: tuple[float, float] = (0.002, 1.0)
+    solref: tuple[float, float] = (0.0003, 2.0)
     solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 0.0005, 0.5, 2.0)
-    foot_radius: float = 0.0015
+    foot_radius: float = 0.0005
     noslip_iterations: int = 0
     integrator: str = "Euler"
 
@@ -75,6 +82,11 @@ class ContactSettings:
             )
         if len(self.solref) != 2 or len(self.solimp) != 5:
             raise ValueError(f"`solref` needs 2 and `solimp` 5 numbers, got {self.solref}, {self.solimp}")
+        if self.solref[0] > 0 and self.solref[0] < 2 * self.timestep:
+            raise ValueError(
+                f"`solref` time constant must be >= 2 time steps ({2 * self.timestep:g} s; MuJoCo "
+                f"would clamp it), got {self.solref[0]:g}"
+            )
         if not 0 < self.foot_radius <= 0.05:
             raise ValueError(f"`foot_radius` must be in (0, 0.05] m, got {self.foot_radius}")
         if int(self.noslip_iterations) < 0:

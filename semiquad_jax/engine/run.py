@@ -76,13 +76,14 @@ def mujoco_walk(
     settings: WalkSettings | None = None,
     contact: ContactSettings | None = None,
     params: RobotParams | None = None,
-    support: str = "pd",
+    support: str = "same",
 ) -> tuple[WalkResult, dict]:
     """Walk `gait` in MuJoCo under law `law_name` (see :func:`prepare`) from the nominal start plus
     `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
     under the first front-foot landing; `mu`: the feet's friction; `support`: the law of a gain
-    law outside single support, "pd" (the constraint PD, default) or "same" (the gain law
-    throughout; :func:`.walk.walk`'s `support_law`).  Returns (result, its summary with the run's
+    law outside single support, "same" (the gain law throughout, default) or "pd" (the constraint
+    PD; :func:`.walk.walk`'s `support_law`: with the contact settings of DESIGN.md §13 the SDP law
+    needed it, with the current defaults it walks without).  Returns (result, its summary with the run's
     settings)."""
     params = RobotParams() if params is None else params
     if mu is not None and not (np.isfinite(mu) and mu > 0):

@@ -312,6 +312,9 @@ def walk(
             single = raw[sc] and not raw[_OTHER[sc]]
             fn = law_fn if support_fn is None or single else support_fn
             u, z = fn(kc, tc, q, qd, z)
+            if not np.all(np.isfinite(u)):  # MuJoCo would warn and reset its state
+                failure = f"the law gave a non-finite torque in phase {kc + 1} at t = {t:.4f} s"
+                break
             data.ctrl[:] = mujoco_torque(u, sc)
             peak = max(peak, float(np.max(np.abs(u))))
             cycle_peak = max(cycle_peak, float(np.max(np.abs(u))))
