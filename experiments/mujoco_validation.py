@@ -31,11 +31,12 @@ from _common import RIGID_GAIT, ROOT, THESIS_GAITS, Progress, parser, setup, wri
 REALISABLE = ROOT / "semiquad_jax" / "data" / "realisable_medium_deg3.json"
 
 
-def controller(gait_path, gait_id, impact, cache: Path, log):
-    """(data, tm, gains) of `semiquad control`, computed once into CACHE/ctrl_ID."""
+def controller(gait_path, gait_id, impact, cache: Path, log, weights=None):
+    """(data, tm, gains) of `semiquad control [--weights ...]`, computed once into CACHE/ctrl_ID[_wW]."""
     from semiquad_jax.control.cli import load_controller
 
-    folder = cache / f"ctrl_{gait_id or Path(gait_path).stem}"
+    tag = "" if weights is None else "_w" + "-".join(f"{w:g}" for w in weights)
+    folder = cache / f"ctrl_{gait_id or Path(gait_path).stem}{tag}"
     if (folder / "FAILED").exists():
         return None
     if not (folder / "controller.json").exists():
@@ -53,6 +54,8 @@ def controller(gait_path, gait_id, impact, cache: Path, log):
         ]
         if gait_id:
             cmd += ["--id", gait_id]
+        if weights is not None:
+            cmd += ["--weights", *(f"{w:g}" for w in weights)]
         done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         if done.returncode != 0:
             log(f"no controller for {gait_path}: {done.stderr.strip().splitlines()[-1:]}")
@@ -108,6 +111,15 @@ def main() -> None:
     )
     p.add_argument("--no-video", action="store_true", help="skip the GIF")
     p.add_argument("--ctrl-cache", default=None, help="folder of the cached controllers (default OUT)")
+    p.add_argument(
+        "--weights",
+        type=float,
+        nargs=4,
+        default=(0.1, 1600.0, 8.0, 0.01),
+        metavar=("Q_I", "Q_Y", "Q_YDOT", "R"),
+        help="`semiquad control --weights` of the rigid-impact gaits' controllers (default 0.1 1600 8 "
+        "0.01, the weights the realisable gait walks with; the thesis gait keeps the thesis's)",
+    )
     args = p.parse_args()
     out = setup(args)
     log = Progress("mujoco_validation")
@@ -146,7 +158,7 @@ def main() -> None:
     rows = []
     for name, path, gait_id, impact in gaits:
         gait = sq.load_gait(path, gait_id)
-        ctrl = controller(path, gait_id, impact, cache, log)
+        ctrl = controller(path, gait_id, impact, cache, log, args.weights if impact == "rigid" else None)
         for law in laws:
             if ctrl is None and law not in ("open", "pd"):
                 rows.append(
@@ -171,7 +183,7 @@ def main() -> None:
         sweep_gait, sweep_path, sweep_law = sq.load_gait(realisable), realisable, "sdp"
     else:
         sweep_gait, sweep_path, sweep_law = sq.load_gait(RIGID_GAIT), RIGID_GAIT, "pd"
-    ctrl = controller(sweep_path, None, "rigid", cache, log)
+    ctrl = controller(sweep_path, None, "rigid", cache, log, args.weights)
     if ctrl is None:
         sweep_law = "pd"
     cases = []
@@ -184,13 +196,27 @@ def main() -> None:
     for dh in (0.005,) if args.quick else (0.005, -0.005):
         cases.append((f"floor patch {1000 * dh:+g} mm", dict(floor=dh)))
     base = ContactSettings()
+    dt = base.timestep
     sens = [
-        ("control period 0.1 ms (every step)", dict(settings=WalkSettings(steps=steps, control_period=1)))
+        (
+            f"control period {1000 * dt:g} ms (every step)",
+            dict(settings=WalkSettings(steps=steps, control_period=1)),
+        )
     ]
     if not args.quick:
         sens += [
-            ("control period 1 ms", dict(settings=WalkSettings(steps=steps, control_period=10))),
-            ("solref 0.005 (softer)", dict(contact=ContactSettings(solref=(0.005, 1.0)))),
+            (
+                "control period 1 ms",
+                dict(settings=WalkSettings(steps=steps, control_period=max(1, round(1e-3 / dt)))),
+            ),
+            ("solref (0.002, 2) (softer)", dict(contact=ContactSettings(solref=(0.002, 2.0)))),
+            (
+                "DESIGN.md §13 contact: solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s",
+                dict(
+                    contact=ContactSettings(timestep=1e-4, solref=(0.002, 1.0), foot_radius=0.0015),
+                    settings=WalkSettings(steps=steps, control_period=5),
+                ),
+            ),
             (
                 "MuJoCo's default contact (pyramidal, impratio 1, solref 0.02)",
                 dict(
@@ -204,9 +230,9 @@ def main() -> None:
             ),
             ("no-slip solver, 10 iterations", dict(contact=ContactSettings(noslip_iterations=10))),
             (
-                "time step 2e-4 s",
+                "time step 1e-4 s",
                 dict(
-                    contact=ContactSettings(timestep=2e-4),
+                    contact=ContactSettings(timestep=1e-4),
                     settings=WalkSettings(steps=steps, control_period=3),
                 ),
             ),

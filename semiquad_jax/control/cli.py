@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 FORMAT = "semiquad_jax.controller/1"
-LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
 # B-spline grading of the SDP by impact mode (benchmarks/sdp_basis_sweep.py): raw SDP spectral
 # radius against the reference's with 12 functions, 21 LMI times — thesis gait 2_velocity_small:
 # graded 3 → |Δρ| 6e-4, uniform 9.9e-3; rigid bundled gait: graded 3 → 0.10, uniform 8.2e-3;

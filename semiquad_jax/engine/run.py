@@ -20,9 +20,9 @@ from .walk import WalkResult, WalkSettings, walk
 
 __all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
 
-LAWS = ("sdp", "reference", "lqr", "constant", "pd", "open")
+LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
 SUPPORT = ("pd", "same")
-GAIN_LAW = {"sdp": "sdp", "reference": "reference", "lqr": "lqr", "constant": "constant"}
+GAIN_LAW = {name: name for name in ("sdp", "sdp_polished", "reference", "lqr", "constant")}
 
 
 def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params: RobotParams | None = None):
