@@ -70,15 +70,15 @@ class WalkSettings:
             start has both feet exactly on the floor: with 0 the first physics step is a free fall
             of the whole robot, in which the torques spin the unloaded links (θ̇ falls from 3.71 to
             3.36 rad/s in 0.1 ms on the bundled realisable gait) and a transverse law fires.  The
-            default, 20 µm, is what the stiff contact pushes out within a few steps; 0.2 mm delays
-            the first impact by 2.5 ms instead of 0.6 ms.
+            default, 20 µm, is what the stiff contact pushes out within a few steps; 0.2 mm delayed
+            the first impact by 2.5 ms instead of 0.6 ms (with DESIGN.md §13's contact).
         law_switch: when the law passes to the next phase at a landing: "contact", at the swing
             foot's first contact (the toolkit's impact; the phase's report still waits for the
             confirmation), or "confirmed", after the debounce (the law tracks the finished swing
-            for those 2 ms).  On the bundled realisable gait (20 steps, 5 physics steps per law
-            call) the SDP law of a q_I = 0.1 controller walks 20 with "contact" and falls in step 2
-            with "confirmed"; the constraint PD walks 14 with "contact" and 5 with "confirmed",
-            with a worst step-length error of 58 mm against 7.5 mm.
+            for those 2 ms).  On the bundled realisable gait (20 steps, the default contact) the
+            SDP law of a `--weights 0.1 1600 8 0.01` controller walks 20 either way, at +0.4 %
+            speed and 1.5 mm worst step-length error with "contact", −17 % and 9.4 mm with
+            "confirmed"; the constraint PD walks 20 steps with "contact" and 9 with "confirmed".
     """
 
     steps: int = 20
