@@ -463,9 +463,7 @@ def cmd_control(args) -> int:
                 f"--sdp-samples must be in [{low}, {high}] for the {args.sdp_basis} basis, "
                 f"got {args.sdp_samples}"
             )
-    weights = None
-    if args.weights is not None:
-        weights = parse_weights(args.weights)
+    weights = None if args.weights is None else parse_weights(args.weights)
     summary, data, *_ = build_controller(
         gait,
         args.impact,
@@ -494,16 +492,14 @@ def cmd_control(args) -> int:
 
 def parse_weights(values):
     """riccati.Weights from (q_I, q_y, q_ẏ, r), each finite and > 0 (CliError otherwise)."""
-    from .riccati import N_PERP, Weights
+    from .riccati import Weights
 
     names = ("Q_I", "Q_Y", "Q_YDOT", "R")
     for name, v in zip(names, values, strict=True):
         if not (np.isfinite(v) and v > 0):
             raise _cli_error()(f"--weights {name} must be finite and > 0, got {v}")
     q_i, q_y, q_ydot, r = (float(v) for v in values)
-    return Weights(
-        q=np.diag([q_i] + [q_y] * 4 + [q_ydot] * 4), r=r * np.eye(4), q_jump=np.zeros((N_PERP, N_PERP))
-    )
+    return Weights(q=np.diag([q_i] + [q_y] * 4 + [q_ydot] * 4), r=r * np.eye(4))  # Q_J: the default 0
 
 
 def load_controller(path):

@@ -87,6 +87,7 @@ def cmd_mujoco(args) -> int:
 
 def register(sub) -> None:
     from .run import LAWS, SUPPORT
+    from .walk import LAW_SWITCHES
 
     p = sub.add_parser("mjcf", help="write the robot's MJCF model for MuJoCo")
     p.add_argument("--out", required=True, help="output file (.xml)")
@@ -138,7 +139,7 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--law-switch",
-        choices=("contact", "confirmed"),
+        choices=LAW_SWITCHES,
         default="contact",
         help="the law passes to the next phase at the swing foot's first contact (default) or "
         "after the debounced confirmation",

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import full
+from ..control.cli import GAIN_LAWS, LAWS
 from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
 from .mjcf import ContactSettings
@@ -20,9 +21,7 @@ from .walk import WalkResult, WalkSettings, walk
 
 __all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
 
-LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
 SUPPORT = ("pd", "same")
-GAIN_LAW = {name: name for name in ("sdp", "sdp_polished", "reference", "lqr", "constant")}
 
 
 def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params: RobotParams | None = None):
@@ -93,7 +92,7 @@ def mujoco_walk(
     if support not in SUPPORT:
         raise ValueError(f"`support` must be one of {', '.join(SUPPORT)}, got {support!r}")
     sol, law = prepare(gait, law_name, controller, impact, params)
-    gain_law = law_name in GAIN_LAW
+    gain_law = law_name in GAIN_LAWS
     support_law = full.ConstraintPD() if gain_law and support == "pd" else None
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     contact = ContactSettings() if contact is None else contact

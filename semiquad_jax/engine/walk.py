@@ -49,6 +49,7 @@ from .mjcf import LEGS, ContactSettings, FloorStep, build_model
 __all__ = ["WalkSettings", "WalkResult", "walk", "nominal_cycle"]
 
 _OTHER = {"hind": "front", "front": "hind"}
+LAW_SWITCHES = ("contact", "confirmed")  # WalkSettings.law_switch
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +107,7 @@ class WalkSettings:
             raise ValueError("`max_phase_time` and `flight_time` must be > 0 s")
         if not 0.0 <= self.initial_sink < 0.01:
             raise ValueError(f"`initial_sink` must be in [0, 0.01) m, got {self.initial_sink}")
-        if self.law_switch not in ("contact", "confirmed"):
+        if self.law_switch not in LAW_SWITCHES:
             raise ValueError(f"`law_switch` must be 'contact' or 'confirmed', got {self.law_switch!r}")
         if int(self.record_every) < 1:
             raise ValueError(f"`record_every` must be >= 1, got {self.record_every}")
