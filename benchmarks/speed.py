@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -32,6 +33,30 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout without an installed package
     sys.path.insert(0, str(ROOT))
+
+
+def _host_devices(argv=None) -> int:
+    """One JAX host device per core (`--devices`, default the usable cores), asked for before JAX
+    is imported: the θ-domain rows split their batch across them (`fast.chunked_vmap`), each
+    device's chunks running on its own core.  An XLA_FLAGS that already names a count wins."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--devices", type=int, default=None)
+    wanted = pre.parse_known_args(argv)[0].devices
+    if wanted is None:
+        try:
+            wanted = len(os.sched_getaffinity(0))
+        except AttributeError:
+            wanted = os.cpu_count() or 1
+    if wanted < 1:
+        raise SystemExit(f"--devices must be >= 1, got {wanted}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={wanted}".strip()
+    return wanted
+
+
+if __name__ == "__main__":
+    _host_devices()
 
 import _machine  # noqa: E402  (same folder)
 import jax  # noqa: E402
@@ -68,8 +93,9 @@ def population(base: Gait, size: int, scale: float, rate_scale: float, seed: int
     return points, thetadot0
 
 
-def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
-    """(batched evaluation, batched value-and-gradient), both jitted over a leading batch axis."""
+def jax_functions(base: Gait, params: RobotParams, config: SimConfig, devices=None):
+    """(batched evaluation, batched value-and-gradient), both jitted over a leading batch axis
+    (one vmap; split across `devices` where there are several, see `_BySize`)."""
 
     def evaluate(points, thetadot0):
         gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
@@ -90,25 +116,55 @@ def jax_functions(base: Gait, params: RobotParams, config: SimConfig):
     def objective(points, thetadot0):
         return evaluate(points, thetadot0)["objective"]
 
-    value = jax.jit(jax.vmap(evaluate))
-    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(objective, argnums=(0, 1))))
-    return value, value_and_grad
+    value = jax.vmap(evaluate)
+    value_and_grad = jax.vmap(jax.value_and_grad(objective, argnums=(0, 1)))
+    if devices is None or len(devices) < 2:
+        return jax.jit(value), jax.jit(value_and_grad)
+    # diffrax's event solves do not trace under shard_map; the batch axis is partitioned by XLA
+    # instead (jit with a batch sharding).  Its loops then agree across the devices at every
+    # step, which costs more than it gains below 64 members (measured: batch 4 at 75 evals/s
+    # split, 322 whole); those, and batches that do not divide evenly, run on one device.
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    batch = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    split = [jax.jit(f, in_shardings=batch, out_shardings=batch) for f in (value, value_and_grad)]
+    whole = [jax.jit(f) for f in (value, value_and_grad)]
+    return tuple(_BySize(s, w, len(devices)) for s, w in zip(split, whole, strict=True))
 
 
-def theta_domain_functions(base: Gait, params: RobotParams, chunk: int = 64):
+class _BySize:
+    """`split` for batches of 64 or more that divide by `parts`, else `whole` (both jitted;
+    `lower` as jit's)."""
+
+    def __init__(self, split, whole, parts):
+        self.split, self.whole, self.parts = split, whole, parts
+
+    def _pick(self, args):
+        size = args[0].shape[0]
+        return self.split if size >= 64 and size % self.parts == 0 else self.whole
+
+    def __call__(self, *args):
+        return self._pick(args)(*args)
+
+    def lower(self, *args):
+        return self._pick(args).lower(*args)
+
+
+def theta_domain_functions(base: Gait, params: RobotParams, chunk: int = 256, nodes: int = 33, devices=None):
     """The θ-domain fast path (design/fast.py: spectral quadrature, no ODE solver), batched:
     (evaluation, value-and-gradient of T_tot + periodicity²).  The lift curves end at θe¹/θe³ and
     θ̇0 is derived there, so its numbers describe a neighbouring problem of the same cost.
-    Batches over `chunk` members are evaluated `chunk` at a time (`fast.chunked_vmap`; 0: plain vmap)."""
+    Batches over `chunk` members are evaluated `chunk` at a time (`fast.chunked_vmap`; 0: plain
+    vmap), split across `devices` where there are several and the batch divides evenly."""
     from semiquad_jax.design.fast import chunked_vmap, fast_cycle
 
     def evaluate(points, thetadot0):
         gait = Gait(points, thetadot0, base.theta_e1, base.theta_e3, base.rules, "")
-        out = fast_cycle(gait, params, impact="thesis", hzd=False, c1=False)
+        out = fast_cycle(gait, params, impact="thesis", hzd=False, c1=False, nodes=nodes)
         return out["T_tot"] + out["periodicity"] ** 2
 
-    value = jax.jit(chunked_vmap(evaluate, chunk))
-    value_and_grad = jax.jit(chunked_vmap(jax.value_and_grad(evaluate), chunk))
+    value = jax.jit(chunked_vmap(evaluate, chunk, devices))
+    value_and_grad = jax.jit(chunked_vmap(jax.value_and_grad(evaluate), chunk, devices))
     return value, value_and_grad
 
 
@@ -273,9 +329,17 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--chunk",
         type=int,
-        default=64,
-        help="θ-domain members per vmapped chunk (0: one vmap over the batch)",
+        default=256,
+        help="θ-domain members per vmapped chunk and device (0: one vmap over the batch)",
     )
+    parser.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="JAX host devices the θ-domain batch is split across (default: the usable cores; "
+        "1: the default device alone)",
+    )
+    parser.add_argument("--nodes", type=int, default=33, help="Chebyshev nodes a phase of the θ-domain path")
     parser.add_argument("--min-time", type=float, default=2.0, help="timed runs until this many seconds")
     parser.add_argument("--max-repeats", type=int, default=5)
     parser.add_argument(
@@ -307,7 +371,8 @@ def main(argv=None) -> int:
         sb.BaselineGait(points[i], thetadot0[i], float(base.theta_e1), float(base.theta_e3))
         for i in range(min(args.scipy_max, len(thetadot0)))
     ]
-    value_fn, grad_fn = jax_functions(base, params, config)
+    devices = jax.devices()[: args.devices] if args.devices else jax.devices()
+    value_fn, grad_fn = jax_functions(base, params, config, devices)
     info = machine_info()
     progress(
         f"machine: {info['platform']}, {info['cpu_usable']} cores, jax {info['jax']} on {info['device']}"
@@ -352,7 +417,10 @@ def main(argv=None) -> int:
         scipy_members[k], run_s["scipy"][k], eps["scipy"][k] = m, t, m / t
 
     # The θ-domain fast path (used by the gait optimiser), same population and batches.
-    fast_value, fast_grad = theta_domain_functions(base, params, args.chunk)
+    fast_value, fast_grad = theta_domain_functions(base, params, args.chunk, args.nodes, devices)
+    progress(
+        f"θ-domain path: {args.nodes} nodes a phase, chunks of {args.chunk}, over {len(devices)} device(s)"
+    )
     eps["jax_theta_domain"], eps["jax_theta_domain_value_and_grad"] = {}, {}
     compile_s["jax_theta_domain"], compile_s["jax_theta_domain_value_and_grad"] = {}, {}
     for b in theta_batches:
@@ -382,6 +450,8 @@ def main(argv=None) -> int:
             "batches": batches,
             "grad_batches": grad_batches,
             "theta_domain_chunk": args.chunk,
+            "theta_domain_nodes": args.nodes,
+            "theta_domain_devices": [str(d) for d in devices],
             "tol": args.tol,
             "impact": "thesis",
             "gait_file": str(args.gaits),
@@ -426,7 +496,8 @@ def main(argv=None) -> int:
     out_path.write_text(json.dumps(report, indent=2) + "\n")
     table = markdown(report)
     table += (
-        "\nθ-domain fast path (design/fast.py, spectral quadrature, no ODE solver; the optimiser's path):\n\n"
+        "\nθ-domain fast path (design/fast.py, spectral quadrature, no ODE solver; the optimiser's path; "
+        f"{args.nodes} nodes a phase, chunks of {args.chunk}, the batch split over {len(devices)} device(s)):\n\n"
         "| batch | evals/s | value+grad /s | compile [s] | v+g compile [s] | ratio to scipy |\n"
         "|---:|---:|---:|---:|---:|---:|\n"
         + "".join(

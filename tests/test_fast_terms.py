@@ -6,6 +6,11 @@ same quantities from the Lagrangian's Jacobians (model.dynamics_terms, nested jv
 path.  Random curves and a non-zero rotor inertia (the rotor term enters only the torques).
 """
 
+import json
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -54,3 +59,56 @@ def test_node_terms_match_the_model(degree, kind):
         np.testing.assert_allclose(foot[i], joints[5, 1], atol=1e-13)
         np.testing.assert_allclose(joint[i], jnp.min(joints[1:5, 1]), atol=1e-13)
         np.testing.assert_allclose(dphi[i], curve(th)[1], rtol=1e-11, atol=1e-11)
+
+
+def test_cos_sin_matches_the_library_and_its_derivative():
+    """The fast path's own cos/sin (range reduction and polynomials) against numpy's, over the
+    angles a cycle meets and far beyond, and its derivative against the analytic one."""
+    x = np.concatenate([np.linspace(-40.0, 40.0, 200_001), [0.0, np.pi / 4, np.pi / 2, -np.pi, 1e3 + 0.1]])
+    c, s = jax.jit(fast.cos_sin)(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(c), np.cos(x), rtol=0, atol=2.5e-16)
+    np.testing.assert_allclose(np.asarray(s), np.sin(x), rtol=0, atol=2.5e-16)
+    xs = jnp.asarray(np.linspace(-7.0, 7.0, 101))
+    dc = jax.vmap(jax.grad(lambda t: fast.cos_sin(t)[0]))(xs)
+    ds = jax.vmap(jax.grad(lambda t: fast.cos_sin(t)[1]))(xs)
+    np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(xs)), rtol=0, atol=2.5e-16)
+    np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(xs)), rtol=0, atol=2.5e-16)
+    # Second derivative (the design's gradients of gradients): −cos and −sin.
+    ddc = jax.vmap(jax.grad(jax.grad(lambda t: fast.cos_sin(t)[0])))(xs)
+    np.testing.assert_allclose(np.asarray(ddc), -np.cos(np.asarray(xs)), rtol=0, atol=2.5e-16)
+
+
+_TWO_DEVICE_SCRIPT = """
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+from semiquad_jax.design import fast
+assert len(jax.devices()) == 2, jax.devices()
+def member(x):  # a cheap stand-in for a cycle: a non-linear map of one member's row
+    c, s = fast.cos_sin(x)
+    return jnp.sum(c * s) + x[0] ** 3
+x = jnp.asarray(np.random.default_rng(0).normal(size=(12, 5)))
+plain = jax.jit(jax.vmap(jax.value_and_grad(member)))(x)
+split = jax.jit(fast.chunked_vmap(jax.value_and_grad(member), 4, jax.devices()))(x)
+odd = jax.jit(fast.chunked_vmap(member, 4, jax.devices()))(x[:7])
+print("RESULT " + json.dumps(dict(
+    value=float(jnp.max(jnp.abs(plain[0] - split[0]))), grad=float(jnp.max(jnp.abs(plain[1] - split[1]))),
+    odd=float(jnp.max(jnp.abs(odd - jax.vmap(member)(x[:7])))),
+    devices=sorted(str(d) for d in split[0].sharding.device_set))))
+"""
+
+
+def test_chunked_vmap_splits_a_batch_across_devices():
+    """`chunked_vmap` with two (forced) CPU devices: chunks of 4 on each device, the same values
+    and gradients as one vmap, the result laid out on both devices; an odd batch on one."""
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    assert out["value"] < 1e-14 and out["grad"] < 1e-14 and out["odd"] < 1e-14
+    assert len(out["devices"]) == 2

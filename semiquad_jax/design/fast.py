@@ -90,11 +90,17 @@ def _chain_constants(params):
     ones), W_ij = l_j for j < i and the centre offset for j = i.  Then (DESIGN.md §2, the energies
     of model.py written out) M = Sᵀ (K ∘ cos(a_j − a_l) + diag I) S + N I_m diag(0, 1, 1, 1, 1),
     C(q, q̇) q̇ = Sᵀ (K ∘ sin(a_j − a_l)) ȧ², G = g Sᵀ (w ∘ cos a), with K = Wᵀ diag(m) W and
-    w = Wᵀ m; the stance-foot force is Σ_j w_j (u′(a_j) ä_j − u(a_j) ȧ_j²) + m_tot g e_y."""
-    offset = jnp.concatenate([params.length[:3] - params.com[:3], params.com[3:]])
-    weights = jnp.tril(jnp.ones((5, 5)), -1) * params.length[None, :] + jnp.diag(offset)
-    k = weights.T @ (params.mass[:, None] * weights)
-    return k, weights.T @ params.mass
+    w = Wᵀ m; the stance-foot force is Σ_j w_j (u′(a_j) ä_j − u(a_j) ȧ_j²) + m_tot g e_y.
+
+    With concrete parameters (the usual case: closed over, not traced) K and w are numpy arrays,
+    so that their entries enter the compiled cycle as literals."""
+    traced = any(isinstance(v, jax.core.Tracer) for v in (params.length, params.com, params.mass))
+    xp = jnp if traced else np
+    length, com, mass = (xp.asarray(v) for v in (params.length, params.com, params.mass))
+    offset = xp.concatenate([length[:3] - com[:3], com[3:]])
+    weights = xp.tril(xp.ones((5, 5)), -1) * length[None, :] + xp.diag(offset)
+    k = weights.T @ (mass[:, None] * weights)
+    return k, weights.T @ mass
 
 
 def _partial_sums(x):
@@ -106,14 +112,51 @@ def _partial_sums(x):
     return jnp.stack(out)
 
 
+# cos and sin by Cody–Waite reduction to |r| ≤ π/4 and Taylor polynomials (truncation below
+# |r|^17/17! ≈ 5e-17): XLA's float64 cos and sin on CPU are scalar library calls, ~10 ns each,
+# half of a value-only cycle; these are ~2.7 ns a pair, within 1.2e-16 of them (tests).
+_PIO2_HI, _PIO2_LO = 1.57079632673412561417e00, 6.07710050650619224932e-11
+_SIN_TAYLOR = tuple((-1) ** i / math.factorial(2 * i + 1) for i in range(8))  # r, r³, …, r¹⁵
+_COS_TAYLOR = tuple((-1) ** i / math.factorial(2 * i) for i in range(9))  # 1, r², …, r¹⁶
+
+
+def _horner(coefficients, z):
+    out = coefficients[-1]
+    for c in coefficients[-2::-1]:
+        out = out * z + c
+    return out
+
+
+@jax.custom_jvp
+def cos_sin(x):
+    """(cos x, sin x) for float64 x of moderate size (|x| < 1e6), to 1.2e-16: one range
+    reduction and two short polynomials, vectorised by XLA; the derivative reuses the values."""
+    k = jnp.round(x * (2.0 / math.pi))
+    r = (x - k * _PIO2_HI) - k * _PIO2_LO
+    z = r * r
+    s, c = r * _horner(_SIN_TAYLOR, z), _horner(_COS_TAYLOR, z)
+    quadrant = jnp.bitwise_and(k.astype(jnp.int32), 3)
+    sin = jnp.where(quadrant == 0, s, jnp.where(quadrant == 1, c, jnp.where(quadrant == 2, -s, -c)))
+    cos = jnp.where(quadrant == 0, c, jnp.where(quadrant == 1, -s, jnp.where(quadrant == 2, -c, s)))
+    return cos, sin
+
+
+@cos_sin.defjvp
+def _cos_sin_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    c, s = cos_sin(x)
+    return (c, s), (-s * dx, c * dx)
+
+
 def node_terms(params, curve: PhaseCurve, theta, basis=None) -> dict:
     """The model's terms at the nodes `theta` (N,) of one phase, in one pass: α, β, γ of the
     passive row (what the quadrature needs) and the pieces :func:`node_samples` turns into
     torques and forces once Y is known (no second evaluation of M, C, G).
 
     The curve is evaluated by `basis` (the Bernstein matrices of :func:`node_basis` at the
-    phase's fixed node parameters) where given, else at `theta`.  Arrays are (…, N), the node
-    axis last."""
+    phase's fixed node parameters) where given, else at `theta`.  Returned arrays are (…, N), the
+    node axis last; inside, per-segment arrays are (N, 5), the segment axis minor, so that every
+    product with a (5, 5) constant (S, K) is one matrix product on contiguous rows."""
     p = curve.points
     width = curve.theta_b - curve.theta_a
     if basis is None:
@@ -125,45 +168,50 @@ def node_terms(params, curve: PhaseCurve, theta, basis=None) -> dict:
     d1 = n * (p[:, 1:] - p[:, :-1])
     d2 = (n - 1) * (d1[:, 1:] - d1[:, :-1])
     phi, dphi, ddphi = p @ b0, (d1 @ b1) / width, (d2 @ b2) / width**2  # (4, N)
-    q = jnp.concatenate([theta[None], phi])
-    a = _partial_sums(q)  # absolute angles (5, N)
-    rate = 1.0 + jnp.concatenate([jnp.zeros_like(theta)[None], _partial_sums(dphi)])  # ȧ/θ̇
-    curv = jnp.concatenate([jnp.zeros_like(theta)[None], _partial_sums(ddphi)])  # S q̄″
+    lower = np.tril(np.ones((5, 5)))  # S: a = S q
+    zero = jnp.zeros_like(theta)[:, None]
+    a = jnp.concatenate([theta[:, None], phi.T], axis=1) @ lower.T  # absolute angles (N, 5)
+    rate = 1.0 + jnp.concatenate([zero, dphi.T], axis=1) @ lower.T  # ȧ/θ̇
+    curv = jnp.concatenate([zero, ddphi.T], axis=1) @ lower.T  # S q̄″
     k, wm = _chain_constants(params)
-    c, sn = jnp.cos(a), jnp.sin(a)
-    # K ∘ cos(a_j − a_l) = diag(c) K diag(c) + diag(s) K diag(s) and K ∘ sin(a_j − a_l) =
-    # diag(s) K diag(c) − diag(c) K diag(s): six products of the constant K with node vectors,
-    # no (5, 5, N) arrays.
+    c, sn = cos_sin(a)
     sq = rate**2
-    kx = jnp.einsum("jl,mln->mjn", k, jnp.stack([c * rate, sn * rate, c * curv, sn * curv, c * sq, sn * sq]))
-    inertia = params.inertia[:, None]
+    # K ∘ cos(a_j − a_l) = diag(c) K diag(c) + diag(s) K diag(s) and K ∘ sin(a_j − a_l) =
+    # diag(s) K diag(c) − diag(c) K diag(s).  The passive row (α, β: sums over the segments)
+    # needs only Kc and Ks (K is symmetric): α = Σ_j ȧ_j (c_j (Kc)_j + s_j (Ks)_j + I_j), and
+    # likewise β; the per-segment vectors the torques need take six products of K with node
+    # vectors, which a caller that needs no torques never computes (XLA drops them).
+    inertia = params.inertia
+    kc, ks = c @ k.T, sn @ k.T
+    diagonal = c * kc + sn * ks + inertia  # the diagonal of X = K ∘ cos + diag I
+    cross = c * ks - sn * kc  # Σ_j ȧ_j² cross_j: the passive row of C q̄′ q̄′
+    kx = [v @ k.T for v in (c * rate, sn * rate, c * curv, sn * curv, c * sq, sn * sq)]  # (N, 5) each
     v_rate = c * kx[0] + sn * kx[1] + inertia * rate  # X S q̄′ (segment space), X = K ∘ cos + diag I
-    v_curv = c * kx[2] + sn * kx[3] + inertia * curv  # X S q̄″
-    v_bias = sn * kx[4] - c * kx[5]  # (K ∘ sin) (S q̄′)², C q̄′ q̄′ before Sᵀ
-    v_grav = params.gravity * wm[:, None] * c
-    ws, wc = wm[:, None] * sn, wm[:, None] * c
-    heights = _partial_sums(params.length[:, None] * sn)  # joints 1..5 (5 = swing foot)
+    v_second = c * kx[2] + sn * kx[3] + inertia * curv + sn * kx[4] - c * kx[5]  # + C q̄′ q̄′
+    v_grav = params.gravity * wm * c
+    ws, wc = wm * sn, wm * c
+    heights = (params.length * sn) @ lower.T  # joints 1..5 (5 = swing foot)
     return dict(
         theta=theta,
         dphi=dphi,
         ddphi=ddphi,
         # Row 1 of Sᵀ(·) is the sum over segments.
-        alpha=jnp.sum(v_rate, axis=0),
-        beta=jnp.sum(v_curv + v_bias, axis=0),
-        gamma=jnp.sum(v_grav, axis=0),
-        v_rate=v_rate,
-        v_second=v_curv + v_bias,
-        v_grav=v_grav,
+        alpha=jnp.sum(rate * diagonal, axis=1),
+        beta=jnp.sum(curv * diagonal + sq * cross, axis=1),
+        gamma=jnp.sum(v_grav, axis=1),
+        v_rate=v_rate.T,
+        v_second=v_second.T,
+        v_grav=v_grav.T,
         # Force pieces: F = θ̈ f_acc + Y f_vel + m_tot g e_y.
-        f_acc=jnp.stack([-jnp.sum(ws * rate, axis=0), jnp.sum(wc * rate, axis=0)]),
+        f_acc=jnp.stack([-jnp.sum(ws * rate, axis=1), jnp.sum(wc * rate, axis=1)]),
         f_vel=jnp.stack(
             [
-                -jnp.sum(ws * curv, axis=0) - jnp.sum(wc * rate**2, axis=0),
-                jnp.sum(wc * curv, axis=0) - jnp.sum(ws * rate**2, axis=0),
+                -jnp.sum(ws * curv + wc * sq, axis=1),
+                jnp.sum(wc * curv - ws * sq, axis=1),
             ]
         ),
-        foot_height=heights[4],
-        joint_height=jnp.min(heights[:4], axis=0),
+        foot_height=heights[:, 4],
+        joint_height=jnp.min(heights[:, :4], axis=1),
     )
 
 
@@ -256,20 +304,43 @@ def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
     return qd_plus[1:] / rate, qd_plus[0]
 
 
-def chunked_vmap(fn, chunk: int = 64):
+def chunked_vmap(fn, chunk: int = 64, devices=None):
     """`jax.vmap(fn)` over the leading axis, evaluated `chunk` members at a time (`jax.lax.map`
-    with `batch_size`): a cycle's temporaries are ~90 kB per member, so a plain vmap over 1024
-    members works far outside the caches and its throughput falls with the batch (measured:
+    with `batch_size`): a cycle's temporaries are tens of kB per member, so a plain vmap over
+    1024 members works far outside the caches and its throughput falls with the batch (measured:
     2.7k → 4.2k gaits/s and value+grad 1.1k → 1.7k /s at batch 1024, one process, load 13).
-    `chunk` ≤ 0 gives the plain vmap."""
+    `chunk` ≤ 0 gives the plain vmap.
+
+    With `devices` (two or more JAX devices; on CPU e.g. the host devices of
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) the batch is split evenly across them
+    (`jax.shard_map` over a one-axis mesh), each device running its chunks on its own: XLA runs a
+    chunk's small operations on one thread, so one device uses one core.  A batch that does not
+    divide by the number of devices runs on the default device."""
     if chunk <= 0:
-        return jax.vmap(fn)
+        local = jax.vmap(fn)
+    else:
+
+        def local(*args):
+            size = jax.tree_util.tree_leaves(args)[0].shape[0]
+            if size <= chunk:
+                return jax.vmap(fn)(*args)
+            return jax.lax.map(lambda xs: fn(*xs), args, batch_size=chunk)
+
+    devices = list(devices or ())
+    if len(devices) < 2:
+        return local
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh, spec = Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")
 
     def mapped(*args):
         size = jax.tree_util.tree_leaves(args)[0].shape[0]
-        if size <= chunk:
-            return jax.vmap(fn)(*args)
-        return jax.lax.map(lambda xs: fn(*xs), args, batch_size=chunk)
+        if size % len(devices):
+            return local(*args)
+        # check_vma off: a member's map has no collectives, and loops inside it (diffrax's) start
+        # from unvarying constants that the check would reject.
+        shard = jax.shard_map(local, mesh=mesh, in_specs=(spec,) * len(args), out_specs=spec, check_vma=False)
+        return shard(*args)
 
     return mapped
 
