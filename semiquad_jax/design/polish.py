@@ -253,14 +253,28 @@ class IpoptPolisher(SlsqpPolisher):
                     else ca.Sparsity.dense(self.rows, 1)
                 )
 
-            def eval(self, arg):
-                x = np.asarray(arg[0], dtype=float).ravel()
+            def _output(self, x):
                 if self.which == "f":
-                    return [owner._values(x)[0]]
+                    return np.atleast_1d(owner._values(x)[0])
                 if self.which == "g":
-                    return [np.concatenate(owner._values(x)[1:])]
+                    return np.concatenate(owner._values(x)[1:])
                 c = owner._jacobians(x)
-                return [np.vstack([c[1], c[2]]) if self.rows > 1 else np.atleast_2d(c[0])]
+                return np.vstack([c[1], c[2]]) if self.rows > 1 else np.atleast_2d(c[0])
+
+            def eval(self, arg):
+                return [self._output(np.asarray(arg[0], dtype=float).ravel())]
+
+            # Zero-copy evaluation into casadi's buffers: returning a (1102, 35) Jacobian as a
+            # numpy array costs casadi an element-by-element conversion, ~3 ms a call (measured:
+            # 7.5 ms → 0.4 ms a callback), several calls an IPOPT iteration.
+            def has_eval_buffer(self):
+                return True
+
+            def eval_buffer(self, arg, res):
+                x = np.array(np.frombuffer(arg[0], dtype=np.float64))
+                out = np.frombuffer(res[0], dtype=np.float64)
+                out[:] = self._output(x).ravel(order="F")  # casadi's dense matrices: column-major
+                return 0
 
             def has_jacobian(self):
                 return self.jac_fn is not None
