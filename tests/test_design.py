@@ -139,7 +139,8 @@ def test_no_realisable_gait_with_thesis_configurations():
     assert ratio > 15.0 > params.friction
 
 
-@pytest.mark.parametrize("degree", [2, 4])
+# Degree 4 compiles its own objective (~25 s cold): with the slow tests; degree 2 checks the same code.
+@pytest.mark.parametrize("degree", [2, pytest.param(4, marks=pytest.mark.slow)])
 def test_objective_gradient_matches_finite_differences(degree):
     """Full fast-path objective (cost + all penalties, realisability included) vs central
     differences with Richardson extrapolation, along a random direction."""
@@ -197,6 +198,7 @@ def test_saved_gait_is_periodic_and_fast_path_agrees():
     np.testing.assert_allclose(cot, float(met["cost_of_transport"]), rtol=2e-3)  # kinks of max(τq̇, 0)
 
 
+@pytest.mark.slow  # the full model's hybrid simulation compiles ~30 s cold
 def test_saved_gait_is_an_orbit_of_the_full_model():
     """Both impacts of the bundled rigid gait are HZD-invariant, so its reduced orbit is an exact
     orbit of the 10-state model under constraint-enforcing control: three full cycles from the

@@ -63,6 +63,8 @@ def _assert_same_results(a: dict, b: dict, rtol: float):
         np.testing.assert_allclose(ra["z"], rb["z"], rtol=rtol, atol=rtol)
 
 
+# The tests that use it are marked slow: it compiles a design run, ~90 s cold (the sharded test
+# below needs it too, so `make test-slow` builds it once for all of them).
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     """An uninterrupted run, checkpointing; asked to resume from a checkpoint that does not exist."""
@@ -72,6 +74,7 @@ def straight(tmp_path_factory):
 
 
 # ---------------------------------------------------------------------------- checkpoints
+@pytest.mark.slow
 def test_missing_checkpoint_starts_afresh_and_is_written(straight):
     res, err, path = straight
     assert f"no checkpoint at {path}; starting afresh" in err
@@ -95,6 +98,7 @@ def test_missing_checkpoint_starts_afresh_and_is_written(straight):
     json.dumps(res)
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_matches_straight_run(straight, tmp_path):
     ref, _, _ = straight
     path = tmp_path / "checkpoint.npz"
@@ -112,6 +116,7 @@ def test_resume_after_interruption_matches_straight_run(straight, tmp_path):
     _assert_same_results(res, ref, rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_mismatching_checkpoint_is_refused(straight):
     _, _, path = straight
     before = path.read_bytes()
@@ -167,6 +172,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------------------- devices
+@pytest.mark.slow
 def test_one_device_is_not_sharded(straight):
     res, _, _ = straight
     if len(jax.devices()) != 1:

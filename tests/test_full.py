@@ -129,6 +129,7 @@ def test_simulate_full_rejects_bad_arguments(reduced_solution):
     np.testing.assert_allclose(np.asarray(moved - x0), [0, -0.01, 0, 0, 0, 0.05, 0, 0, 0, 0], atol=1e-15)
 
 
+@pytest.mark.slow  # two full-model simulations with contact, ~27 s cold
 def test_lift_off_contact_catches_a_foot_moving_into_the_floor():
     """Rigid mode, the bundled gait with θ̇0 − 0.1 rad/s: the lifting foot starts moving down at
     ≈ −4 cm/s.  With `lift_off_contact` the floor stops it at the start (the logged phase-1 start
