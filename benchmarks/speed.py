@@ -9,7 +9,14 @@ Measured in one run on this machine, on one population of perturbed copies of a 
   the quantities the scipy baseline returns (phase durations, stop angles, switch rates, T_tot,
   final state) and the scalar objective f = T_tot + |periodicity residual|²;
 * `jax_value_and_grad`: `jax.jit(jax.vmap(jax.value_and_grad(f)))` w.r.t. the control points and θ̇0;
-* `scipy`: `benchmarks/scipy_baseline.py` (solve_ivp DOP853 with events) in a Python loop.
+* `scipy`: `benchmarks/scipy_baseline.py` (solve_ivp DOP853 with events) in a Python loop;
+* `jax_theta_domain` (and its value+grad): the θ-domain fast path (`design/fast.py`, `--nodes` a
+  phase), `fast.chunked_vmap` in chunks of `--chunk`.
+
+Run as a script, it asks for one JAX host device per usable core (`--devices`) before JAX is
+imported: the θ-domain batch is split evenly across them (each device's chunks on its own core),
+and the `jax` rows from 64 members up by XLA (a batch sharding); smaller or uneven batches run on
+one device.  The report records the devices.
 
 Both sides use rtol = atol = 1e-10 (default).  Compile time (ahead-of-time `lower().compile()`) is
 reported apart from the warm-up call and the timed calls (median, `block_until_ready`).  The scipy
