@@ -113,8 +113,9 @@ def _partial_sums(x):
 
 
 # cos and sin by Cody–Waite reduction to |r| ≤ π/4 and Taylor polynomials (truncation below
-# |r|^17/17! ≈ 5e-17): XLA's float64 cos and sin on CPU are scalar library calls, ~10 ns each,
-# half of a value-only cycle; these are ~2.7 ns a pair, within 1.2e-16 of them (tests).
+# |r|^17/17! ≈ 5e-17): XLA's float64 cos and sin on CPU are scalar library calls, 10–17 ns each,
+# half of a value-only cycle; these take 5.4 ns a (cos, sin) pair against 19.9 (2e6 values), and
+# stay within 2.5e-16 of numpy's (tests/test_fast_terms.py; 1.1e-16 measured on [−20, 20]).
 _PIO2_HI, _PIO2_LO = 1.57079632673412561417e00, 6.07710050650619224932e-11
 _SIN_TAYLOR = tuple((-1) ** i / math.factorial(2 * i + 1) for i in range(8))  # r, r³, …, r¹⁵
 _COS_TAYLOR = tuple((-1) ** i / math.factorial(2 * i) for i in range(9))  # 1, r², …, r¹⁶
@@ -129,8 +130,8 @@ def _horner(coefficients, z):
 
 @jax.custom_jvp
 def cos_sin(x):
-    """(cos x, sin x) for float64 x of moderate size (|x| < 1e6), to 1.2e-16: one range
-    reduction and two short polynomials, vectorised by XLA; the derivative reuses the values."""
+    """(cos x, sin x) for float64 x of moderate size (|x| < 1e6), within 2.5e-16 of numpy's: one
+    range reduction and two short polynomials, vectorised by XLA; the derivative reuses the values."""
     k = jnp.round(x * (2.0 / math.pi))
     r = (x - k * _PIO2_HI) - k * _PIO2_LO
     z = r * r
