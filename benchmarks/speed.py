@@ -356,6 +356,8 @@ def main(argv=None) -> int:
     )
     args = parser.parse_args(argv)
 
+    if args.nodes < 3:
+        raise SystemExit(f"--nodes must be >= 3 (Chebyshev nodes a phase), got {args.nodes}")
     if not jax.config.jax_enable_x64:
         raise SystemExit("float64 is required (semiquad_jax enables jax_enable_x64 on import)")
     batches = sorted(args.batches) if args.batches else list(QUICK_BATCHES if args.quick else FULL_BATCHES)
