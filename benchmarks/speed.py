@@ -131,9 +131,9 @@ def jax_functions(base: Gait, params: RobotParams, config: SimConfig, devices=No
     # instead (jit with a batch sharding).  Its loops then agree across the devices at every
     # step, which costs more than it gains below 64 members (measured: batch 4 at 75 evals/s
     # split, 322 whole); those, and batches that do not divide evenly, run on one device.
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    from semiquad_jax.design.batch import _batch_sharding
 
-    batch = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+    batch = _batch_sharding(devices)
     split = [jax.jit(f, in_shardings=batch, out_shardings=batch) for f in (value, value_and_grad)]
     whole = [jax.jit(f) for f in (value, value_and_grad)]
     return tuple(_BySize(s, w, len(devices)) for s, w in zip(split, whole, strict=True))

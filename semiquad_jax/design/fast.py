@@ -327,16 +327,16 @@ def chunked_vmap(fn, chunk: int = 64, devices=None):
                 return jax.vmap(fn)(*args)
             return jax.lax.map(lambda xs: fn(*xs), args, batch_size=chunk)
 
-    devices = list(devices or ())
-    if len(devices) < 2:
-        return local
-    from jax.sharding import Mesh, PartitionSpec
+    from .batch import _batch_sharding
 
-    mesh, spec = Mesh(np.array(devices), ("batch",)), PartitionSpec("batch")
+    sharding = _batch_sharding(list(devices or ()))
+    if sharding is None:
+        return local
+    mesh, spec, parts = sharding.mesh, sharding.spec, sharding.mesh.size
 
     def mapped(*args):
         size = jax.tree_util.tree_leaves(args)[0].shape[0]
-        if size % len(devices):
+        if size % parts:
             return local(*args)
         # check_vma off: a member's map has no collectives, and loops inside it (diffrax's) start
         # from unvarying constants that the check would reject.
