@@ -130,6 +130,37 @@ def test_slsqp_polish_on_a_tiny_problem():
 
 
 @pytest.mark.parametrize("cls", ["slsqp", "ipopt"])
+def test_working_set_adds_the_rows_a_solve_violated(cls):
+    """With `working_set` = 0.5 the start's inequality (−a = −1 there) is left out: the first
+    round ends at a = b = −1, which violates it; the second round has it and ends where the
+    solve on every row does (a = 0, b = −√2)."""
+    from semiquad_jax.design.polish import IpoptPolisher
+
+    seen = []
+
+    def recording(base):
+        class Recording(base):
+            def _solve_rows(self, x0, max_iter, rows):
+                seen.append(None if rows is None else list(rows))
+                return super()._solve_rows(x0, max_iter, rows)
+
+        return Recording
+
+    base = SlsqpPolisher if cls == "slsqp" else IpoptPolisher
+    problem = _tiny_constrained_problem()
+    res = recording(base)(problem, tol=1e-9, working_set=0.5).solve([0.5, 1.0, 0.5])
+    assert res["success"], res
+    np.testing.assert_allclose(res["x"][1:], [0.0, -np.sqrt(2.0)], atol=1e-6)
+    assert seen == [[], [0]]
+    seen.clear()
+    full = recording(base)(problem, tol=1e-9).solve([0.5, 1.0, 0.5])
+    assert seen == [None]
+    np.testing.assert_allclose(full["x"], res["x"], atol=1e-6)
+    with pytest.raises(ValueError, match="working_set"):
+        base(problem, working_set=0.0)
+
+
+@pytest.mark.parametrize("cls", ["slsqp", "ipopt"])
 def test_nearest_feasible_point_on_a_tiny_problem(cls):
     """`nearest`: the feasible point nearest to the start (the box widths are equal here, so the
     Euclidean projection onto the circle's arc a ≥ 0), reported with the design cost a + b."""
@@ -162,6 +193,21 @@ def test_ipopt_gives_up_a_start_by_its_schedule():
     assert free.solve([0.5, 3.0, 3.0], cost=False)["success"]
     with pytest.raises(ValueError, match="same problem"):
         SlsqpPolisher(_tiny_constrained_problem(), share=pol)
+
+
+def test_ipopt_stops_a_rows_only_solve_at_its_first_feasible_point():
+    """Without a cost (a feasibility problem) IPOPT stops at the first iterate within `tol`,
+    named so; with the cost it goes on to the optimum (a = 0, b = −√2)."""
+    from semiquad_jax.design.polish import IpoptPolisher
+
+    pol = IpoptPolisher(_tiny_constrained_problem(), tol=1e-6)
+    rows = pol.solve([0.5, 3.0, 3.0], cost=False)
+    assert rows["success"] and rows["violation"] <= 1e-6
+    assert rows["message"] == f"feasible at iteration {len(pol.history) - 1}"
+    assert pol.history[-1] <= 1e-6 and all(v > 1e-6 for v in pol.history[:-1])
+    best = pol.solve([0.5, 3.0, 3.0], cost=True)
+    assert best["success"] and best["message"] != rows["message"]
+    np.testing.assert_allclose(best["x"][1:], [0.0, -np.sqrt(2.0)], atol=1e-6)
 
 
 # ---------------------------------------------------------------------------- the design rows

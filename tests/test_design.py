@@ -23,7 +23,7 @@ from semiquad_jax.design import (
     polish_periodicity,
 )
 from semiquad_jax.design.multistart import verify_config
-from semiquad_jax.gait import double_support_angle, load_gait
+from semiquad_jax.gait import Gait, double_support_angle, load_gait
 from semiquad_jax.hybrid import Status, simulate_reduced
 from semiquad_jax.params import RobotParams
 
@@ -196,6 +196,38 @@ def test_saved_gait_is_periodic_and_fast_path_agrees():
     mg = float(jnp.sum(RobotParams().mass)) * RobotParams().gravity
     cot = float(fast["work_positive"]) / (mg * float(fast["step_length"]))
     np.testing.assert_allclose(cot, float(met["cost_of_transport"]), rtol=2e-3)  # kinks of max(τq̇, 0)
+
+
+@pytest.mark.slow  # the simulator of record compiled for batches of 2 and 1: ~60 s cold
+def test_verify_corrects_a_nearly_periodic_member_alone():
+    """verify() on the bundled gait three times, once with θ̇0 off by 2e-7 rad/s: that member (nearly
+    periodic: residual −8e-6, the return map stretches by ~41) gets secant steps, simulated apart
+    from the batch, and comes back periodic to 1e-9 at the gait's own θ̇0; its reported metrics are the simulator's at the θ̇0 reported (a direct
+    call, another path); the exact member gets none and keeps its θ̇0."""
+    from semiquad_jax.design.space import DesignSpace
+    from semiquad_jax.design.verify import verify
+
+    gait = load_gait(DATA / "rigid_medium_deg3.json")
+    space = DesignSpace(3, "medium", "rigid")
+    assert space.rules == gait.rules
+    z = space.from_gait(gait)
+    td = float(gait.thetadot0)
+    met = verify(space, jnp.stack([z, z]), thetadot0=[td + 2e-7, td])
+    assert met["secant_steps_used"][0] >= 1 and met["secant_steps_used"][1] == 0
+    assert met["thetadot0"][1] == td
+    assert met["thetadot0"][0] == pytest.approx(td, abs=1e-9)
+    assert abs(float(met["periodicity_residual_thetadot"][0])) < 1e-9
+    again = Gait(
+        met["points"][0], met["thetadot0"][0], met["theta_e1"][0], met["theta_e3"][0], space.rules, ""
+    )
+    direct = jax.device_get(metrics.gait_metrics(simulate_reduced(again, config=verify_config("rigid"))))
+    # A batch and a single run differ in rounding, and the adaptive steps carry that to ~2e-8 in
+    # the energy integral (its integrand has kinks, max(τ q̇, 0)); T_tot is the sharp check.
+    np.testing.assert_allclose(met["T_tot"][1], direct["T_tot"], rtol=1e-10)
+    for key in ("cost_of_transport", "min_normal_force"):
+        np.testing.assert_allclose(met[key][1], direct[key], rtol=1e-7, err_msg=key)
+    # The residual itself is at the simulator's noise there (1.5e-11 in the batch, 1e-13 alone).
+    assert abs(float(direct["periodicity_residual_thetadot"])) < 1e-9
 
 
 @pytest.mark.slow  # the full model's hybrid simulation compiles ~30 s cold

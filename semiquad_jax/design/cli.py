@@ -131,6 +131,13 @@ def register(sub) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="IPOPT processes (--method ipopt; default: the CPU count)"
     )
+    p.add_argument(
+        "--feasibility-steps",
+        type=int,
+        default=None,
+        help="batched Levenberg–Marquardt steps on the rows from every screened start before IPOPT "
+        "(--method ipopt; default 10, 0: none)",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
@@ -252,7 +259,11 @@ def _cmd_constrained(args, space, margins) -> int:
     for flag, value in (("--draws", args.draws), ("--workers", args.workers)):
         if value is not None and value < 1:
             raise CliError(f"{flag} must be >= 1, got {value}")
+    if args.feasibility_steps is not None and args.feasibility_steps < 0:
+        raise CliError(f"--feasibility-steps must be >= 0, got {args.feasibility_steps}")
     given = dict(method=args.method, workers=args.workers)
+    if args.feasibility_steps is not None:
+        given["feasibility_iterations"] = args.feasibility_steps
     if args.draws is not None:
         given["draws"] = args.draws
     if args.steps is not None:

@@ -20,6 +20,9 @@ from .constraints import ConstrainedProblem
 
 __all__ = ["SlsqpPolisher", "IpoptPolisher", "polish_slsqp"]
 
+# A working-set solve (`working_set`) adds the rows it violated and goes on at most this often.
+WORKING_SET_ROUNDS = 4
+
 
 def _clean(a, fill):
     """`a` with its non-finite entries replaced by `fill`."""
@@ -42,14 +45,32 @@ class SlsqpPolisher:
         problem: the :class:`ConstrainedProblem`.
         tol: feasibility tolerance on the scaled rows.
         max_iter: SLSQP iterations.
+        share: another polisher of the same problem, whose compiled functions this one uses.
+        working_set: None (every row in every solve), or δ > 0: a solve sees the equalities and
+            only the inequality rows within δ of active (g > −δ) at its start; where its end
+            point violates a row left out, that row and those within δ there are added and the
+            solve goes on from there, at most :data:`WORKING_SET_ROUNDS` times (the success test
+            is on every row either way).  Most rows are far from active — of the 1099
+            inequalities of the must-show search on 17 nodes, 158–278 have g > −0.5 at its
+            screened starts —, and the solvers' own work grows with the rows.
     """
 
-    def __init__(self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 200, share=None):
+    def __init__(
+        self,
+        problem: ConstrainedProblem,
+        tol: float = 1e-9,
+        max_iter: int = 200,
+        share=None,
+        working_set: float | None = None,
+    ):
         if tol <= 0:
             raise ValueError(f"`tol` must be > 0, got {tol}")
         if max_iter < 1:
             raise ValueError(f"`max_iter` must be >= 1, got {max_iter}")
+        if working_set is not None and not working_set > 0:
+            raise ValueError(f"`working_set` must be None or > 0, got {working_set}")
         self.problem, self.tol, self.max_iter = problem, float(tol), int(max_iter)
+        self.working_set = None if working_set is None else float(working_set)
 
         def rows(x, mv):
             d = problem.evaluate(x, mv)
@@ -145,11 +166,33 @@ class SlsqpPolisher:
         return rec
 
     def _solve(self, x0, max_iter: int) -> dict:
-        """SLSQP from x0 (physical), at most `max_iter` iterations. Returns x, f, violation,
-        binding (the row with the largest violation, or the most nearly active inequality when
-        feasible), success, iterations, message."""
+        """The solver from x0 (physical), at most `max_iter` iterations, on every row or on a
+        working set (`working_set`). Returns x, f, violation, binding (the row with the largest
+        violation, or the most nearly active inequality when feasible), success, iterations,
+        message."""
+        if self.working_set is None:
+            return self._solve_rows(x0, max_iter, None)
+        t0 = time.perf_counter()
+        x = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
+        chosen = np.zeros(len(self.problem.g_names), dtype=bool)
+        iterations = 0
+        for _ in range(WORKING_SET_ROUNDS):
+            chosen |= self._values(x)[2] > -self.working_set
+            rec = self._solve_rows(x, max(1, max_iter - iterations), np.flatnonzero(chosen))
+            iterations += rec["iterations"]
+            x = rec["x"]
+            _, h, g = self._values(x)
+            inside = _largest_violation(h, g[chosen])[0] <= self.tol
+            left_out = np.max(g[~chosen], initial=-np.inf) > self.tol
+            if not (inside and left_out) or iterations >= max_iter:
+                break
+        return self._result(x, iterations, rec["message"], t0)
+
+    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
+        """SLSQP from x0 on the equalities and the inequality rows `rows` (indices; None: all)."""
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
         fixed = x0[0]
+        sel = slice(None) if rows is None else np.asarray(rows)
 
         def full(y):
             return np.concatenate([[fixed], y])
@@ -165,8 +208,8 @@ class SlsqpPolisher:
             ),
             dict(
                 type="ineq",
-                fun=lambda y: -self._values(full(y))[2],
-                jac=lambda y: -self._jacobians(full(y))[2][:, 1:],
+                fun=lambda y: -self._values(full(y))[2][sel],
+                jac=lambda y: -self._jacobians(full(y))[2][sel, 1:],
             ),
         ]
         bounds = list(zip(self.problem.lower[1:], self.problem.upper[1:], strict=True))
@@ -212,29 +255,47 @@ def polish_slsqp(problem: ConstrainedProblem, xs, tol: float = 1e-9, max_iter: i
 class IpoptPolisher(SlsqpPolisher):
     """The same rows solved by IPOPT (casadi's wheel, MUMPS; limited-memory Hessian) with the
     exact JAX Jacobians through casadi callbacks: a filter line search that, unlike SLSQP's merit
-    function, copes with starts whose rows are far from satisfied."""
+    function, copes with starts whose rows are far from satisfied.
+
+    Arguments as :class:`SlsqpPolisher`'s, and give_up (the schedule of ``(iteration,
+    violation)`` pairs at which a solve stops) and options (more IPOPT options by IPOPT's names,
+    e.g. ``{"mu_strategy": "adaptive"}``)."""
 
     def __init__(
-        self, problem: ConstrainedProblem, tol: float = 1e-9, max_iter: int = 300, give_up=(), share=None
+        self,
+        problem: ConstrainedProblem,
+        tol: float = 1e-9,
+        max_iter: int = 300,
+        give_up=(),
+        share=None,
+        working_set: float | None = None,
+        options: dict | None = None,
     ):
-        super().__init__(problem, tol, max_iter, share)
+        super().__init__(problem, tol, max_iter, share, working_set)
         import casadi as ca
+
+        self.options = {f"ipopt.{k}": v for k, v in (options or {}).items()}  # IPOPT's own names
 
         # (iteration, violation) pairs: a solve stops (status "given_up") at the first iteration
         # >= k whose largest scaled violation still exceeds v (starts that lead nowhere, cut
         # early instead of at max_iter).
         self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
         self.history: list[float] = []  # the largest scaled violation of each iteration, last solve
-
         self._ca = ca
-        n = len(problem.lower)
-        nh, ng = len(problem.h_names), len(problem.g_names)
+        self._solvers = {}  # (inequality rows, max_iter) → the casadi solver and its bounds
+
+    def _casadi(self, rows):
+        """The casadi NLP on the equalities and the inequality rows `rows` (indices): (nlp,
+        lbg, ubg), its callbacks evaluating the cached JAX values and Jacobians."""
+        ca = self._ca
+        n = len(self.problem.lower)
+        nh, ng = len(self.problem.h_names), len(rows)
         owner = self
 
         class _Fn(ca.Callback):
-            def __init__(self, name, which, rows, jac=None):
+            def __init__(self, name, which, size, jac=None, of=None):
                 ca.Callback.__init__(self)
-                self.which, self.rows, self.jac_fn = which, rows, jac
+                self.which, self.rows, self.jac_fn, self.of = which, size, jac, of
                 self.construct(name, {"enable_fd": False})
 
             def get_n_in(self):
@@ -257,9 +318,10 @@ class IpoptPolisher(SlsqpPolisher):
                 if self.which == "f":
                     return np.atleast_1d(owner._values(x)[0])
                 if self.which == "g":
-                    return np.concatenate(owner._values(x)[1:])
+                    v = owner._values(x)
+                    return np.concatenate([v[1], v[2][rows]])
                 c = owner._jacobians(x)
-                return np.vstack([c[1], c[2]]) if self.rows > 1 else np.atleast_2d(c[0])
+                return np.atleast_2d(c[0]) if self.of == "f" else np.vstack([c[1], c[2][rows]])
 
             def eval(self, arg):
                 return [self._output(np.asarray(arg[0], dtype=float).ravel())]
@@ -281,11 +343,6 @@ class IpoptPolisher(SlsqpPolisher):
 
             def get_jacobian(self, name, inames, onames, opts):
                 return self.jac_fn
-
-        self._jf = _Fn("jf", "jac", 1)
-        self._jg = _Fn("jg", "jac", nh + ng)
-        self._f = _Fn("f", "f", 1, self._jf)
-        self._g = _Fn("g", "g", nh + ng, self._jg)
 
         class _Progress(ca.Callback):
             """IPOPT's iteration callback: records the violation, asks to stop per `give_up`."""
@@ -317,27 +374,38 @@ class IpoptPolisher(SlsqpPolisher):
                 return ca.Sparsity(0, 0)
 
             def eval(self, arg):
-                rows = np.asarray(arg[ca.nlpsol_out().index("g")], dtype=float).ravel()
-                viol = _largest_violation(rows[:nh], rows[nh:])[0]
+                values = np.asarray(arg[ca.nlpsol_out().index("g")], dtype=float).ravel()
+                viol = _largest_violation(values[:nh], values[nh:])[0]
                 owner.history.append(viol)
                 k = len(owner.history) - 1
-                stop = any(k >= it and viol > v for it, v in owner.give_up)
+                # A rows-only solve (no cost, no anchor) is done at its first feasible point:
+                # IPOPT would go on to tighten the barrier of a problem without a cost (4.7 % of
+                # the rows phase's iterations on the starts that reach the rows).
+                done = owner.cost_weight == 0.0 and owner._anchor is None and viol <= owner.tol
+                stop = done or any(k >= it and viol > v for it, v in owner.give_up)
                 return [1 if stop else 0]
 
-        self._progress = _Progress()
+        jf = _Fn("jf", "jac", 1, of="f")
+        jg = _Fn("jg", "jac", nh + ng, of="g")
+        fn, gn, progress = _Fn("f", "f", 1, jf), _Fn("g", "g", nh + ng, jg), _Progress()
         x = ca.MX.sym("x", n)
-        self._nlp = {"x": x, "f": self._f(x), "g": self._g(x)}
-        self._lbg = np.concatenate([np.zeros(nh), np.full(ng, -np.inf)])
-        self._ubg = np.zeros(nh + ng)
-        self._solvers = {}
+        nlp = {"x": x, "f": fn(x), "g": gn(x)}
+        lbg = np.concatenate([np.zeros(nh), np.full(ng, -np.inf)])
+        keep = (jf, jg, fn, gn)  # casadi holds the callbacks by reference only
+        return nlp, lbg, np.zeros(nh + ng), progress, keep
 
-    def _nlpsol(self, max_iter: int):
-        """The casadi IPOPT solver with this iteration limit (built once, kept)."""
-        if max_iter not in self._solvers:
-            self._solvers[max_iter] = self._ca.nlpsol(
+    def _nlpsol(self, rows, max_iter: int):
+        """The casadi IPOPT solver on the inequality rows `rows` with this iteration limit, and
+        its row bounds (built once per row set and limit, the last few kept)."""
+        key = (rows.tobytes(), max_iter)
+        if key not in self._solvers:
+            if len(self._solvers) >= 8:
+                self._solvers.pop(next(iter(self._solvers)))
+            nlp, lbg, ubg, progress, keep = self._casadi(rows)
+            solver = self._ca.nlpsol(
                 "polish",
                 "ipopt",
-                self._nlp,
+                nlp,
                 {
                     "ipopt.hessian_approximation": "limited-memory",
                     # Feasibility to `tol`; optimality only loosely (the rows decide realisability,
@@ -351,22 +419,35 @@ class IpoptPolisher(SlsqpPolisher):
                     "ipopt.print_level": 0,
                     "print_time": False,
                     "ipopt.sb": "yes",
-                    "iteration_callback": self._progress,
+                    # MUMPS's workspace at 50 % above its estimate (IPOPT's default: 1000 %): the
+                    # whole workspace was allocated and zeroed at every factorisation, a sixth of
+                    # the time in page faults (perf); 48 starts of the must-show rows, the same
+                    # 1536 iterations: 30.4 → 21.0 and 31.5 → 28.2 ms an iteration (two runs).
+                    "ipopt.mumps_mem_percent": 50,
+                    "iteration_callback": progress,
+                    **self.options,
                 },
             )
-        return self._solvers[max_iter]
+            self._solvers[key] = (solver, lbg, ubg, (progress, keep))
+        return self._solvers[key]
 
-    def _solve(self, x0, max_iter: int) -> dict:
+    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
+        rows = np.arange(len(self.problem.g_names)) if rows is None else np.asarray(rows, dtype=np.int64)
         lbx, ubx = self.problem.lower.copy(), self.problem.upper.copy()
         lbx[0] = ubx[0] = x0[0]
         t0 = time.perf_counter()
         self.history = []
-        solver = self._nlpsol(max_iter)
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        solver, lbg, ubg, _ = self._nlpsol(rows, max_iter)
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         stats = solver.stats()
         x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
         status = str(stats.get("return_status", ""))
         if status == "User_Requested_Stop" and self.history:
-            status = f"given up at iteration {len(self.history) - 1} (violation {self.history[-1]:.3g})"
+            k, v = len(self.history) - 1, self.history[-1]
+            status = (
+                f"feasible at iteration {k}"
+                if v <= self.tol
+                else f"given up at iteration {k} (violation {v:.3g})"
+            )
         return self._result(x, int(stats.get("iter_count", -1)), status, t0)

@@ -50,6 +50,7 @@ class ProblemSpec:
     space_object: object = None  # a DesignSpace to use as it is (one process only)
     solver: str = "semiquad_jax.design.pool:StartSolver"  # the per-start solver, "module:name"
     cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
+    working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
 
     def solver_class(self):
         """The class named by `solver` (imported here, or in a worker)."""
@@ -67,8 +68,12 @@ class ProblemSpec:
 
 
 # A rows-only solve stops early where its largest scaled violation is still above v at iteration
-# k (k, v): starts that lead nowhere (measured: the feasible ones are below these by then).
-GIVE_UP = ((60, 50.0), (100, 3.0), (150, 0.5))
+# k (k, v): starts that lead nowhere.  Calibrated on 96 screened starts of another seed (seed 1,
+# the must-show search, after the batched Levenberg–Marquardt steps), IPOPT run to 200
+# iterations without a schedule: 70 reached the rows (434 s); the previous schedule ((60, 50),
+# (100, 3), (150, 0.5)) kept 69 in 269 s, this one 63 in 183 s (2.9 s of IPOPT a solution
+# instead of 3.9).
+GIVE_UP = ((15, 10.0), (30, 3.0), (50, 0.5))
 # Phase 3's iteration limits: SLSQP's projection needed 4–12 iterations where it succeeded, IPOPT's
 # 43–73 (see StartSolver); a projection that fails runs to its limit: on degree 4, three such
 # starts took 93 s each with 200 iterations for both, 67 s with IPOPT's at 100.
@@ -96,6 +101,15 @@ class StartSolver:
     and 4) every projection that succeeded was SLSQP's; IPOPT, tried after SLSQP failed, ran to
     its 200 iterations on 33 nodes seven times and succeeded never — hence SLSQP from the rows'
     solution first, and IPOPT last and capped.
+
+    The SLSQP phases see a working set (`ProblemSpec.working_set`, polish.py): the equalities and
+    the inequalities within 1.0 of active, rows they violate added as they go.  Measured on the
+    12 of 24 screened starts (seed 0, one thread) that reached the rows: cost phases 8.2 → 5.0 s,
+    projections 2.6 → 2.1 s, all 12 projections successful, costs within ±0.3 of the full
+    rows' (some lower, some higher); within 0.5 of active, 2 projections failed (0.2: 4).  The
+    rows phase keeps every row: with a working set of 0.5 IPOPT reached the rows from 4 of the
+    24 starts instead of 12 (its iterates, far from feasible, violate rows left out, and each
+    round starts the give-up schedule again).
     """
 
     def __init__(self, spec: ProblemSpec):
@@ -109,8 +123,13 @@ class StartSolver:
         coarse = make_constraints(space, **rows, nodes=spec.nodes)
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
         self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP)
-        self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows)
-        self.project = SlsqpPolisher(fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS))
+        ws = spec.working_set
+        self.cost = SlsqpPolisher(
+            coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows, working_set=ws
+        )
+        self.project = SlsqpPolisher(
+            fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS), working_set=ws
+        )
         rescue_iter = min(spec.polish_iter, RESCUE_ITERATIONS)
         self.rescue = IpoptPolisher(fine, spec.polish_tol, rescue_iter, GIVE_UP, share=self.project)
 

@@ -3,7 +3,9 @@
 Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
 
 1. **starts** (:func:`screened_starts`): each start the best of ``draws`` random draws of the
-   space, by its largest scaled row violation (batched on the fast path);
+   space, by its largest scaled row violation (batched on the fast path), then
+   ``feasibility_iterations`` batched Levenberg–Marquardt steps on the rows from each
+   (:mod:`.feasibility`, all starts at once);
 2. **solve** (:class:`.pool.StartSolver` on every start, in worker processes, a checkpoint line
    per start): IPOPT on the rows alone on ``ipopt_nodes`` nodes (hopeless starts given up
    early), SLSQP on rows and cost there for a few iterations, then SLSQP to the nearest point
@@ -96,6 +98,7 @@ class SearchSettings:
     spread: float = 0.1  # std [rad] of the random starts' interior control points
     ipopt_nodes: int = 17  # Chebyshev nodes per phase of the screening and the rows-only phase
     ipopt_iterations: int = 200  # per phase
+    feasibility_iterations: int = 10  # batched LM steps on the screened starts before IPOPT (0: none)
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
@@ -103,6 +106,8 @@ class SearchSettings:
             raise ValueError(f"`method` must be 'ipopt' or 'al', got {self.method!r}")
         if self.draws < 1:
             raise ValueError(f"`draws` must be >= 1, got {self.draws}")
+        if self.feasibility_iterations < 0:
+            raise ValueError(f"`feasibility_iterations` must be >= 0, got {self.feasibility_iterations}")
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"`workers` must be >= 1, got {self.workers}")
 
@@ -129,6 +134,14 @@ def _log(t0, message):
 def tightened(margins: Margins) -> Margins:
     """`margins` plus :data:`SAMPLING_ALLOWANCE` (the margins the solver imposes)."""
     return dataclasses.replace(margins, **{k: getattr(margins, k) + v for k, v in SAMPLING_ALLOWANCE.items()})
+
+
+# The rows phase's tolerance (scaled rows, 17 nodes); a rows-only solve stops at its first point
+# this feasible (polish.py).  Looser did not pay: with 1e-6 (16 % of IPOPT's iterations on the 70
+# starts of seed 1 that reached the rows came after their first point below it) the 256-start
+# must-show search took 216 s and confirmed 141; with 1e-8, before the early stop, 190 s and 137
+# (one run each, ±20 % between repeats on this machine).
+ROWS_TOL = 1e-8
 
 
 # ---------------------------------------------------------------------------- stage 1
@@ -395,9 +408,22 @@ def _solve_al(space, kind, margins, params, settings, keys, t0, checkpoint, resu
     return pol, [int(i) for i in order], status_names, failures, int(np.sum(status == ALStatus.CONVERGED))
 
 
+def _feasibility_phase(problem, xs, iterations: int):
+    """:func:`.feasibility.batched_feasibility` on the screened starts (split across the devices
+    when there are several): IPOPT then reaches the rows from more of them (see that module)."""
+    from .feasibility import FeasibilitySettings, batched_feasibility
+
+    devices = jax.devices()
+    x, viol, _ = batched_feasibility(
+        problem, xs, FeasibilitySettings(iterations=iterations), devices if len(devices) > 1 else None
+    )
+    return x, viol
+
+
 def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
-    """Stages 1–3 of the IPOPT method: screened random starts (:func:`screened_starts`), then
-    every start by IPOPT, rows then cost (:func:`.pool.solve_starts`, worker processes).
+    """Stages 1–3 of the IPOPT method: screened random starts (:func:`screened_starts`), a few
+    batched Levenberg–Marquardt steps on all of them (:func:`_feasibility_phase`), then every
+    start by IPOPT, rows then cost (:func:`.pool.solve_starts`, worker processes).
     Returns what :func:`_solve_al` does."""
     from .pool import ProblemSpec, solve_starts
 
@@ -410,9 +436,17 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
         f"screened {settings.draws} draws a start: median largest violation of the kept draws "
         f"{np.median(score):.3g}",
     )
+    if settings.feasibility_iterations > 0:
+        xs, score = _feasibility_phase(coarse, xs, settings.feasibility_iterations)
+        timings["feasibility_s"] = time.perf_counter() - t0 - timings["screen_s"]
+        _log(
+            t0,
+            f"{settings.feasibility_iterations} batched Levenberg–Marquardt steps on every start: median "
+            f"largest violation {np.median(score):.3g}",
+        )
     spec = ProblemSpec(
         space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
-        kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, 1e-8,
+        kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
     )  # fmt: skip
     if spec.space().describe() != space.describe():

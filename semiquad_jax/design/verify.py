@@ -39,6 +39,19 @@ def _gait_batch(space, zs, params, nodes):
     return jax.jit(jax.vmap(member))(zs)
 
 
+def _bucket(k: int) -> int:
+    """The batch size that `k` members are padded to: the next of 1, 2, 3, 4, 6, 8, 12, … (a
+    power of two or 1.5 times one): a search verifies a different number of gaits each time, and
+    one compile per bucket serves them all (persistent cache), at most a third of it padding."""
+    p = 1 << max(0, (k - 1).bit_length())
+    return 3 * p // 4 if p >= 4 and 3 * p // 4 >= k else p
+
+
+def _padded(a, size: int):
+    """`a` with its last row repeated up to `size` rows."""
+    return jnp.concatenate([a, jnp.repeat(a[-1:], size - a.shape[0], axis=0)]) if size > a.shape[0] else a
+
+
 def verify(
     space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3, thetadot0=None
 ) -> dict:
@@ -51,55 +64,68 @@ def verify(
     config = verify_config(space.impact) if config is None else config
     zs = jnp.atleast_2d(jnp.asarray(zs))
     k = zs.shape[0]
-    # Batches padded to a power of two (the last member repeated): a search verifies a different
-    # number of gaits each time, and one compile per bucket serves them all (persistent cache).
-    bucket = 1 << max(0, (k - 1).bit_length())
-    zs = jnp.concatenate([zs, jnp.repeat(zs[-1:], bucket - k, axis=0)])
-    pts, td0, e1, e3 = _gait_batch(space, zs, params, nodes)
+    pts, td0, e1, e3 = _gait_batch(space, _padded(zs, _bucket(k)), params, nodes)
+    pts, td0, e1, e3 = pts[:k], td0[:k], e1[:k], e3[:k]
     if thetadot0 is not None:
-        td0 = jnp.concatenate([jnp.asarray(thetadot0, dtype=td0.dtype).reshape(-1), td0[k:]])
+        td0 = jnp.asarray(thetadot0, dtype=td0.dtype).reshape(-1)
     rules = space.rules
 
     def member(p, t, a, b):
         sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
         return metrics.gait_metrics(sol, params)
 
-    run = jax.jit(jax.vmap(member))
-    met = jax.device_get(run(pts, td0, e1, e3))
+    run_batch = jax.jit(jax.vmap(member))
+
+    def run(idx, t):
+        """The simulator on members `idx` with θ̇0 = t (one value a member of `idx`; padded to a
+        bucket: one compile each)."""
+        size = _bucket(len(idx))
+        p, a, b = (jnp.asarray(np.asarray(v)[idx]) for v in (pts, e1, e3))
+        args = [_padded(v, size) for v in (p, jnp.asarray(t), a, b)]
+        return {key: np.asarray(v)[: len(idx)] for key, v in jax.device_get(run_batch(*args)).items()}
+
+    met = run(np.arange(k), np.asarray(td0))
     td0 = np.array(td0, dtype=float)
     used = np.zeros(len(td0), int)
-    # Secant on θ̇0 of the simulator's θ̇ residual for nearly periodic members.
+    # Secant on θ̇0 of the simulator's θ̇ residual for nearly periodic members, simulated alone
+    # (a few of a batch: the whole batch again cost four times the first run).
     res = np.abs(np.asarray(met["periodicity_residual_thetadot"]))
     ok = np.asarray(met["status"]) == 0
-    todo = ok & (res >= metrics.FEASIBILITY_TOL) & (res < 1e-5)
-    if secant_steps and np.any(todo):
-        r0 = np.asarray(met["periodicity_residual_thetadot"], dtype=float)
-        t_prev, r_prev = td0.copy(), r0.copy()
-        t_cur = td0 + np.where(todo, 1e-7, 0.0)
+    todo = np.flatnonzero(ok & (res >= metrics.FEASIBILITY_TOL) & (res < 1e-5))
+    if secant_steps and todo.size:
+        r0 = np.asarray(met["periodicity_residual_thetadot"], dtype=float)[todo]
+        t_prev, r_prev = td0[todo], r0
+        t_cur = t_prev + 1e-7
+        used_t = np.zeros(todo.size, int)
         for _ in range(secant_steps):
-            m2 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+            m2 = run(todo, t_cur)
             r_cur = np.asarray(m2["periodicity_residual_thetadot"], dtype=float)
             denom = r_cur - r_prev
-            good = todo & (np.asarray(m2["status"]) == 0) & (np.abs(denom) > 0)
+            good = (np.asarray(m2["status"]) == 0) & (np.abs(denom) > 0)
             t_next = np.where(good, t_cur - r_cur * (t_cur - t_prev) / np.where(good, denom, 1.0), t_cur)
             t_prev, r_prev, t_cur = t_cur, r_cur, t_next
-            used += good
-        m3 = jax.device_get(run(pts, jnp.asarray(t_cur), e1, e3))
+            used_t += good
+        used[todo] = used_t
+        m3 = run(todo, t_cur)
+        old = {key: np.asarray(v)[todo] for key, v in met.items()}
         n_old = np.max(
-            np.abs(np.stack([met["periodicity_residual_theta"], met["periodicity_residual_thetadot"]])), 0
+            np.abs(np.stack([old["periodicity_residual_theta"], old["periodicity_residual_thetadot"]])), 0
         )
         n_new = np.max(
             np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0
         )
-        take = todo & (np.asarray(m3["status"]) == 0) & (n_new < n_old)
-        met = {k: np.where(take.reshape((-1,) + (1,) * (np.ndim(met[k]) - 1)), m3[k], met[k]) for k in met}
-        td0 = np.where(take, t_cur, td0)
+        take = (np.asarray(m3["status"]) == 0) & (n_new < n_old)
+        for key in met:
+            v = np.array(met[key])
+            v[todo[take]] = np.asarray(m3[key])[take]
+            met[key] = v
+        td0[todo[take]] = t_cur[take]
     met["points"] = np.asarray(pts)
     met["thetadot0"] = td0
     met["theta_e1"] = np.asarray(e1)
     met["theta_e3"] = np.asarray(e3)
     met["secant_steps_used"] = used
-    return {key: np.asarray(v)[:k] for key, v in met.items()}
+    return {key: np.asarray(v) for key, v in met.items()}
 
 
 def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None = None) -> tuple[Gait, dict]:

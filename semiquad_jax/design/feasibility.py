@@ -1,0 +1,142 @@
+"""A batched feasibility phase: projected Levenberg–Marquardt on the rows of a
+:class:`~.constraints.ConstrainedProblem`, every start at once on the fast path.
+
+For each start it lowers the squared violation of the scaled rows
+
+    φ(x) = ½‖h(x)‖² + ½‖max(0, g(x) + ε)‖²,     lower ≤ x ≤ upper,  x[0] fixed,
+
+(ε a small inward margin) by Gauss–Newton steps (JᵀJ + λ·D) δ = −Jᵀr, with J the rows' exact
+forward-mode Jacobian (the equalities and the active inequalities) and D = max diag(JᵀJ)·10⁻³ /
+width² (a trust region in box-relative units), several dampings λ tried at once each iteration
+and the best trial point taken where it lowers φ (otherwise the next iteration's dampings are
+100 times larger), each step clipped into the box.  A fixed number of iterations runs as one
+`lax.scan` per member, `vmap`ped and chunked over the batch (:func:`.fast.chunked_vmap`, split
+across the devices when there are several).
+
+What it is for, measured on the must-show search (degree 3, d = 0.0636 m, the must-show
+margins, 17 nodes; 24 screened starts of seed 0, one thread): it costs 1.6 ms a member and
+iteration where an IPOPT iteration costs ~30 ms, and 10 iterations take the median largest
+violation of the screened starts from ~30 to ~1.1; from there IPOPT reaches every row from 19
+of the 24 starts (33 s) where from the screened starts it reached 12 (27 s).  On its own it does
+not reach the rows: after 100 iterations 1 of the 24 (the batched augmented Lagrangian of
+``alsolver.py``, 10 × 6 iterations, none) — nearly all stop with the two lift-off rows at ~1.05,
+the trailing foot leaving the floor at ~0 m/s, a point that Gauss–Newton steps do not leave.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .constraints import ConstrainedProblem
+
+__all__ = ["FeasibilitySettings", "batched_feasibility"]
+
+
+@dataclasses.dataclass(frozen=True)
+class FeasibilitySettings:
+    """Settings of :func:`batched_feasibility`."""
+
+    iterations: int = 10
+    margin: float = 1e-4  # ε: the inequalities are aimed at g ≤ −ε (scaled rows)
+    dampings: tuple = (1e-8, 1e-5, 1e-3, 1e-1, 10.0)  # λ tried at each iteration
+    chunk: int = 64  # members per chunk of the batch
+
+    def __post_init__(self):
+        if self.iterations < 1:
+            raise ValueError(f"`iterations` must be >= 1, got {self.iterations}")
+        if not self.margin >= 0:
+            raise ValueError(f"`margin` must be >= 0, got {self.margin}")
+        if not self.dampings or not min(self.dampings) > 0:
+            raise ValueError(f"`dampings` must be positive numbers, got {self.dampings}")
+
+
+_BIG = 1e3  # a non-finite row counts as this violation (as the polishers' `_clean`)
+
+
+def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
+    """One member's solve: x0 (physical) → (x, largest scaled violation, φ after each iteration)."""
+    lower, upper = jnp.asarray(problem.lower), jnp.asarray(problem.upper)
+    eps = settings.margin
+    dampings = jnp.asarray(settings.dampings, dtype=float)
+    nh = len(problem.h_names)
+
+    def rows(y, fixed):
+        d = problem.evaluate(jnp.concatenate([fixed[None], y]))
+        flat = [jnp.ravel(v) for v in d["h"].values()] + [jnp.ravel(v) for v in d["g"].values()]
+        return jnp.concatenate(flat)
+
+    def residual(c):
+        c = jnp.where(jnp.isfinite(c), c, _BIG)
+        return c.at[nh:].set(jnp.maximum(c[nh:] + eps, 0.0))
+
+    def phi(y, fixed):
+        r = residual(rows(y, fixed))
+        f = 0.5 * jnp.dot(r, r)
+        return jnp.where(jnp.isfinite(f), f, jnp.inf)
+
+    def violation(y, fixed):
+        c = rows(y, fixed)
+        c = jnp.where(jnp.isfinite(c), c, _BIG)
+        return jnp.maximum(
+            jnp.max(jnp.abs(c[:nh]), initial=0.0), jnp.max(jnp.maximum(c[nh:], 0.0), initial=0.0)
+        )
+
+    def solve(x0):
+        x0 = jnp.clip(x0, lower, upper)
+        fixed, y0 = x0[0], x0[1:]
+        lo, hi = lower[1:], upper[1:]
+
+        def step(carry, _):
+            y, f, boost = carry
+            jac, c = jax.jacfwd(lambda v: (lambda c: (c, c))(rows(v, fixed)), has_aux=True)(y)
+            r = residual(c)
+            active = jnp.isfinite(c) & jnp.concatenate([jnp.ones(nh, bool), c[nh:] + eps > 0.0])
+            usable = active & jnp.all(jnp.isfinite(jac), axis=1)
+            jr = jnp.where(usable[:, None], jac, 0.0)
+            a, b = jr.T @ jr, jr.T @ r
+            scale = jnp.max(jnp.diag(a)) * 1e-3 / (hi - lo) ** 2 + 1e-300
+
+            def trial(lam):
+                delta = jnp.linalg.solve(a + (lam * boost) * jnp.diag(scale), -b)
+                yt = jnp.clip(y + jnp.where(jnp.isfinite(delta), delta, 0.0), lo, hi)
+                return yt, phi(yt, fixed)
+
+            ys, fs = jax.vmap(trial)(dampings)
+            k = jnp.argmin(fs)
+            better = fs[k] < f
+            boost = jnp.where(better, jnp.maximum(boost / 100.0, 1.0), jnp.minimum(boost * 100.0, 1e8))
+            y, f = jnp.where(better, ys[k], y), jnp.where(better, fs[k], f)
+            return (y, f, boost), f
+
+        init = (y0, phi(y0, fixed), jnp.asarray(1.0, dtype=y0.dtype))
+        (y, _, _), history = jax.lax.scan(step, init, None, length=settings.iterations)
+        return jnp.concatenate([fixed[None], y]), violation(y, fixed), history
+
+    return solve
+
+
+def batched_feasibility(
+    problem: ConstrainedProblem, xs, settings: FeasibilitySettings | None = None, devices=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`member_solver` on every row of `xs` (physical parameters, (K, n)); returns
+    (x (K, n), largest scaled violation (K,), φ after each iteration (K, iterations)).
+    `devices`: split the batch across them (:func:`.fast.chunked_vmap`).
+
+    Raises:
+        ValueError: `xs` has not one column per parameter of the problem.
+    """
+    from .fast import chunked_vmap
+
+    settings = FeasibilitySettings() if settings is None else settings
+    xs = jnp.atleast_2d(jnp.asarray(xs, dtype=float))
+    if xs.ndim != 2 or xs.shape[1] != len(problem.lower):
+        raise ValueError(
+            f"`xs` must have shape (K, {len(problem.lower)}) (the space's parameters), got {xs.shape}"
+        )
+    fn = jax.jit(chunked_vmap(member_solver(problem, settings), settings.chunk, devices))
+    x, viol, hist = fn(xs)
+    return np.asarray(x), np.asarray(viol), np.asarray(hist)
