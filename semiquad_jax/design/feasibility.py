@@ -10,8 +10,8 @@ forward-mode Jacobian (the equalities and the active inequalities) and D = max d
 width² (a trust region in box-relative units), several dampings λ tried at once each iteration
 and the best trial point taken where it lowers φ (otherwise the next iteration's dampings are
 100 times larger), each step clipped into the box.  A fixed number of iterations runs as one
-`lax.scan` per member, `vmap`ped and chunked over the batch (:func:`.fast.chunked_vmap`, split
-across the devices when there are several).
+`lax.scan` per member, `vmap`ped and chunked over the batch (:func:`.fast.chunked_vmap`), on one
+device: split across two host devices (shard_map) it hung in its first call (jax 0.10.2).
 
 What it is for, measured on the must-show search (degree 3, d = 0.0636 m, the must-show
 margins, 17 nodes; 24 screened starts of seed 0, one thread): it costs 1.6 ms a member and
@@ -120,11 +120,10 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
 
 
 def batched_feasibility(
-    problem: ConstrainedProblem, xs, settings: FeasibilitySettings | None = None, devices=None
+    problem: ConstrainedProblem, xs, settings: FeasibilitySettings | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`member_solver` on every row of `xs` (physical parameters, (K, n)); returns
     (x (K, n), largest scaled violation (K,), φ after each iteration (K, iterations)).
-    `devices`: split the batch across them (:func:`.fast.chunked_vmap`).
 
     Raises:
         ValueError: `xs` has not one column per parameter of the problem.
@@ -137,6 +136,6 @@ def batched_feasibility(
         raise ValueError(
             f"`xs` must have shape (K, {len(problem.lower)}) (the space's parameters), got {xs.shape}"
         )
-    fn = jax.jit(chunked_vmap(member_solver(problem, settings), settings.chunk, devices))
+    fn = jax.jit(chunked_vmap(member_solver(problem, settings), settings.chunk))
     x, viol, hist = fn(xs)
     return np.asarray(x), np.asarray(viol), np.asarray(hist)

@@ -409,14 +409,13 @@ def _solve_al(space, kind, margins, params, settings, keys, t0, checkpoint, resu
 
 
 def _feasibility_phase(problem, xs, iterations: int):
-    """:func:`.feasibility.batched_feasibility` on the screened starts (split across the devices
-    when there are several): IPOPT then reaches the rows from more of them (see that module)."""
+    """:func:`.feasibility.batched_feasibility` on the screened starts: IPOPT then reaches the
+    rows from more of them (see that module)."""
     from .feasibility import FeasibilitySettings, batched_feasibility
 
-    devices = jax.devices()
-    x, viol, _ = batched_feasibility(
-        problem, xs, FeasibilitySettings(iterations=iterations), devices if len(devices) > 1 else None
-    )
+    # On one device: split across two host devices (`devices` of chunked_vmap, shard_map) this
+    # solve hung in its first call (jax 0.10.2).
+    x, viol, _ = batched_feasibility(problem, xs, FeasibilitySettings(iterations=iterations))
     return x, viol
 
 
