@@ -34,7 +34,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ALSettings", "ALState", "ALSolver", "ALStatus", "phr_update"]
+__all__ = ["ALSettings", "ALState", "ALSolver", "ALStatus", "largest_violation", "phr_update"]
 
 
 class ALStatus(enum.IntEnum):
@@ -88,12 +88,17 @@ class ALState(NamedTuple):
     binding: jax.Array  # index into [h rows, g rows] of the largest violation
 
 
+def largest_violation(h, g):
+    """max(‖h‖∞, max g₊) of scaled rows (0 without rows): how far from feasible a point is."""
+    return jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+
+
 def phr_update(h, g, lam, mu, rho, previous, rho_max: float, multiplier_max: float):
     """One PHR multiplier and penalty update (the rules of the module docstring).
 
     Returns (λ, μ, ρ, measure) with measure = max(‖h‖∞, ‖g₊‖∞, ‖min(−g, μ/ρ)‖∞) taken with
     the multipliers before the update."""
-    feas = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+    feas = largest_violation(h, g)
     compl = jnp.max(jnp.abs(jnp.minimum(-g, mu / rho)), initial=0.0)
     measure = jnp.maximum(feas, compl)
     lam_new = jnp.clip(lam + rho * h, -multiplier_max, multiplier_max)
@@ -182,7 +187,7 @@ class ALSolver:
         viol = 0.5 * (jnp.sum(h**2) + jnp.sum(jnp.maximum(g, 0.0) ** 2))
         rho0 = 10.0 * jnp.maximum(1.0, jnp.abs(f)) / jnp.maximum(1.0, viol) if s.rho0 is None else s.rho0
         rho0 = jnp.clip(rho0, s.rho_min, s.rho_max)
-        feas = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+        feas = largest_violation(h, g)
         return ALState(
             z=z0,
             lam=jnp.zeros_like(h),
@@ -232,7 +237,7 @@ class ALSolver:
         lam, mu, rho, measure = phr_update(
             h, g, state.lam, state.mu, state.rho, state.previous, s.rho_max, s.multiplier_max
         )
-        feas = jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+        feas = largest_violation(h, g)
         compl = jnp.max(jnp.abs(jnp.minimum(-g, mu / rho)), initial=0.0)
         viol = jnp.concatenate([jnp.abs(h), jnp.maximum(g, 0.0)])
         binding = jnp.argmax(jnp.where(feas > s.tol, viol, jnp.concatenate([jnp.zeros_like(h), g + 1.0])))

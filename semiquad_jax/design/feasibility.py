@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .alsolver import largest_violation
 from .constraints import ConstrainedProblem
 
 __all__ = ["FeasibilitySettings", "batched_feasibility"]
@@ -81,9 +82,11 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
     def violation(y, fixed):
         c = rows(y, fixed)
         c = jnp.where(jnp.isfinite(c), c, _BIG)
-        return jnp.maximum(
-            jnp.max(jnp.abs(c[:nh]), initial=0.0), jnp.max(jnp.maximum(c[nh:], 0.0), initial=0.0)
-        )
+        return largest_violation(c[:nh], c[nh:])
+
+    def rows_twice(v, fixed):  # the rows as output and as aux: jacfwd then gives both at once
+        c = rows(v, fixed)
+        return c, c
 
     def solve(x0):
         x0 = jnp.clip(x0, lower, upper)
@@ -92,7 +95,7 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
 
         def step(carry, _):
             y, f, boost = carry
-            jac, c = jax.jacfwd(lambda v: (lambda c: (c, c))(rows(v, fixed)), has_aux=True)(y)
+            jac, c = jax.jacfwd(rows_twice, has_aux=True)(y, fixed)
             r = residual(c)
             active = jnp.isfinite(c) & jnp.concatenate([jnp.ones(nh, bool), c[nh:] + eps > 0.0])
             usable = active & jnp.all(jnp.isfinite(jac), axis=1)

@@ -285,8 +285,9 @@ class IpoptPolisher(SlsqpPolisher):
         self._solvers = {}  # (inequality rows, max_iter) → the casadi solver and its bounds
 
     def _casadi(self, rows):
-        """The casadi NLP on the equalities and the inequality rows `rows` (indices): (nlp,
-        lbg, ubg), its callbacks evaluating the cached JAX values and Jacobians."""
+        """The casadi NLP on the equalities and the inequality rows `rows` (indices): (nlp, lbg,
+        ubg, the iteration callback, the other callbacks to keep alive), the callbacks evaluating
+        the cached JAX values and Jacobians."""
         ca = self._ca
         n = len(self.problem.lower)
         nh, ng = len(self.problem.h_names), len(rows)
@@ -295,7 +296,7 @@ class IpoptPolisher(SlsqpPolisher):
         class _Fn(ca.Callback):
             def __init__(self, name, which, size, jac=None, of=None):
                 ca.Callback.__init__(self)
-                self.which, self.rows, self.jac_fn, self.of = which, size, jac, of
+                self.which, self.size, self.jac_fn, self.of = which, size, jac, of
                 self.construct(name, {"enable_fd": False})
 
             def get_n_in(self):
@@ -305,13 +306,13 @@ class IpoptPolisher(SlsqpPolisher):
                 return 1
 
             def get_sparsity_in(self, i):
-                return ca.Sparsity.dense(n, 1) if i == 0 else ca.Sparsity.dense(self.rows, 1)
+                return ca.Sparsity.dense(n, 1) if i == 0 else ca.Sparsity.dense(self.size, 1)
 
             def get_sparsity_out(self, i):
                 return (
-                    ca.Sparsity.dense(self.rows, n)
+                    ca.Sparsity.dense(self.size, n)
                     if self.which == "jac"
-                    else ca.Sparsity.dense(self.rows, 1)
+                    else ca.Sparsity.dense(self.size, 1)
                 )
 
             def _output(self, x):

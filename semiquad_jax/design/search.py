@@ -52,7 +52,7 @@ import numpy as np
 from .. import metrics
 from ..gait import Gait, save_gait
 from ..params import RobotParams
-from .alsolver import ALSettings, ALSolver, ALState, ALStatus
+from .alsolver import ALSettings, ALSolver, ALState, ALStatus, largest_violation
 from .batch import _adam_runner, _batch_sharding, _pad_batch
 from .constraints import Margins, make_constraints
 from .objective import ObjectiveWeights, make_objective
@@ -191,7 +191,7 @@ def screened_starts(space, problem, keys, draws: int, spread: float = 0.1, chunk
         d = problem.evaluate(x)
         h = jnp.concatenate([jnp.ravel(v) for v in d["h"].values()])
         g = jnp.concatenate([jnp.ravel(v) for v in d["g"].values()])
-        worst = jnp.maximum(jnp.max(jnp.abs(h)), jnp.max(jnp.maximum(g, 0.0)))
+        worst = largest_violation(h, g)
         return x, jnp.where(jnp.isfinite(worst), worst, jnp.inf)
 
     k = keys.shape[0]

@@ -107,13 +107,9 @@ def verify(
             used_t += good
         used[todo] = used_t
         m3 = run(todo, t_cur)
-        old = {key: np.asarray(v)[todo] for key, v in met.items()}
-        n_old = np.max(
-            np.abs(np.stack([old["periodicity_residual_theta"], old["periodicity_residual_thetadot"]])), 0
-        )
-        n_new = np.max(
-            np.abs(np.stack([m3["periodicity_residual_theta"], m3["periodicity_residual_thetadot"]])), 0
-        )
+        residuals = ("periodicity_residual_theta", "periodicity_residual_thetadot")
+        n_old = np.max(np.abs(np.stack([np.asarray(met[key])[todo] for key in residuals])), 0)
+        n_new = np.max(np.abs(np.stack([m3[key] for key in residuals])), 0)
         take = (np.asarray(m3["status"]) == 0) & (n_new < n_old)
         for key in met:
             v = np.array(met[key])
