@@ -95,3 +95,83 @@ def test_two_worker_processes_return_every_record_in_order():
         np.testing.assert_array_equal(b["x"], 2.0 * x)
         np.testing.assert_array_equal(a["x"], b["x"])
         assert a["success"] == b["success"] == bool(x[1] > 0)
+
+
+class _SleepySolver:
+    """A start that takes a minute; each worker writes its pid to $SEMIQUAD_TEST_PIDS/."""
+
+    def __init__(self, spec):
+        import os
+        from pathlib import Path
+
+        Path(os.environ["SEMIQUAD_TEST_PIDS"], str(os.getpid())).touch()
+
+    def __call__(self, x0):
+        import time
+
+        time.sleep(60.0)
+
+
+_PARENT = """
+import numpy as np
+from semiquad_jax.design import pool
+spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
+try:
+    pool.solve_starts(spec, np.zeros((6, 3)), workers=2, log=lambda m: None)
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+"""
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (ended, not yet reaped by its new parent) counts as ended
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _wait(predicate, timeout: float) -> bool:
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return predicate()
+
+
+@pytest.mark.parametrize("how", ["interrupt", "kill"])
+def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
+    """Ctrl-C (SIGINT) in the parent ends its workers at once instead of after every start; a
+    parent killed outright (SIGKILL) leaves no worker behind (`pool.exit_with_parent`)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    env = dict(os.environ, SEMIQUAD_TEST_PIDS=str(pids), PYTHONPATH=str(Path(__file__).parent))
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert _wait(lambda: len(list(pids.iterdir())) == 2, 120.0), "the two workers did not start"
+        workers = [int(p.name) for p in pids.iterdir()]
+        assert all(_alive(w) for w in workers)
+        parent.send_signal(signal.SIGINT if how == "interrupt" else signal.SIGKILL)
+        if how == "interrupt":
+            out, _ = parent.communicate(timeout=30.0)  # not the 60 s × 3 that the starts would take
+            assert "interrupted" in out
+        assert _wait(lambda: not any(_alive(w) for w in workers), 10.0), "a worker outlived its parent"
+    finally:
+        parent.kill()
+        parent.wait()

@@ -18,7 +18,9 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
 import types
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -168,8 +170,28 @@ class StartSolver:
 _WORKER: StartSolver | None = None
 
 
-def _init_worker(spec: ProblemSpec, cache: str | None) -> None:
+def exit_with_parent(parent: int, interval: float = 0.5) -> threading.Thread:
+    """In a worker: end this process (``os._exit``) as soon as its parent `parent` is gone.  A
+    pool's worker whose parent was killed would otherwise go on for ever: it blocks on the
+    pool's queue, whose write end every spawned worker holds too, so no end of file comes.
+    Returns the watching (daemon) thread."""
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    thread = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    thread.start()
+    return thread
+
+
+def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
     global _WORKER
+    exit_with_parent(parent)
+    # Ctrl-C reaches the whole process group: the parent decides (solve_starts ends the pool),
+    # a worker does not die half-way through a start on its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import jax
 
     import semiquad_jax  # noqa: F401  (float64 before any array)
@@ -295,10 +317,23 @@ def solve_starts(
         cache = jax.config.jax_compilation_cache_dir
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_init_worker, initargs=(spec, cache)
+            workers, mp_context=ctx, initializer=_init_worker, initargs=(spec, cache, os.getpid())
         ) as ex:
             with _PlainMain():  # the workers are spawned by these submits
                 futures = [ex.submit(_solve_one, i, xs[i]) for i in todo]
-            for fut in as_completed(futures):
-                finish(*fut.result())
+            try:
+                for fut in as_completed(futures):
+                    finish(*fut.result())
+            except BaseException:  # Ctrl-C or an error: end the workers now, not after every start
+                _end_pool(ex)
+                raise
     return [results[i] for i in range(k)]
+
+
+def _end_pool(ex: ProcessPoolExecutor) -> None:
+    """Cancel what a pool has not started and terminate its workers (the finished starts are
+    in the checkpoint: `resume` goes on from there)."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown() forgets them
+    ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.terminate()
