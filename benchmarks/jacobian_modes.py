@@ -56,9 +56,8 @@ for nodes in a.nodes:
     prob = make_constraints(space, "energy", True, Margins(lift_off=0.01), nodes=nodes)
 
     def rows(x, prob=prob):
-        d = prob.evaluate(x)
-        return jnp.concatenate([jnp.ravel(d["f"])] + [jnp.ravel(v) for v in d["h"].values()]
-                               + [jnp.ravel(v) for v in d["g"].values()])  # fmt: skip
+        f, h, g = prob.rows(x)
+        return jnp.concatenate([jnp.ravel(f), h, g])
 
     entry = dict(nodes=nodes, inputs=int(x0.size), rows=int(jax.eval_shape(rows, x0).shape[0]))
     jf, jr = jax.jit(jax.jacfwd(rows)), jax.jit(jax.jacrev(rows))

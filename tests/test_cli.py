@@ -81,3 +81,20 @@ def test_simulate_invalid_json_file(tmp_path, capsys):
     bad.write_text("{not json")
     assert cli.main(["simulate", str(bad)]) == 2
     assert "not valid JSON" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flag, value, needle",
+    [
+        ("--cost-iterations", "-1", "--cost-iterations must be >= 0, got -1"),
+        ("--feasibility-steps", "-2", "--feasibility-steps must be >= 0, got -2"),
+        ("--draws", "0", "--draws must be >= 1, got 0"),
+    ],
+)
+def test_design_search_flags_out_of_range_exit_code_2(tmp_path, capsys, flag, value, needle):
+    """The constrained search's own flags are checked before anything is built or compiled."""
+    argv = ["design", "--order", "3", "--step-length", "0.0636", "--free-configuration", "--realisable",
+            "--starts", "2", "--out", str(tmp_path / "out"), flag, value]  # fmt: skip
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1

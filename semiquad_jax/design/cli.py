@@ -138,6 +138,13 @@ def register(sub) -> None:
         help="batched Levenberg–Marquardt steps on the rows from every screened start before IPOPT "
         "(--method ipopt; default 10, 0: none)",
     )
+    p.add_argument(
+        "--cost-iterations",
+        type=int,
+        default=None,
+        help="SLSQP iterations on rows and cost after a start reaches the rows (--method ipopt; "
+        "default 30; fewer: cheaper starts, higher costs; 0: the rows' solution projected)",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
@@ -259,11 +266,17 @@ def _cmd_constrained(args, space, margins) -> int:
     for flag, value in (("--draws", args.draws), ("--workers", args.workers)):
         if value is not None and value < 1:
             raise CliError(f"{flag} must be >= 1, got {value}")
-    if args.feasibility_steps is not None and args.feasibility_steps < 0:
-        raise CliError(f"--feasibility-steps must be >= 0, got {args.feasibility_steps}")
+    for flag, value in (
+        ("--feasibility-steps", args.feasibility_steps),
+        ("--cost-iterations", args.cost_iterations),
+    ):
+        if value is not None and value < 0:
+            raise CliError(f"{flag} must be >= 0, got {value}")
     given = dict(method=args.method, workers=args.workers)
     if args.feasibility_steps is not None:
         given["feasibility_iterations"] = args.feasibility_steps
+    if args.cost_iterations is not None:
+        given["cost_iterations"] = args.cost_iterations
     if args.draws is not None:
         given["draws"] = args.draws
     if args.steps is not None:

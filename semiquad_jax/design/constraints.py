@@ -49,6 +49,7 @@ __all__ = [
     "margin_vector",
     "Margins",
     "ConstrainedProblem",
+    "flat_rows",
     "make_constraints",
     "achieved_margins",
     "ROW_SCALES",
@@ -127,6 +128,17 @@ class ConstrainedProblem(NamedTuple):
     upper: np.ndarray
     space: DesignSpace
     margins: Margins
+
+    def rows(self, x, mv=None):
+        """(f, h, g) at x, h and g flat in the order of `h_names` and `g_names` (:func:`flat_rows`)."""
+        return flat_rows(self.evaluate(x, mv))
+
+
+def flat_rows(d: dict):
+    """(f, h, g) of an ``evaluate`` result, each family of rows raveled and concatenated in the
+    order the dicts were built (that of `h_names` and `g_names`)."""
+    flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
+    return d["f"], flat(d["h"]), flat(d["g"])
 
 
 def _cost(kind, f, mg, safe_step, torque_scale):
@@ -254,20 +266,17 @@ def make_constraints(
             fast=f,
         )
 
-    def flat(d):
-        return jnp.concatenate([jnp.ravel(v) for v in d.values()])
-
     def f_fn(x):
         return evaluate(x)["f"]
 
     def h_fn(x):
-        return flat(evaluate(x)["h"])
+        return flat_rows(evaluate(x))[1]
 
     def g_fn(x):
-        return flat(evaluate(x)["g"])
+        return flat_rows(evaluate(x))[2]
 
     # Row names, from one abstract evaluation: the order of the dicts as built (a pytree of a
-    # dict would come back with its keys sorted, not in the order `flat` concatenates them).
+    # dict would come back with its keys sorted, not in the order `flat_rows` concatenates them).
     order = {}
 
     def shapes(x):

@@ -66,9 +66,8 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
     nh = len(problem.h_names)
 
     def rows(y, fixed):
-        d = problem.evaluate(jnp.concatenate([fixed[None], y]))
-        flat = [jnp.ravel(v) for v in d["h"].values()] + [jnp.ravel(v) for v in d["g"].values()]
-        return jnp.concatenate(flat)
+        _, h, g = problem.rows(jnp.concatenate([fixed[None], y]))
+        return jnp.concatenate([h, g])
 
     def residual(c):
         c = jnp.where(jnp.isfinite(c), c, _BIG)

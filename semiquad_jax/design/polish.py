@@ -72,18 +72,13 @@ class SlsqpPolisher:
         self.problem, self.tol, self.max_iter = problem, float(tol), int(max_iter)
         self.working_set = None if working_set is None else float(working_set)
 
-        def rows(x, mv):
-            d = problem.evaluate(x, mv)
-            flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
-            return d["f"], flat(d["h"]), flat(d["g"])
-
         if share is not None:  # another polisher of the same problem: its compiled functions
             if share.problem is not problem:
                 raise ValueError("`share` must be a polisher of the same problem")
             self._rows, self._jac = share._rows, share._jac
         else:
-            self._rows = jax.jit(rows)
-            self._jac = jax.jit(jax.jacfwd(rows))
+            self._rows = jax.jit(problem.rows)
+            self._jac = jax.jit(jax.jacfwd(problem.rows))
         self._cache_x = self._vx = None
         self.cost_weight = 1.0
         self._anchor = None  # with a point here, the cost is ½‖(x − anchor)/width‖² (`nearest`)

@@ -51,7 +51,7 @@ class ProblemSpec:
     params: object = None  # RobotParams (default: the robot's)
     space_object: object = None  # a DesignSpace to use as it is (one process only)
     solver: str = "semiquad_jax.design.pool:StartSolver"  # the per-start solver, "module:name"
-    cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
+    cost_iterations: int = 30  # the cost phase on `nodes` (0: none: the rows' solution projected)
     working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
 
     def solver_class(self):

@@ -99,6 +99,13 @@ class SearchSettings:
     ipopt_nodes: int = 17  # Chebyshev nodes per phase of the screening and the rows-only phase
     ipopt_iterations: int = 200  # per phase
     feasibility_iterations: int = 10  # batched LM steps on the screened starts before IPOPT (0: none)
+    # SLSQP iterations on rows and cost after the rows phase (0: none, the rows' solution
+    # projected).  Fewer are cheaper per start but the search no faster where it counts: on the
+    # 64 screened starts of seed 0 (one process) the cost and projection phases took 14.3 s with
+    # 15 against 31.5 s with 30, the same 43 starts reaching every row; the 256-start must-show
+    # search, back to back, 252 s against 282 s (solve 197 against 204 s, within the machine's
+    # noise), 141 realisable against 135, but its best cost 1.271 against 1.010.
+    cost_iterations: int = 30
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
@@ -108,6 +115,8 @@ class SearchSettings:
             raise ValueError(f"`draws` must be >= 1, got {self.draws}")
         if self.feasibility_iterations < 0:
             raise ValueError(f"`feasibility_iterations` must be >= 0, got {self.feasibility_iterations}")
+        if self.cost_iterations < 0:
+            raise ValueError(f"`cost_iterations` must be >= 0, got {self.cost_iterations}")
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"`workers` must be >= 1, got {self.workers}")
 
@@ -188,9 +197,7 @@ def screened_starts(space, problem, keys, draws: int, spread: float = 0.1, chunk
 
     def score(key):
         x = space.to_physical(space.random_start(key, spread))
-        d = problem.evaluate(x)
-        h = jnp.concatenate([jnp.ravel(v) for v in d["h"].values()])
-        g = jnp.concatenate([jnp.ravel(v) for v in d["g"].values()])
+        _, h, g = problem.rows(x)
         worst = largest_violation(h, g)
         return x, jnp.where(jnp.isfinite(worst), worst, jnp.inf)
 
@@ -205,14 +212,9 @@ def screened_starts(space, problem, keys, draws: int, spread: float = 0.1, chunk
 
 # ---------------------------------------------------------------------------- stage 2
 def _solver_fun(problem):
+    """z (the space's parameters) → (f, h, g) of `problem`, rows flat."""
     space = problem.space
-
-    def fun(z):
-        d = problem.evaluate(space.to_physical(z))
-        flat = lambda v: jnp.concatenate([jnp.ravel(a) for a in v.values()])  # noqa: E731
-        return d["f"], flat(d["h"]), flat(d["g"])
-
-    return fun
+    return lambda z: problem.rows(space.to_physical(z))
 
 
 def _save_state(path: Path, state: ALState, identity: str) -> None:
@@ -447,6 +449,7 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
         space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
         kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
+        cost_iterations=settings.cost_iterations,
     )  # fmt: skip
     if spec.space().describe() != space.describe():
         # A space the workers cannot rebuild from the spec: solved in this process (solve_starts).
