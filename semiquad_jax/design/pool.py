@@ -51,7 +51,7 @@ class ProblemSpec:
     params: object = None  # RobotParams (default: the robot's)
     space_object: object = None  # a DesignSpace to use as it is (one process only)
     solver: str = "semiquad_jax.design.pool:StartSolver"  # the per-start solver, "module:name"
-    cost_iterations: int = 30  # the cost phase on `nodes` (0: none: the rows' solution projected)
+    cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
     working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
 
     def solver_class(self):
@@ -331,8 +331,8 @@ def solve_starts(
 
 
 def _end_pool(ex: ProcessPoolExecutor) -> None:
-    """Cancel what a pool has not started and terminate its workers (the finished starts are
-    in the checkpoint: `resume` goes on from there)."""
+    """Cancel what a pool has not started and terminate its workers (with a checkpoint, `resume`
+    goes on from the starts that finished)."""
     procs = list((getattr(ex, "_processes", None) or {}).values())  # shutdown() forgets them
     ex.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
