@@ -67,6 +67,30 @@ def pytest_generate_tests(metafunc):
 
 
 @pytest.fixture(scope="session")
+def run_on_two_devices():
+    """`run(script, *args, timeout=300)`: `script` in a new Python process with two forced CPU
+    devices (``--xla_force_host_platform_device_count=2``), the arguments on its command line;
+    asserts that it succeeded and returns the JSON it printed after ``RESULT ``."""
+    import subprocess
+    import sys
+
+    def run(script: str, *args, timeout: float = 300):
+        flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+        env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=flags)
+        proc = subprocess.run(
+            [sys.executable, "-c", script, *map(str, args)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+        assert proc.returncode == 0, proc.stderr[-4000:]
+        return json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+
+    return run
+
+
+@pytest.fixture(scope="session")
 def thesis_gaits_file() -> Path:
     if not THESIS_GAITS_FILE.exists():
         pytest.skip(MISSING_REASON)

@@ -11,9 +11,6 @@ import contextlib
 import dataclasses
 import io
 import json
-import os
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -202,7 +199,7 @@ print("RESULT " + json.dumps(dict(devices=[str(d) for d in jax.devices()], res=r
 
 
 @pytest.mark.slow  # a second process compiles the design run for two devices: ~100 s cold
-def test_sharded_batch_matches_one_device(straight, tmp_path):
+def test_sharded_batch_matches_one_device(straight, tmp_path, run_on_two_devices):
     """With two (forced) CPU devices the batch is sharded two ways, and the result equals that of
     one device; an odd batch is padded and the padding is dropped from the checkpoint."""
     ref, _, _ = straight
@@ -211,21 +208,8 @@ def test_sharded_batch_matches_one_device(straight, tmp_path):
     script = _SHARDED_SCRIPT.format(
         cache=CACHE, settings=json.dumps(dataclasses.asdict(SETTINGS)), starts=STARTS, seed=SEED
     )
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
-    )
     odd = tmp_path / "odd.npz"
-    proc = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(script), str(odd)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    out = run_on_two_devices(textwrap.dedent(script), odd, timeout=900)
     res = out["res"]
     assert len(out["devices"]) == 2 and res["sharding"]["num_devices"] == 2
     assert res["sharding"]["spec"] == str(PartitionSpec("batch"))

@@ -6,11 +6,6 @@ same quantities from the Lagrangian's Jacobians (model.dynamics_terms, nested jv
 path.  Random curves and a non-zero rotor inertia (the rotor term enters only the torques).
 """
 
-import json
-import os
-import subprocess
-import sys
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -97,18 +92,9 @@ print("RESULT " + json.dumps(dict(
 """
 
 
-def test_chunked_vmap_splits_a_batch_across_devices():
+def test_chunked_vmap_splits_a_batch_across_devices(run_on_two_devices):
     """`chunked_vmap` with two (forced) CPU devices: chunks of 4 on each device, the same values
     and gradients as one vmap, the result laid out on both devices; an odd batch on one."""
-    env = dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip(),
-    )
-    proc = subprocess.run(
-        [sys.executable, "-c", _TWO_DEVICE_SCRIPT], env=env, capture_output=True, text=True, timeout=300
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    out = run_on_two_devices(_TWO_DEVICE_SCRIPT)
     assert out["value"] < 1e-14 and out["grad"] < 1e-14 and out["odd"] < 1e-14
     assert len(out["devices"]) == 2
