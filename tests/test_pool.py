@@ -175,3 +175,20 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
     finally:
         parent.kill()
         parent.wait()
+
+
+@pytest.mark.parametrize(
+    "field, value, needle",
+    [
+        ("cost_iterations", -1, "`cost_iterations` must be >= 0, got -1"),
+        ("feasibility_iterations", -1, "`feasibility_iterations` must be >= 0, got -1"),
+        ("draws", 0, "`draws` must be >= 1, got 0"),
+        ("workers", 0, "`workers` must be >= 1, got 0"),
+        ("method", "newton", "`method` must be 'ipopt' or 'al', got 'newton'"),
+    ],
+)
+def test_search_settings_name_the_bad_field(field, value, needle):
+    from semiquad_jax.design.search import SearchSettings
+
+    with pytest.raises(ValueError, match=needle.replace("(", r"\(")):
+        SearchSettings(**{field: value})
