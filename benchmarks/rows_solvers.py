@@ -38,8 +38,9 @@ import numpy as np  # noqa: E402
 import semiquad_jax  # noqa: E402, F401  (float64)
 from semiquad_jax.design import pool, search  # noqa: E402
 from semiquad_jax.design.alsolver import largest_violation  # noqa: E402
+from semiquad_jax.design.batch import _pad_batch  # noqa: E402
 from semiquad_jax.design.constraints import Margins, make_constraints  # noqa: E402
-from semiquad_jax.design.feasibility import FeasibilitySettings, batched_feasibility  # noqa: E402
+from semiquad_jax.design.feasibility import FeasibilitySettings, batched_feasibility, stacked_rows  # noqa: E402
 from semiquad_jax.design.polish import IpoptPolisher  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 
@@ -56,19 +57,15 @@ def interior_point(problem, acceptance: str, mu0: float = 0.1, mu_min: float = 1
     width = jnp.maximum(hi - lo, 1e-12)
     nh, n = len(problem.h_names), lo.shape[0]
     steps = jnp.asarray(STEPS)
+    raw_rows, rows_and_jacobian = stacked_rows(problem)
 
-    def rows(y, fixed):
-        _, h, g = problem.rows(jnp.concatenate([fixed[None], y]))
-        c = jnp.concatenate([h, g])
+    def rows(y, fixed):  # non-finite rows count as _BIG, non-finite derivatives as 0
+        c = raw_rows(y, fixed)
         return jnp.where(jnp.isfinite(c), c, _BIG)
 
-    def rows_twice(y, fixed):
-        c = rows(y, fixed)
-        return c, c
-
     def jacobian(y, fixed):
-        jac, c = jax.jacfwd(rows_twice, has_aux=True)(y, fixed)
-        return jnp.where(jnp.isfinite(jac), jac, 0.0), c
+        jac, c = rows_and_jacobian(y, fixed)
+        return jnp.where(jnp.isfinite(jac), jac, 0.0), jnp.where(jnp.isfinite(c), c, _BIG)
 
     def theta(s, c):  # infeasibility of the slack form
         return jnp.sum(jnp.abs(c[:nh])) + jnp.sum(jnp.abs(c[nh:] + s))
@@ -198,18 +195,14 @@ def run_interior(problem, xs, acceptance: str, iterations: int, chunk: int = 64)
 
     fn = jax.jit(jax.vmap(member))
     t0 = time.perf_counter()
-    compiled = fn.lower(jnp.asarray(_pad(xs[:chunk], chunk))).compile()
+    compiled = fn.lower(_pad_batch(jnp.asarray(xs[:chunk]), chunk)).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     v = np.concatenate(
-        [np.asarray(compiled(jnp.asarray(_pad(xs[i : i + chunk], chunk))))[: len(xs[i : i + chunk])] for i in range(0, len(xs), chunk)]
+        [np.asarray(compiled(_pad_batch(jnp.asarray(xs[i : i + chunk]), chunk)))[: len(xs[i : i + chunk])] for i in range(0, len(xs), chunk)]
     )  # fmt: skip
     return dict(reached=int(np.sum(v <= TOL)), median_violation=float(np.median(v)), compile_s=compile_s,
                 run_s=time.perf_counter() - t0)  # fmt: skip
-
-
-def _pad(a, size):
-    return np.concatenate([a, np.repeat(a[-1:], size - len(a), axis=0)]) if len(a) < size else a
 
 
 def main(argv=None) -> int:

@@ -5,6 +5,13 @@ resumes its checkpoint, and two worker processes give the same records as one.""
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -13,7 +20,7 @@ import pytest
 from semiquad_jax.design import pool
 from semiquad_jax.design.constraints import Margins, make_constraints
 from semiquad_jax.design.multistart import CheckpointError
-from semiquad_jax.design.search import screened_starts
+from semiquad_jax.design.search import SearchSettings, screened_starts
 from semiquad_jax.design.space import DesignSpace
 
 SPACE = DesignSpace(3, 0.0636, "rigid")
@@ -101,14 +108,9 @@ class _SleepySolver:
     """A start that takes a minute; each worker writes its pid to $SEMIQUAD_TEST_PIDS/."""
 
     def __init__(self, spec):
-        import os
-        from pathlib import Path
-
         Path(os.environ["SEMIQUAD_TEST_PIDS"], str(os.getpid())).touch()
 
     def __call__(self, x0):
-        import time
-
         time.sleep(60.0)
 
 
@@ -124,8 +126,6 @@ except KeyboardInterrupt:
 
 
 def _alive(pid: int) -> bool:
-    import os
-
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -139,8 +139,6 @@ def _alive(pid: int) -> bool:
 
 
 def _wait(predicate, timeout: float) -> bool:
-    import time
-
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
@@ -153,12 +151,6 @@ def _wait(predicate, timeout: float) -> bool:
 def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
     """Ctrl-C (SIGINT) in the parent ends its workers at once instead of after every start; a
     parent killed outright (SIGKILL) leaves no worker behind (`pool.exit_with_parent`)."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    from pathlib import Path
-
     pids = tmp_path / "pids"
     pids.mkdir()
     env = dict(os.environ, SEMIQUAD_TEST_PIDS=str(pids), PYTHONPATH=str(Path(__file__).parent))
@@ -188,7 +180,5 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
     ],
 )
 def test_search_settings_name_the_bad_field(field, value, needle):
-    from semiquad_jax.design.search import SearchSettings
-
-    with pytest.raises(ValueError, match=needle.replace("(", r"\(")):
+    with pytest.raises(ValueError, match=re.escape(needle)):
         SearchSettings(**{field: value})

@@ -34,7 +34,7 @@ import numpy as np
 from .alsolver import largest_violation
 from .constraints import ConstrainedProblem
 
-__all__ = ["FeasibilitySettings", "batched_feasibility"]
+__all__ = ["FeasibilitySettings", "batched_feasibility", "stacked_rows"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,16 +58,32 @@ class FeasibilitySettings:
 _BIG = 1e3  # a non-finite row counts as this violation (as the polishers' `_clean`)
 
 
+def stacked_rows(problem: ConstrainedProblem):
+    """(rows, rows_and_jacobian) in y = x[1:] with x[0] = `fixed` (the fast path derives θ̇0):
+    ``rows(y, fixed)`` the equalities then the inequalities as one vector, and
+    ``rows_and_jacobian(y, fixed)`` (∂rows/∂y by forward mode, rows) from one pass."""
+
+    def rows(y, fixed):
+        _, h, g = problem.rows(jnp.concatenate([fixed[None], y]))
+        return jnp.concatenate([h, g])
+
+    def rows_twice(y, fixed):  # the rows as output and as aux: jacfwd then gives both at once
+        c = rows(y, fixed)
+        return c, c
+
+    def rows_and_jacobian(y, fixed):
+        return jax.jacfwd(rows_twice, has_aux=True)(y, fixed)
+
+    return rows, rows_and_jacobian
+
+
 def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
     """One member's solve: x0 (physical) → (x, largest scaled violation, φ after each iteration)."""
     lower, upper = jnp.asarray(problem.lower), jnp.asarray(problem.upper)
     eps = settings.margin
     dampings = jnp.asarray(settings.dampings, dtype=float)
     nh = len(problem.h_names)
-
-    def rows(y, fixed):
-        _, h, g = problem.rows(jnp.concatenate([fixed[None], y]))
-        return jnp.concatenate([h, g])
+    rows, rows_and_jacobian = stacked_rows(problem)
 
     def residual(c):
         c = jnp.where(jnp.isfinite(c), c, _BIG)
@@ -83,10 +99,6 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
         c = jnp.where(jnp.isfinite(c), c, _BIG)
         return largest_violation(c[:nh], c[nh:])
 
-    def rows_twice(v, fixed):  # the rows as output and as aux: jacfwd then gives both at once
-        c = rows(v, fixed)
-        return c, c
-
     def solve(x0):
         x0 = jnp.clip(x0, lower, upper)
         fixed, y0 = x0[0], x0[1:]
@@ -94,7 +106,7 @@ def member_solver(problem: ConstrainedProblem, settings: FeasibilitySettings):
 
         def step(carry, _):
             y, f, boost = carry
-            jac, c = jax.jacfwd(rows_twice, has_aux=True)(y, fixed)
+            jac, c = rows_and_jacobian(y, fixed)
             r = residual(c)
             active = jnp.isfinite(c) & jnp.concatenate([jnp.ones(nh, bool), c[nh:] + eps > 0.0])
             usable = active & jnp.all(jnp.isfinite(jac), axis=1)
