@@ -115,6 +115,8 @@ class _SleepySolver:
 
 
 _PARENT = """
+import faulthandler, os, signal
+faulthandler.register(signal.SIGUSR1, file=open(os.environ["SEMIQUAD_TEST_STACKS"], "w"), all_threads=True)
 import numpy as np
 from semiquad_jax.design import pool
 spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
@@ -153,17 +155,26 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
     parent killed outright (SIGKILL) leaves no worker behind (`pool.exit_with_parent`)."""
     pids = tmp_path / "pids"
     pids.mkdir()
-    env = dict(os.environ, SEMIQUAD_TEST_PIDS=str(pids), PYTHONPATH=str(Path(__file__).parent))
-    parent = subprocess.Popen([sys.executable, "-c", _PARENT], env=env, stdout=subprocess.PIPE, text=True)
+    stacks, out = tmp_path / "stacks.txt", tmp_path / "out.txt"
+    env = dict(os.environ, SEMIQUAD_TEST_PIDS=str(pids), SEMIQUAD_TEST_STACKS=str(stacks),
+               PYTHONPATH=str(Path(__file__).parent))  # fmt: skip
+    with out.open("w") as f:  # a file, not a pipe: the workers inherit the parent's stdout
+        parent = subprocess.Popen([sys.executable, "-c", _PARENT], env=env, stdout=f, text=True)
     try:
         assert _wait(lambda: len(list(pids.iterdir())) == 2, 120.0), "the two workers did not start"
         workers = [int(p.name) for p in pids.iterdir()]
         assert all(_alive(w) for w in workers)
         parent.send_signal(signal.SIGINT if how == "interrupt" else signal.SIGKILL)
         if how == "interrupt":
-            out, _ = parent.communicate(timeout=30.0)  # not the 60 s × 3 that the starts would take
-            assert "interrupted" in out
-        assert _wait(lambda: not any(_alive(w) for w in workers), 10.0), "a worker outlived its parent"
+            try:
+                parent.wait(timeout=30.0)  # not the 60 s × 3 that the starts would take
+            except subprocess.TimeoutExpired:
+                parent.send_signal(signal.SIGUSR1)  # the parent's stacks, to say where it waits
+                time.sleep(1.0)
+                pytest.fail(f"the parent did not end 30 s after SIGINT; its threads:\n{stacks.read_text()}")
+            assert "interrupted" in out.read_text()
+        left = [w for w in workers if not _wait(lambda w=w: not _alive(w), 10.0)]
+        assert not left, f"workers {left} outlived their parent (workers {workers})"
     finally:
         parent.kill()
         parent.wait()
