@@ -117,6 +117,9 @@ class _SleepySolver:
 _PARENT = """
 import faulthandler, os, signal
 faulthandler.register(signal.SIGUSR1, file=open(os.environ["SEMIQUAD_TEST_STACKS"], "w"), all_threads=True)
+# Ctrl-C as in a terminal: a process started in the background by a non-interactive shell (a
+# test run started with `&`) inherits SIGINT ignored, and Python then installs no handler of its own.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import numpy as np
 from semiquad_jax.design import pool
 spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
