@@ -235,6 +235,7 @@ def test_sdp_gain_stabilises_and_polishes_to_reference(setup, reference):
     assert abs(rho_pol - rho_ref) < 1e-2
 
 
+@pytest.mark.slow  # the full model's closed and open loop, 3 cycles each: ~30 s cold
 def test_closed_loop_survives_where_open_loop_falls(setup, reference):
     params, _, sol, tm = setup
     config = SimConfig.thesis(grid=8)
@@ -287,6 +288,8 @@ def test_constant_gain_catches_the_place_poles_warning():
 # (Here, not in a module of their own, so that the orbit, transverse model and reference above
 # are built once.)
 
+# The B-spline SDP and its dense check (about 50 s cold) serve only slow tests: `make test` checks
+# the SDP through the polynomial basis (test_sdp_gain_stabilises_and_polishes_to_reference).
 FACTOR = 10
 REFERENCE_RESIDUAL_TOL = 1e-6
 SAMPLE_LMI_TOL = 1e-7
@@ -347,6 +350,7 @@ def test_graded_times_cluster_at_both_ends():
     np.testing.assert_allclose(sdp.graded_times(5, 0.0), np.linspace(0, 1, 5))
 
 
+@pytest.mark.slow  # the dense check below: ~50 s cold with the B-spline SDP it checks
 def test_reference_residual_small_on_dense_grid(setup, check):
     _, _, _, tm = setup
     n = FACTOR * 20 + 1
@@ -361,6 +365,7 @@ def test_reference_residual_small_on_dense_grid(setup, check):
     assert check.residual_reference.max() < REFERENCE_RESIDUAL_TOL
 
 
+@pytest.mark.slow  # needs the dense check
 def test_wrong_h_gives_large_residual(check):
     scaled = ric.riccati_residual(check.a, check.b, 1.1 * check.h_reference, 1.1 * check.hdot_reference)
     assert scaled.min() > 1e-2
@@ -369,6 +374,7 @@ def test_wrong_h_gives_large_residual(check):
     assert np.median(off) > 100 * REFERENCE_RESIDUAL_TOL
 
 
+@pytest.mark.slow  # needs the dense check
 def test_sdp_lmis_hold_at_samples_and_are_measured_between(setup, spline_sdp, check):
     tm = setup[3]
     rel = check.lmi_min_eigenvalue_samples_relative
@@ -393,6 +399,7 @@ def test_sdp_lmis_hold_at_samples_and_are_measured_between(setup, spline_sdp, ch
     assert np.mean(lmin < 0) > 0.9
 
 
+@pytest.mark.slow  # needs the B-spline SDP of the dense check
 def test_raw_sdp_spectral_radius_close_to_reference(setup, reference, spline_sdp):
     params, _, _, tm = setup
     rho_ref = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))

@@ -371,16 +371,16 @@ def test_phase_three_speed_profile_starts_from_its_stop():
     space = DesignSpace(3, "medium", "rigid")
     z = space.from_gait(gait)
     j = space.names.index("P3[q2,2]")
-    T = lambda zz: space.cycle(space.to_gait(zz))["T_tot"]  # noqa: E731
-    base = jax.device_get(space.cycle(space.to_gait(z)))
+    cycle = jax.jit(lambda zz: space.cycle(space.to_gait(zz)))  # one compile, not op by op
+    base = jax.device_get(cycle(z))
     for dz in (1e-3, -1e-3):
         zp = z.at[j].add(dz)
-        f = jax.device_get(space.cycle(space.to_gait(zp)))
+        f = jax.device_get(cycle(zp))
         assert abs(float(f["stop_residual_3"])) > 1e-5  # off the equality
         assert float(f["samples"]["y"][2, 0]) == 0.0
         # θ̇² at the phase start is S₃(θ*₃) = θ̇⁺²(1 − r₃), not the impact's θ̇⁺².
         rate_p, r3 = float(f["thetadot_plus"][0]), float(f["stop_residual_3"])
         np.testing.assert_allclose(f["samples"]["y"][2, -1], rate_p**2 * (1 - r3), rtol=1e-9)
         assert abs(float(f["T_tot"]) - float(base["T_tot"])) < 1e-3
-    g = jax.grad(T)(z)
+    g = jax.jit(jax.grad(lambda zz: space.cycle(space.to_gait(zz))["T_tot"]))(z)
     assert float(jnp.max(jnp.abs(g))) < 20.0

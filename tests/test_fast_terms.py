@@ -41,19 +41,21 @@ def test_node_terms_match_the_model(degree, kind):
     tau, foot, joint, force, dphi = fast.node_samples(params, terms, y, 1.0)
     rate = jnp.sqrt(y)
     acc = -(terms["beta"] * y + terms["gamma"]) / terms["alpha"]
-    for i in range(nodes):
-        th = theta[i]
-        u, passive = reduced.constraint_torques(params, curve, th, rate[i], acc[i])
-        assert abs(float(passive)) < 1e-9  # θ̈ is the reduced one
-        np.testing.assert_allclose(tau[i], u, rtol=1e-10, atol=1e-10)
-        q, qd, qdd = reduced.joint_state(curve, th, rate[i], acc[i])
-        np.testing.assert_allclose(
-            force[i], model.stance_foot_force(params, q, qd, qdd), rtol=1e-10, atol=1e-9
-        )
+
+    def reference(th, rate, acc):  # the model's own functions, node by node (vmap: one pass)
+        u, passive = reduced.constraint_torques(params, curve, th, rate, acc)
+        q, qd, qdd = reduced.joint_state(curve, th, rate, acc)
         joints = model.joint_positions(params, q)
-        np.testing.assert_allclose(foot[i], joints[5, 1], atol=1e-13)
-        np.testing.assert_allclose(joint[i], jnp.min(joints[1:5, 1]), atol=1e-13)
-        np.testing.assert_allclose(dphi[i], curve(th)[1], rtol=1e-11, atol=1e-11)
+        force = model.stance_foot_force(params, q, qd, qdd)
+        return u, passive, force, joints[5, 1], jnp.min(joints[1:5, 1]), curve(th)[1]
+
+    u, passive, force_ref, foot_ref, joint_ref, dphi_ref = jax.vmap(reference)(theta, rate, acc)
+    assert np.max(np.abs(passive)) < 1e-9  # θ̈ is the reduced one
+    np.testing.assert_allclose(tau, u, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(force, force_ref, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(foot, foot_ref, atol=1e-13)
+    np.testing.assert_allclose(joint, joint_ref, atol=1e-13)
+    np.testing.assert_allclose(dphi, dphi_ref, rtol=1e-11, atol=1e-11)
 
 
 def test_cos_sin_matches_the_library_and_its_derivative():

@@ -122,6 +122,7 @@ def test_transverse_and_tolerance(tmp_path):
         plots.tolerance_map({"x": dict(sizes=[1], directions=["a"], survival=[[1, 2]])})
 
 
+@pytest.mark.slow  # the experiment script in a new process, its simulators compiled there: ~30 s cold
 def test_ch06_quick_writes_json(sol, tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
     proc = subprocess.run(
