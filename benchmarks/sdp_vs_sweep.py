@@ -41,7 +41,7 @@ import jax  # noqa: E402
 from semiquad_jax.control import riccati as ric  # noqa: E402  (enables float64)
 from semiquad_jax.control import sdp  # noqa: E402
 from semiquad_jax.control import transverse as tr  # noqa: E402
-from semiquad_jax.control.cli import polish_periodic  # noqa: E402
+from semiquad_jax.control.controller import polish_periodic  # noqa: E402
 from semiquad_jax.gait import load_gait  # noqa: E402
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402

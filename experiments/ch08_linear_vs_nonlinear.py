@@ -25,7 +25,7 @@ def study(gait, impact, errors, grid, out, log):
 
     from semiquad_jax import full, plots
     from semiquad_jax.control import transverse as tr
-    from semiquad_jax.control.cli import polish_periodic
+    from semiquad_jax.control.controller import polish_periodic
     from semiquad_jax.hybrid import SimConfig, simulate_reduced
     from semiquad_jax.params import RobotParams
 

@@ -33,7 +33,7 @@ def study(gait, impact, quick, out, log):
 
     from semiquad_jax.control import sdp
     from semiquad_jax.control import transverse as tr
-    from semiquad_jax.control.cli import build_controller
+    from semiquad_jax.control.controller import build_controller
     from semiquad_jax.params import RobotParams
 
     summary, data, tm, sol, gains = build_controller(gait, impact, samples=41, log=log)

@@ -75,7 +75,7 @@ def study(gait, impact, quick, out, log, contact=False):
 
     from semiquad_jax import full
     from semiquad_jax.control import closed_loop as cl
-    from semiquad_jax.control.cli import build_controller
+    from semiquad_jax.control.controller import build_controller
     from semiquad_jax.hybrid import SimConfig
     from semiquad_jax.params import RobotParams
 

@@ -20,7 +20,7 @@ import sys
 import numpy as np
 
 import semiquad_jax as sq
-from semiquad_jax.control.cli import load_controller
+from semiquad_jax.control.controller import load_controller
 from semiquad_jax.engine import WalkSettings, walk
 from semiquad_jax.engine.run import prepare
 from semiquad_jax.engine.walk import nominal_cycle

@@ -24,7 +24,7 @@ import numpy as np
 
 import semiquad_jax  # noqa: F401  (float64)
 from semiquad_jax import full
-from semiquad_jax.control.cli import load_controller
+from semiquad_jax.control.controller import load_controller
 from semiquad_jax.engine.mjcf import ContactSettings
 from semiquad_jax.engine.run import prepare
 from semiquad_jax.engine.walk import WalkSettings, walk

@@ -33,7 +33,7 @@ REALISABLE = ROOT / "semiquad_jax" / "data" / "realisable_medium_deg3.json"
 
 def controller(gait_path, gait_id, impact, cache: Path, log, weights=None):
     """(data, tm, gains) of `semiquad control [--weights ...]`, computed once into CACHE/ctrl_ID[_wW]."""
-    from semiquad_jax.control.cli import load_controller
+    from semiquad_jax.control.controller import load_controller
 
     tag = "" if weights is None else "_w" + "-".join(f"{w:g}" for w in weights)
     folder = cache / f"ctrl_{gait_id or Path(gait_path).stem}{tag}"

@@ -35,8 +35,8 @@ def main(argv=None):
     from semiquad_jax import model
     from semiquad_jax.control import riccati as ric
     from semiquad_jax.control import transverse as tr
-    from semiquad_jax.control.cli import polish_periodic
     from semiquad_jax.control.closed_loop import feedback_law, tolerance_sweep
+    from semiquad_jax.control.controller import polish_periodic
     from semiquad_jax.full import ConstraintPD, nominal_start, perturb_state
     from semiquad_jax.gait import load_gait
     from semiquad_jax.hybrid import SimConfig, simulate_reduced

@@ -196,7 +196,7 @@ def test_a_non_finite_torque_ends_the_walk_with_a_clear_failure():
 
 def test_mujoco_cli_accepts_every_gain_of_a_controller():
     """`--law sdp_polished` (the SDP's H polished by Riccati sweeps) is a choice of both CLIs."""
-    from semiquad_jax.control.cli import GAIN_LAWS, LAWS
+    from semiquad_jax.control.controller import GAIN_LAWS, LAWS
     from semiquad_jax.engine.run import LAWS as MUJOCO_LAWS
 
     assert set(GAIN_LAWS) <= set(LAWS) and set(MUJOCO_LAWS) == set(LAWS)

@@ -31,30 +31,16 @@ __all__ = [
     "LAWS",
 ]
 
-FORMAT = "semiquad_jax.controller/1"
-LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
-# B-spline grading of the SDP by impact mode (benchmarks/sdp_basis_sweep.py): raw SDP spectral
-# radius against the reference's with 12 functions, 21 LMI times — thesis gait 2_velocity_small:
-# graded 3 → |Δρ| 6e-4, uniform 9.9e-3; rigid bundled gait: graded 3 → 0.10, uniform 8.2e-3;
-# rigid demo gait: graded 3 → 0.20, uniform 4.2e-3.
-DEFAULT_GRADING = {"thesis": 3.0, "rigid": 0.0}
-GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
-_TM_FIELDS = (
-    "t",
-    "theta",
-    "thetadot",
-    "y_slope",
-    "a",
-    "b",
-    "duration",
-    "theta_start",
-    "thetadot_start",
-    "points",
-    "theta_a",
-    "theta_b",
-    "jumps",
-    "transitions",
+from .controller import (  # noqa: F401  (re-exported: the CLI's names of the library's)
+    DEFAULT_GRADING,
+    FORMAT,
+    GAIN_LAWS,
+    LAWS,
+    ControllerError,
+    polish_periodic,
 )
+from .controller import build_controller as _build_controller
+from .controller import load_controller as _load_controller
 
 
 def _cli_error():
@@ -68,311 +54,20 @@ def _cli_error():
     return CliError
 
 
-def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
-    """θ̇0 moved to the fixed point of the reduced return map θ̇0 ↦ θ̇(end of cycle) by secant
-    iteration; returns (gait, |residual|)."""
-    import jax.numpy as jnp
-
-    from ..hybrid import simulate_reduced
-
-    def residual(v):
-        sol = simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
-        if int(sol.status) != 0:
-            return np.nan
-        return float(sol.thetadot_final) - v
-
-    a, b = float(gait.thetadot0), float(gait.thetadot0) + 1e-3
-    fa, fb = residual(a), residual(b)
-    if not (np.isfinite(fa) and np.isfinite(fb)):
-        raise _cli_error()(f"gait {gait.name!r}: the nominal reduced cycle fails near θ̇0 = {a:.6g} rad/s")
-    for _ in range(iterations):
-        if abs(fb) < tol or fb == fa:
-            break
-        a, b, fa = b, b - fb * (b - a) / (fb - fa), fb
-        fb = residual(b)
-        if not np.isfinite(fb):
-            raise _cli_error()(f"gait {gait.name!r}: polishing θ̇0 left the region where the cycle completes")
-    if abs(fa) < abs(fb) and np.isfinite(fa):  # keep the better of the last two
-        b, fb = a, fa
-    return dataclasses.replace(gait, thetadot0=jnp.asarray(b)), abs(fb)
-
-
-def _rho(params, tm, gain):
-    from . import transverse as tr
-
-    return tr.spectral_radius(tr.closed_loop_monodromy(params, tm, gain))
-
-
-def build_controller(
-    gait,
-    impact: str = "thesis",
-    samples: int = 41,
-    sdp_degree: int = 4,
-    sdp_samples: int | None = None,
-    log=None,
-    sdp_basis: str = "bspline",
-    sdp_functions: int = 12,
-    sdp_grading: float | None = None,
-    dense_factor: int = 10,
-    polish_sweeps: int = 2,
-    weights=None,
-):
-    """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
-
-    Arguments:
-        gait, impact: the gait and the impact mode ("rigid" or "thesis").
-        samples: samples per phase of the transverse model (and of the gain schedules).
-        sdp_basis: "bspline" (default: `sdp_functions` cubic B-splines per phase, knots and
-            `sdp_samples` LMI times graded towards the phase ends with tanh stretching `sdp_grading`
-            (default by impact mode, `DEFAULT_GRADING`: 3 in thesis mode, whose H has boundary
-            layers at the phase ends, 0 = uniform in rigid mode, where H grows inside phases 2 and 4),
-            H ⪰ 0 on the coefficients) or "legendre" (degree `sdp_degree`, LMIs at `sdp_samples` of
-            the model's samples, H ⪰ 0 there: the thesis's SDP).  On 2_velocity_small (thesis impact)
-            the raw B-spline gain's spectral radius is 0.0086 against the reference's 0.0092; the
-            Legendre one's 0.134.
-        dense_factor: the residual and LMI checks run on a grid this many times denser than the
-            SDP's LMI sample times.
-        polish_sweeps: backward Riccati sweeps (with the jump updates) from the SDP's H at the
-            cycle end, giving the "sdp_polished" gain.  On the bundled rigid gait one sweep leaves
-            the spectral radius 4e-3 above the reference's, two 1e-5.
-        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights; default
-            its defaults: q_I 10, q_y 100, q_ẏ 1, R 0.01 I).  Every gain is computed with them.
-        log: callable for progress lines.
-
-    Raises:
-        CliError: when the orbit cannot be polished, or the Riccati sweep or every SDP attempt fails.
-    """
-    import jax.numpy as jnp
-
-    from ..hybrid import SimConfig, simulate_reduced
-    from ..params import RobotParams
-    from . import riccati as ric
-    from . import sdp
-    from . import transverse as tr
-
-    log = log or (lambda msg: None)
-    w = ric.Weights() if weights is None else weights
-    params = RobotParams()
-    config = SimConfig.for_impact(impact, grid=0)
-    theta_dot_input = float(gait.thetadot0)
-    t0 = time.perf_counter()
-    gait, res_abs = polish_periodic(gait, params, config)
-    log(f"θ̇0 polished {theta_dot_input:.8f} → {float(gait.thetadot0):.10f} rad/s (|residual| {res_abs:.2e})")
-    sol = simulate_reduced(gait, params, config)
-    if int(sol.status) != 0:
-        raise _cli_error()(f"gait {gait.name!r}: the polished reduced cycle fails (status {int(sol.status)})")
-    t_polish = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    tm = tr.linearise_orbit(sol, params, config, samples=samples)
-    mono = tr.monodromy(tm.jumps, tm.transitions)
-    t_lin = time.perf_counter() - t0
-    log(f"linearised ({samples} samples/phase) in {t_lin:.1f} s")
-    ph = sol.phases
-    t0 = time.perf_counter()
+def build_controller(gait, impact: str = "thesis", **kwargs):
+    """:func:`.controller.build_controller`, its ControllerError as the CLI's one-line error."""
     try:
-        reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
-    except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
-        raise _cli_error()(f"gait {gait.name!r}: {err}") from None
-    t_ref = time.perf_counter() - t0
-    log(f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {t_ref:.1f} s")
-    if sdp_basis not in ("bspline", "legendre"):
-        raise _cli_error()(f"SDP basis must be 'bspline' or 'legendre', got {sdp_basis!r}")
-    sdp_grading = DEFAULT_GRADING[impact] if sdp_grading is None else float(sdp_grading)
-    spline = sdp_basis == "bspline"
-    sdp_samples = 21 if sdp_samples is None else int(sdp_samples)
-    # Clarabel occasionally fails on a degenerate problem; a richer or a leaner basis then helps.
-    size = sdp_functions if spline else sdp_degree
-    attempts = [
-        (size, sdp_samples),
-        (size + (2 if spline else 1), sdp_samples + 10),
-        (max(6 if spline else 2, size - (2 if spline else 1)), sdp_samples),
-    ]
-    failures = []
-    for size, sdp_samples in attempts:
-        try:
-            if spline:
-                # A, B once on the check grid; the LMI times are every dense_factor-th point of it.
-                times = np.asarray(tm.duration)[:, None] * sdp.graded_times(sdp_samples, sdp_grading)[None]
-                dense_ab = ric.sample_linearisation(params, tm, ric.dense_times(times, dense_factor))
-                # Direct Clarabel: through cvxpy this basis ends in an inexact status that cvxpy
-                # rejects (solve_sdp's `backend`); the Legendre basis goes through cvxpy.
-                res = sdp.solve_sdp(
-                    tm,
-                    basis=sdp.spline_basis(size, 3, sdp_grading),
-                    positive="coefficients",
-                    lmi_samples=(times, *(v[:, ::dense_factor] for v in dense_ab)),
-                    backend="clarabel",
-                    weights=w,
-                )
-            else:
-                dense_ab = None
-                res = sdp.solve_sdp(tm, degree=size, samples=sdp_samples, weights=w)
-            break
-        except Exception as err:  # noqa: BLE001 - a solver failure is reported, then retried
-            failures.append(f"{'functions' if spline else 'degree'} {size}, {sdp_samples} samples: {err}")
-            log(f"SDP failed ({failures[-1]}); retrying")
-    else:
-        raise _cli_error()("SDP solve failed: " + "; ".join(failures)) from None
-    sdp_degree = res.basis.degree
-    log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
-    t0 = time.perf_counter()
-    check = sdp.dense_check(
-        params,
-        tm,
-        ph.theta_end,
-        ph.thetadot_end,
-        reference,
-        res,
-        factor=dense_factor,
-        weights=w,
-        linearisation=dense_ab,
-    )
-    t_dense = time.perf_counter() - t0
-    log(f"dense check ({check.times.shape[1]} points/phase) in {t_dense:.1f} s")
-    t0 = time.perf_counter()
-    if int(polish_sweeps) < 1:
-        raise _cli_error()(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
+        return _build_controller(gait, impact, **kwargs)
+    except ControllerError as err:
+        raise _cli_error()(str(err)) from None
+
+
+def load_controller(path):
+    """:func:`.controller.load_controller`, its ControllerError as the CLI's one-line error."""
     try:
-        polished = ric.periodic_riccati(
-            params,
-            tm,
-            ph.theta_end,
-            ph.thetadot_end,
-            h_start=jnp.asarray(res.h[0, 0]),
-            max_sweeps=int(polish_sweeps),
-            weights=w,
-        )
-    except ValueError as err:
-        raise _cli_error()(f"gait {gait.name!r}: polishing the SDP gain: {err}") from None
-    t_pol = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    constant, constant_info = ric.place_constant_gain(tm)
-    t_const = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    lqr = ric.pointwise_lqr(tm, w)
-    t_lqr = time.perf_counter() - t0
-    gains = {
-        "sdp": np.asarray(res.gain),
-        "sdp_polished": np.asarray(polished.gain),
-        "reference": np.asarray(reference.gain),
-        "lqr": np.asarray(lqr),
-        "constant": np.asarray(constant),
-    }
-    rho = {name: _rho(params, tm, g) for name, g in gains.items()}
-    rho_open = tr.spectral_radius(mono)
-    mults = tr.multipliers(mono)
-    summary = {
-        "id": gait.name,
-        "impact": impact,
-        "thetadot0_input": theta_dot_input,
-        "thetadot0": float(gait.thetadot0),
-        "periodicity_residual_thetadot": res_abs,
-        "samples_per_phase": samples,
-        "multipliers_open_loop": [[float(m.real), float(m.imag)] for m in mults],
-        "multipliers_open_loop_abs": [float(abs(m)) for m in mults],
-        "spectral_radius_open_loop": rho_open,
-        "spectral_radius_reference": rho["reference"],
-        "spectral_radius_sdp": rho["sdp"],
-        "spectral_radius_sdp_polished": rho["sdp_polished"],
-        "spectral_radius_lqr": rho["lqr"],
-        "spectral_radius_constant": rho["constant"],
-        "constant_gain_placement": constant_info,
-        "closed_loop_multipliers_abs": {
-            name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
-            for name, g in gains.items()
-        },
-        "riccati_sweeps": reference.sweeps,
-        "riccati_residual": reference.residual,
-        "sdp_polished_residual": polished.residual,
-        "sdp_polish_sweeps": int(polish_sweeps),
-        "sdp_status": res.status,
-        "sdp_objective": float(res.objective),
-        "sdp_variables": int(res.unknowns),
-        "sdp_cones": int(res.cones),
-        "sdp_iterations": int(res.iterations),
-        "sdp_basis": res.basis.kind,
-        "sdp_basis_functions": int(res.basis.size),
-        "sdp_grading": float(sdp_grading) if spline else 0.0,
-        "sdp_degree": sdp_degree,
-        "sdp_lmi_samples": sdp_samples,
-        "sdp_failed_attempts": failures,
-        "sdp_build_seconds": float(res.build_time),
-        "sdp_solve_seconds": float(res.solve_time),
-        **_dense_summary(check, dense_factor),
-        "seconds": {
-            "polish": t_polish,
-            "linearise": t_lin,
-            "reference": t_ref,
-            "sdp_build": float(res.build_time),
-            "sdp_solve": float(res.solve_time),
-            "sdp_polish_sweep": t_pol,
-            "constant": t_const,
-            "lqr": t_lqr,
-            "dense_check": t_dense,
-        },
-    }
-    data = {
-        "format": FORMAT,
-        "id": gait.name,
-        "impact": impact,
-        "thetadot0": float(gait.thetadot0),
-        "gait": gait.to_dict(),
-        "weights": {
-            "q": np.asarray(w.q).tolist(),
-            "r": np.asarray(w.r).tolist(),
-            "q_jump": np.asarray(w.q_jump).tolist(),
-        },
-        "transverse_model": {f: np.asarray(getattr(tm, f)).tolist() for f in _TM_FIELDS},
-        "gains": {name: g.tolist() for name, g in gains.items()},
-        "sdp": {
-            "coefficients": np.asarray(res.coefficients).tolist(),
-            "degree": sdp_degree,
-            "basis": res.basis.kind,
-            "knots": list(res.basis.knots),
-            "sample_times": np.asarray(res.sample_times).tolist(),
-        },
-        "h": {
-            "reference": np.asarray(reference.h).tolist(),
-            "sdp": np.asarray(res.h).tolist(),
-            "sdp_polished": np.asarray(polished.h).tolist(),
-        },
-        "summary": summary,
-    }
-    return summary, data, tm, sol, gains
-
-
-RESIDUAL_NORMALISATION = (
-    "|F|_F / (|dH/dt|_F + |A'H + HA|_F + |HBR^-1B'H|_F + |Q|_F), F = dH/dt + A'H + HA - HBR^-1B'H + Q"
-)
-LMI_VIOLATION_TOL = 1e-6
-
-
-def _dense_summary(check, factor: int) -> dict:
-    """The JSON keys of a sdp.DenseCheck: maxima of the residuals, minima of the LMI eigenvalues
-    (overall and per phase), and the fraction of grid points where an LMI is violated by more than
-    LMI_VIOLATION_TOL relative to its norm."""
-
-    def per_phase(v, fn):
-        return [float(fn(row)) for row in v]
-
-    return {
-        "dense_grid_factor": int(factor),
-        "dense_grid_points_per_phase": int(check.times.shape[1]),
-        "riccati_residual_normalisation": RESIDUAL_NORMALISATION,
-        "riccati_residual_reference_dense": float(np.max(check.residual_reference)),
-        "riccati_residual_reference_dense_median": float(np.median(check.residual_reference)),
-        "riccati_residual_reference_dense_per_phase": per_phase(check.residual_reference, np.max),
-        "riccati_residual_sdp_dense": float(np.max(check.residual_sdp)),
-        "riccati_residual_sdp_dense_median": float(np.median(check.residual_sdp)),
-        "riccati_residual_sdp_dense_per_phase": per_phase(check.residual_sdp, np.max),
-        "lmi_min_eigenvalue_dense": float(np.min(check.lmi_min_eigenvalue)),
-        "lmi_min_eigenvalue_dense_per_phase": per_phase(check.lmi_min_eigenvalue, np.min),
-        "lmi_min_eigenvalue_dense_relative": float(np.min(check.lmi_min_eigenvalue_relative)),
-        "lmi_violated_fraction_dense": float(np.mean(check.lmi_min_eigenvalue_relative < -LMI_VIOLATION_TOL)),
-        "lmi_min_eigenvalue_samples": float(np.min(check.lmi_min_eigenvalue_samples)),
-        "lmi_min_eigenvalue_samples_relative": float(np.min(check.lmi_min_eigenvalue_samples_relative)),
-        "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue],
-    }
+        return _load_controller(path)
+    except ControllerError as err:
+        raise _cli_error()(str(err)) from None
 
 
 def _basis_text(s: dict) -> str:
@@ -500,26 +195,6 @@ def parse_weights(values):
             raise _cli_error()(f"--weights {name} must be finite and > 0, got {v}")
     q_i, q_y, q_ydot, r = (float(v) for v in values)
     return Weights(q=np.diag([q_i] + [q_y] * 4 + [q_ydot] * 4), r=r * np.eye(4))  # Q_J: the default 0
-
-
-def load_controller(path):
-    """(data dict, TransverseModel, gains {name: (4, N, 4, 9)}) from a CTRL directory or controller.json."""
-    import jax.numpy as jnp
-
-    from .transverse import TransverseModel
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "controller.json"
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise _cli_error()(f"cannot read controller {path}: {err}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise _cli_error()(f"{path} is not a controller file ({FORMAT})")
-    tm = TransverseModel(**{f: jnp.asarray(data["transverse_model"][f], dtype=float) for f in _TM_FIELDS})
-    gains = {name: np.asarray(g, dtype=float) for name, g in data["gains"].items()}
-    return data, tm, gains
 
 
 def parse_errors(items) -> dict:

@@ -266,7 +266,6 @@ def solve_sdp(
     if backend not in ("cvxpy", "clarabel"):
         raise ValueError(f"`backend` must be 'cvxpy' or 'clarabel', got {backend!r}")
     basis = legendre_basis(degree) if basis is None else basis
-    m_basis = basis.size
     if positive is True:
         positive = "samples"
     if positive not in (False, None, "samples", "coefficients"):
@@ -275,6 +274,46 @@ def solve_sdp(
         raise ValueError("`positive='coefficients'` needs a B-spline basis (non-negative functions)")
     t_start = time.perf_counter()
     durations = np.asarray(tm.duration)
+    t_lmi, a_lmi, b_lmi = _lmi_samples(tm, basis.size, samples, lmi_samples)
+    r = np.asarray(weights.r, dtype=float)
+    cones = _assemble(basis, durations, np.asarray(tm.jumps), weights, positive, t_lmi, a_lmi, b_lmi)
+    n = 4 * basis.size * _N_SYM
+    # Maximise Σ_k ∫ tr H_k dt = Σ_k T_k Σ_j (∫φ_j dτ) tr S_{k,j}: Clarabel minimises, hence the sign.
+    trace = np.trace(_UNITS, axis1=1, axis2=2)
+    cost = -np.concatenate([durations[k] * np.kron(basis.integrals(), trace) for k in range(4)])
+    note = ""
+    if backend == "cvxpy":
+        try:
+            x_opt, objective, status, iterations, build, solve = _solve_cvxpy(
+                cones.lmis, cost, n, tol, verbose, t_start
+            )
+        except Exception as err:  # noqa: BLE001 - cvxpy rejects Clarabel's inexact ends; retry directly
+            note = f"cvxpy: {str(err).splitlines()[0]}; direct Clarabel: "
+            backend = "clarabel"
+    if backend == "clarabel":
+        x_opt, objective, status, iterations, build, solve = _solve_clarabel(
+            cones, cost, n, tol, verbose, t_start, note
+        )
+    coef = np.einsum("kje,eab->kjab", x_opt.reshape(4, basis.size, _N_SYM), _UNITS)
+    h = np.stack([evaluate_h(coef, durations, np.asarray(tm.t)[k], k, basis) for k in range(4)])
+    return SdpResult(
+        coefficients=coef,
+        h=h,
+        gain=riccati_gain(np.asarray(tm.b), h, r),
+        status=status,
+        objective=objective,
+        build_time=build,
+        solve_time=solve,
+        unknowns=n,
+        cones=len(cones.cones),
+        basis=basis,
+        iterations=iterations,
+        sample_times=t_lmi,
+    )
+
+
+def _lmi_samples(tm: TransverseModel, m_basis: int, samples, lmi_samples):
+    """(t, A, B) at the LMI times: `lmi_samples` checked, or `samples` of tm's own (see solve_sdp)."""
     if lmi_samples is None:
         n_tm = tm.samples
         samples = n_tm if samples is None else int(samples)
@@ -283,49 +322,64 @@ def solve_sdp(
                 f"`samples` must be in [{m_basis}, {n_tm}] (basis size .. model samples), got {samples}"
             )
         idx = np.unique(np.round(np.linspace(0, n_tm - 1, samples)).astype(int))
-        t_lmi, a_lmi, b_lmi = (np.asarray(v)[:, idx] for v in (tm.t, tm.a, tm.b))
-    else:
-        t_lmi, a_lmi, b_lmi = (np.asarray(v, dtype=float) for v in lmi_samples)
-        if (
-            t_lmi.ndim != 2
-            or t_lmi.shape[0] != 4
-            or a_lmi.shape != t_lmi.shape + (N_PERP, N_PERP)
-            or b_lmi.shape != t_lmi.shape + (N_PERP, 4)
-        ):
-            raise ValueError("`lmi_samples` must be (t (4, N), a (4, N, 9, 9), b (4, N, 9, 4))")
-        if t_lmi.shape[1] < m_basis:
-            raise ValueError(f"`lmi_samples` needs at least {m_basis} times per phase (the basis size)")
-    jumps = np.asarray(tm.jumps)
-    q, r, qj = (np.asarray(w, dtype=float) for w in weights)
-    per_phase = m_basis * _N_SYM
-    n = 4 * per_phase
-    rows, cols, vals, rhs, cones, lmis = [], [], [], [], [], []
-    offset = 0
-    svec = {m: _svec_index(m) for m in (N_PERP, _N_LMI)}
+        return tuple(np.asarray(v)[:, idx] for v in (tm.t, tm.a, tm.b))
+    t_lmi, a_lmi, b_lmi = (np.asarray(v, dtype=float) for v in lmi_samples)
+    if (
+        t_lmi.ndim != 2
+        or t_lmi.shape[0] != 4
+        or a_lmi.shape != t_lmi.shape + (N_PERP, N_PERP)
+        or b_lmi.shape != t_lmi.shape + (N_PERP, 4)
+    ):
+        raise ValueError("`lmi_samples` must be (t (4, N), a (4, N, 9, 9), b (4, N, 9, 4))")
+    if t_lmi.shape[1] < m_basis:
+        raise ValueError(f"`lmi_samples` needs at least {m_basis} times per phase (the basis size)")
+    return t_lmi, a_lmi, b_lmi
 
-    # The dynamic LMIs enter congruence-scaled by diag(I, diag(R)^{-1/2}) (same feasible set), so that
-    # their input block is I whatever the scale of R.
-    congruence = {
-        N_PERP: np.ones(N_PERP),
-        _N_LMI: np.concatenate([np.ones(N_PERP), 1.0 / np.sqrt(np.diag(r))]),
-    }
 
-    def add_lmi(mats, var, const):
+class _Cones:
+    """The SDP's PSD constraints as they are added: Clarabel's PSD-triangle data (A x + s = b, in
+    `rows`, `cols`, `vals`, `rhs`, `cones`) and the (mats, var, const) triples cvxpy states them by."""
+
+    def __init__(self, r):
+        # The dynamic LMIs enter congruence-scaled by diag(I, diag(R)^{-1/2}) (same feasible set),
+        # so that their input block is I whatever the scale of R.
+        self.congruence = {
+            N_PERP: np.ones(N_PERP),
+            _N_LMI: np.concatenate([np.ones(N_PERP), 1.0 / np.sqrt(np.diag(r))]),
+        }
+        self.svec = {m: _svec_index(m) for m in (N_PERP, _N_LMI)}
+        self.rows, self.cols, self.vals, self.rhs, self.cones, self.lmis = [], [], [], [], [], []
+        self.offset = 0
+
+    def add(self, mats, var, const) -> None:
         """svec(const + Σ x[var_i] mats_i) ∈ PSD, i.e. A x + s = b with A = −svec(mats), b = svec(const)."""
-        nonlocal offset
-        d = congruence[const.shape[0]]
+        d = self.congruence[const.shape[0]]
         mats, const = mats * np.outer(d, d), const * np.outer(d, d)
-        lmis.append((mats, var, const))
-        ri, ci, scale = svec[const.shape[0]]
+        self.lmis.append((mats, var, const))
+        ri, ci, scale = self.svec[const.shape[0]]
         coeff = mats[:, ri, ci] * scale
         nz_var, nz_row = np.nonzero(coeff)
-        rows.append(offset + nz_row)
-        cols.append(var[nz_var])
-        vals.append(-coeff[nz_var, nz_row])
-        rhs.append(const[ri, ci] * scale)
-        cones.append(clarabel.PSDTriangleConeT(const.shape[0]))
-        offset += ri.size
+        self.rows.append(self.offset + nz_row)
+        self.cols.append(var[nz_var])
+        self.vals.append(-coeff[nz_var, nz_row])
+        self.rhs.append(const[ri, ci] * scale)
+        self.cones.append(clarabel.PSDTriangleConeT(const.shape[0]))
+        self.offset += ri.size
 
+    def matrix(self, n: int) -> sp.csc_matrix:
+        """A of Clarabel's A x + s = b (rows: the svec entries of every cone; n columns)."""
+        return sp.csc_matrix(
+            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+            shape=(self.offset, n),
+        )
+
+
+def _assemble(basis: PhaseBasis, durations, jumps, weights: Weights, positive, t_lmi, a_lmi, b_lmi) -> _Cones:
+    """Every cone of the SDP: the dynamic LMI (and H ⪰ 0 per `positive`) at each sample time of each
+    phase, then the four jump LMIs."""
+    q, r, qj = (np.asarray(w, dtype=float) for w in weights)
+    m_basis, per_phase = basis.size, basis.size * _N_SYM
+    cones = _Cones(r)
     const_dyn = np.zeros((_N_LMI, _N_LMI))
     const_dyn[:N_PERP, :N_PERP] = q
     const_dyn[N_PERP:, N_PERP:] = r
@@ -338,12 +392,14 @@ def solve_sdp(
             active = np.nonzero((phi[:, i] != 0.0) | (dphi[:, i] != 0.0))[0]
             var = (k * per_phase + active[:, None] * _N_SYM + e_idx).ravel()
             mats = _dynamic_lmi(phi[active, i], dphi[active, i], a_lmi[k, i], b_lmi[k, i])
-            add_lmi(mats.reshape(-1, _N_LMI, _N_LMI), var, const_dyn)
+            cones.add(mats.reshape(-1, _N_LMI, _N_LMI), var, const_dyn)
             if positive == "samples":
-                add_lmi((phi[active, i][:, None, None, None] * _UNITS).reshape(-1, N_PERP, N_PERP), var, zero)
+                cones.add(
+                    (phi[active, i][:, None, None, None] * _UNITS).reshape(-1, N_PERP, N_PERP), var, zero
+                )
         if positive == "coefficients":
             for j in range(m_basis):
-                add_lmi(_UNITS, k * per_phase + j * _N_SYM + e_idx, zero)
+                cones.add(_UNITS, k * per_phase + j * _N_SYM + e_idx, zero)
     # Jump LMIs: J_kᵀ H_{k+1}(0) J_k + Q_J − H_k(T_k) ⪰ 0.
     phi_start, _ = basis.evaluate(0.0)
     phi_end, _ = basis.evaluate(1.0)
@@ -358,53 +414,27 @@ def solve_sdp(
             if phi_end[j, 0] != 0.0:
                 mats.append(-phi_end[j, 0] * _UNITS)
                 var.append(k * per_phase + j * _N_SYM + e_idx)
-        add_lmi(np.concatenate(mats), np.concatenate(var), qj)
-    a_mat = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(offset, n)
+        cones.add(np.concatenate(mats), np.concatenate(var), qj)
+    return cones
+
+
+def _solve_clarabel(cones: _Cones, cost, n: int, tol: float, verbose: bool, t_start: float, note: str = ""):
+    """The assembled cones handed to Clarabel directly (`note` prefixes the status).  Returns (x,
+    objective (maximised), status, iterations, build seconds, solve seconds)."""
+    settings = clarabel.DefaultSettings()
+    settings.verbose = verbose
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
+    solver = clarabel.DefaultSolver(
+        sp.csc_matrix((n, n)), cost, cones.matrix(n), np.concatenate(cones.rhs), cones.cones, settings
     )
-    # Maximise Σ_k ∫ tr H_k dt = Σ_k T_k Σ_j (∫φ_j dτ) tr S_{k,j}: Clarabel minimises, hence the sign.
-    trace = np.trace(_UNITS, axis1=1, axis2=2)
-    cost = -np.concatenate([durations[k] * np.kron(basis.integrals(), trace) for k in range(4)])
-    note = ""
-    if backend == "cvxpy":
-        try:
-            x_opt, objective, status, iterations, build, solve = _solve_cvxpy(
-                lmis, cost, n, tol, verbose, t_start
-            )
-        except Exception as err:  # noqa: BLE001 - cvxpy rejects Clarabel's inexact ends; retry directly
-            note = f"cvxpy: {str(err).splitlines()[0]}; direct Clarabel: "
-            backend = "clarabel"
-    if backend == "clarabel":
-        settings = clarabel.DefaultSettings()
-        settings.verbose = verbose
-        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
-        solver = clarabel.DefaultSolver(
-            sp.csc_matrix((n, n)), cost, a_mat, np.concatenate(rhs), cones, settings
-        )
-        build = time.perf_counter() - t_start
-        t_solve = time.perf_counter()
-        sol = solver.solve()
-        solve = time.perf_counter() - t_solve
-        status, iterations = note + str(sol.status), int(sol.iterations)
-        if str(sol.status) not in _ACCEPTED:
-            raise ValueError(f"SDP solve failed: Clarabel status {status} after {iterations} iterations")
-        x_opt, objective = np.asarray(sol.x), -float(sol.obj_val)
-    coef = np.einsum("kje,eab->kjab", x_opt.reshape(4, m_basis, _N_SYM), _UNITS)
-    h = np.stack([evaluate_h(coef, durations, np.asarray(tm.t)[k], k, basis) for k in range(4)])
-    return SdpResult(
-        coefficients=coef,
-        h=h,
-        gain=riccati_gain(np.asarray(tm.b), h, r),
-        status=status,
-        objective=objective,
-        build_time=build,
-        solve_time=solve,
-        unknowns=n,
-        cones=len(cones),
-        basis=basis,
-        iterations=iterations,
-        sample_times=t_lmi,
-    )
+    build = time.perf_counter() - t_start
+    t_solve = time.perf_counter()
+    sol = solver.solve()
+    solve = time.perf_counter() - t_solve
+    status, iterations = note + str(sol.status), int(sol.iterations)
+    if str(sol.status) not in _ACCEPTED:
+        raise ValueError(f"SDP solve failed: Clarabel status {status} after {iterations} iterations")
+    return np.asarray(sol.x), -float(sol.obj_val), status, iterations, build, solve
 
 
 def _solve_cvxpy(lmis, cost, n: int, tol: float, verbose: bool, t_start: float):

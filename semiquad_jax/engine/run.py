@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import full
-from ..control.cli import GAIN_LAWS, LAWS
+from ..control.controller import GAIN_LAWS, LAWS
 from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
 from .mjcf import ContactSettings
@@ -31,7 +31,7 @@ def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params:
         gait: the gait.
         law_name: "open" (nominal torques), "pd" (constraint PD), or a gain of the controller
             ("sdp", "reference", "lqr", "constant").
-        controller: (data, transverse model, gains) of ``control.cli.load_controller``; needed for
+        controller: (data, transverse model, gains) of ``control.controller.load_controller``; needed for
             the gain laws; when given, its θ̇0 and impact mode are used.
         impact: the nominal cycle's impact mode without a controller ("rigid" or "thesis").
 
