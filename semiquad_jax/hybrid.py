@@ -83,7 +83,9 @@ def status_message(status, failed_phase=0) -> str:
 
 
 class SimConfig(eqx.Module):
-    """Settings of the reduced simulation (all static: changing one recompiles).
+    """Settings of the reduced simulation.  `impact`, `max_steps` and `grid` are part of the
+    compiled simulator (changing one recompiles); the tolerances, the phase time limit, the θ
+    range and the floor tolerance enter it as values (:data:`VALUE_FIELDS`).
 
     Arguments:
         impact: "rigid" (default, physical) or "thesis" (velocity-preserving, compatibility).
@@ -260,18 +262,36 @@ def simulate_reduced(
     params = RobotParams() if params is None else params
     config = SimConfig() if config is None else config
     # The name is metadata; dropping it keeps one compiled function for all gaits.
-    return _simulate(dataclasses.replace(gait, name=""), params, config)
+    static, values = _split_config(config)
+    return _simulate(dataclasses.replace(gait, name=""), params, static, values)
+
+
+# The settings that enter the compiled simulator as values, not as part of its key: one compile
+# serves every tolerance, phase time limit, θ range and floor tolerance (a cold `make test`
+# compiled the simulator 19 times, mostly for such settings).
+VALUE_FIELDS = ("rtol", "atol", "max_phase_time", "theta_bounds", "floor_tolerance")
+_DEFAULT_VALUES = {k: SimConfig.__dataclass_fields__[k].default for k in VALUE_FIELDS}
+
+
+def _split_config(config: SimConfig) -> tuple[SimConfig, jax.Array]:
+    """(config with VALUE_FIELDS at their defaults: the compiled simulator's key, their values as
+    one array: rtol, atol, max_phase_time, θmin, θmax, floor_tolerance)."""
+    values = jnp.asarray(
+        [config.rtol, config.atol, config.max_phase_time, *config.theta_bounds, config.floor_tolerance],
+        dtype=float,
+    )
+    return dataclasses.replace(config, **_DEFAULT_VALUES), values
 
 
 @eqx.filter_jit
-def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolution:
+def _simulate(gait: Gait, params: RobotParams, config: SimConfig, values: jax.Array) -> HybridSolution:
     # Imported here, not at the top: a warm `semiquad simulate` runs a stored executable and never
     # traces this function, and diffrax is a second of its start-up.
     import diffrax
     import optimistix as optx
 
     degree = gait.degree
-    theta_lo, theta_hi = config.theta_bounds
+    rtol, atol, max_phase_time, theta_lo, theta_hi, floor_tolerance = values  # see _split_config
     impact_fn = impact_map(config.impact)
     rules = gait.rules
 
@@ -343,7 +363,7 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
 
         def floor_guard(t, y, args, **kwargs):
             q = curve.full(y[0])[0]
-            return model.swing_foot_height(params, q) + config.floor_tolerance
+            return model.swing_foot_height(params, q) + floor_tolerance
 
         def alpha_sign(t, y, args, **kwargs):
             return _reduced_field(params, curve, y[0], y[1])[3] * jnp.sign(alpha0)
@@ -361,7 +381,7 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
             root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
             direction=False,
         )
-        t1 = jnp.where(skip, 1e-9, config.max_phase_time)
+        t1 = jnp.where(skip, 1e-9, max_phase_time)
         y0 = jnp.stack([theta_s, thetadot_s, 0.0, 0.0, 0.0])
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(terms_fn),
@@ -375,7 +395,7 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig) -> HybridSolut
             # Error control on (θ, θ̇) only: the work and torque integrals have kinks (max, |·|)
             # that would otherwise force 2–4× more steps without changing the motion.
             stepsize_controller=diffrax.PIDController(
-                rtol=config.rtol, atol=config.atol, dtmax=0.05 * config.max_phase_time, norm=_state_norm
+                rtol=rtol, atol=atol, dtmax=0.05 * max_phase_time, norm=_state_norm
             ),
             event=event,
             max_steps=config.max_steps,
