@@ -330,3 +330,42 @@ def test_vmap_members_equal_single_runs(batched):
 
 def test_vmap_second_call_does_not_retrace(batched):
     assert batched["traces"] == [(BATCH, 4, 4, 3)]
+
+
+def test_settings_passed_as_values_share_one_compiled_simulator():
+    """Tolerances, the phase time limit, the θ range and the floor tolerance are values of the
+    compiled simulator (hybrid.VALUE_FIELDS): changing them traces nothing new, changing `grid`
+    does; and the values are used (another tolerance gives another cycle time to rounding, a θ
+    range below the cycle's largest θ a failure)."""
+    from pathlib import Path
+
+    from semiquad_jax.gait import load_gait
+
+    gait = load_gait(Path(__file__).resolve().parents[1] / "semiquad_jax" / "data" / "rigid_medium_deg3.json")
+    traced = []
+
+    def listen(event, _, fun_name="", **kw):
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            traced.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        _check_value_settings(gait, traced)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def _check_value_settings(gait, traced):
+    base = simulate_reduced(gait, config=SimConfig(rtol=1e-9, atol=1e-9))
+    assert int(base.status) == Status.OK
+    top = float(np.max(np.asarray(base.phases.theta_end)))
+    traced.clear()
+    tight = simulate_reduced(
+        gait, config=SimConfig(rtol=1e-11, atol=1e-11, floor_tolerance=5e-7, max_phase_time=1.9)
+    )
+    fenced = simulate_reduced(gait, config=SimConfig(rtol=1e-9, atol=1e-9, theta_bounds=(0.0, top - 0.05)))
+    assert "_simulate" not in traced, traced
+    assert int(tight.status) == Status.OK and 0 < abs(float(tight.total_time) - float(base.total_time)) < 1e-6
+    assert int(fenced.status) != Status.OK
+    simulate_reduced(gait, config=SimConfig(rtol=1e-9, atol=1e-9, grid=12))
+    assert "_simulate" in traced  # the test can fail: a static setting does trace again
