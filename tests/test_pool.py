@@ -176,8 +176,8 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
                 time.sleep(1.0)
                 pytest.fail(f"the parent did not end 30 s after SIGINT; its threads:\n{stacks.read_text()}")
             assert "interrupted" in out.read_text()
-        left = [w for w in workers if not _wait(lambda w=w: not _alive(w), 10.0)]
-        assert not left, f"workers {left} outlived their parent (workers {workers})"
+        gone = _wait(lambda: not any(_alive(w) for w in workers), 10.0)
+        assert gone, f"workers {[w for w in workers if _alive(w)]} outlived their parent by 10 s"
     finally:
         parent.kill()
         parent.wait()

@@ -54,20 +54,22 @@ def _cli_error():
     return CliError
 
 
-def build_controller(gait, impact: str = "thesis", **kwargs):
-    """:func:`.controller.build_controller`, its ControllerError as the CLI's one-line error."""
+def _as_cli_error(fn, *args, **kwargs):
+    """`fn(*args, **kwargs)`, a ControllerError raised as the CLI's one-line error."""
     try:
-        return _build_controller(gait, impact, **kwargs)
+        return fn(*args, **kwargs)
     except ControllerError as err:
         raise _cli_error()(str(err)) from None
+
+
+def build_controller(gait, impact: str = "thesis", **kwargs):
+    """:func:`.controller.build_controller`, its ControllerError as the CLI's one-line error."""
+    return _as_cli_error(_build_controller, gait, impact, **kwargs)
 
 
 def load_controller(path):
     """:func:`.controller.load_controller`, its ControllerError as the CLI's one-line error."""
-    try:
-        return _load_controller(path)
-    except ControllerError as err:
-        raise _cli_error()(str(err)) from None
+    return _as_cli_error(_load_controller, path)
 
 
 def _basis_text(s: dict) -> str:

@@ -322,9 +322,11 @@ def build_controller(
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
     )  # fmt: skip
     summary = _summary(
-        gait, impact, theta_dot_input, res_abs, samples, params, tm, mono, gains, reference, polished,
-        polish_sweeps, res, grading if spline else 0.0, lmi_samples, failures, constant_info, check,
-        dense_factor, seconds,
+        gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
+        params=params, tm=tm, mono=mono, gains=gains, reference=reference, polished=polished,
+        polish_sweeps=polish_sweeps, res=res, grading=grading if spline else 0.0, lmi_samples=lmi_samples,
+        failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
+        seconds=seconds,
     )  # fmt: skip
     return (
         summary,
@@ -335,21 +337,16 @@ def build_controller(
     )
 
 
-def _rho(params, tm, gain):
-    from . import transverse as tr
-
-    return tr.spectral_radius(tr.closed_loop_monodromy(params, tm, gain))
-
-
 def _summary(
-    gait, impact, theta_dot_input, res_abs, samples, params, tm, mono, gains, reference, polished,
+    *, gait, impact, theta_dot_input, res_abs, samples, params, tm, mono, gains, reference, polished,
     polish_sweeps, res, grading, lmi_samples, failures, constant_info, check, dense_factor, seconds,
 ) -> dict:  # fmt: skip
     """Stage 7: the JSON-able summary (spectral radii and multipliers of every gain, the SDP's
     statistics, the dense check, the seconds of each stage)."""
     from . import transverse as tr
 
-    rho = {name: _rho(params, tm, g) for name, g in gains.items()}
+    closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}  # once a gain
+    rho = {name: tr.spectral_radius(m) for name, m in closed.items()}
     mults = tr.multipliers(mono)
     return {
         "id": gait.name,
@@ -368,8 +365,7 @@ def _summary(
         "spectral_radius_constant": rho["constant"],
         "constant_gain_placement": constant_info,
         "closed_loop_multipliers_abs": {
-            name: [float(abs(m)) for m in tr.multipliers(tr.closed_loop_monodromy(params, tm, g))]
-            for name, g in gains.items()
+            name: [float(abs(m)) for m in tr.multipliers(m_closed)] for name, m_closed in closed.items()
         },
         "riccati_sweeps": reference.sweeps,
         "riccati_residual": reference.residual,
