@@ -285,16 +285,36 @@ def _split_config(config: SimConfig) -> tuple[SimConfig, jax.Array]:
 
 @eqx.filter_jit
 def _simulate(gait: Gait, params: RobotParams, config: SimConfig, values: jax.Array) -> HybridSolution:
-    # Imported here, not at the top: a warm `semiquad simulate` runs a stored executable and never
-    # traces this function, and diffrax is a second of its start-up.
-    import diffrax
-    import optimistix as optx
-
-    degree = gait.degree
+    """One cycle: the start (:func:`_cycle_start`), the four phases scanned (:func:`_phase`), the
+    solution assembled (:func:`_solution`)."""
     rtol, atol, max_phase_time, theta_lo, theta_hi, floor_tolerance = values  # see _split_config
-    impact_fn = impact_map(config.impact)
-    rules = gait.rules
+    theta0, theta_b, valid = _cycle_start(gait, params, theta_lo, theta_hi)
+    limits = dict(
+        rtol=rtol, atol=atol, max_phase_time=max_phase_time, theta_lo=theta_lo, theta_hi=theta_hi,
+        floor_tolerance=floor_tolerance,
+    )  # fmt: skip
 
+    def phase_step(carry, xs):
+        return _phase(params, config, gait.rules, gait.degree, limits, carry, xs)
+
+    init = (theta0, gait.thetadot0, gait.points[0, :, 0], jnp.zeros(4), ~valid)
+    xs = (
+        gait.points,
+        jnp.array(LIFT_PHASES),
+        jnp.array(PHASE_DIRECTION),
+        jnp.array([0.0, 1.0, 0.0, -1.0]),  # the relabelling's sign
+        theta_b,
+        jnp.array([False, True, True, True]),  # not the first phase: continuity applies
+        jnp.array([False, True, False, True]),  # after a stop: C¹ at the stop
+        jnp.array([False, False, True, False]),  # after the front impact: HZD invariance
+    )
+    (theta_f, thetadot_f, _, _, _), log = jax.lax.scan(phase_step, init, xs)
+    return _solution(gait, theta0, valid, theta_f, thetadot_f, log)
+
+
+def _cycle_start(gait: Gait, params: RobotParams, theta_lo, theta_hi):
+    """(θ0, the four phases' end angles θ_b, whether the gait is valid input: finite, θ̇0 > 0,
+    θ0 inside the θ range)."""
     theta0 = double_support_angle(params, gait.points[0, :, 0])
     theta_b = jnp.stack(
         [
@@ -312,13 +332,12 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig, values: jax.Ar
         & (theta0 < theta_hi)
         & jnp.all(jnp.isfinite(theta_b))
     )
+    return theta0, theta_b, valid
 
-    lift = jnp.array(LIFT_PHASES)
-    direction = jnp.array(PHASE_DIRECTION)
-    relabel_sign = jnp.array([0.0, 1.0, 0.0, -1.0])
-    not_first = jnp.array([False, True, True, True])
-    after_stop = jnp.array([False, True, False, True])
-    after_impact_hzd = jnp.array([False, False, True, False])
+
+def _reduced_terms(params: RobotParams):
+    """The phase ODE's vector field: (θ, θ̇, positive work, absolute work, ∫τ²) at the curve in
+    `args`."""
 
     def terms_fn(t, y, args):
         curve = args
@@ -333,162 +352,192 @@ def _simulate(gait: Gait, params: RobotParams, config: SimConfig, values: jax.Ar
             [y[1], thetaddot, jnp.sum(jnp.maximum(power, 0.0)), jnp.sum(jnp.abs(power)), jnp.sum(tau**2)]
         )
 
-    def phase_step(carry, xs):
-        theta_s, thetadot_s, q_start, slope, failed = carry
-        points, lift_k, d_k, sign_k, tb_k, cont_k, c1_k, hzd_k = xs
+    return terms_fn
 
-        # Safe dummy start for members that already failed: a short, benign interval.
-        theta_s = jnp.where(failed, tb_k - 0.1 * d_k, theta_s)
-        thetadot_s = jnp.where(failed, d_k, thetadot_s)
-        slope = jnp.where(failed, 0.0, slope)
-        q_start = jnp.where(failed, points[:, 0], q_start)
 
-        width = tb_k - theta_s
-        points = _set_column(points, 0, q_start, cont_k & rules.continuity)
-        derived_second = points[:, 0] + slope * width / degree
-        points = _set_column(
-            points, 1, derived_second, (c1_k & rules.c1_at_stop) | (hzd_k & rules.hzd_invariance)
-        )
-        curve = PhaseCurve(points, theta_s, tb_k)
+def _phase(params, config, rules, degree, limits, carry, xs):
+    """One phase of the scan: its constraint (the derived columns set), the integration to its
+    event, its status, and the switch to the next phase (rest, or impact and relabelling).
+    Returns (the next phase's carry, the phase's log)."""
+    theta_s, thetadot_s, q_start, slope, failed = carry
+    points, lift_k, d_k, sign_k, tb_k, cont_k, c1_k, hzd_k = xs
 
-        thetaddot0, _, _, alpha0 = _reduced_field(params, curve, theta_s, thetadot_s)
-        # A swing phase starts at rest and must accelerate in its own direction.
-        wrong_start = (~lift_k) & (d_k * thetaddot0 <= 0)
-        skip = failed | wrong_start | (width * d_k <= 0)
+    # Safe dummy start for members that already failed: a short, benign interval.
+    theta_s = jnp.where(failed, tb_k - 0.1 * d_k, theta_s)
+    thetadot_s = jnp.where(failed, d_k, thetadot_s)
+    slope = jnp.where(failed, 0.0, slope)
+    q_start = jnp.where(failed, points[:, 0], q_start)
 
-        def impact_guard(t, y, args, **kwargs):
-            # The impact: θ reaches the curve's end θ_end, where the swing foot is on the floor by
-            # construction (double-support angle).  Never in a lift phase.
-            return jnp.where(lift_k, 1.0, d_k * (tb_k - y[0]))
+    width = tb_k - theta_s
+    points = _set_column(points, 0, q_start, cont_k & rules.continuity)
+    derived_second = points[:, 0] + slope * width / degree
+    points = _set_column(
+        points, 1, derived_second, (c1_k & rules.c1_at_stop) | (hzd_k & rules.hzd_invariance)
+    )
+    curve = PhaseCurve(points, theta_s, tb_k)
 
-        def floor_guard(t, y, args, **kwargs):
-            q = curve.full(y[0])[0]
-            return model.swing_foot_height(params, q) + floor_tolerance
+    thetaddot0, _, _, alpha0 = _reduced_field(params, curve, theta_s, thetadot_s)
+    # A swing phase starts at rest and must accelerate in its own direction.
+    wrong_start = (~lift_k) & (d_k * thetaddot0 <= 0)
+    skip = failed | wrong_start | (width * d_k <= 0)
+    sol = _integrate_phase(
+        params, config, limits, curve, theta_s, thetadot_s, lift_k, d_k, tb_k, alpha0, skip
+    )
+    y_end = sol.ys[-1]
+    t_end = sol.ts[-1]
+    theta_e, thetadot_e = y_end[0], y_end[1]
+    code = _phase_status(sol, lift_k)
+    code = jnp.where(wrong_start, Status.NO_IMPACT, code)
+    code = jnp.where(failed, Status.OK, code)  # only the first failure is reported
+    failed_now = failed | (code != Status.OK)
 
-        def alpha_sign(t, y, args, **kwargs):
-            return _reduced_field(params, curve, y[0], y[1])[3] * jnp.sign(alpha0)
+    # Grid for metrics (dense interpolation of the accepted solution).
+    if config.grid > 0:
+        t_grid = jnp.linspace(0.0, t_end, config.grid)
+        y_grid = jax.vmap(sol.evaluate)(t_grid)
+    else:  # no dense output (cheaper gradients): the end point only
+        t_grid = t_end[None]
+        y_grid = y_end[None]
 
-        event = diffrax.Event(
-            cond_fn=(
-                lambda t, y, args, **kw: d_k * y[1],  # rest: success of a lift, failure of a swing
-                impact_guard,
-                floor_guard,
-                lambda t, y, args, **kw: y[0] - theta_lo,
-                lambda t, y, args, **kw: theta_hi - y[0],
-                alpha_sign,
-                lambda t, y, args, **kw: _THETADOT_MAX - jnp.abs(y[1]),
-            ),
-            root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
-            direction=False,
-        )
-        t1 = jnp.where(skip, 1e-9, max_phase_time)
-        y0 = jnp.stack([theta_s, thetadot_s, 0.0, 0.0, 0.0])
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(terms_fn),
-            diffrax.Tsit5(),
-            t0=0.0,
-            t1=t1,
-            dt0=None,
-            y0=y0,
-            args=curve,
-            saveat=diffrax.SaveAt(t1=True, dense=config.grid > 0),
-            # Error control on (θ, θ̇) only: the work and torque integrals have kinks (max, |·|)
-            # that would otherwise force 2–4× more steps without changing the motion.
-            stepsize_controller=diffrax.PIDController(
-                rtol=rtol, atol=atol, dtmax=0.05 * max_phase_time, norm=_state_norm
-            ),
-            event=event,
-            max_steps=config.max_steps,
-            # Full checkpointing: with the default binomial checkpoints the event-time gradients
-            # came out wrong by up to 20% here (they depended on max_steps); exact with this.
-            adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.max_steps),
-            throw=False,
-        )
-        y_end = sol.ys[-1]
-        t_end = sol.ts[-1]
-        theta_e, thetadot_e = y_end[0], y_end[1]
-        at_rest, touched, sunk, low, high, singular, runaway = sol.event_mask
-        low = low | runaway
-        solver_ok = sol.result == diffrax.RESULTS.successful
-        event_ok = sol.result == diffrax.RESULTS.event_occurred
-        finished = solver_ok | event_ok
-        success = finished & jnp.where(lift_k, at_rest, touched) & ~(sunk | low | high | singular)
-        code = jnp.select(
-            # A triggered failure event decides even if its root find did not converge.
-            [
-                success,
-                low | high,
-                singular,
-                sunk,
-                sol.result == diffrax.RESULTS.max_steps_reached,
-                ~finished,
-                lift_k,
-            ],
-            [
-                Status.OK,
-                Status.FELL,
-                Status.SINGULAR,
-                Status.FOOT_THROUGH_FLOOR,
-                Status.STEP_LIMIT,
-                Status.SOLVER_FAILURE,
-                Status.NO_STOP,
-            ],
-            Status.NO_IMPACT,
-        )
-        code = jnp.where(wrong_start, Status.NO_IMPACT, code)
-        code = jnp.where(failed, Status.OK, code)  # only the first failure is reported
-        failed_now = failed | (code != Status.OK)
+    # Switch to the next phase: rest (identity) or impact + relabel.
+    q_minus, dq_minus, _ = curve.full(theta_e)
+    qdot_minus = dq_minus * thetadot_e
+    hit = impact_map(config.impact)(params, q_minus, qdot_minus)
+    q_new, qdot_new = relabel(q_minus, hit.qdot, sign_k)
+    safe_rate = jnp.where(jnp.abs(qdot_new[0]) > 0, qdot_new[0], 1.0)
+    next_theta = jnp.where(lift_k, theta_e, q_new[0])
+    next_thetadot = jnp.where(lift_k, 0.0, qdot_new[0])
+    next_q = jnp.where(lift_k, q_minus[1:], q_new[1:])
+    next_slope = jnp.where(lift_k, dq_minus[1:], qdot_new[1:] / safe_rate)
+    nonfinite = ~jnp.all(jnp.isfinite(jnp.concatenate([next_q, next_slope, qdot_new])))
+    code = jnp.where((code == Status.OK) & ~failed & nonfinite, Status.SOLVER_FAILURE, code)
+    failed_now = failed_now | nonfinite
 
-        # Grid for metrics (dense interpolation of the accepted solution).
-        if config.grid > 0:
-            t_grid = jnp.linspace(0.0, t_end, config.grid)
-            y_grid = jax.vmap(sol.evaluate)(t_grid)
-        else:  # no dense output (cheaper gradients): the end point only
-            t_grid = t_end[None]
-            y_grid = y_end[None]
+    log = dict(
+        points=points,
+        theta_a=theta_s,
+        theta_b=tb_k,
+        duration=t_end,
+        theta_start=theta_s,
+        thetadot_start=thetadot_s,
+        theta_end=theta_e,
+        thetadot_end=thetadot_e,
+        status=code,
+        work_positive=y_end[2],
+        work_absolute=y_end[3],
+        torque_squared=y_end[4],
+        t_grid=t_grid,
+        theta_grid=y_grid[:, 0],
+        thetadot_grid=y_grid[:, 1],
+        q_minus=q_minus,
+        qdot_minus=qdot_minus,
+        qdot_plus=qdot_new,
+        impulse=hit.impulse,
+        trailing=hit.trailing_foot_velocity,
+    )
+    return (next_theta, next_thetadot, next_q, next_slope, failed_now), log
 
-        # Switch to the next phase: rest (identity) or impact + relabel.
-        q_minus, dq_minus, _ = curve.full(theta_e)
-        qdot_minus = dq_minus * thetadot_e
-        hit = impact_fn(params, q_minus, qdot_minus)
-        q_new, qdot_new = relabel(q_minus, hit.qdot, sign_k)
-        safe_rate = jnp.where(jnp.abs(qdot_new[0]) > 0, qdot_new[0], 1.0)
-        next_theta = jnp.where(lift_k, theta_e, q_new[0])
-        next_thetadot = jnp.where(lift_k, 0.0, qdot_new[0])
-        next_q = jnp.where(lift_k, q_minus[1:], q_new[1:])
-        next_slope = jnp.where(lift_k, dq_minus[1:], qdot_new[1:] / safe_rate)
-        nonfinite = ~jnp.all(jnp.isfinite(jnp.concatenate([next_q, next_slope, qdot_new])))
-        code = jnp.where((code == Status.OK) & ~failed & nonfinite, Status.SOLVER_FAILURE, code)
-        failed_now = failed_now | nonfinite
 
-        log = dict(
-            points=points,
-            theta_a=theta_s,
-            theta_b=tb_k,
-            duration=t_end,
-            theta_start=theta_s,
-            thetadot_start=thetadot_s,
-            theta_end=theta_e,
-            thetadot_end=thetadot_e,
-            status=code,
-            work_positive=y_end[2],
-            work_absolute=y_end[3],
-            torque_squared=y_end[4],
-            t_grid=t_grid,
-            theta_grid=y_grid[:, 0],
-            thetadot_grid=y_grid[:, 1],
-            q_minus=q_minus,
-            qdot_minus=qdot_minus,
-            qdot_plus=qdot_new,
-            impulse=hit.impulse,
-            trailing=hit.trailing_foot_velocity,
-        )
-        return (next_theta, next_thetadot, next_q, next_slope, failed_now), log
+def _integrate_phase(params, config, limits, curve, theta_s, thetadot_s, lift_k, d_k, tb_k, alpha0, skip):
+    """diffrax's solution of one phase from (θ_s, θ̇_s) to its first event (a zero-length solve
+    where `skip`): rest, impact, the foot through the floor, θ out of range, α changing sign, θ̇
+    running away."""
+    # Imported here, not at the top: a warm `semiquad simulate` runs a stored executable and never
+    # traces this function, and diffrax is a second of its start-up.
+    import diffrax
+    import optimistix as optx
 
-    init = (theta0, gait.thetadot0, gait.points[0, :, 0], jnp.zeros(4), ~valid)
-    xs = (gait.points, lift, direction, relabel_sign, theta_b, not_first, after_stop, after_impact_hzd)
-    (theta_f, thetadot_f, _, _, _), log = jax.lax.scan(phase_step, init, xs)
+    theta_lo, theta_hi = limits["theta_lo"], limits["theta_hi"]
+    max_phase_time = limits["max_phase_time"]
 
+    def impact_guard(t, y, args, **kwargs):
+        # The impact: θ reaches the curve's end θ_end, where the swing foot is on the floor by
+        # construction (double-support angle).  Never in a lift phase.
+        return jnp.where(lift_k, 1.0, d_k * (tb_k - y[0]))
+
+    def floor_guard(t, y, args, **kwargs):
+        q = curve.full(y[0])[0]
+        return model.swing_foot_height(params, q) + limits["floor_tolerance"]
+
+    def alpha_sign(t, y, args, **kwargs):
+        return _reduced_field(params, curve, y[0], y[1])[3] * jnp.sign(alpha0)
+
+    event = diffrax.Event(
+        cond_fn=(
+            lambda t, y, args, **kw: d_k * y[1],  # rest: success of a lift, failure of a swing
+            impact_guard,
+            floor_guard,
+            lambda t, y, args, **kw: y[0] - theta_lo,
+            lambda t, y, args, **kw: theta_hi - y[0],
+            alpha_sign,
+            lambda t, y, args, **kw: _THETADOT_MAX - jnp.abs(y[1]),
+        ),
+        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
+        direction=False,
+    )
+    t1 = jnp.where(skip, 1e-9, max_phase_time)
+    y0 = jnp.stack([theta_s, thetadot_s, 0.0, 0.0, 0.0])
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(_reduced_terms(params)),
+        diffrax.Tsit5(),
+        t0=0.0,
+        t1=t1,
+        dt0=None,
+        y0=y0,
+        args=curve,
+        saveat=diffrax.SaveAt(t1=True, dense=config.grid > 0),
+        # Error control on (θ, θ̇) only: the work and torque integrals have kinks (max, |·|)
+        # that would otherwise force 2–4× more steps without changing the motion.
+        stepsize_controller=diffrax.PIDController(
+            rtol=limits["rtol"], atol=limits["atol"], dtmax=0.05 * max_phase_time, norm=_state_norm
+        ),
+        event=event,
+        max_steps=config.max_steps,
+        # Full checkpointing: with the default binomial checkpoints the event-time gradients
+        # came out wrong by up to 20% here (they depended on max_steps); exact with this.
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=config.max_steps),
+        throw=False,
+    )
+
+
+def _phase_status(sol, lift_k):
+    """The :class:`Status` of a phase's solution: success (a lift at rest, a swing at its
+    impact, no failure event), else the failure that decides."""
+    import diffrax
+
+    at_rest, touched, sunk, low, high, singular, runaway = sol.event_mask
+    low = low | runaway
+    solver_ok = sol.result == diffrax.RESULTS.successful
+    event_ok = sol.result == diffrax.RESULTS.event_occurred
+    finished = solver_ok | event_ok
+    success = finished & jnp.where(lift_k, at_rest, touched) & ~(sunk | low | high | singular)
+    return jnp.select(
+        # A triggered failure event decides even if its root find did not converge.
+        [
+            success,
+            low | high,
+            singular,
+            sunk,
+            sol.result == diffrax.RESULTS.max_steps_reached,
+            ~finished,
+            lift_k,
+        ],
+        [
+            Status.OK,
+            Status.FELL,
+            Status.SINGULAR,
+            Status.FOOT_THROUGH_FLOOR,
+            Status.STEP_LIMIT,
+            Status.SOLVER_FAILURE,
+            Status.NO_STOP,
+        ],
+        Status.NO_IMPACT,
+    )
+
+
+def _solution(gait: Gait, theta0, valid, theta_f, thetadot_f, log) -> HybridSolution:
+    """The :class:`HybridSolution` of the scanned phases' logs: the first failure and its phase,
+    the impacts, and the invariance residual against the constraint each next phase uses."""
     codes = jnp.where(valid, log["status"], jnp.array([Status.INVALID_INPUT, 0, 0, 0]))
     failed_any = codes != Status.OK
     first = jnp.argmax(failed_any)

@@ -357,6 +357,90 @@ def design(
             not match this run (the message names every differing entry).
         DesignInterrupted: see `stop_after_chunks`.
     """
+    settings = _checked_settings(settings, steps, starts, resume, checkpoint, stop_after_chunks)
+    params = RobotParams() if params is None else params
+    t0 = time.perf_counter()
+    starts = int(starts)
+    chunk = max(1, min(settings.chunk, settings.steps)) if settings.steps else 1
+    n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
+    ckpt_path = None if checkpoint is None else Path(checkpoint)
+    identity = _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
+    z_seed = seed_info = None
+    if seed_gaits:
+        z_seed, seed_info = seed_starts(space, seed_gaits)
+        if len(seed_gaits) > starts:
+            raise ValueError(f"`seed_gaits` has {len(seed_gaits)} gaits, more than `starts` ({starts})")
+        identity["seed_gaits"] = seed_info["fingerprint"]
+    saved_state = _resumed_state(ckpt_path, identity, (starts, space.count()), n_chunks) if resume else None
+
+    loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
+    timings = {}
+    batch_loss = jax.jit(jax.vmap(loss_fn))
+    z = None
+    if saved_state is None:
+        z = _initial_starts(
+            space, objective_kind, realisable, params, weights, settings, starts, seed, chunk, batch_loss,
+            z_seed, seed_info, verbose, t0, timings,
+        )  # fmt: skip
+    run = _optimise(
+        loss_fn, batch_loss, z, saved_state, starts, settings, chunk, n_chunks, seed_info, ckpt_path,
+        identity, stop_after_chunks, verbose, t0, timings,
+    )  # fmt: skip
+    best_z, best_loss = run["best_z"], run["best_loss"]
+
+    # Polish the best members (fast path) and verify them with the simulator of record.
+    idx, z_pol, res_pol, met = _polish_and_verify(
+        space, best_z, best_loss, params, settings, verbose, t0, timings
+    )
+    terms_pol = jax.device_get(jax.jit(jax.vmap(terms_fn))(z_pol))
+    terms_all = jax.device_get(jax.jit(jax.vmap(terms_fn))(best_z))
+    timings["total_s"] = time.perf_counter() - t0
+    _log(
+        verbose,
+        t0,
+        f"verified {len(idx)}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
+        f"realisable {int(np.sum(met['realisable']))}",
+    )
+    records = _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_info)
+    unique = _unique_ranked(records)
+    best_violation, binding = _best_violation(terms_all, starts)
+    saved = _save_best(space, unique, save_dir, save_best, objective_kind, seed, realisable, command)
+
+    chunks_run = n_chunks - run["start_chunk"]
+    opt_s = timings["optimise_excluding_first_chunk_s"] if chunks_run > 1 else timings["optimise_s"]
+    opt_evals = run["evaluations"] - (starts * chunk if chunks_run > 1 else 0)
+    return dict(
+        space=space.describe(),
+        objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
+        realisable_penalties=realisable,
+        seed=seed,
+        settings=dataclasses.asdict(settings),
+        devices=[str(d) for d in jax.devices()],
+        sharding=run["sharding"],
+        checkpoint=None
+        if ckpt_path is None
+        else dict(
+            path=str(ckpt_path),
+            resumed_from_chunk=run["start_chunk"] if saved_state is not None else None,
+            chunks=n_chunks,
+        ),
+        counts=_counts(starts, idx, res_pol, met, unique, seed_info),
+        evaluations=run["evaluations"],
+        seed_gaits=seed_info,
+        value_and_grad_per_s=opt_evals / max(opt_s, 1e-9),
+        timings=timings,
+        best_loss=[float(v) if np.isfinite(v) else None for v in np.asarray(best_loss)],
+        best_violation=best_violation,
+        binding=binding,
+        results=unique,
+        saved=saved,
+        command=command,
+    )
+
+
+# ------------------------------------------------------------------------- the stages of design()
+def _checked_settings(settings, steps, starts, resume, checkpoint, stop_after_chunks) -> DesignSettings:
+    """`settings` (default: DesignSettings()) with `steps` applied; the arguments checked."""
     settings = DesignSettings() if settings is None else settings
     if steps is not None:
         settings = dataclasses.replace(settings, steps=int(steps))
@@ -368,92 +452,93 @@ def design(
         raise ValueError("`resume` needs a `checkpoint` path")
     if stop_after_chunks is not None and int(stop_after_chunks) < 1:
         raise ValueError(f"`stop_after_chunks` must be >= 1 or None, got {stop_after_chunks}")
-    params = RobotParams() if params is None else params
-    t0 = time.perf_counter()
-    starts = int(starts)
-    chunk = max(1, min(settings.chunk, settings.steps)) if settings.steps else 1
-    n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
-    ckpt_path = None if checkpoint is None else Path(checkpoint)
-    identity = _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
-    seed_info = None
-    if seed_gaits:
-        z_seed, seed_info = seed_starts(space, seed_gaits)
-        if len(seed_gaits) > starts:
-            raise ValueError(f"`seed_gaits` has {len(seed_gaits)} gaits, more than `starts` ({starts})")
-        identity["seed_gaits"] = seed_info["fingerprint"]
-    saved_state = None
-    if resume:
-        if ckpt_path.exists():
-            saved_state = load_checkpoint(ckpt_path)
-            diff = _differences(saved_state["identity"], identity)
-            if diff:
-                raise CheckpointError(f"checkpoint {ckpt_path} does not match this run: " + "; ".join(diff))
-            want = (starts, space.count())
-            if saved_state["z"].shape != want or saved_state["chunk"] > n_chunks:
-                raise CheckpointError(
-                    f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
-                    f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {want}, "
-                    f"{n_chunks} chunks"
-                )
-        else:
-            print(
-                f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True
-            )
+    return settings
 
-    loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
-    timings, evals = {}, 0
-    batch_loss = jax.jit(jax.vmap(loss_fn))
-    if saved_state is None:
-        keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
-        z = jax.vmap(space.random_start)(keys)
-        warm_steps = settings.steps if settings.closing_warmup is None else settings.closing_warmup
-        # Seeded members (rows 0 … n_seed − 1, replaced below) need no warm start.
-        n_seed = 0 if seed_info is None else seed_info["count"]
-        if space.hzd_closing and warm_steps > 0 and n_seed == starts:
-            z = z[:starts]
-        elif space.hzd_closing and warm_steps > 0:
-            t_w = time.perf_counter()
-            z_warm, warm = closing_warm_start(
-                space,
-                keys[n_seed:starts],
-                objective_kind,
-                realisable,
-                params,
-                weights,
-                warm_steps,
-                settings.closing_schedule,
-                settings.learning_rate,
-                chunk,
-                settings.nodes,
-                verbose,
-            )
-            z = jnp.concatenate([z[:n_seed], z_warm])
-            timings["closing_warmup_s"] = time.perf_counter() - t_w
-            timings["closing_warmup"] = warm
-            timings["closing_warmup_evaluations"] = (
-                (starts - n_seed) * warm["steps_per_stage"] * len(warm["stages"])
-            )
-        elif settings.screen > 1:
-            t_s = time.perf_counter()
-            screen_loss = np.asarray(batch_loss(z))
-            keep = np.argsort(np.where(np.isfinite(screen_loss), screen_loss, np.inf))[:starts]
-            z = z[keep]
-            timings["screen_evaluations"] = len(keys)
-            timings["screen_s"] = time.perf_counter() - t_s
-            _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
-        if seed_info is not None:
-            z = z.at[: len(z_seed)].set(z_seed)
-            _log(
-                verbose,
-                t0,
-                f"{len(z_seed)} seed gaits replace the first random starts "
-                f"(largest box clip {seed_info['max_clip']:.2g}; "
-                f"{sum(1 for m in seed_info['stop_shift'] if m and m > 1e-9)} re-written to end at their stops"
-                + (f"; packed as given: {'; '.join(seed_info['notes'])}" if seed_info["notes"] else "")
-                + ")",
-            )
 
-    # The batch over the devices (padded to a multiple of their number), or as is on one device.
+def _resumed_state(ckpt_path: Path, identity: dict, shape: tuple, n_chunks: int) -> dict | None:
+    """The checkpoint at `ckpt_path` when it matches this run (identity, z of `shape`, at most
+    `n_chunks` chunks), None when there is none (a note on stderr); CheckpointError otherwise."""
+    if not ckpt_path.exists():
+        print(f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True)
+        return None
+    saved_state = load_checkpoint(ckpt_path)
+    diff = _differences(saved_state["identity"], identity)
+    if diff:
+        raise CheckpointError(f"checkpoint {ckpt_path} does not match this run: " + "; ".join(diff))
+    if saved_state["z"].shape != shape or saved_state["chunk"] > n_chunks:
+        raise CheckpointError(
+            f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
+            f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {shape}, "
+            f"{n_chunks} chunks"
+        )
+    return saved_state
+
+
+def _initial_starts(
+    space, objective_kind, realisable, params, weights, settings, starts, seed, chunk, batch_loss,
+    z_seed, seed_info, verbose, t0, timings,
+) -> jax.Array:  # fmt: skip
+    """Stage 1: the random starts (closing warm start or screening), the seed gaits in the first
+    rows. Adds the stage's timings to `timings`."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), starts * max(1, settings.screen))
+    z = jax.vmap(space.random_start)(keys)
+    warm_steps = settings.steps if settings.closing_warmup is None else settings.closing_warmup
+    # Seeded members (rows 0 … n_seed − 1, replaced below) need no warm start.
+    n_seed = 0 if seed_info is None else seed_info["count"]
+    if space.hzd_closing and warm_steps > 0 and n_seed == starts:
+        z = z[:starts]
+    elif space.hzd_closing and warm_steps > 0:
+        t_w = time.perf_counter()
+        z_warm, warm = closing_warm_start(
+            space,
+            keys[n_seed:starts],
+            objective_kind,
+            realisable,
+            params,
+            weights,
+            warm_steps,
+            settings.closing_schedule,
+            settings.learning_rate,
+            chunk,
+            settings.nodes,
+            verbose,
+        )
+        z = jnp.concatenate([z[:n_seed], z_warm])
+        timings["closing_warmup_s"] = time.perf_counter() - t_w
+        timings["closing_warmup"] = warm
+        timings["closing_warmup_evaluations"] = (
+            (starts - n_seed) * warm["steps_per_stage"] * len(warm["stages"])
+        )
+    elif settings.screen > 1:
+        t_s = time.perf_counter()
+        screen_loss = np.asarray(batch_loss(z))
+        keep = np.argsort(np.where(np.isfinite(screen_loss), screen_loss, np.inf))[:starts]
+        z = z[keep]
+        timings["screen_evaluations"] = len(keys)
+        timings["screen_s"] = time.perf_counter() - t_s
+        _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
+    if seed_info is not None:
+        z = z.at[: len(z_seed)].set(z_seed)
+        _log(
+            verbose,
+            t0,
+            f"{len(z_seed)} seed gaits replace the first random starts "
+            f"(largest box clip {seed_info['max_clip']:.2g}; "
+            f"{sum(1 for m in seed_info['stop_shift'] if m and m > 1e-9)} re-written to end at their stops"
+            + (f"; packed as given: {'; '.join(seed_info['notes'])}" if seed_info["notes"] else "")
+            + ")",
+        )
+    return z
+
+
+def _optimise(
+    loss_fn, batch_loss, z, saved_state, starts, settings, chunk, n_chunks, seed_info, ckpt_path,
+    identity, stop_after_chunks, verbose, t0, timings,
+) -> dict:  # fmt: skip
+    """Stage 2: Adam in chunks (from `z`, or from `saved_state`), checkpointed; the last iterate;
+    L-BFGS. The batch is sharded over the devices when there are several. Returns best_z,
+    best_loss (unpadded, on the default device), evaluations, start_chunk and the result's
+    `sharding` entry; adds the stage's timings to `timings`."""
     devices = jax.devices()
     sharding = _batch_sharding(devices)
     padded = starts if sharding is None else -(-starts // len(devices)) * len(devices)
@@ -464,21 +549,8 @@ def design(
             rows < seed_info["count"], settings.seed_learning_rate / settings.learning_rate, 1.0
         )
     opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding, member_scale)
-    if saved_state is None:
-        start_chunk = 0
-        state = jax.vmap(opt.init)(z)
-        best_z, best_loss = z, jnp.full((starts,), jnp.inf, dtype=z.dtype)  # not weak: one compile
-    else:
-        start_chunk = saved_state["chunk"]
-        z = jnp.asarray(saved_state["z"])
-        treedef = jax.tree_util.tree_structure(jax.vmap(opt.init)(z))
-        if treedef.num_leaves != len(saved_state["adam_leaves"]):
-            raise CheckpointError(
-                f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
-                f"expected {treedef.num_leaves}"
-            )
-        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in saved_state["adam_leaves"]])
-        best_z, best_loss = jnp.asarray(saved_state["best_z"]), jnp.asarray(saved_state["best_loss"])
+    start_chunk, z, state, best_z, best_loss = _adam_start(opt, z, saved_state, starts, ckpt_path)
+    if saved_state is not None:
         _log(verbose, t0, f"resumed from {ckpt_path} at chunk {start_chunk}/{n_chunks}")
     if sharding is not None:
         z, state, best_z, best_loss = jax.device_put(
@@ -492,6 +564,7 @@ def design(
         )
     t_opt = time.perf_counter()
     t_ckpt = 0.0
+    evals = 0
     for i in range(start_chunk, n_chunks):
         t_c = time.perf_counter()
         z, state, best_z, best_loss = jax.block_until_ready(adam_chunk(z, state, best_z, best_loss))
@@ -514,24 +587,10 @@ def design(
     if ckpt_path is not None:
         timings["checkpoint_s"] = t_ckpt
     placement = _placement(z)
-    if n_chunks:  # the last iterate too
-        last = np.asarray(batch_loss(z))
-        better = last < np.asarray(best_loss)
-        best_z = jnp.where(better[:, None], z, best_z)
-        best_loss = jnp.where(better, last, best_loss)
-    else:
-        best_loss = batch_loss(best_z)
-    if settings.lbfgs_steps:
-        run_lbfgs = _lbfgs_runner(loss_fn, settings.lbfgs_steps)
-        z_l, _ = jax.block_until_ready(run_lbfgs(best_z))
-        loss_l = batch_loss(z_l)
-        better = np.asarray(loss_l < best_loss)
-        best_z = jnp.where(better[:, None], z_l, best_z)
-        best_loss = jnp.where(better, loss_l, best_loss)
-        evals += starts * settings.lbfgs_steps
-        _log(
-            verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}"
-        )
+    best_z, best_loss, lbfgs_evals = _last_and_lbfgs(
+        loss_fn, batch_loss, z, best_z, best_loss, n_chunks, settings, starts, verbose, t0
+    )
+    evals += lbfgs_evals
     if sharding is not None:  # drop the padding; the rest runs on the default device
         best_z, best_loss = (
             jnp.asarray(np.asarray(best_z)[:starts]),
@@ -541,12 +600,68 @@ def design(
     timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get(
         "adam_first_chunk_s", 0.0
     )
+    return dict(
+        best_z=best_z,
+        best_loss=best_loss,
+        evaluations=evals,
+        start_chunk=start_chunk,
+        sharding=dict(
+            num_devices=len(devices),
+            devices=[str(d) for d in devices],
+            spec=None if sharding is None else str(sharding.spec),
+            padded_starts=padded,
+            **placement,
+        ),
+    )
 
-    # Polish the best members (fast path) and verify them with the simulator of record.
+
+def _adam_start(opt, z, saved_state, starts, ckpt_path):
+    """(first chunk, z, Adam state, best z, best loss) from the starts `z`, or from a checkpoint."""
+    if saved_state is None:
+        best_loss = jnp.full((starts,), jnp.inf, dtype=z.dtype)  # not weak: one compile
+        return 0, z, jax.vmap(opt.init)(z), z, best_loss
+    z = jnp.asarray(saved_state["z"])
+    treedef = jax.tree_util.tree_structure(jax.vmap(opt.init)(z))
+    if treedef.num_leaves != len(saved_state["adam_leaves"]):
+        raise CheckpointError(
+            f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
+            f"expected {treedef.num_leaves}"
+        )
+    state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in saved_state["adam_leaves"]])
+    best_z, best_loss = jnp.asarray(saved_state["best_z"]), jnp.asarray(saved_state["best_loss"])
+    return saved_state["chunk"], z, state, best_z, best_loss
+
+
+def _last_and_lbfgs(loss_fn, batch_loss, z, best_z, best_loss, n_chunks, settings, starts, verbose, t0):
+    """The best iterate with Adam's last one compared too (or, without Adam steps, the loss of
+    the starts), then L-BFGS from it where `settings.lbfgs_steps`: (best z, best loss, the
+    L-BFGS evaluations)."""
+    if n_chunks:  # the last iterate too
+        last = np.asarray(batch_loss(z))
+        better = last < np.asarray(best_loss)
+        best_z = jnp.where(better[:, None], z, best_z)
+        best_loss = jnp.where(better, last, best_loss)
+    else:
+        best_loss = batch_loss(best_z)
+    if not settings.lbfgs_steps:
+        return best_z, best_loss, 0
+    run_lbfgs = _lbfgs_runner(loss_fn, settings.lbfgs_steps)
+    z_l, _ = jax.block_until_ready(run_lbfgs(best_z))
+    loss_l = batch_loss(z_l)
+    better = np.asarray(loss_l < best_loss)
+    best_z = jnp.where(better[:, None], z_l, best_z)
+    best_loss = jnp.where(better, loss_l, best_loss)
+    _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}")
+    return best_z, best_loss, starts * settings.lbfgs_steps
+
+
+def _polish_and_verify(space, best_z, best_loss, params, settings, verbose, t0, timings):
+    """Stages 3 and 4: the `settings.polish` best members polished on the fast path
+    (:func:`polish_periodicity`) and verified with the simulator of record (:func:`verify`).
+    Returns (their indices, z, fast residuals, the verification's metrics)."""
     t_pol = time.perf_counter()
     order = np.argsort(np.where(np.isfinite(np.asarray(best_loss)), np.asarray(best_loss), np.inf))
-    n_pol = min(settings.polish, starts)
-    idx = order[:n_pol]
+    idx = order[: min(settings.polish, len(order))]
     z_pol, res_pol = polish_periodicity(
         space,
         best_z[idx],
@@ -557,24 +672,20 @@ def design(
     )
     res_pol = np.asarray(res_pol)
     timings["polish_s"] = time.perf_counter() - t_pol
-    _log(verbose, t0, f"polished {n_pol}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}")
-
+    _log(verbose, t0, f"polished {len(idx)}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}")
     t_ver = time.perf_counter()
     met = verify(space, z_pol, params, nodes=settings.nodes, secant_steps=settings.secant_steps)
     timings["verify_s"] = time.perf_counter() - t_ver
-    terms_pol = jax.device_get(jax.jit(jax.vmap(terms_fn))(z_pol))
-    terms_all = jax.device_get(jax.jit(jax.vmap(terms_fn))(best_z))
-    timings["total_s"] = time.perf_counter() - t0
-    _log(
-        verbose,
-        t0,
-        f"verified {n_pol}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
-        f"realisable {int(np.sum(met['realisable']))}",
-    )
+    return idx, z_pol, res_pol, met
 
-    cost_key = {"energy": "cost_of_transport", "speed": "T_tot", "torque": "torque_squared_per_distance"}.get(
-        objective_kind if isinstance(objective_kind, str) else "", None
-    )
+
+_COST_KEYS = {"energy": "cost_of_transport", "speed": "T_tot", "torque": "torque_squared_per_distance"}
+
+
+def _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_info) -> list[dict]:
+    """Stage 5: one JSON-able record per verified member (simulator metrics, fast-path terms,
+    the gait), in the order of `idx`."""
+    cost_key = _COST_KEYS.get(objective_kind if isinstance(objective_kind, str) else "", None)
     records = []
     for j, i in enumerate(idx):
         m = {
@@ -610,14 +721,19 @@ def design(
                 z=np.asarray(z_pol[j]).tolist(),
             )
         )
+    return records
+
+
+def _unique_ranked(records: list[dict]) -> list[dict]:
+    """The records ranked (realisable, feasible, then cost; the infeasible by their penalty),
+    each kept unless an earlier one has the same feasibility, cost and cycle time to 1e-6."""
 
     def key(r):
         c = r["cost"] if r["cost"] is not None and np.isfinite(r["cost"]) else np.inf
         return (not r["realisable"], not r["feasible"], c if r["feasible"] else r["penalty_total"])
 
-    records.sort(key=key)
     unique = []
-    for r in records:
+    for r in sorted(records, key=key):
         dup = any(
             r["feasible"] == u["feasible"]
             and r["cost"] is not None
@@ -628,41 +744,51 @@ def design(
         )
         if not dup:
             unique.append(r)
+    return unique
 
-    # Best violation over all starts (before polish), and which constraint binds there.
+
+def _best_violation(terms_all: dict, starts: int) -> tuple[float, str]:
+    """The smallest total penalty over all starts (before the polish) and its largest term."""
     totals = []
     for i in range(starts):
         row = {k: float(np.asarray(v[i])) for k, v in terms_all.items() if np.ndim(v[i]) == 0}
         totals.append((*_violation(row), i))
     best_violation, binding, _ = min(totals, key=lambda t: t[0] if np.isfinite(t[0]) else np.inf)
+    return best_violation, binding
 
+
+def _save_best(space, unique, save_dir, save_best, objective_kind, seed, realisable, command) -> list[str]:
+    """The `save_best` best feasible gaits of `unique` saved in `save_dir` (none without one)."""
     saved = []
-    if save_dir is not None:
-        Path(save_dir).mkdir(parents=True, exist_ok=True)
-        for r in [u for u in unique if u["feasible"]][:save_best]:
-            name = f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
-            path = Path(save_dir) / f"{name}.json"
-            save_gait(
-                gait_of_record(space, r, name),
-                path,
-                metadata=dict(
-                    space=space.describe(),
-                    objective=str(objective_kind),
-                    seed=seed,
-                    realisable_penalties=realisable,
-                    metrics=r["metrics"],
-                    command=command,
-                    verified_with="simulate_reduced rtol=atol=1e-12",
-                ),
-            )
-            saved.append(str(path))
+    if save_dir is None:
+        return saved
+    Path(save_dir).mkdir(parents=True, exist_ok=True)
+    for r in [u for u in unique if u["feasible"]][:save_best]:
+        name = f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
+        path = Path(save_dir) / f"{name}.json"
+        save_gait(
+            gait_of_record(space, r, name),
+            path,
+            metadata=dict(
+                space=space.describe(),
+                objective=str(objective_kind),
+                seed=seed,
+                realisable_penalties=realisable,
+                metrics=r["metrics"],
+                command=command,
+                verified_with="simulate_reduced rtol=atol=1e-12",
+            ),
+        )
+        saved.append(str(path))
+    return saved
 
-    chunks_run = n_chunks - start_chunk
-    opt_s = timings["optimise_excluding_first_chunk_s"] if chunks_run > 1 else timings["optimise_s"]
-    opt_evals = evals - (starts * chunk if chunks_run > 1 else 0)
+
+def _counts(starts, idx, res_pol, met, unique, seed_info) -> dict:
+    """The result's `counts`: starts, polished, converged, ok, feasible, realisable, unique
+    feasible, and the seeded members apart from the random ones."""
     counts = dict(
         starts=starts,
-        polished=n_pol,
+        polished=len(idx),
         fast_residual_converged=int(np.sum(res_pol < 1e-12)),
         ok=int(np.sum(met["status"] == 0)),
         feasible=int(np.sum(met["feasible"])),
@@ -676,39 +802,7 @@ def design(
             feasible_seeded=int(np.sum(met["feasible"] & seeded)),
             feasible_random=int(np.sum(met["feasible"] & ~seeded)),
         )
-    return dict(
-        space=space.describe(),
-        objective=objective_kind if isinstance(objective_kind, str | dict) else str(objective_kind),
-        realisable_penalties=realisable,
-        seed=seed,
-        settings=dataclasses.asdict(settings),
-        devices=[str(d) for d in jax.devices()],
-        sharding=dict(
-            num_devices=len(devices),
-            devices=[str(d) for d in devices],
-            spec=None if sharding is None else str(sharding.spec),
-            padded_starts=padded,
-            **placement,
-        ),
-        checkpoint=None
-        if ckpt_path is None
-        else dict(
-            path=str(ckpt_path),
-            resumed_from_chunk=start_chunk if saved_state is not None else None,
-            chunks=n_chunks,
-        ),
-        counts=counts,
-        evaluations=evals,
-        seed_gaits=seed_info,
-        value_and_grad_per_s=opt_evals / max(opt_s, 1e-9),
-        timings=timings,
-        best_loss=[float(v) if np.isfinite(v) else None for v in np.asarray(best_loss)],
-        best_violation=best_violation,
-        binding=binding,
-        results=unique,
-        saved=saved,
-        command=command,
-    )
+    return counts
 
 
 def seed_starts(space: DesignSpace, gaits, repack: bool = True) -> tuple[jax.Array, dict]:
