@@ -31,12 +31,9 @@ _CACHE = os.environ.setdefault("SEMIQUAD_JAX_CACHE", str(Path(__file__).resolve(
 # XLA's CPU backend without LLVM's optimisation passes (``--xla_backend_optimization_level=0``): the
 # same programs, compiled faster and run slower, which suits a suite that is four fifths compiling.
 # Exported, so the tests' subprocesses get it too.  SEMIQUAD_JAX_TEST_OPTIMISE=1 keeps XLA's default.
-if os.environ.get(
-    "SEMIQUAD_JAX_TEST_OPTIMISE"
-) != "1" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+_FLAGS = os.environ.get("XLA_FLAGS", "")
+if os.environ.get("SEMIQUAD_JAX_TEST_OPTIMISE") != "1" and "xla_backend_optimization_level" not in _FLAGS:
+    os.environ["XLA_FLAGS"] = f"{_FLAGS} --xla_backend_optimization_level=0".strip()
 
 import semiquad_jax  # noqa: E402, F401  (first of the package: enables float64 before any array exists)
 

@@ -210,6 +210,32 @@ def test_ipopt_stops_a_rows_only_solve_at_its_first_feasible_point():
     np.testing.assert_allclose(best["x"][1:], [0.0, -np.sqrt(2.0)], atol=1e-6)
 
 
+def test_ipopt_hands_a_rows_only_solve_on_within_accept():
+    """With `accept`, a rows-only solve is done, and a success, at its first iterate within it
+    (named a hand-off where it is above `tol`); a solve with the cost still needs `tol`; an
+    `accept` below `tol` and a hand-off outside [0, 1] are refused by name."""
+    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.search import SearchSettings
+
+    problem = _tiny_constrained_problem()
+    exact = IpoptPolisher(problem, tol=1e-9)
+    full = exact.solve([0.5, 3.0, 3.0], cost=False)
+    loose = IpoptPolisher(problem, tol=1e-9, accept=0.5, share=exact)
+    rows = loose.solve([0.5, 3.0, 3.0], cost=False)
+    k = len(loose.history) - 1
+    assert rows["success"] and 1e-9 < rows["violation"] <= 0.5
+    assert rows["message"] == f"handed on at iteration {k} (violation {rows['violation']:.3g} <= 0.5)"
+    assert all(v > 0.5 for v in loose.history[:-1])
+    assert rows["iterations"] < full["iterations"]  # the test can fail: the hand-off comes earlier
+    best = loose.solve([0.5, 3.0, 3.0], cost=True)
+    assert best["success"] and best["violation"] <= 1e-9
+    np.testing.assert_allclose(best["x"][1:], [0.0, -np.sqrt(2.0)], atol=1e-6)
+    with pytest.raises(ValueError, match="`accept` must be None or >= `tol`"):
+        IpoptPolisher(problem, tol=1e-6, accept=1e-7)
+    with pytest.raises(ValueError, match=r"`rows_handoff` must be in \[0, 1\], got 1.5"):
+        SearchSettings(rows_handoff=1.5)
+
+
 # ---------------------------------------------------------------------------- the design rows
 @pytest.fixture(scope="module")
 def realisable_gait():
@@ -416,6 +442,14 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert cli.main(argv[:-2] + ["--friction-margin", "0.9", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--friction-margin" in err and len(err.splitlines()) == 1
+    # The rows phase's hand-off reaches the search's settings; outside [0, 1] it is refused.
+    assert cli.main(argv + ["--rows-handoff", "0.1"]) == 0
+    assert calls[-1][2]["settings"].rows_handoff == 0.1
+    capsys.readouterr()
+    assert cli.main(argv + ["--rows-handoff", "1.5"]) == 2
+    assert (
+        capsys.readouterr().err.strip() == "semiquad design: error: --rows-handoff must be in [0, 1], got 1.5"
+    )
     # Without --torque-margin the design keeps the default path's room for a controller.
     from semiquad_jax.design.cli import DEFAULT_TORQUE_MARGIN
 

@@ -145,6 +145,14 @@ def register(sub) -> None:
         help="SLSQP iterations on rows and cost after a start reaches the rows (--method ipopt; "
         "default 30; fewer: cheaper starts, higher costs; 0: the rows' solution projected)",
     )
+    p.add_argument(
+        "--rows-handoff",
+        type=float,
+        default=None,
+        help="the rows phase (IPOPT) hands its point to the cost phase at the first iterate whose "
+        "largest scaled violation is within this (--method ipopt; default 0.3; 0: only a point "
+        "that satisfies every row)",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
@@ -277,6 +285,10 @@ def _cmd_constrained(args, space, margins) -> int:
         given["feasibility_iterations"] = args.feasibility_steps
     if args.cost_iterations is not None:
         given["cost_iterations"] = args.cost_iterations
+    if args.rows_handoff is not None:
+        if not 0.0 <= args.rows_handoff <= 1.0:
+            raise CliError(f"--rows-handoff must be in [0, 1], got {args.rows_handoff}")
+        given["rows_handoff"] = args.rows_handoff
     if args.draws is not None:
         given["draws"] = args.draws
     if args.steps is not None:

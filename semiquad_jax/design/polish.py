@@ -70,6 +70,7 @@ class SlsqpPolisher:
         if working_set is not None and not working_set > 0:
             raise ValueError(f"`working_set` must be None or > 0, got {working_set}")
         self.problem, self.tol, self.max_iter = problem, float(tol), int(max_iter)
+        self.accept = self.tol  # the violation at which a solve counts as a success
         self.working_set = None if working_set is None else float(working_set)
 
         if share is not None:  # another polisher of the same problem: its compiled functions
@@ -227,14 +228,15 @@ class SlsqpPolisher:
         """The polish record of a solver's end point `x` (shared by every polisher)."""
         viol, name = self.violation(x)
         f, _, g = self._values(x)
-        if viol <= self.tol:
+        accept = self.accept if self.cost_weight == 0.0 and self._anchor is None else self.tol
+        if viol <= accept:
             name = self.problem.g_names[int(np.argmax(g))] if g.size else ""
         return dict(
             x=x,
             f=float(f),
             violation=viol,
             binding=name,
-            success=bool(viol <= self.tol and np.isfinite(f)),
+            success=bool(viol <= accept and np.isfinite(f)),
             iterations=iterations,
             message=message,
             wall_s=time.perf_counter() - t0,
@@ -253,8 +255,10 @@ class IpoptPolisher(SlsqpPolisher):
     function, copes with starts whose rows are far from satisfied.
 
     Arguments as :class:`SlsqpPolisher`'s, and give_up (the schedule of ``(iteration,
-    violation)`` pairs at which a solve stops) and options (more IPOPT options by IPOPT's names,
-    e.g. ``{"mu_strategy": "adaptive"}``)."""
+    violation)`` pairs at which a solve stops), options (more IPOPT options by IPOPT's names,
+    e.g. ``{"mu_strategy": "adaptive"}``) and accept (≥ tol; default tol): a rows-only solve
+    stops at its first iterate whose largest scaled violation is within `accept` and counts as a
+    success there — a hand-off to a solver that goes on from it (:class:`.pool.StartSolver`)."""
 
     def __init__(
         self,
@@ -265,9 +269,16 @@ class IpoptPolisher(SlsqpPolisher):
         share=None,
         working_set: float | None = None,
         options: dict | None = None,
+        accept: float | None = None,
     ):
         super().__init__(problem, tol, max_iter, share, working_set)
         import casadi as ca
+
+        if accept is not None and not accept >= tol:
+            raise ValueError(f"`accept` must be None or >= `tol` ({tol}), got {accept}")
+        # A rows-only solve is done, and succeeds, at its first iterate within `accept` (default
+        # `tol`); IPOPT's own tolerances stay at `tol`.
+        self.accept = self.tol if accept is None else float(accept)
 
         self.options = {f"ipopt.{k}": v for k, v in (options or {}).items()}  # IPOPT's own names
 
@@ -377,7 +388,7 @@ class IpoptPolisher(SlsqpPolisher):
                 # A rows-only solve (no cost, no anchor) is done at its first feasible point:
                 # IPOPT would go on to tighten the barrier of a problem without a cost (4.7 % of
                 # the rows phase's iterations on the starts that reach the rows).
-                done = owner.cost_weight == 0.0 and owner._anchor is None and viol <= owner.tol
+                done = owner.cost_weight == 0.0 and owner._anchor is None and viol <= owner.accept
                 stop = done or any(k >= it and viol > v for it, v in owner.give_up)
                 return [1 if stop else 0]
 
@@ -441,9 +452,10 @@ class IpoptPolisher(SlsqpPolisher):
         status = str(stats.get("return_status", ""))
         if status == "User_Requested_Stop" and self.history:
             k, v = len(self.history) - 1, self.history[-1]
-            status = (
-                f"feasible at iteration {k}"
-                if v <= self.tol
-                else f"given up at iteration {k} (violation {v:.3g})"
-            )
+            if v <= self.tol:
+                status = f"feasible at iteration {k}"
+            elif v <= self.accept and self.cost_weight == 0.0 and self._anchor is None:
+                status = f"handed on at iteration {k} (violation {v:.3g} <= {self.accept:g})"
+            else:
+                status = f"given up at iteration {k} (violation {v:.3g})"
         return self._result(x, int(stats.get("iter_count", -1)), status, t0)

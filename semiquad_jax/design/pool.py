@@ -52,6 +52,7 @@ class ProblemSpec:
     space_object: object = None  # a DesignSpace to use as it is (one process only)
     solver: str = "semiquad_jax.design.pool:StartSolver"  # the per-start solver, "module:name"
     cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
+    handoff: float = 0.0  # the rows phase is done within this violation (SearchSettings.rows_handoff)
     working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
 
     def solver_class(self):
@@ -87,7 +88,8 @@ class StartSolver:
     """The phases of one start (built once per process):
 
     1. IPOPT on the rows alone on `nodes` (a feasibility problem; its filter line search copes
-       with starts far from feasible; hopeless ones are given up per `GIVE_UP`);
+       with starts far from feasible; hopeless ones are given up per `GIVE_UP`), done at its
+       first iterate within `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`);
     2. SLSQP on rows and cost on `nodes` from there, at most `cost_iterations` (an active-set
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
@@ -124,7 +126,9 @@ class StartSolver:
         rows = dict(kind=spec.kind, realisable=spec.realisable, margins=margins, params=spec.params)
         coarse = make_constraints(space, **rows, nodes=spec.nodes)
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
-        self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP)
+        self.rows = IpoptPolisher(
+            coarse, spec.tol, spec.max_iter, GIVE_UP, accept=max(spec.tol, spec.handoff)
+        )
         ws = spec.working_set
         self.cost = SlsqpPolisher(
             coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows, working_set=ws

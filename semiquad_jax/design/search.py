@@ -106,6 +106,14 @@ class SearchSettings:
     # search, back to back, 252 s against 282 s (solve 197 against 204 s, within the machine's
     # noise), 141 realisable against 135, but its best cost 1.271 against 1.010.
     cost_iterations: int = 30
+    # The rows phase hands its point on to the cost phase at its first iterate within this largest
+    # scaled violation (0: only at a point that satisfies every row).  SLSQP, with the cost, closes
+    # the rest of the gap from there faster than IPOPT's barrier does.  Calibrated on 96 screened
+    # starts of seed 1 (the must-show search, one process a setting, side by side): 0.3 brought 68
+    # starts through the projection in 98.0 s, 0 (every row first) 64 in 119.2 s; on the 64 of seed 0,
+    # 47 in 71.8 s against 43 in 68.0 s; 0.1: 44 in 65.6 s; 1.0: 47 in 111.8 s (projections from
+    # there failed and ran to their limits).
+    rows_handoff: float = 0.3
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
@@ -117,6 +125,8 @@ class SearchSettings:
             raise ValueError(f"`feasibility_iterations` must be >= 0, got {self.feasibility_iterations}")
         if self.cost_iterations < 0:
             raise ValueError(f"`cost_iterations` must be >= 0, got {self.cost_iterations}")
+        if not 0.0 <= self.rows_handoff <= 1.0:
+            raise ValueError(f"`rows_handoff` must be in [0, 1], got {self.rows_handoff}")
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"`workers` must be >= 1, got {self.workers}")
 
@@ -449,7 +459,7 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
         space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
         kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
-        cost_iterations=settings.cost_iterations,
+        cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
     )  # fmt: skip
     if spec.space().describe() != space.describe():
         # A space the workers cannot rebuild from the spec: solved in this process (solve_starts).
