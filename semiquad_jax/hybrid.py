@@ -273,9 +273,13 @@ VALUE_FIELDS = ("rtol", "atol", "max_phase_time", "theta_bounds", "floor_toleran
 _DEFAULT_VALUES = {k: SimConfig.__dataclass_fields__[k].default for k in VALUE_FIELDS}
 
 
+# The entries of the values array, in its order (θ_bounds as its two ends).
+_VALUE_NAMES = ("rtol", "atol", "max_phase_time", "theta_lo", "theta_hi", "floor_tolerance")
+
+
 def _split_config(config: SimConfig) -> tuple[SimConfig, jax.Array]:
     """(config with VALUE_FIELDS at their defaults: the compiled simulator's key, their values as
-    one array: rtol, atol, max_phase_time, θmin, θmax, floor_tolerance)."""
+    one array in `_VALUE_NAMES` order)."""
     values = jnp.asarray(
         [config.rtol, config.atol, config.max_phase_time, *config.theta_bounds, config.floor_tolerance],
         dtype=float,
@@ -287,12 +291,8 @@ def _split_config(config: SimConfig) -> tuple[SimConfig, jax.Array]:
 def _simulate(gait: Gait, params: RobotParams, config: SimConfig, values: jax.Array) -> HybridSolution:
     """One cycle: the start (:func:`_cycle_start`), the four phases scanned (:func:`_phase`), the
     solution assembled (:func:`_solution`)."""
-    rtol, atol, max_phase_time, theta_lo, theta_hi, floor_tolerance = values  # see _split_config
-    theta0, theta_b, valid = _cycle_start(gait, params, theta_lo, theta_hi)
-    limits = dict(
-        rtol=rtol, atol=atol, max_phase_time=max_phase_time, theta_lo=theta_lo, theta_hi=theta_hi,
-        floor_tolerance=floor_tolerance,
-    )  # fmt: skip
+    limits = dict(zip(_VALUE_NAMES, values, strict=True))  # see _split_config
+    theta0, theta_b, valid = _cycle_start(gait, params, limits["theta_lo"], limits["theta_hi"])
 
     def phase_step(carry, xs):
         return _phase(params, config, gait.rules, gait.degree, limits, carry, xs)

@@ -121,6 +121,11 @@ class SlsqpPolisher:
     def _reset(self) -> None:
         self._cache_x = self._vx = None
 
+    def _rows_only(self) -> bool:
+        """Whether the solve under way is on the rows alone (no cost, no anchor): the one kind
+        that `accept` applies to."""
+        return self.cost_weight == 0.0 and self._anchor is None
+
     def violation(self, x) -> tuple[float, str]:
         """Largest scaled violation max(‖h‖∞, max g₊) at x and the name of its row."""
         _, h, g = self._values(np.asarray(x, dtype=float))
@@ -228,7 +233,7 @@ class SlsqpPolisher:
         """The polish record of a solver's end point `x` (shared by every polisher)."""
         viol, name = self.violation(x)
         f, _, g = self._values(x)
-        accept = self.accept if self.cost_weight == 0.0 and self._anchor is None else self.tol
+        accept = self.accept if self._rows_only() else self.tol
         if viol <= accept:
             name = self.problem.g_names[int(np.argmax(g))] if g.size else ""
         return dict(
@@ -388,7 +393,7 @@ class IpoptPolisher(SlsqpPolisher):
                 # A rows-only solve (no cost, no anchor) is done at its first feasible point:
                 # IPOPT would go on to tighten the barrier of a problem without a cost (4.7 % of
                 # the rows phase's iterations on the starts that reach the rows).
-                done = owner.cost_weight == 0.0 and owner._anchor is None and viol <= owner.accept
+                done = owner._rows_only() and viol <= owner.accept
                 stop = done or any(k >= it and viol > v for it, v in owner.give_up)
                 return [1 if stop else 0]
 
@@ -454,7 +459,7 @@ class IpoptPolisher(SlsqpPolisher):
             k, v = len(self.history) - 1, self.history[-1]
             if v <= self.tol:
                 status = f"feasible at iteration {k}"
-            elif v <= self.accept and self.cost_weight == 0.0 and self._anchor is None:
+            elif v <= self.accept and self._rows_only():
                 status = f"handed on at iteration {k} (violation {v:.3g} <= {self.accept:g})"
             else:
                 status = f"given up at iteration {k} (violation {v:.3g})"
