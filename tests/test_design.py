@@ -228,6 +228,21 @@ def test_verify_corrects_a_nearly_periodic_member_alone():
         np.testing.assert_allclose(met[key][1], direct[key], rtol=1e-7, err_msg=key)
     # The residual itself is at the simulator's noise there (1.5e-11 in the batch, 1e-13 alone).
     assert abs(float(direct["periodicity_residual_thetadot"])) < 1e-9
+    # In batches of one (`chunk`, every batch padded to it): the same steps, θ̇0 and cycle.
+    one = verify(space, jnp.stack([z, z]), thetadot0=[td + 2e-7, td], chunk=1)
+    assert list(one["secant_steps_used"]) == list(met["secant_steps_used"])
+    np.testing.assert_allclose(one["thetadot0"], met["thetadot0"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(one["T_tot"], met["T_tot"], rtol=1e-10)
+
+
+def test_verify_chunk_must_be_positive():
+    from semiquad_jax.design.space import DesignSpace
+    from semiquad_jax.design.verify import verify
+
+    space = DesignSpace(3, "medium", "rigid")
+    z = space.from_gait(load_gait(DATA / "rigid_medium_deg3.json"))
+    with pytest.raises(ValueError, match="`chunk` must be >= 1 or None, got 0"):
+        verify(space, z, chunk=0)
 
 
 @pytest.mark.slow  # the full model's hybrid simulation compiles ~30 s cold

@@ -476,6 +476,12 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
     return pol, list(range(len(pol))), status_names, failures, sum(r["success"] for r in pol)
 
 
+# The verification's batches (verify's `chunk`): one compiled simulator for any number of gaits.
+# On the 663 gaits of the 1024-start must-show search (one core): 25.7 s in batches of 64; all at
+# once, padded to 768, it took 84 s with three secant steps (41.7 s in batches of 64).
+VERIFY_CHUNK = 64
+
+
 def _verify_records(space, pol, order, status_names, margins, params, nodes) -> list[dict]:
     """Stage 4: the simulator of record on every polished start that satisfies its rows, and
     the margins it measures (:func:`confirmed`)."""
@@ -483,7 +489,7 @@ def _verify_records(space, pol, order, status_names, margins, params, nodes) -> 
     if not ok:
         return []
     z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([pol[j]["x"] for j in ok])))
-    met = verify(space, z_ok, params, nodes=nodes)
+    met = verify(space, z_ok, params, nodes=nodes, chunk=VERIFY_CHUNK)
     skip = ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
     records = []
     for jj, j in enumerate(ok):

@@ -6,6 +6,8 @@ ends, verified to be the same cycle)."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,6 +31,12 @@ def verify_config(impact: str, **kwargs) -> SimConfig:
     return SimConfig.for_impact(impact, **kwargs)
 
 
+# The batched functions of a verification, jitted once at module level (space, nodes, rules and
+# config static: hashable, the space by identity): a search verifies its gaits in several calls,
+# and a jax.jit built inside each call traced and looked its executable up again every time
+# (64 single-gait calls: 18.5 s a call, tracing and loading from the persistent cache; 0.12 s a
+# call now).
+@functools.partial(jax.jit, static_argnums=(0, 3))
 def _gait_batch(space, zs, params, nodes):
     """Simulator-ready gaits of a batch: (points, θ̇0, θe¹, θe³) arrays."""
 
@@ -36,7 +44,18 @@ def _gait_batch(space, zs, params, nodes):
         g = fast_gait(space, z, params=params, nodes=nodes)
         return g.points, g.thetadot0, g.theta_e1, g.theta_e3
 
-    return jax.jit(jax.vmap(member))(zs)
+    return jax.vmap(member)(zs)
+
+
+@functools.partial(jax.jit, static_argnums=(5, 6))
+def _simulate_batch(points, thetadot0, theta_e1, theta_e3, params, rules, config):
+    """``metrics.gait_metrics`` of the simulator of record on a batch of gaits."""
+
+    def member(p, t, a, b):
+        sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
+        return metrics.gait_metrics(sol, params)
+
+    return jax.vmap(member)(points, thetadot0, theta_e1, theta_e3)
 
 
 def _bucket(k: int) -> int:
@@ -53,36 +72,68 @@ def _padded(a, size: int):
 
 
 def verify(
-    space: DesignSpace, zs, params=None, config=None, nodes: int = 33, secant_steps: int = 3, thetadot0=None
+    space: DesignSpace,
+    zs,
+    params=None,
+    config=None,
+    nodes: int = 33,
+    secant_steps: int = 1,
+    thetadot0=None,
+    chunk: int | None = None,
 ) -> dict:
     """Simulator-of-record metrics of every member (see the module docstring).
 
+    `secant_steps` on θ̇0 for the nearly periodic members (residual in [1e-9, 1e-5)), each a
+    simulator run of those members, and one more run at the last θ̇0.  One step from the
+    fast path's θ̇0 suffices: on the 663 gaits of the 1024-start must-show search, 592 took
+    secant steps, and one step against three left every gait feasible and realisable as
+    before, the median periodicity residual 7.8e-13 against 3.0e-13 (the largest, 7.6e-10,
+    a gait without steps) and the margins the same to 2e-8, in 25.7 s against 41.7 s.
+
+    `chunk`: verify at most this many members at a time, every batch (the secant steps' too)
+    padded to `chunk`: one compiled simulator for any number of members.  None: all at once,
+    each batch padded to its bucket (:func:`_bucket`).  A batch runs until its slowest member
+    is done; on 128 gaits of the must-show search (one core) a verification took 52 ms a gait
+    in batches of 128 and 32 ms in batches of 64.
+
     Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
     verified gait) and ``secant_steps_used``.
+
+    Raises:
+        ValueError: `chunk` < 1.
     """
+    zs = jnp.atleast_2d(jnp.asarray(zs))
+    if chunk is not None:
+        if int(chunk) < 1:
+            raise ValueError(f"`chunk` must be >= 1 or None, got {chunk}")
+        td = None if thetadot0 is None else np.asarray(thetadot0, dtype=float).reshape(-1)
+        parts = [
+            _verify(space, zs[i : i + chunk], params, config, nodes, secant_steps,
+                    None if td is None else td[i : i + chunk], int(chunk))
+            for i in range(0, zs.shape[0], int(chunk))
+        ]  # fmt: skip
+        return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return _verify(space, zs, params, config, nodes, secant_steps, thetadot0, None)
+
+
+def _verify(space, zs, params, config, nodes, secant_steps, thetadot0, pad) -> dict:
+    """:func:`verify` of one batch, every simulator batch padded to `pad` (None: to its bucket)."""
     params = RobotParams() if params is None else params
     config = verify_config(space.impact) if config is None else config
-    zs = jnp.atleast_2d(jnp.asarray(zs))
     k = zs.shape[0]
-    pts, td0, e1, e3 = _gait_batch(space, _padded(zs, _bucket(k)), params, nodes)
+    pts, td0, e1, e3 = _gait_batch(space, _padded(zs, pad or _bucket(k)), params, nodes)
     pts, td0, e1, e3 = pts[:k], td0[:k], e1[:k], e3[:k]
     if thetadot0 is not None:
         td0 = jnp.asarray(thetadot0, dtype=td0.dtype).reshape(-1)
-    rules = space.rules
-
-    def member(p, t, a, b):
-        sol = simulate_reduced(Gait(p, t, a, b, rules, ""), params, config)
-        return metrics.gait_metrics(sol, params)
-
-    run_batch = jax.jit(jax.vmap(member))
 
     def run(idx, t):
-        """The simulator on members `idx` with θ̇0 = t (one value a member of `idx`; padded to a
-        bucket: one compile each)."""
-        size = _bucket(len(idx))
+        """The simulator on members `idx` with θ̇0 = t (one value a member of `idx`; padded to
+        `pad` or a bucket: one compile each)."""
+        size = pad or _bucket(len(idx))
         p, a, b = (jnp.asarray(np.asarray(v)[idx]) for v in (pts, e1, e3))
         args = [_padded(v, size) for v in (p, jnp.asarray(t), a, b)]
-        return {key: np.asarray(v)[: len(idx)] for key, v in jax.device_get(run_batch(*args)).items()}
+        out = jax.device_get(_simulate_batch(*args, params, space.rules, config))
+        return {key: np.asarray(v)[: len(idx)] for key, v in out.items()}
 
     met = run(np.arange(k), np.asarray(td0))
     td0 = np.array(td0, dtype=float)
