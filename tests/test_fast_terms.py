@@ -100,3 +100,37 @@ def test_chunked_vmap_splits_a_batch_across_devices(run_on_two_devices):
     out = run_on_two_devices(_TWO_DEVICE_SCRIPT)
     assert out["value"] < 1e-14 and out["grad"] < 1e-14 and out["odd"] < 1e-14
     assert len(out["devices"]) == 2
+
+
+def test_local_jacobians_give_the_same_cycle_and_derivatives():
+    """fast_cycle with each phase differentiated by its own curve and interval (the constraint
+    rows' setting) against plain autodiff through the whole cycle: the same values, and the same forward-mode Jacobian and reverse-mode gradient in the 35 parameters of a
+    free-configuration space, at a random point of the space (a wrong contraction of the
+    phases' tangents, or a phase input left out of them, shows at 1e-2 and more)."""
+    from semiquad_jax.design.space import DesignSpace
+
+    space = DesignSpace(3, 0.0636, "rigid")
+    x = space.to_physical(space.random_start(jax.random.PRNGKey(5)))
+
+    def cycle(x, local):
+        f = space.cycle(space.physical_to_gait(x), nodes=9, local_jacobians=local)
+        s = f["samples"]
+        return jnp.concatenate(
+            [jnp.stack([f["periodicity"], f["stop_residual_3"], f["T_tot"], f["work_positive"]]),
+             s["torque"].ravel(), s["normal_force"].ravel(), s["y"].ravel(), f["trailing_vy"]]
+        )  # fmt: skip
+
+    plain, local = (jax.jit(lambda x, b=b: cycle(x, b)) for b in (False, True))
+    # The same operations; the parameters enter a phase as an argument instead of a constant,
+    # which moves XLA's constant folding by an ulp or two.
+    np.testing.assert_allclose(np.asarray(local(x)), np.asarray(plain(x)), rtol=1e-13, atol=1e-13)
+    jac_plain, jac_local = (np.asarray(jax.jit(jax.jacfwd(f))(x)) for f in (plain, local))
+    scale = np.maximum(np.abs(jac_plain).max(axis=1, keepdims=True), 1.0)
+    assert np.max(np.abs(jac_local - jac_plain) / scale) < 1e-9
+    assert np.max(np.abs(jac_plain[:, 1:])) > 1.0  # the check has something to compare
+
+    def energy(x, local):
+        return cycle(x, local)[3]
+
+    g_plain, g_local = (np.asarray(jax.jit(jax.grad(lambda x, b=b: energy(x, b)))(x)) for b in (False, True))
+    np.testing.assert_allclose(g_local, g_plain, rtol=1e-9, atol=1e-9 * np.abs(g_plain).max())

@@ -199,7 +199,10 @@ def make_constraints(
         mm = dict(zip(MARGIN_FIELDS, (mv[i] for i in range(len(MARGIN_FIELDS))), strict=True))
         mu = float(params.friction) - mm["friction"]
         gait = space.physical_to_gait(x)
-        f = space.cycle(gait, params, nodes)
+        # Each phase differentiated by its own curve and interval (fast_cycle's local_jacobians):
+        # the rows' forward-mode Jacobians, which every solver here takes, carry 18 tangents
+        # through a phase's nodes instead of one a parameter.
+        f = space.cycle(gait, params, nodes, local_jacobians=True)
         s = f["samples"]
         wn = f["nodes_w"]
         not_rest = (wn > 0)[None, :]

@@ -28,6 +28,8 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
+from jax.flatten_util import ravel_pytree
 from numpy.polynomial import chebyshev as cheb
 
 from .. import model
@@ -276,6 +278,92 @@ def node_samples(params, terms: dict, y, direction) -> tuple:
     return tau.T, terms["foot_height"], terms["joint_height"], force.T, terms["dphi"].T
 
 
+def _phase_block(params, points, rest_end, other_end, lift: bool, direction, ops, basis) -> dict:
+    """Everything of one phase that depends on its own curve alone (`points` over its interval,
+    rest end and other end): the node terms and the quadrature, Y from the rest end, the phase
+    time, the samples and the phase's parts of the energy integrals.  Only ``source0`` (S at the
+    rest end, the stop condition of a lift phase) and ``y_last`` (Y at w = 1, the impact rate of a
+    swing phase) couple it to the other phases."""
+    w, _, cc = ops
+    ends = (other_end, rest_end) if lift else (rest_end, other_end)
+    curve = _Curve(points, *ends)
+    ph = _phase(params, curve, rest_end, other_end, 0.0, lift, ops, basis)
+    if lift:  # Y from the rest end: Y(rest) = 0, the start rate √S(rest) (phases 1 and 3)
+        ph["y"] = ph["psi"] * (ph["source"][0] - ph["source"])
+    eps = 1e-12
+    y = jnp.maximum(ph["y"], 0.0)
+    span = jnp.abs(other_end - rest_end)
+    # Limit of 2|o − e| w / √Y at the stop (w → 0): Y ≈ (−2γ(e)/α(e)) (o − e) w².
+    slope0 = -2.0 * ph["gamma"][0] / ph["alpha"][0] * (other_end - rest_end)
+    h0 = 2.0 * span / jnp.sqrt(jnp.maximum(slope0, eps))
+    h = jnp.where(w > 0, 2.0 * span * w / jnp.sqrt(jnp.maximum(y, eps)), h0)
+    # θ̇ = 0 at the rest node w = 0 by construction; a safe square root elsewhere (√ at 0 has an
+    # infinite derivative).
+    y = y.at[0].set(0.0)
+    tau, foot, joint, force, dphi = node_samples(params, dict(ph, curve=curve), y, direction)
+    # Positive work: max(τ_i Φ_i′ d_k, 0) |dθ|; ∫‖τ‖² dt = ∫‖τ‖² |dθ| / √Y.
+    abs_dtheta = jnp.abs(ph["dtheta_dw"])
+    return dict(
+        source0=ph["source"][0],
+        y_last=ph["y"][-1],
+        time=cc @ h,
+        y_min_interior=jnp.min(ph["y"][1:-1]),
+        work_positive=cc @ (jnp.sum(jnp.maximum(tau * dphi * direction, 0.0), axis=1) * abs_dtheta),
+        torque_squared=cc @ (jnp.sum(tau**2, axis=1) * h),
+        samples=dict(
+            torque=tau,
+            foot_height=foot,
+            joint_height=joint,
+            normal_force=force[:, 1],
+            tangential_force=force[:, 0],
+            friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
+            theta=ph["theta"],
+            y=ph["y"],
+        ),
+    )
+
+
+def _by_own_jacobian(fn):
+    """`fn(consts, params, points, rest_end, other_end)` with a JVP rule that differentiates it
+    by its own inputs: the Jacobian of fn by forward mode in points, rest_end and other_end
+    (4(n+1) + 2 entries), then applied to the incoming tangents.  Under ``jax.jacfwd`` of a cycle
+    in the 35 parameters of a free-configuration space, a phase's node computations then carry
+    18 tangents instead of 35 (the parameters reach a phase only through its curve and its
+    interval).  Where `consts` (the node operators) or the robot parameters have tangents too
+    (derivatives by the parameters), the plain JVP.  Everything fn uses comes in as an argument:
+    a custom JVP must not close over arrays of an enclosing trace."""
+
+    @jax.custom_jvp
+    def wrapped(consts, params, points, rest_end, other_end):
+        return fn(consts, params, points, rest_end, other_end)
+
+    def _jvp(primals, tangents):
+        zero = lambda t: isinstance(t, SymbolicZero)  # noqa: E731
+        leaves = jax.tree_util.tree_leaves(tangents, is_leaf=zero)
+        dense = [
+            jnp.zeros_like(p) if zero(t) else t
+            for p, t in zip(jax.tree_util.tree_leaves(primals), leaves, strict=True)
+        ]
+        n_fixed = len(jax.tree_util.tree_leaves(primals[:2]))
+        if not all(zero(t) for t in leaves[:n_fixed]):
+            return jax.jvp(
+                fn, primals, jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(primals), dense)
+            )
+        consts, params, *own = primals
+        flat, unravel = ravel_pytree(own)
+
+        def twice(v):
+            out = fn(consts, params, *unravel(v))
+            return out, out
+
+        jac, out = jax.jacfwd(twice, has_aux=True)(flat)
+        t_flat = jnp.concatenate([jnp.ravel(t).astype(flat.dtype) for t in dense[n_fixed:]])
+        return out, jax.tree_util.tree_map(lambda j: j @ t_flat, jac)
+
+    wrapped.defjvp(_jvp, symbolic_zeros=True)
+    return wrapped
+
+
 def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
     """Post-impact rate direction of the closing (hind-foot) impact, from geometry alone.
 
@@ -354,6 +442,7 @@ def fast_cycle(
     hzd: bool = True,
     c1: bool = True,
     hzd_closing: bool = False,
+    local_jacobians: bool = False,
 ) -> dict:
     """One cycle of the hybrid zero dynamics in the θ domain (jit- and vmap-able).
 
@@ -366,6 +455,10 @@ def fast_cycle(
         hzd_closing: also make the closing impact invariant by setting P1's second column
             (:func:`closing_impact_direction`; degree ≥ 3 only).  The simulator does not
             derive this column: the gait stores it (`points` of the result).
+        local_jacobians: differentiate each phase by its own curve and interval
+            (:func:`_by_own_jacobian`): the same values and derivatives, forward mode cheaper
+            in many parameters (the constraint rows' Jacobians), reverse mode dearer (leave it
+            off for gradients of a scalar).
 
     Returns:
         A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
@@ -393,6 +486,15 @@ def fast_cycle(
     def slope_end(p, ta, tb):  # Φ′ at the curve's end θb
         return n * (p[:, -1] - p[:, -2]) / (tb - ta)
 
+    def block(k, points, rest_end, other_end):
+        lift = k in (0, 2)
+
+        def fn(consts, params, points, rest_end, other_end):
+            return _phase_block(params, points, rest_end, other_end, lift, PHASE_DIRECTION[k], *consts)
+
+        consts = (ops, basis["lift" if lift else "swing"])
+        return (_by_own_jacobian(fn) if local_jacobians else fn)(consts, params, points, rest_end, other_end)
+
     # Phase 1: [θ0, θ*₁]; rest end θ*₁.
     p1 = pts[0]
     if hzd_closing:
@@ -401,22 +503,21 @@ def fast_cycle(
         direction, _ = closing_impact_direction(params, pts[3], stop3, impact)
         p1 = p1.at[:, 1].set(p1[:, 0] + direction * (stop1 - theta0) / n)
     c1_curve = _Curve(p1, theta0, stop1)
-    ph1 = _phase(params, c1_curve, stop1, theta0, 0.0, True, ops, basis["lift"])
+    ph1 = block(0, p1, stop1, theta0)
     # With y_start = 0 the solution is −ψ S; the stop condition gives Y0 = S(θ*₁) (at w = 0).
-    y0 = ph1["source"][0]
+    y0 = ph1["source0"]
     thetadot0 = jnp.sqrt(jnp.maximum(y0, eps))
-    ph1["y"] = ph1["psi"] * (y0 - ph1["source"])
 
     # Phase 2: [θ*₁, θ_end2], starts at rest; continuity and C¹ with phase 1's end.
     p2 = pts[1].at[:, 0].set(p1[:, -1])
     if c1:
         p2 = p2.at[:, 1].set(p2[:, 0] + slope_end(p1, theta0, stop1) * (end2 - stop1) / n)
     c2 = _Curve(p2, stop1, end2)
-    ph2 = _phase(params, c2, stop1, end2, 0.0, False, ops, basis["swing"])
+    ph2 = block(1, p2, stop1, end2)
 
     # Front-foot impact at θ_end2.
     qm, dqm, _ = c2.full(end2)
-    rate_m = -jnp.sqrt(jnp.maximum(ph2["y"][-1], eps))
+    rate_m = -jnp.sqrt(jnp.maximum(ph2["y_last"], eps))
     hit1 = impact_fn(params, qm, dqm * rate_m)
     q_new, qd_new = relabel(qm, hit1.qdot, 1.0)
     theta_p, rate_p = q_new[0], qd_new[0]
@@ -426,68 +527,37 @@ def fast_cycle(
     p3 = pts[2].at[:, 0].set(q_new[1:])
     if hzd:
         p3 = p3.at[:, 1].set(p3[:, 0] + (qd_new[1:] / safe_rate_p) * (stop3 - theta_p) / n)
-    c3 = _Curve(p3, theta_p, stop3)
-    ph3 = _phase(params, c3, stop3, theta_p, 0.0, True, ops, basis["lift"])
-    src3 = ph3["source"][0]  # S₃(θ*₃), integral from θ⁺
+    ph3 = block(2, p3, stop3, theta_p)
+    src3 = ph3["source0"]  # S₃(θ*₃), integral from θ⁺
     stop_residual_3 = (rate_p**2 - src3) / jnp.maximum(rate_p**2, eps)
-    # Y of phase 3 from its rest end (Y(θ*₃) = 0 exactly, as phase 1 from θ*₁): the start rate
-    # is then √S₃(θ*₃) instead of the impact's θ̇⁺, and r₃ (a penalty) measures the mismatch.
-    # Integrated forward from θ⁺ instead, an r₃ ≠ 0 would sit at the stop, where
-    # Y ≈ c w² + ψ(θ*₃) r₃ θ̇⁺²
-    # makes T and ∫‖τ‖² dt hypersensitive to it (gradients of 10³ at a feasible point).
-    ph3["y"] = ph3["psi"] * (src3 - ph3["source"])
+    # Y of phase 3 is taken from its rest end (Y(θ*₃) = 0 exactly, as phase 1 from θ*₁;
+    # _phase_block): the start rate is then √S₃(θ*₃) instead of the impact's θ̇⁺, and r₃ (a
+    # penalty) measures the mismatch.  Integrated forward from θ⁺ instead, an r₃ ≠ 0 would sit
+    # at the stop, where Y ≈ c w² + ψ(θ*₃) r₃ θ̇⁺² makes T and ∫‖τ‖² dt hypersensitive to it
+    # (gradients of 10³ at a feasible point).
 
     # Phase 4: [θ*₃, θ_end4], starts at rest; continuity and C¹ with phase 3's end.
     p4 = pts[3].at[:, 0].set(p3[:, -1])
     if c1:
         p4 = p4.at[:, 1].set(p4[:, 0] + slope_end(p3, theta_p, stop3) * (end4 - stop3) / n)
     c4 = _Curve(p4, stop3, end4)
-    ph4 = _phase(params, c4, stop3, end4, 0.0, False, ops, basis["swing"])
+    ph4 = block(3, p4, stop3, end4)
     qm2, dqm2, _ = c4.full(end4)
-    rate_m2 = jnp.sqrt(jnp.maximum(ph4["y"][-1], eps))
+    rate_m2 = jnp.sqrt(jnp.maximum(ph4["y_last"], eps))
     hit2 = impact_fn(params, qm2, dqm2 * rate_m2)
     q_fin, qd_fin = relabel(qm2, hit2.qdot, -1.0)
     rate_final = qd_fin[0]
     curve1_at_start = c1_curve(q_fin[0])[1]
     invariance = qd_fin[1:] - curve1_at_start * rate_final
 
-    curves = (c1_curve, c2, c3, c4)
     phases = (ph1, ph2, ph3, ph4)
-    rests = (stop1, stop1, stop3, stop3)
-    others = (theta0, end2, theta_p, end4)
-    times, y_int_min, samples = [], [], []
+    times = [ph["time"] for ph in phases]
+    y_int_min = [ph["y_min_interior"] for ph in phases]
+    samples = [ph["samples"] for ph in phases]
     work_pos, tau_sq = 0.0, 0.0
-    for k in range(4):
-        ph, curve = phases[k], curves[k]
-        y = jnp.maximum(ph["y"], 0.0)
-        span = jnp.abs(others[k] - rests[k])
-        # Limit of 2|o − e| w / √Y at the stop (w → 0): Y ≈ (−2γ(e)/α(e)) (o − e) w².
-        slope0 = -2.0 * ph["gamma"][0] / ph["alpha"][0] * (others[k] - rests[k])
-        h0 = 2.0 * span / jnp.sqrt(jnp.maximum(slope0, eps))
-        h = jnp.where(w > 0, 2.0 * span * w / jnp.sqrt(jnp.maximum(y, eps)), h0)
-        times.append(cc @ h)
-        y_int_min.append(jnp.min(ph["y"][1:-1]))
-        d_k = PHASE_DIRECTION[k]
-        # θ̇ = 0 at the rest node w = 0 by construction; a safe square root elsewhere (√ at 0 has
-        # an infinite derivative).
-        y = y.at[0].set(0.0)
-        tau, foot, joint, force, dphi = node_samples(params, dict(ph, curve=curve), y, d_k)
-        # Positive work: max(τ_i Φ_i′ d_k, 0) |dθ|; ∫‖τ‖² dt = ∫‖τ‖² |dθ| / √Y.
-        abs_dtheta = jnp.abs(ph["dtheta_dw"])
-        work_pos = work_pos + cc @ (jnp.sum(jnp.maximum(tau * dphi * d_k, 0.0), axis=1) * abs_dtheta)
-        tau_sq = tau_sq + cc @ (jnp.sum(tau**2, axis=1) * h)
-        samples.append(
-            dict(
-                torque=tau,
-                foot_height=foot,
-                joint_height=joint,
-                normal_force=force[:, 1],
-                tangential_force=force[:, 0],
-                friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
-                theta=ph["theta"],
-                y=ph["y"],
-            )
-        )
+    for ph in phases:
+        work_pos = work_pos + ph["work_positive"]
+        tau_sq = tau_sq + ph["torque_squared"]
     stacked = {key: jnp.stack([s[key] for s in samples]) for key in samples[0]}
     step = model.swing_foot(params, qm)[0] + model.swing_foot(params, qm2)[0]
     t_tot = sum(times)

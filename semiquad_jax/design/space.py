@@ -256,8 +256,11 @@ class DesignSpace:
             count=self.count(),
         )
 
-    def cycle(self, gait: Gait, params: RobotParams | None = None, nodes: int = 33) -> dict:
-        """:func:`~semiquad_jax.design.fast.fast_cycle` of a gait of this space, with its rules."""
+    def cycle(
+        self, gait: Gait, params: RobotParams | None = None, nodes: int = 33, local_jacobians: bool = False
+    ) -> dict:
+        """:func:`~semiquad_jax.design.fast.fast_cycle` of a gait of this space, with its rules
+        (`local_jacobians` as there)."""
         from .fast import fast_cycle
 
         return fast_cycle(
@@ -268,6 +271,7 @@ class DesignSpace:
             self.rules.hzd_invariance,
             self.rules.c1_at_stop,
             self.hzd_closing,
+            local_jacobians,
         )
 
     # ------------------------------------------------------------------ transforms
