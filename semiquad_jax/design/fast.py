@@ -339,16 +339,12 @@ def _by_own_jacobian(fn):
 
     def _jvp(primals, tangents):
         zero = lambda t: isinstance(t, SymbolicZero)  # noqa: E731
-        leaves = jax.tree_util.tree_leaves(tangents, is_leaf=zero)
-        dense = [
-            jnp.zeros_like(p) if zero(t) else t
-            for p, t in zip(jax.tree_util.tree_leaves(primals), leaves, strict=True)
-        ]
-        n_fixed = len(jax.tree_util.tree_leaves(primals[:2]))
-        if not all(zero(t) for t in leaves[:n_fixed]):
-            return jax.jvp(
-                fn, primals, jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(primals), dense)
-            )
+
+        def dense(ps, ts):  # symbolic zeros made arrays
+            return jax.tree_util.tree_map(lambda p, t: jnp.zeros_like(p) if zero(t) else t, ps, ts)
+
+        if not all(zero(t) for t in jax.tree_util.tree_leaves(tangents[:2], is_leaf=zero)):
+            return jax.jvp(fn, primals, dense(primals, tangents))
         consts, params, *own = primals
         flat, unravel = ravel_pytree(own)
 
@@ -357,7 +353,7 @@ def _by_own_jacobian(fn):
             return out, out
 
         jac, out = jax.jacfwd(twice, has_aux=True)(flat)
-        t_flat = jnp.concatenate([jnp.ravel(t).astype(flat.dtype) for t in dense[n_fixed:]])
+        t_flat = ravel_pytree(dense(own, list(tangents[2:])))[0].astype(flat.dtype)
         return out, jax.tree_util.tree_map(lambda j: j @ t_flat, jac)
 
     wrapped.defjvp(_jvp, symbolic_zeros=True)
@@ -472,7 +468,7 @@ def fast_cycle(
     """
     params = RobotParams() if params is None else params
     ops = chebyshev_operators(nodes)
-    w, q, cc = ops
+    w = ops[0]
     impact_fn = impact_map(impact)
     n = gait.degree
     basis = node_basis(n, nodes)
