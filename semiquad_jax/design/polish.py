@@ -190,43 +190,45 @@ class SlsqpPolisher:
         return self._result(x, iterations, rec["message"], t0)
 
     def _solve_rows(self, x0, max_iter: int, rows) -> dict:
-        """SLSQP from x0 on the equalities and the inequality rows `rows` (indices; None: all)."""
+        """SLSQP from x0 on the equalities and the inequality rows `rows` (indices; None: all),
+        in the variables scaled by the box (y = x / width)."""
         x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
         fixed = x0[0]
         sel = slice(None) if rows is None else np.asarray(rows)
+        w = self._width[1:]
 
         def full(y):
-            return np.concatenate([[fixed], y])
+            return np.concatenate([[fixed], y * w])
 
         def fun(y):
-            return self._values(full(y))[0], self._jacobians(full(y))[0][1:]
+            return self._values(full(y))[0], self._jacobians(full(y))[0][1:] * w
 
         cons = [
             dict(
                 type="eq",
                 fun=lambda y: self._values(full(y))[1],
-                jac=lambda y: self._jacobians(full(y))[1][:, 1:],
+                jac=lambda y: self._jacobians(full(y))[1][:, 1:] * w,
             ),
             dict(
                 type="ineq",
                 fun=lambda y: -self._values(full(y))[2][sel],
-                jac=lambda y: -self._jacobians(full(y))[2][sel, 1:],
+                jac=lambda y: -self._jacobians(full(y))[2][sel, 1:] * w,
             ),
         ]
-        bounds = list(zip(self.problem.lower[1:], self.problem.upper[1:], strict=True))
+        bounds = list(zip(self.problem.lower[1:] / w, self.problem.upper[1:] / w, strict=True))
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = minimize(
                 fun,
-                x0[1:],
+                x0[1:] / w,
                 jac=True,
                 method="SLSQP",
                 bounds=bounds,
                 constraints=cons,
                 options=dict(maxiter=max_iter, ftol=1e-10),
             )
-        x = full(np.clip(res.x, self.problem.lower[1:], self.problem.upper[1:]))
+        x = np.clip(full(res.x), self.problem.lower, self.problem.upper)
         return self._result(x, int(res.nit), str(res.message), t0)
 
     def _result(self, x, iterations: int, message: str, t0: float) -> dict:
