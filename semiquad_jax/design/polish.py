@@ -200,8 +200,13 @@ class SlsqpPolisher:
         def full(y):
             return np.concatenate([[fixed], y * w])
 
+        # The cost's value and gradient apart: SLSQP's line search asks for values only, and
+        # each gradient here is the whole Jacobian of the rows.
         def fun(y):
-            return self._values(full(y))[0], self._jacobians(full(y))[0][1:] * w
+            return self._values(full(y))[0]
+
+        def grad(y):
+            return self._jacobians(full(y))[0][1:] * w
 
         cons = [
             dict(
@@ -222,7 +227,7 @@ class SlsqpPolisher:
             res = minimize(
                 fun,
                 x0[1:] / w,
-                jac=True,
+                jac=grad,
                 method="SLSQP",
                 bounds=bounds,
                 constraints=cons,
