@@ -77,11 +77,10 @@ class ProblemSpec:
 # (100, 3), (150, 0.5)) kept 69 in 269 s, this one 63 in 183 s (2.9 s of IPOPT a solution
 # instead of 3.9).
 GIVE_UP = ((15, 10.0), (30, 3.0), (50, 0.5))
-# Phase 3's iteration limits: SLSQP's projection needed 4–12 iterations where it succeeded, IPOPT's
-# 43–73 (see StartSolver); a projection that fails runs to its limit: on degree 4, three such
-# starts took 93 s each with 200 iterations for both, 67 s with IPOPT's at 100.
-PROJECTION_ITERATIONS = 50
-RESCUE_ITERATIONS = 100
+# Phase 3's iteration limit: SLSQP's projection, in variables scaled by the box, needed 2–25
+# iterations where it succeeded (105 projections of 128 screened starts of seed 3, median 5, 99th
+# percentile 23); the 4 that failed ran to their limit, at violations of 21–799 (diverged).
+PROJECTION_ITERATIONS = 30
 
 
 class StartSolver:
@@ -95,16 +94,14 @@ class StartSolver:
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
     3. SLSQP to the feasible point on `polish_nodes` nearest to where phase 2 stopped (a
        projection: a handful of iterations, at most `PROJECTION_ITERATIONS`, the cost kept);
-       where that fails, SLSQP from phase 1's point, then IPOPT from it (at most
-       `RESCUE_ITERATIONS`, given up per `GIVE_UP`).
+       where that fails, SLSQP from phase 1's point.
 
     Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
     with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
     time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
-    iterations, 5–8 s, to the same point.  In the four 256-start runs of the README (degrees 3
-    and 4) every projection that succeeded was SLSQP's; IPOPT, tried after SLSQP failed, ran to
-    its 200 iterations on 33 nodes seven times and succeeded never — hence SLSQP from the rows'
-    solution first, and IPOPT last and capped.
+    iterations, 5–8 s, to the same point.  IPOPT on the fine nodes, tried last after both
+    projections had failed, rescued 1 of 9 starts in the 1024-start must-show search for 94 s of
+    worker time, and 0 of 7 for 79 s once the projections ran in scaled variables: no longer tried.
 
     The SLSQP phases see a working set (`ProblemSpec.working_set`, polish.py): the equalities and
     the inequalities within 1.0 of active, rows they violate added as they go.  Measured on the
@@ -136,8 +133,6 @@ class StartSolver:
         self.project = SlsqpPolisher(
             fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS), working_set=ws
         )
-        rescue_iter = min(spec.polish_iter, RESCUE_ITERATIONS)
-        self.rescue = IpoptPolisher(fine, spec.polish_tol, rescue_iter, GIVE_UP, share=self.project)
 
     def __call__(self, x0) -> dict:
         """Record of one start: x (the end point), f, violation, binding, success, phase,
@@ -155,15 +150,11 @@ class StartSolver:
             opt = self.cost.solve(rec["x"], cost=True)
             iterations += opt["iterations"]
             attempts.append((self.project, opt["x"], "the cost phase's end"))
-        attempts += [
-            (self.project, rec["x"], "the rows' solution"),
-            (self.rescue, rec["x"], "the rows' solution"),
-        ]
+        attempts.append((self.project, rec["x"], "the rows' solution"))
         for polisher, start, what in attempts:
             final = polisher.solve(start, nearest=True)
             iterations += final["iterations"]
-            solver = "SLSQP" if polisher is self.project else "IPOPT"
-            final["phase"] = f"nearest feasible point ({fine}, {solver}) to {what}"
+            final["phase"] = f"nearest feasible point ({fine}, SLSQP) to {what}"
             if final["success"]:
                 break
         final["iterations"] = iterations
