@@ -233,6 +233,11 @@ def test_verify_corrects_a_nearly_periodic_member_alone():
     assert list(one["secant_steps_used"]) == list(met["secant_steps_used"])
     np.testing.assert_allclose(one["thetadot0"], met["thetadot0"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(one["T_tot"], met["T_tot"], rtol=1e-10)
+    # The same batches shared between two worker processes: bitwise those of this process, in
+    # the order of the members.
+    two = verify(space, jnp.stack([z, z]), thetadot0=[td + 2e-7, td], chunk=1, workers=2)
+    for key in one:
+        np.testing.assert_array_equal(two[key], one[key], err_msg=key)
 
 
 def test_verify_chunk_must_be_positive():
@@ -243,6 +248,8 @@ def test_verify_chunk_must_be_positive():
     z = space.from_gait(load_gait(DATA / "rigid_medium_deg3.json"))
     with pytest.raises(ValueError, match="`chunk` must be >= 1 or None, got 0"):
         verify(space, z, chunk=0)
+    with pytest.raises(ValueError, match="`workers` must be >= 1, got 0"):
+        verify(space, z, chunk=1, workers=0)
 
 
 @pytest.mark.slow  # the full model's hybrid simulation compiles ~30 s cold

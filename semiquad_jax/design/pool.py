@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ProblemSpec", "solve_starts", "StartSolver"]
+__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,11 +181,12 @@ def exit_with_parent(parent: int, interval: float = 0.5) -> threading.Thread:
     return thread
 
 
-def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
-    global _WORKER
+def _init_process(cache: str | None, parent: int) -> None:
+    """A worker's set-up: it ends with its parent, ignores Ctrl-C, and uses the parent's
+    compilation cache."""
     exit_with_parent(parent)
-    # Ctrl-C reaches the whole process group: the parent decides (solve_starts ends the pool),
-    # a worker does not die half-way through a start on its own.
+    # Ctrl-C reaches the whole process group: the parent decides (its pool is ended), a worker
+    # does not die half-way through a job on its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     import jax
 
@@ -194,7 +195,43 @@ def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
     if cache:
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
+    global _WORKER
+    _init_process(cache, parent)
     _WORKER = spec.solver_class()(spec)
+
+
+def map_in_workers(fn, items, workers: int) -> list:
+    """``fn(item)`` for every item in `workers` spawned processes set up as the solve's
+    (one BLAS thread each, the compilation cache, ended with this process), the results in the
+    order of `items`.  `fn` must be importable (a module-level function) and `items` picklable.
+
+    Raises:
+        ValueError: `workers` < 1.
+    """
+    import jax
+
+    if int(workers) < 1:
+        raise ValueError(f"`workers` must be >= 1, got {workers}")
+    items = list(items)
+    ctx = multiprocessing.get_context("spawn")
+    cache = jax.config.jax_compilation_cache_dir
+    out = [None] * len(items)
+    with ProcessPoolExecutor(
+        min(int(workers), max(1, len(items))), mp_context=ctx, initializer=_init_process,
+        initargs=(cache, os.getpid()),
+    ) as ex:  # fmt: skip
+        with _PlainMain():
+            futures = {ex.submit(fn, item): i for i, item in enumerate(items)}
+        try:
+            for fut in as_completed(futures):
+                out[futures[fut]] = fut.result()
+        except BaseException:
+            _end_pool(ex)
+            raise
+    return out
 
 
 # A worker's linear algebra (IPOPT's MUMPS, numpy's BLAS) on one thread: the workers are the

@@ -482,14 +482,14 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
 VERIFY_CHUNK = 64
 
 
-def _verify_records(space, pol, order, status_names, margins, params, nodes) -> list[dict]:
-    """Stage 4: the simulator of record on every polished start that satisfies its rows, and
-    the margins it measures (:func:`confirmed`)."""
+def _verify_records(space, pol, order, status_names, margins, params, nodes, workers=1) -> list[dict]:
+    """Stage 4: the simulator of record on every polished start that satisfies its rows (in
+    `workers` processes), and the margins it measures (:func:`confirmed`)."""
     ok = [j for j, r in enumerate(pol) if r["success"]]
     if not ok:
         return []
     z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([pol[j]["x"] for j in ok])))
-    met = verify(space, z_ok, params, nodes=nodes, chunk=VERIFY_CHUNK)
+    met = verify(space, z_ok, params, nodes=nodes, chunk=VERIFY_CHUNK, workers=workers)
     skip = ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
     records = []
     for jj, j in enumerate(ok):
@@ -564,7 +564,10 @@ def constrained_design(
     _log(t0, f"solved: {n_ok} of {len(pol)} satisfy every row to {settings.polish_tol:g}")
 
     t3 = time.perf_counter()
-    records = _verify_records(space, pol, order, status_names, margins, params, settings.polish_nodes)
+    workers = settings.workers or os.cpu_count() or 1
+    records = _verify_records(
+        space, pol, order, status_names, margins, params, settings.polish_nodes, workers
+    )
     timings["verify_s"] = time.perf_counter() - t3
     solver = (
         f"IPOPT from screened random starts ({settings.draws} draws a start)"

@@ -7,6 +7,7 @@ ends, verified to be the same cycle)."""
 from __future__ import annotations
 
 import functools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -80,6 +81,7 @@ def verify(
     secant_steps: int = 1,
     thetadot0=None,
     chunk: int | None = None,
+    workers: int = 1,
 ) -> dict:
     """Simulator-of-record metrics of every member (see the module docstring).
 
@@ -96,24 +98,60 @@ def verify(
     is done; on 128 gaits of the must-show search (one core) a verification took 52 ms a gait
     in batches of 128 and 32 ms in batches of 64.
 
+    `workers` (with `chunk`, and more than one batch; a space that pickles): the batches shared
+    among that many spawned processes (:func:`.pool.map_in_workers`), each tracing the simulator
+    once; the same outputs bit for bit.  XLA runs one batch on about 1.2 of the 2 cores: on the
+    666 gaits of the 1024-start must-show search (fresh processes, compilation cache warm, in
+    batches of 64) 40.6 and 43.0 s in this process, 28.5 and 26.9 s in two workers.
+
     Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
     verified gait) and ``secant_steps_used``.
 
     Raises:
-        ValueError: `chunk` < 1.
+        ValueError: `chunk` < 1, or `workers` < 1.
     """
     zs = jnp.atleast_2d(jnp.asarray(zs))
+    if int(workers) < 1:
+        raise ValueError(f"`workers` must be >= 1, got {workers}")
     if chunk is not None:
         if int(chunk) < 1:
             raise ValueError(f"`chunk` must be >= 1 or None, got {chunk}")
         td = None if thetadot0 is None else np.asarray(thetadot0, dtype=float).reshape(-1)
-        parts = [
-            _verify(space, zs[i : i + chunk], params, config, nodes, secant_steps,
-                    None if td is None else td[i : i + chunk], int(chunk))
+        jobs = [
+            (space, np.asarray(zs[i : i + chunk]), params, config, nodes, secant_steps,
+             None if td is None else td[i : i + chunk], int(chunk))
             for i in range(0, zs.shape[0], int(chunk))
         ]  # fmt: skip
+        if int(workers) > 1 and len(jobs) > 1 and _picklable(space):
+            from .pool import map_in_workers
+
+            parts = map_in_workers(_verify_job, jobs, int(workers))
+        else:
+            parts = [_verify(*job) for job in jobs]
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     return _verify(space, zs, params, config, nodes, secant_steps, thetadot0, None)
+
+
+def _picklable(obj) -> bool:
+    import pickle
+
+    try:
+        pickle.dumps(obj)
+    except Exception:  # noqa: BLE001 - any failure: the batches run in this process
+        return False
+    return True
+
+
+# A worker's spaces by description: the jitted batch functions take the space as a static
+# argument (by identity), and every job brings its own unpickled copy.
+_SPACES: dict = {}
+
+
+def _verify_job(job) -> dict:
+    """:func:`_verify` of one batch in a worker (:func:`verify` with `workers`)."""
+    space, *rest = job
+    key = json.dumps(space.describe(), sort_keys=True, default=str)
+    return _verify(_SPACES.setdefault(key, space), jnp.asarray(rest[0]), *rest[1:])
 
 
 def _verify(space, zs, params, config, nodes, secant_steps, thetadot0, pad) -> dict:
