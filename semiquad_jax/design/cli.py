@@ -150,7 +150,7 @@ def register(sub) -> None:
         type=float,
         default=None,
         help="the rows phase (IPOPT) hands its point to the cost phase at the first iterate whose "
-        "largest scaled violation is within this (--method ipopt; default 0.3; 0: only a point "
+        "largest scaled violation is within this (--method ipopt; default 0.6; 0: only a point "
         "that satisfies every row)",
     )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")

@@ -112,8 +112,11 @@ class SearchSettings:
     # starts of seed 1 (the must-show search, one process a setting, side by side): 0.3 brought 68
     # starts through the projection in 98.0 s, 0 (every row first) 64 in 119.2 s; on the 64 of seed 0,
     # 47 in 71.8 s against 43 in 68.0 s; 0.1: 44 in 65.6 s; 1.0: 47 in 111.8 s (projections from
-    # there failed and ran to their limits).
-    rows_handoff: float = 0.3
+    # there failed and ran to their limits).  Once the SLSQP phases ran in scaled variables
+    # (polish.py), 0.6 did better (side by side again): 49 of the 64 of seed 0 in 53.9 s against
+    # 47 in 56.3 s with 0.3; 94 of 128 screened starts of seed 3 in 97.2 s against 92 in 98.6 s;
+    # 1.0 there 94 in 61.8 s against 94 in 55.2 s with 0.6.
+    rows_handoff: float = 0.6
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
