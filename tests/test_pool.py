@@ -104,6 +104,22 @@ def test_two_worker_processes_return_every_record_in_order():
         assert a["success"] == b["success"] == bool(x[1] > 0)
 
 
+def _pid_and_square(v):
+    time.sleep(1.0 if v == 3.0 else 0.0)  # the first item finishes after the others
+    return os.getpid(), v * v
+
+
+def test_map_in_workers_keeps_the_order_of_the_items():
+    """map_in_workers runs its function in other processes (two of them when both get work) and
+    returns the results in the order of the items, whichever finishes first; 0 workers is a
+    clear error."""
+    out = pool.map_in_workers(_pid_and_square, [3.0, -1.0, 2.0, 0.5, 4.0, -2.0], 2)
+    assert [v for _, v in out] == [9.0, 1.0, 4.0, 0.25, 16.0, 4.0]
+    assert os.getpid() not in {p for p, _ in out}
+    with pytest.raises(ValueError, match="`workers` must be >= 1, got 0"):
+        pool.map_in_workers(_pid_and_square, [1.0], 0)
+
+
 class _SleepySolver:
     """A start that takes a minute; each worker writes its pid to $SEMIQUAD_TEST_PIDS/."""
 
