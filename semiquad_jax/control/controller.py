@@ -321,13 +321,16 @@ def build_controller(
         sdp_build=float(res.build_time), sdp_solve=float(res.solve_time), sdp_polish_sweep=more["sdp_polish_sweep"],
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
     )  # fmt: skip
-    summary = _summary(
-        gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
-        params=params, tm=tm, mono=mono, gains=gains, reference=reference, polished=polished,
-        polish_sweeps=polish_sweeps, res=res, grading=grading if spline else 0.0, lmi_samples=lmi_samples,
-        failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
-        seconds=seconds,
-    )  # fmt: skip
+    try:
+        summary = _summary(
+            gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
+            params=params, tm=tm, mono=mono, gains=gains, reference=reference, polished=polished,
+            polish_sweeps=polish_sweeps, res=res, grading=grading if spline else 0.0, lmi_samples=lmi_samples,
+            failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
+            seconds=seconds,
+        )  # fmt: skip
+    except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
+        raise ControllerError(f"gait {gait.name!r}: {err}") from None
     return (
         summary,
         _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary),

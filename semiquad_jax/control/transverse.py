@@ -274,7 +274,11 @@ def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
     )
 
 
-def _phase_solve(field, y0, duration, ts, rtol):
+# Solver steps a phase's transition integration may take.
+TRANSITION_MAX_STEPS = 8192
+
+
+def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True):
     return diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
@@ -284,7 +288,8 @@ def _phase_solve(field, y0, duration, ts, rtol):
         y0=y0,
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
-        max_steps=8192,
+        max_steps=TRANSITION_MAX_STEPS,
+        throw=throw,
     )
 
 
@@ -295,11 +300,20 @@ def interpolate_gain(t, t_grid, gain):
 
 
 def phase_transition(
-    params, curve: PhaseCurve, theta_start, thetadot_start, duration, ts, gain=None, rtol: float = 1e-12
+    params,
+    curve: PhaseCurve,
+    theta_start,
+    thetadot_start,
+    duration,
+    ts,
+    gain=None,
+    rtol: float = 1e-12,
+    throw: bool = True,
 ):
     """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
     nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
-    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`."""
+    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`; with `throw` False, an integration that stops
+    at its step limit leaves the times it did not reach non-finite instead of raising."""
 
     def field(t, y, args):
         theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
@@ -310,7 +324,7 @@ def phase_transition(
         return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
-    ys = _phase_solve(field, y0, duration, ts, rtol).ys
+    ys = _phase_solve(field, y0, duration, ts, rtol, throw).ys
     return ys[:, 0], ys[:, 1], ys[:, 2:].reshape(-1, 9, 9)
 
 
@@ -330,26 +344,31 @@ def _all_jumps(params, config, sol):
 
 @eqx.filter_jit
 def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
-    return phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain)[2][-1]
+    return phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)[2][
+        -1
+    ]
 
 
 def closed_loop_transitions(params, tm: TransverseModel, gains):
-    """Φ_k of ẋ⊥ = (A + B K) x⊥ per phase for gain samples `gains` (4, N, 4, 9) on tm.t."""
+    """Φ_k of ẋ⊥ = (A + B K) x⊥ per phase for gain samples `gains` (4, N, 4, 9) on tm.t.
+
+    Raises:
+        ValueError: a phase's integration stopped at its step limit (names the phase).
+    """
     gains = jnp.asarray(gains)
-    return jnp.stack(
-        [
-            _closed_loop_phase(
-                params,
-                tm.curve(k),
-                tm.theta_start[k],
-                tm.thetadot_start[k],
-                tm.duration[k],
-                tm.t[k],
-                gains[k],
+    phis = []
+    for k in range(4):
+        phi = _closed_loop_phase(
+            params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k], gains[k]
+        )
+        if not bool(jnp.all(jnp.isfinite(phi))):
+            raise ValueError(
+                f"phase {k + 1}: the closed-loop transition matrix did not reach the phase's end "
+                f"within {TRANSITION_MAX_STEPS} solver steps (the gain makes the linear closed loop "
+                "too stiff to integrate)"
             )
-            for k in range(4)
-        ]
-    )
+        phis.append(phi)
+    return jnp.stack(phis)
 
 
 def linearise_orbit(
