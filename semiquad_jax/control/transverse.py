@@ -344,9 +344,8 @@ def _all_jumps(params, config, sol):
 
 @eqx.filter_jit
 def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
-    return phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)[2][
-        -1
-    ]
+    _, _, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)
+    return phi[-1]
 
 
 def closed_loop_transitions(params, tm: TransverseModel, gains):
