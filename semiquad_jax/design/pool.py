@@ -211,27 +211,38 @@ def map_in_workers(fn, items, workers: int) -> list:
     Raises:
         ValueError: `workers` < 1.
     """
-    import jax
-
     if int(workers) < 1:
         raise ValueError(f"`workers` must be >= 1, got {workers}")
     items = list(items)
-    ctx = multiprocessing.get_context("spawn")
-    cache = jax.config.jax_compilation_cache_dir
     out = [None] * len(items)
+
+    def keep(i, result):
+        out[i] = result
+
+    jobs = [(fn, (item,)) for item in items]
+    _run_in_pool(min(int(workers), max(1, len(items))), _init_process, (), jobs, keep)
+    return out
+
+
+def _run_in_pool(workers: int, initializer, initargs: tuple, jobs, on_result) -> None:
+    """Every job ``(fn, args)`` in `workers` spawned processes set up by ``initializer(*initargs,
+    cache, parent)`` (the compilation cache of this process, its pid); ``on_result(j, fn(*args))``
+    here as each job j finishes.  On an error or Ctrl-C the workers are ended at once."""
+    import jax
+
+    cache = jax.config.jax_compilation_cache_dir
+    ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(
-        min(int(workers), max(1, len(items))), mp_context=ctx, initializer=_init_process,
-        initargs=(cache, os.getpid()),
-    ) as ex:  # fmt: skip
-        with _PlainMain():
-            futures = {ex.submit(fn, item): i for i, item in enumerate(items)}
+        workers, mp_context=ctx, initializer=initializer, initargs=(*initargs, cache, os.getpid())
+    ) as ex:
+        with _PlainMain():  # the workers are spawned by these submits
+            futures = {ex.submit(fn, *args): j for j, (fn, args) in enumerate(jobs)}
         try:
             for fut in as_completed(futures):
-                out[futures[fut]] = fut.result()
-        except BaseException:
+                on_result(futures[fut], fut.result())
+        except BaseException:  # Ctrl-C or an error: end the workers now, not after every job
             _end_pool(ex)
             raise
-    return out
 
 
 # A worker's linear algebra (IPOPT's MUMPS, numpy's BLAS) on one thread: the workers are the
@@ -344,21 +355,8 @@ def solve_starts(
         for i in todo:
             finish(i, solver(xs[i]))
     elif todo:
-        import jax
-
-        cache = jax.config.jax_compilation_cache_dir
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_init_worker, initargs=(spec, cache, os.getpid())
-        ) as ex:
-            with _PlainMain():  # the workers are spawned by these submits
-                futures = [ex.submit(_solve_one, i, xs[i]) for i in todo]
-            try:
-                for fut in as_completed(futures):
-                    finish(*fut.result())
-            except BaseException:  # Ctrl-C or an error: end the workers now, not after every start
-                _end_pool(ex)
-                raise
+        jobs = [(_solve_one, (i, xs[i])) for i in todo]
+        _run_in_pool(workers, _init_worker, (spec,), jobs, lambda _, out: finish(*out))
     return [results[i] for i in range(k)]
 
 
