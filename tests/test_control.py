@@ -250,6 +250,20 @@ def test_closed_loop_survives_where_open_loop_falls(setup, reference):
     assert closed["max_abs_torque"] <= 40.0 + 1e-9
 
 
+def test_a_transition_stopped_at_its_step_limit_names_the_phase(setup, reference, monkeypatch):
+    """With a step limit far too small to reach a phase's end, the open-loop linearisation and
+    the closed-loop transitions raise a ValueError naming phase 1 (the controller's one-line
+    error), not an EquinoxRuntimeError from inside the jitted integration."""
+    params, config, sol, tm = setup
+    monkeypatch.setattr(tr, "TRANSITION_MAX_STEPS", 3)  # dtmax alone needs 16 steps a phase
+    # Sample counts of their own: new traces, which read the patched limit.
+    with pytest.raises(ValueError, match="phase 1: the open-loop transverse linearisation did not reach"):
+        tr.linearise_orbit(sol, params, config, samples=5)
+    coarse = dataclasses.replace(tm, t=tm.t[:, ::8])
+    with pytest.raises(ValueError, match="phase 1: the closed-loop transition matrix did not reach"):
+        tr.closed_loop_transitions(params, coarse, np.asarray(reference.gain)[:, ::8])
+
+
 def test_constant_gain_catches_the_place_poles_warning():
     """scipy's place_poles warns when its robustness iteration stops early (it does on this random
     9-state, 4-input system); the warning is caught and reported, the poles checked independently."""

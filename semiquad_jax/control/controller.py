@@ -271,7 +271,10 @@ def build_controller(
     gait, res_abs, sol = nominal_orbit(gait, params, config, log)
     seconds["polish"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tm = tr.linearise_orbit(sol, params, config, samples=samples)
+    try:
+        tm = tr.linearise_orbit(sol, params, config, samples=samples)
+    except ValueError as err:  # names the phase whose transition could not be integrated
+        raise ControllerError(f"gait {gait.name!r}: {err}") from None
     mono = tr.monodromy(tm.jumps, tm.transitions)
     seconds["linearise"] = time.perf_counter() - t0
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")

@@ -331,7 +331,9 @@ def phase_transition(
 @eqx.filter_jit
 def _phase_linearisation(params, curve, theta_start, thetadot_start, duration, samples: int):
     ts = jnp.linspace(0.0, duration, samples)
-    theta, thetadot, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts)
+    theta, thetadot, phi = phase_transition(
+        params, curve, theta_start, thetadot_start, duration, ts, throw=False
+    )
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
     slope = jax.vmap(lambda th, thd: _speed_slope(params, curve, th, thd**2))(theta, thetadot)
     return ts, theta, thetadot, slope, a, b, phi[-1]
@@ -382,6 +384,10 @@ def linearise_orbit(
         sol: nominal reduced solution (its effective curves and timing).
         params, config: robot parameters and the impact mode the switches use.
         samples: sample times per phase (≥ 4) for A, B and the gain schedules.
+
+    Raises:
+        ValueError: `sol` is not a completed cycle, `samples` < 4, or a phase's open-loop
+            transition could not be integrated to its end within the step limit (names the phase).
     """
     params = RobotParams() if params is None else params
     config = SimConfig() if config is None else config
@@ -396,6 +402,13 @@ def linearise_orbit(
         )
         for k in range(4)
     ]
+    for k, (_, *values) in enumerate(per_phase):
+        if not all(bool(jnp.all(jnp.isfinite(v))) for v in values):
+            raise ValueError(
+                f"phase {k + 1}: the open-loop transverse linearisation did not reach the phase's "
+                f"end within {TRANSITION_MAX_STEPS} solver steps (its linear dynamics too stiff to "
+                "integrate along this cycle)"
+            )
     stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
     return TransverseModel(
         t=stack[0],
