@@ -240,7 +240,7 @@ def test_verify_corrects_a_nearly_periodic_member_alone():
         np.testing.assert_array_equal(two[key], one[key], err_msg=key)
 
 
-def test_verify_chunk_must_be_positive():
+def test_verify_arguments_are_checked():
     from semiquad_jax.design.space import DesignSpace
     from semiquad_jax.design.verify import verify
 
@@ -250,6 +250,9 @@ def test_verify_chunk_must_be_positive():
         verify(space, z, chunk=0)
     with pytest.raises(ValueError, match="`workers` must be >= 1, got 0"):
         verify(space, z, chunk=1, workers=0)
+    for chunk in (None, 4):  # no members: a clear error, not an IndexError from the batching
+        with pytest.raises(ValueError, match="`zs` must hold at least one member, got none"):
+            verify(space, jnp.zeros((0, z.shape[-1])), chunk=chunk)
 
 
 @pytest.mark.slow  # the full model's hybrid simulation compiles ~30 s cold

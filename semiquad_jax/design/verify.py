@@ -108,9 +108,11 @@ def verify(
     verified gait) and ``secant_steps_used``.
 
     Raises:
-        ValueError: `chunk` < 1, or `workers` < 1.
+        ValueError: no members, `chunk` < 1, or `workers` < 1.
     """
     zs = jnp.atleast_2d(jnp.asarray(zs))
+    if zs.shape[0] == 0:
+        raise ValueError("`zs` must hold at least one member, got none")
     if int(workers) < 1:
         raise ValueError(f"`workers` must be >= 1, got {workers}")
     if chunk is not None:
