@@ -99,7 +99,12 @@ class StartSolver:
     Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
     with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
     time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
-    iterations, 5–8 s, to the same point.  IPOPT on the fine nodes, tried last after both
+    iterations, 5–8 s, to the same point.  Phase 2 is also the cheap way to the fine rows: on
+    96 starts of seed 0 after the feasibility phase (69 through phase 1; scaled SLSQP, hand-off
+    0.6, two processes side by side), the projection straight from phase 1's point brought 61
+    through in 78.4 s, against 65 in 26.0 s of phase 2 and 11.7 s of projection; and phase 1's
+    cost ranks the starts' end costs poorly (correlation 0.35, the best gait 31st of 69), so
+    phase 2 runs on every start.  IPOPT on the fine nodes, tried last after both
     projections had failed, rescued 1 of 9 starts in the 1024-start must-show search for 94 s of
     worker time, and 0 of 7 for 79 s once the projections ran in scaled variables: no longer tried.
 
