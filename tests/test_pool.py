@@ -104,6 +104,13 @@ def test_two_worker_processes_return_every_record_in_order():
         assert a["success"] == b["success"] == bool(x[1] > 0)
 
 
+def test_worker_count_defaults_to_the_cpus_and_checks_its_argument():
+    assert pool.worker_count(None) == (os.cpu_count() or 1)
+    assert pool.worker_count(3) == 3
+    with pytest.raises(ValueError, match=re.escape("`workers` must be >= 1, got 0")):
+        pool.worker_count(0)
+
+
 def _pid_and_square(v):
     time.sleep(1.0 if v == 3.0 else 0.0)  # the first item finishes after the others
     return os.getpid(), v * v

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers"]
+__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers", "worker_count"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,6 +202,19 @@ def _init_process(cache: str | None, parent: int) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def worker_count(workers: int | None = None) -> int:
+    """The number of worker processes: `workers`, or the CPU count where None.
+
+    Raises:
+        ValueError: `workers` < 1.
+    """
+    if workers is None:
+        return os.cpu_count() or 1
+    if int(workers) < 1:
+        raise ValueError(f"`workers` must be >= 1, got {workers}")
+    return int(workers)
+
+
 def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
     global _WORKER
     _init_process(cache, parent)
@@ -324,11 +337,7 @@ def solve_starts(
     """
     xs = np.atleast_2d(np.asarray(xs, dtype=float))
     k = xs.shape[0]
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if int(workers) < 1:
-        raise ValueError(f"`workers` must be >= 1, got {workers}")
-    workers = max(1, min(int(workers), k))
+    workers = max(1, min(worker_count(workers), k))
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     results: dict[int, dict] = {}
     path = Path(checkpoint) if checkpoint is not None else None

@@ -567,7 +567,9 @@ def constrained_design(
     _log(t0, f"solved: {n_ok} of {len(pol)} satisfy every row to {settings.polish_tol:g}")
 
     t3 = time.perf_counter()
-    workers = settings.workers or os.cpu_count() or 1
+    from .pool import worker_count
+
+    workers = worker_count(settings.workers)
     records = _verify_records(
         space, pol, order, status_names, margins, params, settings.polish_nodes, workers
     )
