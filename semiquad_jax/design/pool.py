@@ -99,12 +99,13 @@ class StartSolver:
     Measured on 12 starts (degree 3, d = 0.0636 m, the must-show margins; one thread): phase 2
     with 30 iterations ends at a lower cost than IPOPT's 30 (e.g. 0.99 against 1.31) in half the
     time, and the projection takes 4–12 SLSQP iterations, 0.1–0.3 s, where IPOPT took 43–73
-    iterations, 5–8 s, to the same point.  Phase 2 is also the cheap way to the fine rows: on
-    96 starts of seed 0 after the feasibility phase (69 through phase 1; scaled SLSQP, hand-off
-    0.6, two processes side by side), the projection straight from phase 1's point brought 61
-    through in 78.4 s, against 65 in 26.0 s of phase 2 and 11.7 s of projection; and phase 1's
-    cost ranks the starts' end costs poorly (correlation 0.35, the best gait 31st of 69), so
-    phase 2 runs on every start.  IPOPT on the fine nodes, tried last after both
+    iterations, 5–8 s, to the same point.  On 96 starts of seed 0 after the feasibility phase
+    (``benchmarks/start_phases.py --starts 96 --offset 100``, two workers): 69 through phase 1
+    (35.3 s; 24.0 s more on the 27 that failed); the projection straight from phase 1's point
+    brought 61 through in 15.9 s, phases 2 and 3 brought 65 in 28.1 + 11.7 s; phase 1's cost
+    ranks the end costs poorly (correlation 0.35, the best end cost 30th of 65 by it), so phase
+    2 runs on every start (`cost_iterations` 0 leaves it out: cheaper, fewer gaits, none of them
+    optimised).  IPOPT on the fine nodes, tried last after both
     projections had failed, rescued 1 of 9 starts in the 1024-start must-show search for 94 s of
     worker time, and 0 of 7 for 79 s once the projections ran in scaled variables: no longer tried.
 
