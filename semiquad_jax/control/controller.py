@@ -324,16 +324,17 @@ def build_controller(
         sdp_build=float(res.build_time), sdp_solve=float(res.solve_time), sdp_polish_sweep=more["sdp_polish_sweep"],
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
     )  # fmt: skip
-    try:
-        summary = _summary(
-            gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
-            params=params, tm=tm, mono=mono, gains=gains, reference=reference, polished=polished,
-            polish_sweeps=polish_sweeps, res=res, grading=grading if spline else 0.0, lmi_samples=lmi_samples,
-            failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
-            seconds=seconds,
-        )  # fmt: skip
+    try:  # once a gain
+        closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
     except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
+    summary = _summary(
+        gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
+        params=params, tm=tm, mono=mono, gains=gains, closed=closed, reference=reference, polished=polished,
+        polish_sweeps=polish_sweeps, res=res, grading=grading if spline else 0.0, lmi_samples=lmi_samples,
+        failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
+        seconds=seconds,
+    )  # fmt: skip
     return (
         summary,
         _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary),
@@ -344,14 +345,15 @@ def build_controller(
 
 
 def _summary(
-    *, gait, impact, theta_dot_input, res_abs, samples, params, tm, mono, gains, reference, polished,
-    polish_sweeps, res, grading, lmi_samples, failures, constant_info, check, dense_factor, seconds,
+    *, gait, impact, theta_dot_input, res_abs, samples, params, tm, mono, gains, closed, reference,
+    polished, polish_sweeps, res, grading, lmi_samples, failures, constant_info, check, dense_factor,
+    seconds,
 ) -> dict:  # fmt: skip
-    """Stage 7: the JSON-able summary (spectral radii and multipliers of every gain, the SDP's
-    statistics, the dense check, the seconds of each stage)."""
+    """Stage 7: the JSON-able summary (spectral radii and multipliers of every gain from its
+    closed-loop monodromy `closed`, the SDP's statistics, the dense check, the seconds of each
+    stage)."""
     from . import transverse as tr
 
-    closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}  # once a gain
     rho = {name: tr.spectral_radius(m) for name, m in closed.items()}
     mults = tr.multipliers(mono)
     return {

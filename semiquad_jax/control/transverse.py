@@ -350,6 +350,16 @@ def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts,
     return phi[-1]
 
 
+def _check_reached_end(k: int, arrays, what: str, why: str) -> None:
+    """Raise a ValueError naming phase k+1 where a transition integration run with ``throw=False``
+    stopped at its step limit (`arrays`, computed from it, are then not all finite)."""
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in arrays):
+        raise ValueError(
+            f"phase {k + 1}: {what} did not reach the phase's end within {TRANSITION_MAX_STEPS} "
+            f"solver steps ({why})"
+        )
+
+
 def closed_loop_transitions(params, tm: TransverseModel, gains):
     """Φ_k of ẋ⊥ = (A + B K) x⊥ per phase for gain samples `gains` (4, N, 4, 9) on tm.t.
 
@@ -362,12 +372,12 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
         phi = _closed_loop_phase(
             params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k], gains[k]
         )
-        if not bool(jnp.all(jnp.isfinite(phi))):
-            raise ValueError(
-                f"phase {k + 1}: the closed-loop transition matrix did not reach the phase's end "
-                f"within {TRANSITION_MAX_STEPS} solver steps (the gain makes the linear closed loop "
-                "too stiff to integrate)"
-            )
+        _check_reached_end(
+            k,
+            [phi],
+            "the closed-loop transition matrix",
+            "the gain makes the linear closed loop too stiff to integrate",
+        )
         phis.append(phi)
     return jnp.stack(phis)
 
@@ -403,12 +413,12 @@ def linearise_orbit(
         for k in range(4)
     ]
     for k, (_, *values) in enumerate(per_phase):
-        if not all(bool(jnp.all(jnp.isfinite(v))) for v in values):
-            raise ValueError(
-                f"phase {k + 1}: the open-loop transverse linearisation did not reach the phase's "
-                f"end within {TRANSITION_MAX_STEPS} solver steps (its linear dynamics too stiff to "
-                "integrate along this cycle)"
-            )
+        _check_reached_end(
+            k,
+            values,
+            "the open-loop transverse linearisation",
+            "its linear dynamics too stiff to integrate along this cycle",
+        )
     stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
     return TransverseModel(
         t=stack[0],
