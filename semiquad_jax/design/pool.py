@@ -230,8 +230,7 @@ def map_in_workers(fn, items, workers: int) -> list:
     Raises:
         ValueError: `workers` < 1.
     """
-    if int(workers) < 1:
-        raise ValueError(f"`workers` must be >= 1, got {workers}")
+    workers = worker_count(workers)
     items = list(items)
     out = [None] * len(items)
 
@@ -239,7 +238,7 @@ def map_in_workers(fn, items, workers: int) -> list:
         out[i] = result
 
     jobs = [(fn, (item,)) for item in items]
-    _run_in_pool(min(int(workers), max(1, len(items))), _init_process, (), jobs, keep)
+    _run_in_pool(min(workers, max(1, len(items))), _init_process, (), jobs, keep)
     return out
 
 
