@@ -92,8 +92,6 @@ def summarise(recs: list[dict]) -> dict:
 
 
 def main(argv=None) -> int:
-    import dataclasses
-
     import jax
 
     import semiquad_jax  # noqa: F401  (float64)
@@ -119,12 +117,7 @@ def main(argv=None) -> int:
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.offset + a.starts)[a.offset :]
     xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)
     xs, _ = search._feasibility_phase(problem, xs, settings.feasibility_iterations)
-    spec = pool.ProblemSpec(
-        3, 0.0636, "rigid", "energy", dataclasses.asdict(margins), True, settings.ipopt_nodes,
-        settings.polish_nodes, search.ROWS_TOL, settings.polish_tol, settings.ipopt_iterations,
-        settings.polish_iterations, solver="start_phases:PhaseTimer",
-        cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
-    )  # fmt: skip
+    spec = search.problem_spec(space, "energy", margins, None, settings, solver="start_phases:PhaseTimer")
     t0 = time.perf_counter()
     recs = pool.solve_starts(spec, xs, a.workers)
     report = dict(command=" ".join(sys.argv), seed=a.seed, offset=a.offset, workers=pool.worker_count(a.workers),

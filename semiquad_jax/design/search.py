@@ -434,12 +434,32 @@ def _feasibility_phase(problem, xs, iterations: int):
     return x, viol
 
 
+def problem_spec(space, kind, imposed: Margins, params, settings: SearchSettings, solver: str | None = None):
+    """The :class:`.pool.ProblemSpec` of the IPOPT method's per-start solve: the space, the cost,
+    the imposed margins (:func:`tightened`) and the settings' node sets and limits; `solver` a
+    per-start solver other than :class:`.pool.StartSolver` ("module:name")."""
+    from .pool import ProblemSpec
+
+    spec = ProblemSpec(
+        space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
+        kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
+        settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
+        cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
+    )  # fmt: skip
+    if solver is not None:
+        spec = dataclasses.replace(spec, solver=solver)
+    if spec.space().describe() != space.describe():
+        # A space the workers cannot rebuild from the spec: solved in this process (solve_starts).
+        spec = dataclasses.replace(spec, space_object=space)
+    return spec
+
+
 def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
     """Stages 1–3 of the IPOPT method: screened random starts (:func:`screened_starts`), a few
     batched Levenberg–Marquardt steps on all of them (:func:`_feasibility_phase`), then every
     start by IPOPT, rows then cost (:func:`.pool.solve_starts`, worker processes).
     Returns what :func:`_solve_al` does."""
-    from .pool import ProblemSpec, solve_starts
+    from .pool import solve_starts
 
     imposed = tightened(margins)
     coarse = make_constraints(space, kind, True, imposed, params, settings.ipopt_nodes)
@@ -458,15 +478,7 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
             f"{settings.feasibility_iterations} batched Levenberg–Marquardt steps on every start: median "
             f"largest violation {np.median(score):.3g}",
         )
-    spec = ProblemSpec(
-        space.degree, space.step_length if space.free_configuration else space.step_name, space.impact,
-        kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
-        settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
-        cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
-    )  # fmt: skip
-    if spec.space().describe() != space.describe():
-        # A space the workers cannot rebuild from the spec: solved in this process (solve_starts).
-        spec = dataclasses.replace(spec, space_object=space)
+    spec = problem_spec(space, kind, imposed, params, settings)
     t1 = time.perf_counter()
     pol = solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, lambda m: _log(t0, m))
     timings["solve_s"] = time.perf_counter() - t1
