@@ -30,6 +30,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from semiquad_jax.design.interior import BACKTRACKS  # noqa: E402
 from semiquad_jax.design.pool import StartSolver  # noqa: E402
 
 
@@ -44,11 +45,15 @@ class PhaseTimer(StartSolver):
             polisher._values(mid)
             polisher._jacobians(mid)
             polisher._reset()
+        if self.interior is not None:  # its line search's batched values (interior.py)
+            mid = 0.5 * (self.rows.problem.lower + self.rows.problem.upper)
+            self.interior._batch_values(np.stack([mid] * (BACKTRACKS - 1)))
 
     def __call__(self, x0) -> dict:
         t0 = time.perf_counter()
-        rows = self.rows.solve(np.asarray(x0, dtype=float), cost=False)
+        rows = self.rows_phase(np.asarray(x0, dtype=float))
         rec = dict(rows_ok=rows["success"], rows_f=rows["f"], rows_iterations=rows["iterations"],
+                   rows_solver=rows["rows_solver"],
                    rows_s=time.perf_counter() - t0, x=rows["x"], success=False)  # fmt: skip
         if not rows["success"]:
             return rec
@@ -72,6 +77,7 @@ def summarise(recs: list[dict]) -> dict:
     out = dict(
         starts=len(recs),
         rows_ok=len(on),
+        rows_by_interior_point=sum(r.get("rows_solver") == "interior point" for r in on),
         rows_s=total("rows_s", recs),
         rows_s_failed=total("rows_s", [r for r in recs if not r["rows_ok"]]),
         direct_projection=dict(ok=sum(r["direct_ok"] for r in on), s=total("direct_s", on)),
@@ -104,6 +110,7 @@ def main(argv=None) -> int:
     ap.add_argument("--offset", type=int, default=0, help="the first start timed (of the seed's starts)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None, help="processes (default: the CPU count)")
+    ap.add_argument("--ipopt-only", action="store_true", help="the rows phase by IPOPT alone")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     if a.starts < 1 or a.offset < 0:
@@ -112,7 +119,7 @@ def main(argv=None) -> int:
         ap.error(f"--workers must be >= 1, got {a.workers}")
     space = DesignSpace(3, 0.0636, "rigid")
     margins = search.tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
-    settings = search.SearchSettings()
+    settings = search.SearchSettings(interior_first=not a.ipopt_only)
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.offset + a.starts)[a.offset :]
     xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)

@@ -153,6 +153,11 @@ def register(sub) -> None:
         "largest scaled violation is within this (--method ipopt; default 0.6; 0: only a point "
         "that satisfies every row)",
     )
+    p.add_argument(
+        "--ipopt-only",
+        action="store_true",
+        help="the rows phase by IPOPT alone, not the dense interior point first (--method ipopt)",
+    )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
     p.add_argument("--seed", type=int, default=0)
@@ -289,6 +294,8 @@ def _cmd_constrained(args, space, margins) -> int:
         if not 0.0 <= args.rows_handoff <= 1.0:
             raise CliError(f"--rows-handoff must be in [0, 1], got {args.rows_handoff}")
         given["rows_handoff"] = args.rows_handoff
+    if args.ipopt_only:
+        given["interior_first"] = False
     if args.draws is not None:
         given["draws"] = args.draws
     if args.steps is not None:

@@ -54,6 +54,7 @@ class ProblemSpec:
     cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
     handoff: float = 0.0  # the rows phase is done within this violation (SearchSettings.rows_handoff)
     working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
+    interior_first: bool = True  # the rows phase tries interior.py's solver before IPOPT
 
     def solver_class(self):
         """The class named by `solver` (imported here, or in a worker)."""
@@ -86,9 +87,12 @@ PROJECTION_ITERATIONS = 30
 class StartSolver:
     """The phases of one start (built once per process):
 
-    1. IPOPT on the rows alone on `nodes` (a feasibility problem; its filter line search copes
-       with starts far from feasible; hopeless ones are given up per `GIVE_UP`), done at its
-       first iterate within `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`);
+    1. the rows alone on `nodes` (a feasibility problem), done at the first iterate within
+       `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`): the dense interior point
+       of interior.py first (`ProblemSpec.interior_first`; a few ms an iteration, given up early
+       per its own schedule), then, where that failed, IPOPT from the same start (its filter line
+       search, restoration phase and watchdog get through from more starts; ~30 ms an
+       iteration; hopeless starts given up per `GIVE_UP`);
     2. SLSQP on rows and cost on `nodes` from there, at most `cost_iterations` (an active-set
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
@@ -121,6 +125,9 @@ class StartSolver:
 
     def __init__(self, spec: ProblemSpec):
         from .constraints import Margins, make_constraints
+        from .interior import GIVE_UP as INTERIOR_GIVE_UP
+        from .interior import ITERATIONS as INTERIOR_ITERATIONS
+        from .interior import InteriorPointPolisher
         from .polish import IpoptPolisher, SlsqpPolisher
 
         self.spec = spec
@@ -132,6 +139,12 @@ class StartSolver:
         self.rows = IpoptPolisher(
             coarse, spec.tol, spec.max_iter, GIVE_UP, accept=max(spec.tol, spec.handoff)
         )
+        self.interior = None
+        if spec.interior_first:
+            self.interior = InteriorPointPolisher(
+                coarse, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=self.rows,
+                accept=max(spec.tol, spec.handoff),
+            )  # fmt: skip
         ws = spec.working_set
         self.cost = SlsqpPolisher(
             coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows, working_set=ws
@@ -144,7 +157,7 @@ class StartSolver:
         """Record of one start: x (the end point), f, violation, binding, success, phase,
         iterations, message, wall_s (all phases)."""
         t0 = time.perf_counter()
-        rec = self.rows.solve(np.asarray(x0, dtype=float), cost=False)
+        rec = self.rows_phase(np.asarray(x0, dtype=float))
         if not rec["success"]:
             rec["phase"] = f"rows ({self.spec.nodes} nodes)"
             rec["wall_s"] = time.perf_counter() - t0
@@ -166,6 +179,21 @@ class StartSolver:
         final["iterations"] = iterations
         final["wall_s"] = time.perf_counter() - t0
         return final
+
+    def rows_phase(self, x0) -> dict:
+        """Phase 1 from x0: the interior point (`interior_first`), then IPOPT from x0 where it
+        failed; the record's ``rows_solver`` names the one that reached the rows (or "none")."""
+        iterations = 0
+        if self.interior is not None:
+            rec = self.interior.solve(x0, cost=False)
+            if rec["success"]:
+                rec["rows_solver"] = "interior point"
+                return rec
+            iterations = rec["iterations"]
+        rec = self.rows.solve(x0, cost=False)
+        rec["iterations"] += iterations
+        rec["rows_solver"] = "IPOPT" if rec["success"] else "none"
+        return rec
 
 
 _WORKER: StartSolver | None = None

@@ -7,7 +7,8 @@ Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
    ``feasibility_iterations`` batched Levenberg–Marquardt steps on the rows from each
    (:mod:`.feasibility`, all starts at once);
 2. **solve** (:class:`.pool.StartSolver` on every start, in worker processes, a checkpoint line
-   per start): IPOPT on the rows alone on ``ipopt_nodes`` nodes (hopeless starts given up
+   per start): the rows alone on ``ipopt_nodes`` nodes (the dense interior point of
+   :mod:`.interior`, then IPOPT from the same start where it fails; hopeless starts given up
    early), SLSQP on rows and cost there for a few iterations, then SLSQP to the nearest point
    that satisfies the rows on ``polish_nodes``.
 
@@ -117,6 +118,10 @@ class SearchSettings:
     # 47 in 56.3 s with 0.3; 94 of 128 screened starts of seed 3 in 97.2 s against 92 in 98.6 s;
     # 1.0 there 94 in 61.8 s against 94 in 55.2 s with 0.6.
     rows_handoff: float = 0.6
+    # The rows phase tries the dense interior point of interior.py first, IPOPT from the same
+    # start where it fails (False: IPOPT alone).  On 96 screened starts (seed 0, one process each,
+    # side by side) the two reached the rows from 79 in 51.7 s, IPOPT alone from 72 in 63.4 s.
+    interior_first: bool = True
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
@@ -445,6 +450,7 @@ def problem_spec(space, kind, imposed: Margins, params, settings: SearchSettings
         kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
         cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
+        interior_first=settings.interior_first,
     )  # fmt: skip
     if solver is not None:
         spec = dataclasses.replace(spec, solver=solver)

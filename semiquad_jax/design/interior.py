@@ -1,0 +1,242 @@
+"""A dense primal-dual interior point for the rows phase: few variables, many rows.
+
+The rows phase of the search (:class:`.pool.StartSolver`) asks for a point that satisfies the
+scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~.constraints.ConstrainedProblem` inside its box, from
+a start far from it (largest violation ~1–30).  IPOPT does that reliably, but spends ~23 ms an
+iteration inside itself (MUMPS on a 1137-row KKT matrix, 35 variables and 1102 rows on 17 nodes),
+where the rows and their Jacobian cost ~3.5 ms.  With so few variables the Newton system condenses
+to a dense (n + p) × (n + p) one (p equalities), which numpy solves in microseconds.
+
+The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility problem needs:
+
+* variables y = x[1:] / width (x[0] = θ̇0 fixed, as in the other polishers), the box as
+  log-barrier bounds, a slack s ≥ 0 per inequality (g + s = 0), barrier parameter μ fixed at
+  :data:`MU` (a rows-only solve stops at its first iterate within `accept`, long before μ would
+  fall; IPOPT's runs here kept μ = 0.1 throughout);
+* the Hessian of the Lagrangian taken as a proximal term δ·I, δ ≥ :data:`PROXIMAL` (IPOPT with a zero Hessian
+  reached the rows from 71 of 96 starts against 72 with its limited-memory one): the primal-dual
+  barrier terms alone give the condensed matrix Σ_y + δI + J_gᵀ Σ_s J_g, positive definite;
+* the fraction-to-the-boundary rule (τ = 0.99) and IPOPT's filter line search on
+  (θ = ‖h‖₁ + ‖g + s‖₁, the barrier function), at most :data:`BACKTRACKS` halvings;
+* where no step is accepted, a cheap restoration: the slacks of violated rows raised to −g (the
+  residual g + s of those rows is then 0), the filter cleared and δ raised tenfold (a shorter,
+  more gradient-like step; it falls back tenfold after each accepted step).
+
+It has no second-order correction, no watchdog and no restoration phase of its own, so it fails
+from starts that IPOPT gets through; :class:`.pool.StartSolver` therefore runs it first, with an
+early give-up schedule (:data:`GIVE_UP`), and IPOPT from the same start where it fails.  Measured
+on 96 screened starts of seed 0 (the must-show search, starts 24–119, one process each, side by
+side): the two together reached the rows from 79 starts in 52.6 s (57 of them by this solver,
+15.5 s of it here), IPOPT alone from 72 in 63.4 s.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .polish import SlsqpPolisher, _clean, _largest_violation
+
+__all__ = ["InteriorPointPolisher", "GIVE_UP", "ITERATIONS"]
+
+MU = 0.1  # the barrier parameter (IPOPT's initial one)
+TAU = 0.99  # fraction to the boundary
+BOUND_PUSH = 0.01  # the start moved this far inside the box (relative), as IPOPT's bound_push
+SLACK_FLOOR = 0.01  # the slacks' smallest start value (IPOPT's bound_push on the slacks)
+BACKTRACKS = 10  # halvings of the step per line search before a restoration
+# The filter's constants (IPOPT's names and defaults).
+GAMMA_THETA, GAMMA_PHI, ETA_PHI, S_THETA, S_PHI = 1e-5, 1e-8, 1e-8, 1.1, 2.3
+KAPPA_SIGMA = 1e10  # bound multipliers kept within this factor of μ / slack
+PROX_MAX = 1e4  # the restoration's largest proximal term δ
+# δ's floor (variables in box widths).  On 96 screened starts (seed 0, starts 24–119, 60
+# iterations, no give-up) 0, 0.01, 0.1 and 1 reached the rows from 69, 70, 69 and 66; without
+# it the tiny problem of the tests creeps linearly (no curvature along its circle).
+PROXIMAL = 0.1
+# Its iteration limit and give-up schedule as the first try of StartSolver.  From its histories
+# on the 96 starts above (60 iterations, no schedule: 69 reached the rows in 16.6 s, their
+# iterations 1–60, median 14; the failures plateau, most near 1.05): this schedule keeps 66 of
+# the 69 for 12.6 s; ((10, 10), (20, 3), (30, 1)) within 40 iterations kept 58 for 9.7 s, each
+# start passed on costing IPOPT ~1 s.
+ITERATIONS = 60
+GIVE_UP = ((15, 12.0), (20, 6.0), (30, 1.6), (40, 1.1))
+
+
+class InteriorPointPolisher(SlsqpPolisher):
+    """The rows solved by the dense interior point of this module, with the values and
+    Jacobians of :class:`SlsqpPolisher`.  Meant for rows-only solves (``cost=False``): a cost is
+    taken into the barrier function, but its curvature only as δ·I.
+
+    Arguments as :class:`.polish.IpoptPolisher`'s: `give_up` ((iteration, violation) pairs: a
+    solve stops at the first iteration ≥ k whose largest scaled violation still exceeds v) and
+    `accept` (a rows-only solve stops, and succeeds, at its first iterate within it)."""
+
+    def __init__(
+        self, problem, tol: float = 1e-9, max_iter: int = ITERATIONS, give_up=(), share=None, accept=None,
+        proximal: float = PROXIMAL,
+    ):  # fmt: skip
+        super().__init__(problem, tol, max_iter, share)
+        if not proximal >= 0:
+            raise ValueError(f"`proximal` must be >= 0, got {proximal}")
+        self.proximal = float(proximal)
+        self._trials = None  # the rows batched over trial points (:meth:`_batch_values`)
+        if accept is not None and not accept >= tol:
+            raise ValueError(f"`accept` must be None or >= `tol` ({tol}), got {accept}")
+        self.accept = self.tol if accept is None else float(accept)
+        self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
+        self.history: list[float] = []  # the largest scaled violation at each iterate, last solve
+
+    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
+        t0 = time.perf_counter()
+        lower, upper = self.problem.lower, self.problem.upper
+        x0 = np.clip(np.asarray(x0, dtype=float), lower, upper)
+        fixed, w = x0[0], self._width[1:]
+        sel = slice(None) if rows is None else np.asarray(rows)
+        lo, hi = lower[1:] / w, upper[1:] / w
+
+        def full(y):
+            return np.concatenate([[fixed], y * w])
+
+        def values(y):
+            f, h, g = self._values(full(y))
+            return f, h, g[sel]
+
+        def jacobians(y):
+            gf, jh, jg = self._jacobians(full(y))
+            return gf[1:] * w, jh[:, 1:] * w, jg[sel, 1:] * w
+
+        push = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_PUSH * (hi - lo))
+        y = np.clip(x0[1:] / w, lo + push, hi - push)
+        f, h, g = values(y)
+        s = np.maximum(-g, SLACK_FLOOR)
+        n, p, m = y.size, h.size, g.size
+        lam_h, lam_g = np.zeros(p), np.zeros(m)
+        zl, zu, zs = np.ones(n), np.ones(n), np.ones(m)
+        mu, prox = MU, self.proximal
+
+        def theta(h, g, s):
+            return float(np.abs(h).sum() + np.abs(g + s).sum())
+
+        def barrier(f, y, s):
+            return float(f - mu * (np.log(s).sum() + np.log(y - lo).sum() + np.log(hi - y).sum()))
+
+        th0 = theta(h, g, s)
+        th_max, th_min = 1e4 * max(1.0, th0), 1e-4 * max(1.0, th0)
+        filt: list[tuple[float, float]] = []
+        self.history = []
+        message, k = "iteration limit", 0
+        rows_only = self._rows_only()
+        for k in range(max_iter + 1):
+            viol = _largest_violation(h, g)[0]
+            self.history.append(viol)
+            if rows_only and viol <= self.accept:
+                message = f"feasible at iteration {k}" if viol <= self.tol else (
+                    f"handed on at iteration {k} (violation {viol:.3g} <= {self.accept:g})"
+                )  # fmt: skip
+                break
+            if any(k >= it and viol > v for it, v in self.give_up):
+                message = f"given up at iteration {k} (violation {viol:.3g})"
+                break
+            if k == max_iter:
+                break
+            step = self._direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians)
+            if step is None:  # a singular system: a longer proximal term
+                prox = min(max(10.0 * prox, 1e-4), PROX_MAX)
+                continue
+            dy, ds, dlh, dlg, dzl, dzu, dzs, gf = step
+            a_max = min(_to_boundary(y - lo, dy), _to_boundary(hi - y, -dy), _to_boundary(s, ds))
+            a_z = min(_to_boundary(zl, dzl), _to_boundary(zu, dzu), _to_boundary(zs, dzs))
+            th, ph = theta(h, g, s), barrier(f, y, s)
+            dphi = float(
+                gf @ dy - mu * np.sum(ds / s) - mu * np.sum(dy / (y - lo)) + mu * np.sum(dy / (hi - y))
+            )
+            found, f_type = False, False
+            alphas = a_max * 0.5 ** np.arange(BACKTRACKS)
+            later = None  # the values at every shorter step, from one batched call
+            for j, a in enumerate(alphas):
+                yt, st = y + a * dy, s + a * ds
+                if j == 0:
+                    ft, ht, gt = values(yt)
+                else:
+                    if later is None:
+                        later = self._batch_values(np.stack([full(y + b * dy) for b in alphas[1:]]))
+                    ft, ht, gt = later[0][j - 1], later[1][j - 1], later[2][j - 1][sel]
+                tht, pht = theta(ht, gt, st), barrier(ft, yt, st)
+                blocked = tht > th_max or any(tht >= tj and pht >= pj for tj, pj in filt)
+                if not blocked:
+                    switching = dphi < 0 and a * (-dphi) ** S_PHI > th**S_THETA
+                    if th <= th_min and switching:
+                        found = f_type = pht <= ph + ETA_PHI * a * dphi
+                    else:
+                        found = tht <= (1 - GAMMA_THETA) * th or pht <= ph - GAMMA_PHI * th
+                if found:
+                    break
+            if not found:  # restoration: violated rows' slacks up to −g, the filter cleared
+                s = np.maximum(s, -g)
+                zs = np.clip(zs, mu / (KAPPA_SIGMA * s), KAPPA_SIGMA * mu / s)
+                prox = min(max(10.0 * prox, 1e-4), PROX_MAX)
+                filt = []
+                continue
+            if not f_type:
+                filt.append(((1 - GAMMA_THETA) * th, ph - GAMMA_PHI * th))
+            y, s, f, h, g = yt, st, ft, ht, gt
+            lam_h, lam_g = lam_h + a * dlh, lam_g + a * dlg
+            zl = np.clip(zl + a_z * dzl, mu / (KAPPA_SIGMA * (y - lo)), KAPPA_SIGMA * mu / (y - lo))
+            zu = np.clip(zu + a_z * dzu, mu / (KAPPA_SIGMA * (hi - y)), KAPPA_SIGMA * mu / (hi - y))
+            zs = np.clip(zs + a_z * dzs, mu / (KAPPA_SIGMA * s), KAPPA_SIGMA * mu / s)
+            prox = max(prox / 10.0, self.proximal)
+        x = np.clip(full(y), lower, upper)
+        return self._result(x, k, message, t0)
+
+    def _batch_values(self, xs):
+        """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
+        batched call: a line search's shorter steps together (a single call costs ~0.8 ms on the
+        must-show rows, nearly all of it dispatch; compiled once per polisher)."""
+        if self._trials is None:
+            self._trials = jax.jit(jax.vmap(self.problem.rows, in_axes=(0, None)))
+        f, h, g = jax.device_get(self._trials(jnp.asarray(xs), self._mv))
+        if self._anchor is not None:
+            f = 0.5 * np.sum(((xs - self._anchor) / self._width) ** 2, axis=1)
+        else:
+            f = self.cost_weight * _clean(np.asarray(f), 1e6)
+        return f, _clean(np.asarray(h), 1e3), _clean(np.asarray(g), 1e3)
+
+    @staticmethod
+    def _direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians):
+        """The primal-dual Newton step (dy, ds, dλ_h, dλ_g, dz_l, dz_u, dz_s, ∇f) with the
+        Hessian δ·I, from the condensed system [K J_hᵀ; J_h 0], K = Σ_y + δI + J_gᵀ Σ_s J_g;
+        None where that system is singular."""
+        gf, jh, jg = jacobians(y)
+        dl, du = y - lo, hi - y
+        sig_l, sig_u, sig_s = zl / dl, zu / du, zs / s
+        r_y = gf + jh.T @ lam_h + jg.T @ lam_g - mu / dl + mu / du
+        r_s = lam_g - mu / s
+        r_g = g + s
+        n, p = y.size, h.size
+        kkt = np.zeros((n + p, n + p))
+        kkt[:n, :n] = (jg.T * sig_s) @ jg
+        kkt[np.diag_indices(n)] += sig_l + sig_u + prox + 1e-8
+        kkt[:n, n:], kkt[n:, :n] = jh.T, jh
+        kkt[n:, n:] = -1e-9 * np.eye(p)
+        rhs = np.concatenate([-r_y - jg.T @ (sig_s * r_g - r_s), -h])
+        try:
+            sol = np.linalg.solve(kkt, rhs)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(sol)):
+            return None
+        dy, dlh = sol[:n], sol[n:]
+        dlg = sig_s * (jg @ dy + r_g) - r_s
+        ds = -(r_s + dlg) / sig_s
+        dzl = mu / dl - zl - sig_l * dy
+        dzu = mu / du - zu + sig_u * dy
+        dzs = mu / s - zs - sig_s * ds
+        return dy, ds, dlh, dlg, dzl, dzu, dzs, gf
+
+
+def _to_boundary(v, dv) -> float:
+    """The largest α ≤ 1 with v + α·dv ≥ (1 − τ)·v (v > 0): the fraction-to-the-boundary rule."""
+    neg = dv < 0
+    return float(min(1.0, np.min(-TAU * v[neg] / dv[neg], initial=np.inf)))

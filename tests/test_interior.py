@@ -1,0 +1,142 @@
+"""The dense interior point of the rows phase (design/interior.py): its condensed Newton step
+against the full primal-dual system solved directly, and its solves on a tiny problem with a
+known feasible set (to `tol`, handed on within `accept`, given up by its schedule)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_constrained import _tiny_constrained_problem
+
+from semiquad_jax.design.interior import InteriorPointPolisher
+
+
+def test_condensed_step_solves_the_full_primal_dual_system():
+    """dy, ds, dλ, dz from the condensed (n + p) system equal the solution of the whole
+    linearised barrier KKT system (stationarity, primal rows, the three complementarities)."""
+    rng = np.random.default_rng(3)
+    n, p, m, mu, prox = 4, 1, 6, 0.1, 0.3
+    lo, hi = -np.ones(n), 2.0 * np.ones(n)
+    y = rng.uniform(-0.5, 1.5, n)
+    s = rng.uniform(0.1, 2.0, m)
+    h, g = rng.normal(size=p), rng.normal(size=m)
+    lam_h, lam_g = rng.normal(size=p), rng.normal(size=m)
+    zl, zu, zs = rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, m)
+    gf, jh, jg = rng.normal(size=n), rng.normal(size=(p, n)), rng.normal(size=(m, n))
+    step = InteriorPointPolisher._direction(
+        y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, lambda _: (gf, jh, jg)
+    )
+    dy, ds, dlh, dlg, dzl, dzu, dzs, _ = step
+
+    # The full system in (dy, ds, dλ_h, dλ_g, dz_l, dz_u, dz_s).
+    sizes = [n, m, p, m, n, n, m]
+    at = np.cumsum([0] + sizes)
+    big = np.zeros((at[-1], at[-1]))
+    rhs = np.zeros(at[-1])
+    blk = lambda r, c, a: big.__setitem__((slice(at[r], at[r + 1]), slice(at[c], at[c + 1])), a)  # noqa: E731
+    eye = np.eye
+    blk(0, 0, (prox + 1e-8) * eye(n)), blk(0, 2, jh.T), blk(0, 3, jg.T), blk(0, 4, -eye(n)), blk(0, 5, eye(n))
+    rhs[at[0] : at[1]] = -(gf + jh.T @ lam_h + jg.T @ lam_g - zl + zu)
+    blk(1, 3, eye(m)), blk(1, 6, -eye(m))
+    rhs[at[1] : at[2]] = -(lam_g - zs)
+    blk(2, 0, jh), blk(2, 2, -1e-9 * eye(p))
+    rhs[at[2] : at[3]] = -h
+    blk(3, 0, jg), blk(3, 1, eye(m))
+    rhs[at[3] : at[4]] = -(g + s)
+    blk(4, 0, np.diag(zl)), blk(4, 4, np.diag(y - lo))
+    rhs[at[4] : at[5]] = mu - (y - lo) * zl
+    blk(5, 0, -np.diag(zu)), blk(5, 5, np.diag(hi - y))
+    rhs[at[5] : at[6]] = mu - (hi - y) * zu
+    blk(6, 1, np.diag(zs)), blk(6, 6, np.diag(s))
+    rhs[at[6] : at[7]] = mu - s * zs
+    full = np.linalg.solve(big, rhs)
+    np.testing.assert_allclose(np.concatenate([dy, ds, dlh, dlg, dzl, dzu, dzs]), full, rtol=1e-8, atol=1e-10)
+
+
+def test_interior_point_reaches_the_rows_of_a_tiny_problem():
+    """From a start far outside (a² + b² = 12.5 against 2), a rows-only solve ends on the circle
+    with a ≥ 0 to `tol`, named "feasible at iteration k", at its first iterate that close; the
+    fixed entry x[0] untouched."""
+    problem = _tiny_constrained_problem()
+    pol = InteriorPointPolisher(problem, tol=1e-9, max_iter=100)
+    res = pol.solve([0.5, 2.5, 2.5], cost=False)
+    assert res["success"], res
+    a, b = res["x"][1:]
+    assert abs(a**2 + b**2 - 2.0) <= 1e-9 and a >= -1e-9
+    assert res["x"][0] == 0.5
+    k = len(pol.history) - 1
+    assert res["message"] == f"feasible at iteration {k}"
+    assert pol.history[-1] <= 1e-9 and all(v > 1e-9 for v in pol.history[:-1])
+    assert pol.history[0] == pytest.approx(10.5)  # the circle's row at the start
+
+
+def test_interior_point_hands_on_within_accept_and_gives_up_by_its_schedule():
+    problem = _tiny_constrained_problem()
+    exact = InteriorPointPolisher(problem, tol=1e-9, max_iter=100)
+    full = exact.solve([0.5, 3.0, 3.0], cost=False)
+    loose = InteriorPointPolisher(problem, tol=1e-9, max_iter=100, accept=0.5, share=exact)
+    rows = loose.solve([0.5, 3.0, 3.0], cost=False)
+    assert rows["success"] and 1e-9 < rows["violation"] <= 0.5
+    assert rows["message"].startswith("handed on at iteration ")
+    assert rows["iterations"] < full["iterations"]
+    stopped = InteriorPointPolisher(problem, tol=1e-9, max_iter=100, give_up=((2, 1e-3),), share=exact)
+    res = stopped.solve([0.5, 3.0, 3.0], cost=False)
+    assert not res["success"]
+    assert res["message"].startswith("given up at iteration 2 (violation ")
+    assert len(stopped.history) == 3
+    with pytest.raises(ValueError, match="`accept` must be None or >= `tol`"):
+        InteriorPointPolisher(problem, tol=1e-6, accept=1e-7)
+
+
+class _FakeRows:
+    """A rows-phase solver that records its starts and succeeds where told."""
+
+    def __init__(self, ok: bool, iterations: int):
+        self.ok, self.iterations, self.starts = ok, iterations, []
+
+    def solve(self, x0, cost=True):
+        assert cost is False
+        self.starts.append(np.array(x0))
+        return dict(x=np.asarray(x0) + 1.0, success=self.ok, iterations=self.iterations)
+
+
+@pytest.mark.parametrize(
+    "interior_ok, ipopt_ok, solver, ipopt_calls, iterations",
+    [
+        (True, True, "interior point", 0, 7),
+        (False, True, "IPOPT", 1, 7 + 40),
+        (False, False, "none", 1, 7 + 40),
+    ],
+)
+def test_start_solver_tries_the_interior_point_then_ipopt_from_the_same_start(
+    interior_ok, ipopt_ok, solver, ipopt_calls, iterations
+):
+    from semiquad_jax.design.pool import StartSolver
+
+    solver_ = StartSolver.__new__(StartSolver)  # the phases' solvers replaced by fakes
+    solver_.interior, solver_.rows = _FakeRows(interior_ok, 7), _FakeRows(ipopt_ok, 40)
+    x0 = np.array([0.5, 1.0, 2.0])
+    rec = solver_.rows_phase(x0)
+    assert rec["rows_solver"] == solver and rec["success"] == (interior_ok or ipopt_ok)
+    assert rec["iterations"] == iterations  # both solvers' iterations counted
+    assert len(solver_.rows.starts) == ipopt_calls
+    for start in solver_.interior.starts + solver_.rows.starts:
+        np.testing.assert_array_equal(start, x0)  # IPOPT from the start, not the other's end
+    solver_.interior = None  # interior_first=False: IPOPT alone
+    assert solver_.rows_phase(x0)["rows_solver"] == ("IPOPT" if ipopt_ok else "none")
+
+
+def test_batched_trial_values_match_the_single_ones():
+    """The line search's batched values equal :meth:`_values` at each point: rows only, with the
+    cost, and with a projection's anchor."""
+    pol = InteriorPointPolisher(_tiny_constrained_problem(), tol=1e-9)
+    xs = np.array([[0.5, 1.0, 0.5], [0.5, -2.0, 2.5], [0.5, 0.3, -1.2]])
+    for weight, anchor in ((0.0, None), (1.0, None), (1.0, np.array([0.5, 1.0, 1.0]))):
+        pol.cost_weight, pol._anchor = weight, anchor
+        pol._reset()
+        batch = pol._batch_values(xs)
+        for i, x in enumerate(xs):
+            f, h, g = pol._values(x)
+            assert batch[0][i] == pytest.approx(f, rel=1e-14, abs=1e-15)
+            np.testing.assert_allclose(batch[1][i], h, rtol=1e-14)
+            np.testing.assert_allclose(batch[2][i], g, rtol=1e-14)
