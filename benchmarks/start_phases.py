@@ -30,7 +30,6 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from semiquad_jax.design.interior import BACKTRACKS  # noqa: E402
 from semiquad_jax.design.pool import StartSolver  # noqa: E402
 
 
@@ -40,14 +39,7 @@ class PhaseTimer(StartSolver):
 
     def __init__(self, spec):
         super().__init__(spec)
-        for polisher in (self.rows, self.project):
-            mid = 0.5 * (polisher.problem.lower + polisher.problem.upper)
-            polisher._values(mid)
-            polisher._jacobians(mid)
-            polisher._reset()
-        if self.interior is not None:  # its line search's batched values (interior.py)
-            mid = 0.5 * (self.rows.problem.lower + self.rows.problem.upper)
-            self.interior._batch_values(np.stack([mid] * (BACKTRACKS - 1)))
+        self.warm_up()
 
     def __call__(self, x0) -> dict:
         t0 = time.perf_counter()

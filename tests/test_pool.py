@@ -219,3 +219,28 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
 def test_search_settings_name_the_bad_field(field, value, needle):
     with pytest.raises(ValueError, match=re.escape(needle)):
         SearchSettings(**{field: value})
+
+
+class _WarmRecorder:
+    """A per-start solver whose warm-up writes its process id to the file named by `kind`."""
+
+    def __init__(self, spec):
+        self.path = Path(spec.kind)
+
+    def warm_up(self):
+        self.path.write_text(str(os.getpid()))
+
+
+@pytest.mark.parametrize("cache, workers, runs", [(True, 2, True), (False, 2, False), (True, 1, False)])
+def test_compiles_ahead_warms_up_in_another_process(tmp_path, monkeypatch, cache, workers, runs):
+    """With a compilation cache and more than one worker, the block's work runs while another
+    process calls the solver's warm_up, and leaving the block waits for it; otherwise nothing
+    starts."""
+    marker = tmp_path / "warmed"
+    spec = pool.ProblemSpec(3, 0.0636, "rigid", str(marker), {}, solver="test_pool:_WarmRecorder")
+    monkeypatch.setattr(pool, "_cache_dir", lambda: str(tmp_path / "xla") if cache else None)
+    with pool.compiles_ahead(spec, workers):
+        pass
+    assert marker.exists() == runs
+    if runs:
+        assert int(marker.read_text()) != os.getpid()

@@ -190,6 +190,10 @@ class InteriorPointPolisher(SlsqpPolisher):
         x = np.clip(full(y), lower, upper)
         return self._result(x, k, message, t0)
 
+    def warm_up(self) -> None:
+        super().warm_up()
+        self._batch_values(np.stack([0.5 * (self.problem.lower + self.problem.upper)] * (BACKTRACKS - 1)))
+
     def _batch_values(self, xs):
         """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
         batched call: a line search's shorter steps together (a single call costs ~0.8 ms on the

@@ -121,6 +121,13 @@ class SlsqpPolisher:
     def _reset(self) -> None:
         self._cache_x = self._vx = None
 
+    def warm_up(self) -> None:
+        """Compile the values and Jacobians (at the middle of the box), and forget them."""
+        mid = 0.5 * (self.problem.lower + self.problem.upper)
+        self._values(mid)
+        self._jacobians(mid)
+        self._reset()
+
     def _rows_only(self) -> bool:
         """Whether the solve under way is on the rows alone (no cost, no anchor): the one kind
         that `accept` applies to."""

@@ -14,6 +14,7 @@ finished start, the run's identity on the first).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import multiprocessing
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers", "worker_count"]
+__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers", "worker_count", "compiles_ahead"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,6 +181,12 @@ class StartSolver:
         final["wall_s"] = time.perf_counter() - t0
         return final
 
+    def warm_up(self) -> None:
+        """Compile every function the phases call (the cost phase shares the rows phase's)."""
+        for polisher in (self.rows, self.interior, self.project):
+            if polisher is not None:
+                polisher.warm_up()
+
     def rows_phase(self, x0) -> dict:
         """Phase 1 from x0: the interior point (`interior_first`), then IPOPT from x0 where it
         failed; the record's ``rows_solver`` names the one that reached the rows (or "none")."""
@@ -250,6 +257,45 @@ def _init_worker(spec: ProblemSpec, cache: str | None, parent: int) -> None:
     _WORKER = spec.solver_class()(spec)
 
 
+def _cache_dir() -> str | None:
+    """This process's persistent compilation cache folder (None: no cache)."""
+    import jax
+
+    return jax.config.jax_compilation_cache_dir
+
+
+def _warm(spec: ProblemSpec, cache: str, parent: int) -> None:
+    _init_process(cache, parent)
+    spec.solver_class()(spec).warm_up()
+
+
+@contextlib.contextmanager
+def compiles_ahead(spec: ProblemSpec, workers: int | None = None, log=None):
+    """While the block runs, one spawned process compiles the per-start solver's functions of
+    `spec` into the persistent compilation cache (`warm_up`); leaving the block waits for it.
+    The pool's workers then load them from the cache instead of each compiling them, and the
+    compiles run beside this process's own work (mostly compiles too, on one core of two).
+    Nothing is started without a cache folder, for one worker, or for a space the workers
+    cannot rebuild (`space_object`).  On an error in the block the process is ended."""
+    cache = _cache_dir()
+    proc = None
+    if cache and worker_count(workers) > 1 and spec.space_object is None:
+        with _PlainMain():
+            proc = multiprocessing.get_context("spawn").Process(
+                target=_warm, args=(spec, cache, os.getpid()), name="compiles-ahead", daemon=True
+            )
+            proc.start()
+    try:
+        yield
+        if proc is not None:
+            if proc.is_alive() and log is not None:
+                log("waiting for the per-start solver's compiles")
+            proc.join()
+    finally:
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+
+
 def map_in_workers(fn, items, workers: int) -> list:
     """``fn(item)`` for every item in `workers` spawned processes set up as the solve's
     (one BLAS thread each, the compilation cache, ended with this process), the results in the
@@ -274,9 +320,7 @@ def _run_in_pool(workers: int, initializer, initargs: tuple, jobs, on_result) ->
     """Every job ``(fn, args)`` in `workers` spawned processes set up by ``initializer(*initargs,
     cache, parent)`` (the compilation cache of this process, its pid); ``on_result(j, fn(*args))``
     here as each job j finishes.  On an error or Ctrl-C the workers are ended at once."""
-    import jax
-
-    cache = jax.config.jax_compilation_cache_dir
+    cache = _cache_dir()
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=initializer, initargs=(*initargs, cache, os.getpid())

@@ -460,14 +460,9 @@ def problem_spec(space, kind, imposed: Margins, params, settings: SearchSettings
     return spec
 
 
-def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
-    """Stages 1–3 of the IPOPT method: screened random starts (:func:`screened_starts`), a few
-    batched Levenberg–Marquardt steps on all of them (:func:`_feasibility_phase`), then every
-    start by IPOPT, rows then cost (:func:`.pool.solve_starts`, worker processes).
-    Returns what :func:`_solve_al` does."""
-    from .pool import solve_starts
-
-    imposed = tightened(margins)
+def _ipopt_starts(space, kind, imposed, params, settings, keys, t0, timings):
+    """Stage 1 of the IPOPT method: screened random starts (:func:`screened_starts`), then a few
+    batched Levenberg–Marquardt steps on all of them (:func:`_feasibility_phase`); physical x."""
     coarse = make_constraints(space, kind, True, imposed, params, settings.ipopt_nodes)
     xs, score = screened_starts(space, coarse, keys, settings.draws, settings.spread)
     timings["screen_s"] = time.perf_counter() - t0
@@ -484,9 +479,25 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
             f"{settings.feasibility_iterations} batched Levenberg–Marquardt steps on every start: median "
             f"largest violation {np.median(score):.3g}",
         )
+    return xs
+
+
+def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
+    """Stages 1–3 of the IPOPT method: the starts (:func:`_ipopt_starts`), while one process
+    compiles the per-start solver ahead (:func:`.pool.compiles_ahead`), then every start solved,
+    rows then cost (:func:`.pool.solve_starts`, worker processes).  Returns what
+    :func:`_solve_al` does."""
+    from .pool import compiles_ahead, solve_starts
+
+    imposed = tightened(margins)
     spec = problem_spec(space, kind, imposed, params, settings)
+    log = lambda m: _log(t0, m)  # noqa: E731
+    with compiles_ahead(spec, settings.workers, log):
+        xs = _ipopt_starts(space, kind, imposed, params, settings, keys, t0, timings)
+        t1 = time.perf_counter()
+    timings["compiles_wait_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    pol = solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, lambda m: _log(t0, m))
+    pol = solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, log)
     timings["solve_s"] = time.perf_counter() - t1
     status_names = ["converged" if r["success"] else "failed" for r in pol]
     failures = [
