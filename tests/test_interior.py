@@ -91,9 +91,8 @@ def test_interior_point_hands_on_within_accept_and_gives_up_by_its_schedule():
 class _FakeRows:
     """A rows-phase solver that records its starts and succeeds where told."""
 
-    def __init__(self, ok: bool, iterations: int, best: float = 1.0):
+    def __init__(self, ok: bool, iterations: int):
         self.ok, self.iterations, self.starts = ok, iterations, []
-        self.history = [30.0, best, best + 1.0]
 
     def solve(self, x0, cost=True):
         assert cost is False
@@ -125,20 +124,6 @@ def test_start_solver_tries_the_interior_point_then_ipopt_from_the_same_start(
         np.testing.assert_array_equal(start, x0)  # IPOPT from the start, not the other's end
     solver_.interior = None  # interior_first=False: IPOPT alone
     assert solver_.rows_phase(x0)["rows_solver"] == ("IPOPT" if ipopt_ok else "none")
-
-
-def test_ipopt_is_not_tried_after_an_interior_point_that_stayed_far_off():
-    """Where the interior point's best violation stayed above IPOPT_AFTER, the start fails
-    there, saying so, without IPOPT; at IPOPT_AFTER itself IPOPT is tried."""
-    from semiquad_jax.design.pool import IPOPT_AFTER, StartSolver
-
-    solver_ = StartSolver.__new__(StartSolver)
-    solver_.interior, solver_.rows = _FakeRows(False, 7, best=IPOPT_AFTER * 1.01), _FakeRows(True, 40)
-    rec = solver_.rows_phase(np.zeros(3))
-    assert not rec["success"] and rec["rows_solver"] == "none" and solver_.rows.starts == []
-    assert rec["message"] == f"m; IPOPT not tried (best violation {IPOPT_AFTER * 1.01:.3g} > {IPOPT_AFTER:g})"
-    solver_.interior = _FakeRows(False, 7, best=IPOPT_AFTER)
-    assert solver_.rows_phase(np.zeros(3))["rows_solver"] == "IPOPT"
 
 
 def test_batched_trial_values_match_the_single_ones():

@@ -79,11 +79,6 @@ class ProblemSpec:
 # (100, 3), (150, 0.5)) kept 69 in 269 s, this one 63 in 183 s (2.9 s of IPOPT a solution
 # instead of 3.9).
 GIVE_UP = ((15, 10.0), (30, 3.0), (50, 0.5))
-# IPOPT is tried after the interior point only where that came within this largest violation
-# at some iterate.  On 192 screened starts (seed 0, 24–119 and 200–295, one process) the interior
-# point failed on 57: IPOPT reached the rows from 24 of the 39 whose best was within 5 (31.8 s),
-# from 1 of the 18 above (8.1 s).
-IPOPT_AFTER = 5.0
 # Phase 3's iteration limit: SLSQP's projection, in variables scaled by the box, needed 2–25
 # iterations where it succeeded (105 projections of 128 screened starts of seed 3, median 5, 99th
 # percentile 23); the 4 that failed ran to their limit, at violations of 21–799 (diverged).
@@ -96,10 +91,12 @@ class StartSolver:
     1. the rows alone on `nodes` (a feasibility problem), done at the first iterate within
        `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`): the dense interior point
        of interior.py first (`ProblemSpec.interior_first`; a few ms an iteration, given up early
-       per its own schedule), then, where that failed after coming within `IPOPT_AFTER` at some
-       iterate, IPOPT from the same start (its filter line search, restoration phase and
-       watchdog get through from more starts; ~30 ms an iteration; hopeless starts given up per
-       `GIVE_UP`);
+       per its own schedule), then, where that failed, IPOPT from the same start (its filter
+       line search, restoration phase and watchdog get through from more starts; ~30 ms an
+       iteration; hopeless starts given up per `GIVE_UP`).  IPOPT only where the interior
+       point had come within 5 of every row was measured and dropped: on 192 starts it lost 1
+       of 25 IPOPT successes, but in the 1024-start search 8 of 629 realisable gaits for 6 %
+       of the solve, within the machine's noise;
     2. SLSQP on rows and cost on `nodes` from there, at most `cost_iterations` (an active-set
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
@@ -201,11 +198,6 @@ class StartSolver:
             rec = self.interior.solve(x0, cost=False)
             if rec["success"]:
                 rec["rows_solver"] = "interior point"
-                return rec
-            best = min(self.interior.history, default=np.inf)
-            if best > IPOPT_AFTER:
-                rec["message"] += f"; IPOPT not tried (best violation {best:.3g} > {IPOPT_AFTER:g})"
-                rec["rows_solver"] = "none"
                 return rec
             iterations = rec["iterations"]
         rec = self.rows.solve(x0, cost=False)
