@@ -86,6 +86,11 @@ def test_interior_point_hands_on_within_accept_and_gives_up_by_its_schedule():
     assert len(stopped.history) == 3
     with pytest.raises(ValueError, match="`accept` must be None or >= `tol`"):
         InteriorPointPolisher(problem, tol=1e-6, accept=1e-7)
+    with pytest.raises(ValueError, match=r"`proximal` must be >= 0"):
+        InteriorPointPolisher(problem, proximal=-1.0)
+    flat = problem._replace(upper=np.array([1.0, -3.0, 3.0]))  # a = −3 fixed by its box
+    with pytest.raises(ValueError, match=r"lower < upper in every free parameter; not so at \[1\]"):
+        InteriorPointPolisher(flat)
 
 
 class _FakeRows:

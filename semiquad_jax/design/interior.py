@@ -81,6 +81,11 @@ class InteriorPointPolisher(SlsqpPolisher):
         if not proximal >= 0:
             raise ValueError(f"`proximal` must be >= 0, got {proximal}")
         self.proximal = float(proximal)
+        flat = np.flatnonzero(~(problem.upper[1:] > problem.lower[1:])) + 1
+        if flat.size:
+            raise ValueError(
+                f"the interior point needs lower < upper in every free parameter; not so at {flat.tolist()}"
+            )
         self._trials = None  # the rows batched over trial points (:meth:`_batch_values`)
         if accept is not None and not accept >= tol:
             raise ValueError(f"`accept` must be None or >= `tol` ({tol}), got {accept}")
