@@ -145,3 +145,26 @@ def test_batched_trial_values_match_the_single_ones():
             assert batch[0][i] == pytest.approx(f, rel=1e-14, abs=1e-15)
             np.testing.assert_allclose(batch[1][i], h, rtol=1e-14)
             np.testing.assert_allclose(batch[2][i], g, rtol=1e-14)
+
+
+def test_an_infeasible_problem_stops_where_no_step_is_accepted():
+    """a² + b² + 1 = 0 has no solution (its least violation is 1, at a = b = 0): the solve
+    comes near that and stops once the restorations have run out, before its iteration limit,
+    saying so."""
+    import jax.numpy as jnp
+
+    problem = _tiny_constrained_problem()
+
+    def evaluate(x, mv=None):
+        return dict(
+            f=x[1] + x[2],
+            h=dict(circle=jnp.reshape(x[1] ** 2 + x[2] ** 2 + 1.0, (1,))),
+            g=dict(positive=jnp.reshape(-x[1], (1,))),
+        )
+
+    pol = InteriorPointPolisher(problem._replace(evaluate=evaluate), tol=1e-9, max_iter=200)
+    res = pol.solve([0.5, 2.0, 1.0], cost=False)
+    assert not res["success"]
+    assert res["message"].startswith("no acceptable step at iteration "), res["message"]
+    assert len(pol.history) < 200
+    assert 1.0 <= min(pol.history) <= 1.1  # never below the least violation, and near it

@@ -244,3 +244,19 @@ def test_compiles_ahead_warms_up_in_another_process(tmp_path, monkeypatch, cache
     assert marker.exists() == runs
     if runs:
         assert int(marker.read_text()) != os.getpid()
+
+
+class _BrokenWarm(_WarmRecorder):
+    def warm_up(self):
+        raise RuntimeError("no compiler")
+
+
+def test_compiles_ahead_says_when_its_process_failed(tmp_path, monkeypatch):
+    """A warm-up that fails ends its process with a non-zero code; the block still completes and
+    the log says that each worker compiles its own."""
+    spec = pool.ProblemSpec(3, 0.0636, "rigid", str(tmp_path / "w"), {}, solver="test_pool:_BrokenWarm")
+    monkeypatch.setattr(pool, "_cache_dir", lambda: str(tmp_path / "xla"))
+    said = []
+    with pool.compiles_ahead(spec, 2, said.append):
+        pass
+    assert said and said[-1].startswith("the compiles ahead ended with exit code 1")

@@ -18,9 +18,11 @@ The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility proble
   barrier terms alone give the condensed matrix Σ_y + δI + J_gᵀ Σ_s J_g, positive definite;
 * the fraction-to-the-boundary rule (τ = 0.99) and IPOPT's filter line search on
   (θ = ‖h‖₁ + ‖g + s‖₁, the barrier function), at most :data:`BACKTRACKS` halvings;
-* where no step is accepted, a cheap restoration: the slacks of violated rows raised to −g (the
-  residual g + s of those rows is then 0), the filter cleared and δ raised tenfold (a shorter,
-  more gradient-like step; it falls back tenfold after each accepted step).
+* where no step is accepted, a cheap restoration: the slacks below −g raised to it (the
+  residual g + s of those rows, satisfied ones, is then 0; a violated row keeps g + s > 0), the
+  filter cleared and δ raised tenfold (a shorter, more gradient-like step; it falls back tenfold
+  after each accepted step); where δ is at its largest and no slack is below −g, the solve stops
+  (the next iteration would be the same).
 
 It has no second-order correction, no watchdog and no restoration phase of its own, so it fails
 from starts that IPOPT gets through; :class:`.pool.StartSolver` therefore runs it first, with an
@@ -67,7 +69,8 @@ GIVE_UP = ((15, 12.0), (20, 6.0), (30, 1.6), (40, 1.1))
 class InteriorPointPolisher(SlsqpPolisher):
     """The rows solved by the dense interior point of this module, with the values and
     Jacobians of :class:`SlsqpPolisher`.  Meant for rows-only solves (``cost=False``): a cost is
-    taken into the barrier function, but its curvature only as δ·I.
+    taken into the barrier function, but its curvature only as δ·I, and such a solve has no
+    test of optimality (it runs to `max_iter` or its give-up schedule).
 
     Arguments as :class:`.polish.IpoptPolisher`'s: `give_up` ((iteration, violation) pairs: a
     solve stops at the first iteration ≥ k whose largest scaled violation still exceeds v) and
@@ -178,7 +181,10 @@ class InteriorPointPolisher(SlsqpPolisher):
                         found = tht <= (1 - GAMMA_THETA) * th or pht <= ph - GAMMA_PHI * th
                 if found:
                     break
-            if not found:  # restoration: violated rows' slacks up to −g, the filter cleared
+            if not found:  # restoration: slacks below −g up to it, the filter cleared
+                if prox >= PROX_MAX and np.all(s >= -g):  # it would change nothing: stuck
+                    message = f"no acceptable step at iteration {k} (violation {viol:.3g})"
+                    break
                 s = np.maximum(s, -g)
                 zs = np.clip(zs, mu / (KAPPA_SIGMA * s), KAPPA_SIGMA * mu / s)
                 prox = min(max(10.0 * prox, 1e-4), PROX_MAX)

@@ -144,7 +144,8 @@ class StartSolver:
             coarse, spec.tol, spec.max_iter, GIVE_UP, accept=max(spec.tol, spec.handoff)
         )
         self.interior = None
-        if spec.interior_first:
+        # (the interior point needs a box of positive width in every free parameter; IPOPT not)
+        if spec.interior_first and np.all(coarse.upper[1:] > coarse.lower[1:]):
             self.interior = InteriorPointPolisher(
                 coarse, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=self.rows,
                 accept=max(spec.tol, spec.handoff),
@@ -295,9 +296,12 @@ def compiles_ahead(spec: ProblemSpec, workers: int | None = None, log=None):
             if proc.is_alive() and log is not None:
                 log("waiting for the per-start solver's compiles")
             proc.join()
+            if proc.exitcode != 0 and log is not None:
+                log(f"the compiles ahead ended with exit code {proc.exitcode}: each worker compiles its own")
     finally:
         if proc is not None and proc.is_alive():
             proc.terminate()
+            proc.join(5.0)
 
 
 def map_in_workers(fn, items, workers: int) -> list:
