@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .polish import SlsqpPolisher, _clean, _largest_violation
+from .polish import SlsqpPolisher, _largest_violation, _StopRules
 
 __all__ = ["InteriorPointPolisher", "GIVE_UP", "ITERATIONS"]
 
@@ -66,7 +66,7 @@ ITERATIONS = 60
 GIVE_UP = ((15, 12.0), (20, 6.0), (30, 1.6), (40, 1.1))
 
 
-class InteriorPointPolisher(SlsqpPolisher):
+class InteriorPointPolisher(_StopRules, SlsqpPolisher):
     """The rows solved by the dense interior point of this module, with the values and
     Jacobians of :class:`SlsqpPolisher`.  Meant for rows-only solves (``cost=False``): a cost is
     taken into the barrier function, but its curvature only as δ·I, and such a solve has no
@@ -90,11 +90,7 @@ class InteriorPointPolisher(SlsqpPolisher):
                 f"the interior point needs lower < upper in every free parameter; not so at {flat.tolist()}"
             )
         self._trials = None  # the rows batched over trial points (:meth:`_batch_values`)
-        if accept is not None and not accept >= tol:
-            raise ValueError(f"`accept` must be None or >= `tol` ({tol}), got {accept}")
-        self.accept = self.tol if accept is None else float(accept)
-        self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
-        self.history: list[float] = []  # the largest scaled violation at each iterate, last solve
+        self._set_stop_rules(give_up, accept)
 
     def _solve_rows(self, x0, max_iter: int, rows) -> dict:
         t0 = time.perf_counter()
@@ -135,17 +131,12 @@ class InteriorPointPolisher(SlsqpPolisher):
         filt: list[tuple[float, float]] = []
         self.history = []
         message, k = "iteration limit", 0
-        rows_only = self._rows_only()
         for k in range(max_iter + 1):
             viol = _largest_violation(h, g)[0]
             self.history.append(viol)
-            if rows_only and viol <= self.accept:
-                message = f"feasible at iteration {k}" if viol <= self.tol else (
-                    f"handed on at iteration {k} (violation {viol:.3g} <= {self.accept:g})"
-                )  # fmt: skip
-                break
-            if any(k >= it and viol > v for it, v in self.give_up):
-                message = f"given up at iteration {k} (violation {viol:.3g})"
+            reason = self._stop_reason(k, viol)
+            if reason is not None:
+                message = reason
                 break
             if k == max_iter:
                 break
@@ -211,12 +202,7 @@ class InteriorPointPolisher(SlsqpPolisher):
         must-show rows, nearly all of it dispatch; compiled once per polisher)."""
         if self._trials is None:
             self._trials = jax.jit(jax.vmap(self.problem.rows, in_axes=(0, None)))
-        f, h, g = jax.device_get(self._trials(jnp.asarray(xs), self._mv))
-        if self._anchor is not None:
-            f = 0.5 * np.sum(((xs - self._anchor) / self._width) ** 2, axis=1)
-        else:
-            f = self.cost_weight * _clean(np.asarray(f), 1e6)
-        return f, _clean(np.asarray(h), 1e3), _clean(np.asarray(g), 1e3)
+        return self._finish_values(xs, *jax.device_get(self._trials(jnp.asarray(xs), self._mv)))
 
     @staticmethod
     def _direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians):

@@ -96,14 +96,20 @@ class SlsqpPolisher:
     def _values(self, x):
         """(w·f, h, g) at x: non-finite entries replaced by large values; cached for the last x."""
         if self._vx is None or not np.array_equal(self._vx, x):
-            vals = jax.device_get(self._rows(jnp.asarray(x), self._mv))
-            w = self.cost_weight
-            f = w * float(_clean(vals[0], 1e6))
-            if self._anchor is not None:
-                f = 0.5 * float(np.sum(((x - self._anchor) / self._width) ** 2))
-            self._vcache = (f, _clean(vals[1], 1e3), _clean(vals[2], 1e3))
+            f, h, g = self._finish_values(x, *jax.device_get(self._rows(jnp.asarray(x), self._mv)))
+            self._vcache = (float(f), h, g)
             self._vx = np.array(x)
         return self._vcache
+
+    def _finish_values(self, x, f, h, g):
+        """(w·f, h, g) from the rows' values at x (one point, or one a row of a 2-D x): non-finite
+        entries replaced by large values, and in a projection (`nearest`) the cost ½‖(x −
+        anchor)/width‖² in place of the design cost."""
+        if self._anchor is not None:
+            f = 0.5 * np.sum(((x - self._anchor) / self._width) ** 2, axis=-1)
+        else:
+            f = self.cost_weight * _clean(np.asarray(f), 1e6)
+        return f, _clean(np.asarray(h), 1e3), _clean(np.asarray(g), 1e3)
 
     def _jacobians(self, x):
         """(w·∇f, ∂h/∂x, ∂g/∂x) at x (non-finite entries 0); cached for the last x.  Kept apart
@@ -268,7 +274,31 @@ def polish_slsqp(problem: ConstrainedProblem, xs, tol: float = 1e-9, max_iter: i
     return [polisher.run(x) for x in np.atleast_2d(np.asarray(xs, dtype=float))]
 
 
-class IpoptPolisher(SlsqpPolisher):
+class _StopRules:
+    """The stop rules of an iterative rows solver (IPOPT's callback, interior.py's loop): a
+    rows-only solve is done, and succeeds, at its first iterate within `accept`; a solve is given
+    up at the first iteration ≥ k whose largest scaled violation still exceeds v, for each
+    (k, v) of `give_up` (starts that lead nowhere, cut early instead of at max_iter)."""
+
+    def _set_stop_rules(self, give_up, accept) -> None:
+        if accept is not None and not accept >= self.tol:
+            raise ValueError(f"`accept` must be None or >= `tol` ({self.tol}), got {accept}")
+        self.accept = self.tol if accept is None else float(accept)
+        self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
+        self.history: list[float] = []  # the largest scaled violation of each iterate, last solve
+
+    def _stop_reason(self, k: int, viol: float) -> str | None:
+        """Why a solve stops at iterate k of largest scaled violation `viol`, or None."""
+        if self._rows_only() and viol <= self.accept:
+            if viol <= self.tol:
+                return f"feasible at iteration {k}"
+            return f"handed on at iteration {k} (violation {viol:.3g} <= {self.accept:g})"
+        if any(k >= it and viol > v for it, v in self.give_up):
+            return f"given up at iteration {k} (violation {viol:.3g})"
+        return None
+
+
+class IpoptPolisher(_StopRules, SlsqpPolisher):
     """The same rows solved by IPOPT (casadi's wheel, MUMPS; limited-memory Hessian) with the
     exact JAX Jacobians through casadi callbacks: a filter line search that, unlike SLSQP's merit
     function, copes with starts whose rows are far from satisfied.
@@ -293,19 +323,9 @@ class IpoptPolisher(SlsqpPolisher):
         super().__init__(problem, tol, max_iter, share, working_set)
         import casadi as ca
 
-        if accept is not None and not accept >= tol:
-            raise ValueError(f"`accept` must be None or >= `tol` ({tol}), got {accept}")
-        # A rows-only solve is done, and succeeds, at its first iterate within `accept` (default
-        # `tol`); IPOPT's own tolerances stay at `tol`.
-        self.accept = self.tol if accept is None else float(accept)
-
+        # `accept` and `give_up` as _StopRules; IPOPT's own tolerances stay at `tol`.
+        self._set_stop_rules(give_up, accept)
         self.options = {f"ipopt.{k}": v for k, v in (options or {}).items()}  # IPOPT's own names
-
-        # (iteration, violation) pairs: a solve stops (status "given_up") at the first iteration
-        # >= k whose largest scaled violation still exceeds v (starts that lead nowhere, cut
-        # early instead of at max_iter).
-        self.give_up = tuple(sorted((int(k), float(v)) for k, v in give_up))
-        self.history: list[float] = []  # the largest scaled violation of each iteration, last solve
         self._ca = ca
         self._solvers = {}  # (inequality rows, max_iter) → the casadi solver and its bounds
 
@@ -407,9 +427,7 @@ class IpoptPolisher(SlsqpPolisher):
                 # A rows-only solve (no cost, no anchor) is done at its first feasible point:
                 # IPOPT would go on to tighten the barrier of a problem without a cost (4.7 % of
                 # the rows phase's iterations on the starts that reach the rows).
-                done = owner._rows_only() and viol <= owner.accept
-                stop = done or any(k >= it and viol > v for it, v in owner.give_up)
-                return [1 if stop else 0]
+                return [0 if owner._stop_reason(k, viol) is None else 1]
 
         jf = _Fn("jf", "jac", 1, of="f")
         jg = _Fn("jg", "jac", nh + ng, of="g")
@@ -470,11 +488,5 @@ class IpoptPolisher(SlsqpPolisher):
         x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
         status = str(stats.get("return_status", ""))
         if status == "User_Requested_Stop" and self.history:
-            k, v = len(self.history) - 1, self.history[-1]
-            if v <= self.tol:
-                status = f"feasible at iteration {k}"
-            elif v <= self.accept and self._rows_only():
-                status = f"handed on at iteration {k} (violation {v:.3g} <= {self.accept:g})"
-            else:
-                status = f"given up at iteration {k} (violation {v:.3g})"
+            status = self._stop_reason(len(self.history) - 1, self.history[-1]) or status
         return self._result(x, int(stats.get("iter_count", -1)), status, t0)

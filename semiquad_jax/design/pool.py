@@ -140,16 +140,14 @@ class StartSolver:
         rows = dict(kind=spec.kind, realisable=spec.realisable, margins=margins, params=spec.params)
         coarse = make_constraints(space, **rows, nodes=spec.nodes)
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
-        self.rows = IpoptPolisher(
-            coarse, spec.tol, spec.max_iter, GIVE_UP, accept=max(spec.tol, spec.handoff)
-        )
+        accept = max(spec.tol, spec.handoff)
+        self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP, accept=accept)
         self.interior = None
         # (the interior point needs a box of positive width in every free parameter; IPOPT not)
         if spec.interior_first and np.all(coarse.upper[1:] > coarse.lower[1:]):
             self.interior = InteriorPointPolisher(
-                coarse, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=self.rows,
-                accept=max(spec.tol, spec.handoff),
-            )  # fmt: skip
+                coarse, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=self.rows, accept=accept
+            )
         ws = spec.working_set
         self.cost = SlsqpPolisher(
             coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows, working_set=ws
