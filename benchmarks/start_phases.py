@@ -4,7 +4,7 @@ The starts are those of the must-show search (degree 3, d = 0.0636 m, the must-s
 `search.screened_starts`, then the batched Levenberg–Marquardt steps of `design/feasibility.py`).
 Each start, in worker processes as in the search (`pool.solve_starts`), runs
 
-1. IPOPT's rows phase on the coarse nodes (to the hand-off), and where that succeeded
+1. the rows phase on the coarse nodes (its solvers in turn, to the hand-off), and where that succeeded
 2. the projection onto the fine rows straight from its point (what the search does not do),
 3. the SLSQP cost phase from its point, then the projection from there (what the search does),
 
@@ -69,7 +69,10 @@ def summarise(recs: list[dict]) -> dict:
     out = dict(
         starts=len(recs),
         rows_ok=len(on),
-        rows_by_interior_point=sum(r.get("rows_solver") == "interior point" for r in on),
+        rows_by_solver={
+            name: sum(r.get("rows_solver") == name for r in on)
+            for name in sorted({r.get("rows_solver") for r in on})
+        },
         rows_s=total("rows_s", recs),
         rows_s_failed=total("rows_s", [r for r in recs if not r["rows_ok"]]),
         direct_projection=dict(ok=sum(r["direct_ok"] for r in on), s=total("direct_s", on)),
@@ -102,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--offset", type=int, default=0, help="the first start timed (of the seed's starts)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None, help="processes (default: the CPU count)")
+    ap.add_argument("--rows-solvers", default="elastic,interior",
+                    help="the rows phase's solvers, comma-separated (elastic, interior, ipopt)")  # fmt: skip
     ap.add_argument("--ipopt-only", action="store_true", help="the rows phase by IPOPT alone")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -111,7 +116,12 @@ def main(argv=None) -> int:
         ap.error(f"--workers must be >= 1, got {a.workers}")
     space = DesignSpace(3, 0.0636, "rigid")
     margins = search.tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
-    settings = search.SearchSettings(interior_first=not a.ipopt_only)
+    try:
+        settings = search.SearchSettings(
+            rows_solvers=("ipopt",) if a.ipopt_only else tuple(a.rows_solvers.split(","))
+        )
+    except ValueError as err:
+        ap.error(str(err))
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.offset + a.starts)[a.offset :]
     xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)

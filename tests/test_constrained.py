@@ -479,3 +479,22 @@ def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypat
     assert seen[-1].clearance_margin == design_cli.DEFAULT_PENALTY_CLEARANCE == 0.005
     assert cli.main(["design", "--step", "medium", "--clearance-margin", "0.001", "--out", out]) == 2
     assert seen[-1].clearance_margin == 0.001 and seen[-1].torque_margin == 0.15
+
+
+def test_a_diverging_slsqp_solve_stops_after_n_iterates_above_the_violation():
+    """`diverged` = (n, v): the solve stops at the n-th iterate in a row whose largest scaled
+    violation exceeds v, named so; without it (or with v above every iterate's) the same solve
+    runs on to the rows."""
+    problem = _tiny_constrained_problem()
+    free = SlsqpPolisher(problem, tol=1e-9)
+    full = free.solve([0.5, 3.0, 3.0], cost=False)
+    assert full["success"] and full["iterations"] > 2
+    stopped = SlsqpPolisher(problem, tol=1e-9, diverged=(2, 1e-6), share=free)
+    res = stopped.solve([0.5, 3.0, 3.0], cost=False)
+    assert not res["success"] and res["iterations"] == 2
+    assert res["message"] == f"diverged at iteration 2 (violation {res['violation']:.3g})"
+    lax = SlsqpPolisher(problem, tol=1e-9, diverged=(2, 1e3), share=free)
+    np.testing.assert_array_equal(lax.solve([0.5, 3.0, 3.0], cost=False)["x"], full["x"])
+    for bad in ((0, 1.0), (2, 0.0), (2,)):
+        with pytest.raises(ValueError, match="`diverged` must be None or"):
+            SlsqpPolisher(problem, diverged=bad)

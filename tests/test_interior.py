@@ -106,29 +106,49 @@ class _FakeRows:
 
 
 @pytest.mark.parametrize(
-    "interior_ok, ipopt_ok, solver, ipopt_calls, iterations",
+    "oks, solver, calls, iterations",
     [
-        (True, True, "interior point", 0, 7),
-        (False, True, "IPOPT", 1, 7 + 40),
-        (False, False, "none", 1, 7 + 40),
+        ((True, True, True), "elastic", (1, 0, 0), 7),
+        ((False, True, True), "interior point", (1, 1, 0), 7 + 9),
+        ((False, False, True), "IPOPT", (1, 1, 1), 7 + 9 + 40),
+        ((False, False, False), "none", (1, 1, 1), 7 + 9 + 40),
     ],
 )
-def test_start_solver_tries_the_interior_point_then_ipopt_from_the_same_start(
-    interior_ok, ipopt_ok, solver, ipopt_calls, iterations
-):
+def test_start_solver_tries_its_rows_solvers_in_turn_from_the_same_start(oks, solver, calls, iterations):
     from semiquad_jax.design.pool import StartSolver
 
     solver_ = StartSolver.__new__(StartSolver)  # the phases' solvers replaced by fakes
-    solver_.interior, solver_.rows = _FakeRows(interior_ok, 7), _FakeRows(ipopt_ok, 40)
+    fakes = [_FakeRows(ok, n) for ok, n in zip(oks, (7, 9, 40), strict=True)]
+    solver_.rows = list(zip(("elastic", "interior point", "IPOPT"), fakes, strict=True))
     x0 = np.array([0.5, 1.0, 2.0])
     rec = solver_.rows_phase(x0)
-    assert rec["rows_solver"] == solver and rec["success"] == (interior_ok or ipopt_ok)
-    assert rec["iterations"] == iterations  # both solvers' iterations counted
-    assert len(solver_.rows.starts) == ipopt_calls
-    for start in solver_.interior.starts + solver_.rows.starts:
-        np.testing.assert_array_equal(start, x0)  # IPOPT from the start, not the other's end
-    solver_.interior = None  # interior_first=False: IPOPT alone
-    assert solver_.rows_phase(x0)["rows_solver"] == ("IPOPT" if ipopt_ok else "none")
+    assert rec["rows_solver"] == solver and rec["success"] == any(oks)
+    assert rec["iterations"] == iterations  # every solver's iterations counted
+    assert tuple(len(f.starts) for f in fakes) == calls
+    for fake in fakes:
+        for start in fake.starts:
+            np.testing.assert_array_equal(start, x0)  # each from the start, not the other's end
+    solver_.rows = solver_.rows[2:]  # IPOPT alone
+    assert solver_.rows_phase(x0)["rows_solver"] == ("IPOPT" if oks[2] else "none")
+
+
+def test_rows_solvers_are_checked_and_built_in_order():
+    from semiquad_jax.design.elastic import ElasticPolisher
+    from semiquad_jax.design.polish import SlsqpPolisher
+    from semiquad_jax.design.pool import ProblemSpec, check_rows_solvers, rows_solvers
+
+    assert check_rows_solvers(["Interior", " elastic"]) == ("interior", "elastic")
+    for bad in ([], ["elastic", "elastic"], ["newton"]):
+        with pytest.raises(ValueError, match="rows_solvers"):
+            check_rows_solvers(bad)
+    problem = _tiny_constrained_problem()
+    spec = ProblemSpec(3, 0.1, "rigid", "energy", {}, rows_solvers=("interior", "elastic"))
+    share = SlsqpPolisher(problem)
+    built = rows_solvers(problem, spec, share)
+    assert [name for name, _ in built] == ["interior point", "elastic"]
+    assert isinstance(built[1][1], ElasticPolisher)
+    assert built[1][1]._trials is built[0][1]._trials  # one compiled batch for both
+    assert built[0][1]._rows is share._rows
 
 
 def test_batched_trial_values_match_the_single_ones():
@@ -151,9 +171,17 @@ def test_an_infeasible_problem_stops_where_no_step_is_accepted():
     """a² + b² + 1 = 0 has no solution (its least violation is 1, at a = b = 0): the solve
     comes near that and stops once the restorations have run out, before its iteration limit,
     saying so."""
-    import jax.numpy as jnp
+    pol = InteriorPointPolisher(_infeasible_problem(), tol=1e-9, max_iter=200)
+    res = pol.solve([0.5, 2.0, 1.0], cost=False)
+    assert not res["success"]
+    assert res["message"].startswith("no acceptable step at iteration "), res["message"]
+    assert len(pol.history) < 200
+    assert 1.0 <= min(pol.history) <= 1.1  # never below the least violation, and near it
 
-    problem = _tiny_constrained_problem()
+
+def _infeasible_problem():
+    """The tiny problem with its circle a² + b² + 1 = 0: no solution, least violation 1 at 0."""
+    import jax.numpy as jnp
 
     def evaluate(x, mv=None):
         return dict(
@@ -162,9 +190,4 @@ def test_an_infeasible_problem_stops_where_no_step_is_accepted():
             g=dict(positive=jnp.reshape(-x[1], (1,))),
         )
 
-    pol = InteriorPointPolisher(problem._replace(evaluate=evaluate), tol=1e-9, max_iter=200)
-    res = pol.solve([0.5, 2.0, 1.0], cost=False)
-    assert not res["success"]
-    assert res["message"].startswith("no acceptable step at iteration "), res["message"]
-    assert len(pol.history) < 200
-    assert 1.0 <= min(pol.history) <= 1.1  # never below the least violation, and near it
+    return _tiny_constrained_problem()._replace(evaluate=evaluate)

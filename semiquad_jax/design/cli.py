@@ -154,9 +154,15 @@ def register(sub) -> None:
         "that satisfies every row)",
     )
     p.add_argument(
+        "--rows-solvers",
+        default=None,
+        help="the rows phase's solvers, comma-separated, each tried from the start where the one "
+        "before failed: elastic, interior, ipopt (--method ipopt; default elastic,interior)",
+    )
+    p.add_argument(
         "--ipopt-only",
         action="store_true",
-        help="the rows phase by IPOPT alone, not the dense interior point first (--method ipopt)",
+        help="the rows phase by IPOPT alone (the same as --rows-solvers ipopt; --method ipopt)",
     )
     p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
     p.add_argument("--starts", type=int, default=64, help="random starts K")
@@ -294,8 +300,17 @@ def _cmd_constrained(args, space, margins) -> int:
         if not 0.0 <= args.rows_handoff <= 1.0:
             raise CliError(f"--rows-handoff must be in [0, 1], got {args.rows_handoff}")
         given["rows_handoff"] = args.rows_handoff
+    if args.ipopt_only and args.rows_solvers is not None:
+        raise CliError("--ipopt-only and --rows-solvers: give one of them")
     if args.ipopt_only:
-        given["interior_first"] = False
+        given["rows_solvers"] = ("ipopt",)
+    if args.rows_solvers is not None:
+        from .pool import check_rows_solvers
+
+        try:
+            given["rows_solvers"] = check_rows_solvers(args.rows_solvers.split(","))
+        except ValueError as err:
+            raise CliError(f"--rows-solvers: {err}") from None
     if args.draws is not None:
         given["draws"] = args.draws
     if args.steps is not None:

@@ -89,11 +89,17 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
             raise ValueError(
                 f"the interior point needs lower < upper in every free parameter; not so at {flat.tolist()}"
             )
-        self._trials = None  # the rows batched over trial points (:meth:`_batch_values`)
+        # the rows batched over trial points (:meth:`_batch_values`; compiled on first use, shared
+        # with another such polisher given as `share`)
+        if isinstance(share, InteriorPointPolisher):
+            self._trials = share._trials
+        else:
+            self._trials = jax.jit(jax.vmap(problem.rows, in_axes=(0, None)))
         self._set_stop_rules(give_up, accept)
 
-    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
-        t0 = time.perf_counter()
+    def _scaled_start(self, x0, rows):
+        """The set-up of a solve in y = x[1:] / width: (y0 moved :data:`BOUND_PUSH` inside the box,
+        its bounds lo and hi, the inequality rows `sel`, ``full(y)`` the physical x)."""
         lower, upper = self.problem.lower, self.problem.upper
         x0 = np.clip(np.asarray(x0, dtype=float), lower, upper)
         fixed, w = x0[0], self._width[1:]
@@ -103,6 +109,15 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
         def full(y):
             return np.concatenate([[fixed], y * w])
 
+        push = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_PUSH * (hi - lo))
+        return np.clip(x0[1:] / w, lo + push, hi - push), lo, hi, sel, full
+
+    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
+        t0 = time.perf_counter()
+        lower, upper = self.problem.lower, self.problem.upper
+        w = self._width[1:]
+        y, lo, hi, sel, full = self._scaled_start(x0, rows)
+
         def values(y):
             f, h, g = self._values(full(y))
             return f, h, g[sel]
@@ -111,8 +126,6 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
             gf, jh, jg = self._jacobians(full(y))
             return gf[1:] * w, jh[:, 1:] * w, jg[sel, 1:] * w
 
-        push = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_PUSH * (hi - lo))
-        y = np.clip(x0[1:] / w, lo + push, hi - push)
         f, h, g = values(y)
         s = np.maximum(-g, SLACK_FLOOR)
         n, p, m = y.size, h.size, g.size
@@ -200,8 +213,6 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
         """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
         batched call: a line search's shorter steps together (a single call costs ~0.8 ms on the
         must-show rows, nearly all of it dispatch; compiled once per polisher)."""
-        if self._trials is None:
-            self._trials = jax.jit(jax.vmap(self.problem.rows, in_axes=(0, None)))
         return self._finish_values(xs, *jax.device_get(self._trials(jnp.asarray(xs), self._mv)))
 
     @staticmethod

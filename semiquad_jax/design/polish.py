@@ -53,6 +53,13 @@ class SlsqpPolisher:
             is on every row either way).  Most rows are far from active — of the 1099
             inequalities of the must-show search on 17 nodes, 158–278 have g > −0.5 at its
             screened starts —, and the solvers' own work grows with the rows.
+        diverged: None, or (n, v): a solve stops where each of its last n iterates violates a row
+            by more than v (scaled), the message "diverged at iteration k (violation …)".  A
+            projection that fails does so at once: on 24 failed projections of the must-show
+            search its violation went from ~0.9 to 20–1300 at the first iterate and stayed
+            there for the 30 iterations (~2.5 s each on 33 nodes); (3, 10) stops 21 of them at
+            their third iterate and none of 40 that succeeded (whose violation can jump above 10
+            for one or two iterates, up to 240, and come back).
     """
 
     def __init__(
@@ -62,6 +69,7 @@ class SlsqpPolisher:
         max_iter: int = 200,
         share=None,
         working_set: float | None = None,
+        diverged: tuple | None = None,
     ):
         if tol <= 0:
             raise ValueError(f"`tol` must be > 0, got {tol}")
@@ -69,6 +77,9 @@ class SlsqpPolisher:
             raise ValueError(f"`max_iter` must be >= 1, got {max_iter}")
         if working_set is not None and not working_set > 0:
             raise ValueError(f"`working_set` must be None or > 0, got {working_set}")
+        if diverged is not None and not (len(diverged) == 2 and int(diverged[0]) >= 1 and diverged[1] > 0):
+            raise ValueError(f"`diverged` must be None or (n >= 1, violation > 0), got {diverged}")
+        self.diverged = None if diverged is None else (int(diverged[0]), float(diverged[1]))
         self.problem, self.tol, self.max_iter = problem, float(tol), int(max_iter)
         self.accept = self.tol  # the violation at which a solve counts as a success
         self.working_set = None if working_set is None else float(working_set)
@@ -235,6 +246,15 @@ class SlsqpPolisher:
         ]
         bounds = list(zip(self.problem.lower[1:] / w, self.problem.upper[1:] / w, strict=True))
         t0 = time.perf_counter()
+        recent: list[float] = []  # the largest violation of each iterate (`diverged`)
+
+        def watch(y):
+            _, h, g = self._values(full(y))
+            recent.append(_largest_violation(h, g[sel])[0])
+            n, v = self.diverged
+            if len(recent) >= n and min(recent[-n:]) > v:
+                raise StopIteration
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = minimize(
@@ -244,10 +264,14 @@ class SlsqpPolisher:
                 method="SLSQP",
                 bounds=bounds,
                 constraints=cons,
+                callback=None if self.diverged is None else watch,
                 options=dict(maxiter=max_iter, ftol=1e-10),
             )
         x = np.clip(full(res.x), self.problem.lower, self.problem.upper)
-        return self._result(x, int(res.nit), str(res.message), t0)
+        message = str(res.message)
+        if res.status == 99 and recent:  # stopped by `watch`
+            message = f"diverged at iteration {len(recent)} (violation {recent[-1]:.3g})"
+        return self._result(x, int(res.nit), message, t0)
 
     def _result(self, x, iterations: int, message: str, t0: float) -> dict:
         """The polish record of a solver's end point `x` (shared by every polisher)."""

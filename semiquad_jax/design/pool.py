@@ -1,11 +1,13 @@
-"""IPOPT on many starts, one start at a time, in worker processes (the cores of the machine).
+"""The per-start solve of the search on many starts, one start at a time, in worker processes (the
+cores of the machine).
 
 Each start is solved in phases (:class:`StartSolver`): the rows alone on a coarse node set (a
-feasibility problem, IPOPT), then, where that succeeded, a short cost phase on the same nodes and
-the nearest point that satisfies the rows on the fine node set (SLSQP).  A worker builds its
-problem once from a :class:`ProblemSpec` (the space, the cost, the margins: plain data, so that it
-pickles) and keeps it, jitted, for every start it is given; the compiles come from the persistent
-cache after the first worker.
+feasibility problem: the elastic method of elastic.py, then the interior point of interior.py),
+then, where that succeeded, a short cost phase on the same nodes and the nearest point that
+satisfies the rows on the fine node set (SLSQP).  A worker builds its problem once from a
+:class:`ProblemSpec` (the space, the cost, the margins: plain data, so that it pickles) and keeps
+it, jitted, for every start it is given; the compiles come from the persistent cache after the
+first worker.
 
 :func:`solve_starts` returns one record per start in the order of the starts, with progress on
 stderr and, given a checkpoint file, resumes where an interrupted run stopped (one JSON line per
@@ -55,7 +57,7 @@ class ProblemSpec:
     cost_iterations: int = 30  # the cost phase on `nodes` (0: none, the rows' solution projected)
     handoff: float = 0.0  # the rows phase is done within this violation (SearchSettings.rows_handoff)
     working_set: float | None = 1.0  # the SLSQP phases' working set (polish.py; None: every row)
-    interior_first: bool = True  # the rows phase tries interior.py's solver before IPOPT
+    rows_solvers: tuple = ("elastic", "interior")  # the rows phase's solvers, each from the start
 
     def solver_class(self):
         """The class named by `solver` (imported here, or in a worker)."""
@@ -83,20 +85,25 @@ GIVE_UP = ((15, 10.0), (30, 3.0), (50, 0.5))
 # iterations where it succeeded (105 projections of 128 screened starts of seed 3, median 5, 99th
 # percentile 23); the 4 that failed ran to their limit, at violations of 21–799 (diverged).
 PROJECTION_ITERATIONS = 30
+# … and it stops where its last 3 iterates all violate a row by more than 10 (polish.py's
+# `diverged`): in the 1024-start must-show search (e18), 74 of the 893 gaits came from the second
+# projection, each after a first that had run its 30 iterations at violations of 20–1300, ~2.8 s
+# a start of the 871 s of worker time.
+PROJECTION_DIVERGED = (3, 10.0)
 
 
 class StartSolver:
     """The phases of one start (built once per process):
 
     1. the rows alone on `nodes` (a feasibility problem), done at the first iterate within
-       `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`): the dense interior point
-       of interior.py first (`ProblemSpec.interior_first`; a few ms an iteration, given up early
-       per its own schedule), then, where that failed, IPOPT from the same start (its filter
-       line search, restoration phase and watchdog get through from more starts; ~30 ms an
-       iteration; hopeless starts given up per `GIVE_UP`).  IPOPT only where the interior
-       point had come within 5 of every row was measured and dropped: on 192 starts it lost 1
-       of 25 IPOPT successes, but in the 1024-start search 8 of 629 realisable gaits for 6 %
-       of the solve, within the machine's noise;
+       `handoff` of every row (`ProblemSpec.handoff`; 0: within `tol`), by the solvers of
+       `ProblemSpec.rows_solvers` in turn, each from the start where the one before failed
+       (:func:`rows_solvers`): by default the elastic barrier method of elastic.py (the least
+       violation, smoothed ℓ1, by Gauss–Newton steps; a few ms an iteration), then the dense
+       interior point of interior.py (given up early per its own schedule).  IPOPT (its filter
+       line search, restoration phase and watchdog; ~30 ms an iteration; hopeless starts given
+       up per `GIVE_UP`) is there to be asked for: after the two it reached the rows from none
+       of the 11 of 96 screened starts they had failed on;
     2. SLSQP on rows and cost on `nodes` from there, at most `cost_iterations` (an active-set
        method: from a feasible point it lowers the cost in a few iterations, each cheaper than
        one of IPOPT, whose limited-memory Hessian and barrier make slow work of the same);
@@ -129,10 +136,7 @@ class StartSolver:
 
     def __init__(self, spec: ProblemSpec):
         from .constraints import Margins, make_constraints
-        from .interior import GIVE_UP as INTERIOR_GIVE_UP
-        from .interior import ITERATIONS as INTERIOR_ITERATIONS
-        from .interior import InteriorPointPolisher
-        from .polish import IpoptPolisher, SlsqpPolisher
+        from .polish import SlsqpPolisher
 
         self.spec = spec
         space = spec.space()
@@ -140,21 +144,13 @@ class StartSolver:
         rows = dict(kind=spec.kind, realisable=spec.realisable, margins=margins, params=spec.params)
         coarse = make_constraints(space, **rows, nodes=spec.nodes)
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
-        accept = max(spec.tol, spec.handoff)
-        self.rows = IpoptPolisher(coarse, spec.tol, spec.max_iter, GIVE_UP, accept=accept)
-        self.interior = None
-        # (the interior point needs a box of positive width in every free parameter; IPOPT not)
-        if spec.interior_first and np.all(coarse.upper[1:] > coarse.lower[1:]):
-            self.interior = InteriorPointPolisher(
-                coarse, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=self.rows, accept=accept
-            )
         ws = spec.working_set
-        self.cost = SlsqpPolisher(
-            coarse, spec.tol, max(1, spec.cost_iterations), share=self.rows, working_set=ws
-        )
+        self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), working_set=ws)
+        self.rows = rows_solvers(coarse, spec, share=self.cost)
         self.project = SlsqpPolisher(
-            fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS), working_set=ws
-        )
+            fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS), working_set=ws,
+            diverged=PROJECTION_DIVERGED,
+        )  # fmt: skip
 
     def __call__(self, x0) -> dict:
         """Record of one start: x (the end point), f, violation, binding, success, phase,
@@ -184,25 +180,77 @@ class StartSolver:
         return final
 
     def warm_up(self) -> None:
-        """Compile every function the phases call (the cost phase shares the rows phase's)."""
-        for polisher in (self.rows, self.interior, self.project):
-            if polisher is not None:
-                polisher.warm_up()
+        """Compile every function the phases call (the rows solvers share the cost phase's)."""
+        for _, polisher in self.rows:
+            polisher.warm_up()
+        self.project.warm_up()
 
     def rows_phase(self, x0) -> dict:
-        """Phase 1 from x0: the interior point (`interior_first`), then IPOPT from x0 where it
-        failed; the record's ``rows_solver`` names the one that reached the rows (or "none")."""
-        iterations = 0
-        if self.interior is not None:
-            rec = self.interior.solve(x0, cost=False)
+        """Phase 1 from x0: each rows solver in turn (`rows_solvers`), every one from x0, until
+        one reaches the rows; the record's ``rows_solver`` names that one (or "none"), its
+        ``iterations`` count every solver's."""
+        iterations, solver = 0, "none"
+        for name, polisher in self.rows:
+            rec = polisher.solve(x0, cost=False)
+            iterations += rec["iterations"]
             if rec["success"]:
-                rec["rows_solver"] = "interior point"
-                return rec
-            iterations = rec["iterations"]
-        rec = self.rows.solve(x0, cost=False)
-        rec["iterations"] += iterations
-        rec["rows_solver"] = "IPOPT" if rec["success"] else "none"
+                solver = name
+                break
+        rec["iterations"] = iterations
+        rec["rows_solver"] = solver
         return rec
+
+
+ROWS_SOLVERS = ("elastic", "interior", "ipopt")
+"""The rows phase's solvers by name: elastic.py's, interior.py's, IPOPT (polish.py)."""
+_ROWS_SOLVER_NAMES = dict(elastic="elastic", interior="interior point", ipopt="IPOPT")
+
+
+def check_rows_solvers(names) -> tuple:
+    """`names` as a tuple of :data:`ROWS_SOLVERS` names, each at most once.
+
+    Raises:
+        ValueError: an unknown or repeated name, or none.
+    """
+    names = tuple(str(n).strip().lower() for n in names)
+    bad = [n for n in names if n not in ROWS_SOLVERS]
+    if not names or bad or len(set(names)) != len(names):
+        raise ValueError(
+            f"`rows_solvers` must be distinct names among {', '.join(ROWS_SOLVERS)}, got {names or 'none'}"
+        )
+    return names
+
+
+def rows_solvers(problem, spec: ProblemSpec, share) -> list:
+    """The rows phase's polishers of `spec.rows_solvers` on `problem`, as (record name, polisher)
+    pairs, sharing `share`'s compiled functions; the elastic method hands on within
+    :data:`.elastic.HANDOFF` (or `spec.handoff` where smaller).  It and the interior point need
+    a box of positive width in every free parameter; where it has none, they are left out and
+    IPOPT is used (added if it was not asked for)."""
+    from .elastic import HANDOFF as ELASTIC_HANDOFF
+    from .elastic import ElasticPolisher
+    from .interior import GIVE_UP as INTERIOR_GIVE_UP
+    from .interior import ITERATIONS as INTERIOR_ITERATIONS
+    from .interior import InteriorPointPolisher
+    from .polish import IpoptPolisher
+
+    names = check_rows_solvers(spec.rows_solvers)
+    accept = max(spec.tol, spec.handoff)
+    if not np.all(problem.upper[1:] > problem.lower[1:]):
+        names = ("ipopt",)
+    out, trials = [], share
+    for name in names:
+        if name == "elastic":
+            handoff = max(spec.tol, min(spec.handoff, ELASTIC_HANDOFF))
+            polisher = trials = ElasticPolisher(problem, spec.tol, share=trials, accept=handoff)
+        elif name == "interior":
+            polisher = trials = InteriorPointPolisher(
+                problem, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=trials, accept=accept
+            )
+        else:
+            polisher = IpoptPolisher(problem, spec.tol, spec.max_iter, GIVE_UP, share=share, accept=accept)
+        out.append((_ROWS_SOLVER_NAMES[name], polisher))
+    return out
 
 
 _WORKER: StartSolver | None = None

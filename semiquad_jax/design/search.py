@@ -118,10 +118,12 @@ class SearchSettings:
     # 47 in 56.3 s with 0.3; 94 of 128 screened starts of seed 3 in 97.2 s against 92 in 98.6 s;
     # 1.0 there 94 in 61.8 s against 94 in 55.2 s with 0.6.
     rows_handoff: float = 0.6
-    # The rows phase tries the dense interior point of interior.py first, IPOPT from the same
-    # start where it fails (False: IPOPT alone).  On 96 screened starts (seed 0, one process each,
-    # side by side) the two reached the rows from 79 in 51.7 s, IPOPT alone from 72 in 63.4 s.
-    interior_first: bool = True
+    # The rows phase's solvers, each from the start where the one before failed (pool.ROWS_SOLVERS:
+    # "elastic" (elastic.py), "interior" (interior.py), "ipopt").  On 96 screened starts (seed 0,
+    # one process each) the elastic method alone reached the rows from 80, with the interior point
+    # after it from 85 (IPOPT after both: none more); the interior point then IPOPT from 80 in
+    # ~52 s, IPOPT alone from 72 in 63.4 s.
+    rows_solvers: tuple = ("elastic", "interior")
     workers: int | None = None  # processes (default: the CPU count)
 
     def __post_init__(self):
@@ -137,6 +139,9 @@ class SearchSettings:
             raise ValueError(f"`rows_handoff` must be in [0, 1], got {self.rows_handoff}")
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"`workers` must be >= 1, got {self.workers}")
+        from .pool import check_rows_solvers
+
+        object.__setattr__(self, "rows_solvers", check_rows_solvers(self.rows_solvers))
 
 
 def penalty_weights(margins: Margins) -> ObjectiveWeights:
@@ -450,7 +455,7 @@ def problem_spec(space, kind, imposed: Margins, params, settings: SearchSettings
         kind, dataclasses.asdict(imposed), True, settings.ipopt_nodes, settings.polish_nodes, ROWS_TOL,
         settings.polish_tol, settings.ipopt_iterations, settings.polish_iterations, params,
         cost_iterations=settings.cost_iterations, handoff=settings.rows_handoff,
-        interior_first=settings.interior_first,
+        rows_solvers=tuple(settings.rows_solvers),
     )  # fmt: skip
     if solver is not None:
         spec = dataclasses.replace(spec, solver=solver)
