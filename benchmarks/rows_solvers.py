@@ -50,6 +50,9 @@ STEPS = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)  # trial step lengths, tried at once
 FILTER_SIZE = 32
 
 
+LM_STEPS = 10  # the starts: the screened ones after this many batched Levenberg–Marquardt steps
+
+
 def interior_point(problem, acceptance: str, mu0: float = 0.1, mu_min: float = 1e-11):
     """(init, step) of one member: x0 (physical) → state; state → state (one iteration)."""
     lower, upper = jnp.asarray(problem.lower), jnp.asarray(problem.upper)
@@ -222,7 +225,7 @@ def main(argv=None) -> int:
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.starts)
     xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)
-    xs, v0 = search._feasibility_phase(problem, xs, settings.feasibility_iterations)
+    xs, v0 = search._feasibility_phase(problem, xs, LM_STEPS)
     report = dict(command=" ".join(sys.argv), starts=a.starts, seed=a.seed, iterations=a.iterations,
                   start_median_violation=float(np.median(v0)), methods={})  # fmt: skip
     for method in a.methods:

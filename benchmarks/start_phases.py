@@ -1,7 +1,8 @@
 """Where the search's per-start solve spends its time: StartSolver's phases timed apart.
 
 The starts are those of the must-show search (degree 3, d = 0.0636 m, the must-show margins;
-`search.screened_starts`, then the batched Levenberg–Marquardt steps of `design/feasibility.py`).
+`search.screened_starts`, then the batched Levenberg–Marquardt steps of `design/feasibility.py`
+where the search takes them or `--feasibility-steps` asks).
 Each start, in worker processes as in the search (`pool.solve_starts`), runs
 
 1. the rows phase on the coarse nodes (its solvers in turn, to the hand-off), and where that succeeded
@@ -108,6 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rows-solvers", default="elastic,interior",
                     help="the rows phase's solvers, comma-separated (elastic, interior, ipopt)")  # fmt: skip
     ap.add_argument("--ipopt-only", action="store_true", help="the rows phase by IPOPT alone")
+    ap.add_argument("--feasibility-steps", type=int, default=None,
+                    help="batched Levenberg–Marquardt steps before the solve (default: the search's)")  # fmt: skip
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     if a.starts < 1 or a.offset < 0:
@@ -116,16 +119,18 @@ def main(argv=None) -> int:
         ap.error(f"--workers must be >= 1, got {a.workers}")
     space = DesignSpace(3, 0.0636, "rigid")
     margins = search.tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
+    given = dict(rows_solvers=("ipopt",) if a.ipopt_only else tuple(a.rows_solvers.split(",")))
+    if a.feasibility_steps is not None:
+        given["feasibility_iterations"] = a.feasibility_steps
     try:
-        settings = search.SearchSettings(
-            rows_solvers=("ipopt",) if a.ipopt_only else tuple(a.rows_solvers.split(","))
-        )
+        settings = search.SearchSettings(**given)
     except ValueError as err:
         ap.error(str(err))
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.offset + a.starts)[a.offset :]
     xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)
-    xs, _ = search._feasibility_phase(problem, xs, settings.feasibility_iterations)
+    if settings.feasibility_iterations > 0:
+        xs, _ = search._feasibility_phase(problem, xs, settings.feasibility_iterations)
     spec = search.problem_spec(space, "energy", margins, None, settings, solver="start_phases:PhaseTimer")
     t0 = time.perf_counter()
     recs = pool.solve_starts(spec, xs, a.workers)

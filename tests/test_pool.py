@@ -239,8 +239,8 @@ def test_compiles_ahead_warms_up_in_another_process(tmp_path, monkeypatch, cache
     marker = tmp_path / "warmed"
     spec = pool.ProblemSpec(3, 0.0636, "rigid", str(marker), {}, solver="test_pool:_WarmRecorder")
     monkeypatch.setattr(pool, "_cache_dir", lambda: str(tmp_path / "xla") if cache else None)
-    with pool.compiles_ahead(spec, workers):
-        pass
+    with pool.compiles_ahead(spec, workers) as ahead:
+        assert ahead == runs  # the block is told (the search compiles its verification then)
     assert marker.exists() == runs
     if runs:
         assert int(marker.read_text()) != os.getpid()

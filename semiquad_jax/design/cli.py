@@ -135,8 +135,9 @@ def register(sub) -> None:
         "--feasibility-steps",
         type=int,
         default=None,
-        help="batched Levenberg–Marquardt steps on the rows from every screened start before IPOPT "
-        "(--method ipopt; default 10, 0: none)",
+        help="batched Levenberg–Marquardt steps on the rows from every screened start before the "
+        "per-start solve (--method ipopt; default 0: none; 10 was the default before the elastic "
+        "method)",
     )
     p.add_argument(
         "--cost-iterations",
@@ -149,9 +150,9 @@ def register(sub) -> None:
         "--rows-handoff",
         type=float,
         default=None,
-        help="the rows phase (IPOPT) hands its point to the cost phase at the first iterate whose "
-        "largest scaled violation is within this (--method ipopt; default 0.6; 0: only a point "
-        "that satisfies every row)",
+        help="the rows phase hands its point to the cost phase at the first iterate whose "
+        "largest scaled violation is within this (--method ipopt; default 0.6, the elastic "
+        "method within 0.01 at most; 0: only a point that satisfies every row)",
     )
     p.add_argument(
         "--rows-solvers",

@@ -327,7 +327,8 @@ def compiles_ahead(spec: ProblemSpec, workers: int | None = None, log=None):
     The pool's workers then load them from the cache instead of each compiling them, and the
     compiles run beside this process's own work (mostly compiles too, on one core of two).
     Nothing is started without a cache folder, for one worker, or for a space the workers
-    cannot rebuild (`space_object`).  On an error in the block the process is ended."""
+    cannot rebuild (`space_object`); the block is given whether one was started.  On an error in
+    the block the process is ended."""
     cache = _cache_dir()
     proc = None
     if cache and worker_count(workers) > 1 and spec.space_object is None:
@@ -337,7 +338,7 @@ def compiles_ahead(spec: ProblemSpec, workers: int | None = None, log=None):
             )
             proc.start()
     try:
-        yield
+        yield proc is not None
         if proc is not None:
             if proc.is_alive() and log is not None:
                 log("waiting for the per-start solver's compiles")

@@ -3,14 +3,14 @@
 Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
 
 1. **starts** (:func:`screened_starts`): each start the best of ``draws`` random draws of the
-   space, by its largest scaled row violation (batched on the fast path), then
-   ``feasibility_iterations`` batched Levenberg–Marquardt steps on the rows from each
-   (:mod:`.feasibility`, all starts at once);
+   space, by its largest scaled row violation (batched on the fast path), then, if asked
+   (``feasibility_iterations``, default none), batched Levenberg–Marquardt steps on the rows
+   from each (:mod:`.feasibility`, all starts at once);
 2. **solve** (:class:`.pool.StartSolver` on every start, in worker processes, a checkpoint line
-   per start): the rows alone on ``ipopt_nodes`` nodes (the dense interior point of
-   :mod:`.interior`, then IPOPT from the same start where it fails; hopeless starts given up
-   early), SLSQP on rows and cost there for a few iterations, then SLSQP to the nearest point
-   that satisfies the rows on ``polish_nodes``.
+   per start): the rows alone on ``ipopt_nodes`` nodes (the elastic method of :mod:`.elastic`,
+   then the dense interior point of :mod:`.interior` from the same start where it fails;
+   ``rows_solvers``), SLSQP on rows and cost there for a few iterations, then SLSQP to the
+   nearest point that satisfies the rows on ``polish_nodes``.
 
 Method ``"al"`` (:func:`_solve_al`):
 
@@ -99,7 +99,12 @@ class SearchSettings:
     spread: float = 0.1  # std [rad] of the random starts' interior control points
     ipopt_nodes: int = 17  # Chebyshev nodes per phase of the screening and the rows-only phase
     ipopt_iterations: int = 200  # per phase
-    feasibility_iterations: int = 10  # batched LM steps on the screened starts before IPOPT (0: none)
+    # Batched Levenberg–Marquardt steps on the screened starts before the per-start solve (0:
+    # none).  They had brought IPOPT and the interior point through from more starts; the elastic
+    # method gets through from the screened starts themselves.  The 1024-start must-show search,
+    # the same hour: 10 steps 544.7 s (the steps 69.2 s with their compile; 893 satisfy every
+    # row, 773 realisable, best cost 1.0001), none 459.7 s (852, 749, 1.0077).
+    feasibility_iterations: int = 0
     # SLSQP iterations on rows and cost after the rows phase (0: none, the rows' solution
     # projected).  Fewer are cheaper per start but the search no faster where it counts: on the
     # 64 screened starts of seed 0 (one process) the cost and projection phases took 14.3 s with
@@ -497,8 +502,12 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
     imposed = tightened(margins)
     spec = problem_spec(space, kind, imposed, params, settings)
     log = lambda m: _log(t0, m)  # noqa: E731
-    with compiles_ahead(spec, settings.workers, log):
+    with compiles_ahead(spec, settings.workers, log) as ahead:
         xs = _ipopt_starts(space, kind, imposed, params, settings, keys, t0, timings)
+        if ahead:  # this process would wait: it compiles the verification meanwhile
+            t1 = time.perf_counter()
+            warm_verification(space, xs[:1], params, settings.polish_nodes)
+            timings["verify_compile_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
     timings["compiles_wait_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -517,6 +526,16 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
 # On the 663 gaits of the 1024-start must-show search (one core): 25.7 s in batches of 64; all at
 # once, padded to 768, it took 84 s with three secant steps (41.7 s in batches of 64).
 VERIFY_CHUNK = 64
+
+
+def warm_verification(space, xs, params, nodes: int) -> None:
+    """Compile stage 4's simulator into the persistent compilation cache (the verification of
+    the first row of `xs`, physical parameters, padded to :data:`VERIFY_CHUNK` as the search's
+    batches are), so that the verification's worker processes load it instead of each
+    compiling it.  Run while this process would otherwise wait for the compiles ahead; on the
+    1024-start must-show search without the feasibility phase that wait was 37.8 s (e21)."""
+    z = jax.vmap(space.from_physical)(jnp.asarray(np.atleast_2d(xs)[:1]))
+    verify(space, z, params, nodes=nodes, chunk=VERIFY_CHUNK)
 
 
 def _verify_records(space, pol, order, status_names, margins, params, nodes, workers=1) -> list[dict]:
