@@ -10,7 +10,8 @@ Each start, in worker processes as in the search (`pool.solve_starts`), runs
 3. the SLSQP cost phase from its point, then the projection from there (what the search does),
 
 each timed apart.  The report: the time of each phase summed over the starts (the rows phase of
-the starts that fail apart), how many go through each projection, and how well the rows phase's
+the starts that fail apart), how many go through each projection, their end costs (median,
+least, mean), and how well the rows phase's
 cost ranks the end costs (their correlation, and the rank of the best end cost among the starts
 sorted by the rows phase's cost).
 
@@ -80,6 +81,9 @@ def summarise(recs: list[dict]) -> dict:
         cost_phase_s=total("cost_s", on),
         projection_after_cost=dict(ok=sum(r["final_ok"] for r in on), s=total("final_s", on)),
     )
+    end = np.array([r["final_f"] for r in on if r["final_ok"]])
+    if end.size:
+        out["end_cost"] = dict(median=float(np.median(end)), min=float(np.min(end)), mean=float(np.mean(end)))
     both = [r for r in on if r["final_ok"] and np.isfinite(r["rows_f"])]
     if len(both) >= 3:
         rows_f = np.array([r["rows_f"] for r in both])

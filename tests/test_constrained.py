@@ -129,6 +129,36 @@ def test_slsqp_polish_on_a_tiny_problem():
     assert far["success"] or far["binding"] in ("circle", "positive")
 
 
+def test_polisher_values_and_jacobians_from_the_stacked_rows():
+    """The polisher's (f, h, g) and their Jacobians, from one stacked output a call, are the
+    problem's rows and their forward-mode Jacobians split apart; non-finite entries replaced."""
+    problem = _tiny_constrained_problem()
+    pol = SlsqpPolisher(problem, tol=1e-9)
+    x = np.array([0.5, 0.3, -1.2])
+    f, h, g = pol._values(x)
+    want = problem.rows(jnp.asarray(x))
+    np.testing.assert_array_equal([f], [float(want[0])])
+    np.testing.assert_array_equal(h, want[1])
+    np.testing.assert_array_equal(g, want[2])
+    jf, jh, jg = pol._jacobians(x)
+    wj = jax.jacfwd(problem.rows)(jnp.asarray(x))
+    np.testing.assert_array_equal(jf, wj[0])
+    np.testing.assert_array_equal(jh, wj[1])
+    np.testing.assert_array_equal(jg, wj[2])
+    assert jf.shape == (3,) and jh.shape == (1, 3) and jg.shape == (1, 3)
+    np.testing.assert_array_equal(jf, [0.0, 1.0, 1.0])  # ∂(a + b)/∂x
+    # a batch of values, split along the last axis
+    out = np.stack([np.concatenate([[1.0], [2.0], [3.0]]), [np.inf, np.nan, -4.0]])
+    bf, bh, bg = pol._split(out)
+    np.testing.assert_array_equal(bh, [[2.0], [np.nan]])
+    np.testing.assert_array_equal(bg, [[3.0], [-4.0]])
+    from semiquad_jax.design.polish import _clean
+
+    finite = np.array([1.0, -2.0])
+    assert _clean(finite, 0.0) is finite  # nothing to replace: no copy
+    np.testing.assert_array_equal(_clean(bf, 7.0), [1.0, 7.0])
+
+
 @pytest.mark.parametrize("cls", ["slsqp", "ipopt"])
 def test_working_set_adds_the_rows_a_solve_violated(cls):
     """With `working_set` = 0.5 the start's inequality (−a = −1 there) is left out: the first

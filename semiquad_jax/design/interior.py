@@ -37,10 +37,9 @@ from __future__ import annotations
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .polish import SlsqpPolisher, _largest_violation, _StopRules
+from .polish import SlsqpPolisher, _largest_violation, _StopRules, stacked
 
 __all__ = ["InteriorPointPolisher", "GIVE_UP", "ITERATIONS"]
 
@@ -94,7 +93,7 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
         if isinstance(share, InteriorPointPolisher):
             self._trials = share._trials
         else:
-            self._trials = jax.jit(jax.vmap(problem.rows, in_axes=(0, None)))
+            self._trials = jax.jit(jax.vmap(stacked(problem.rows), in_axes=(0, None)))
         self._set_stop_rules(give_up, accept)
 
     def _scaled_start(self, x0, rows):
@@ -213,7 +212,7 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
         """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
         batched call: a line search's shorter steps together (a single call costs ~0.8 ms on the
         must-show rows, nearly all of it dispatch; compiled once per polisher)."""
-        return self._finish_values(xs, *jax.device_get(self._trials(jnp.asarray(xs), self._mv)))
+        return self._finish_values(xs, *self._split(self._trials(np.asarray(xs, dtype=float), self._mv)))
 
     @staticmethod
     def _direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians):

@@ -25,8 +25,24 @@ WORKING_SET_ROUNDS = 4
 
 
 def _clean(a, fill):
-    """`a` with its non-finite entries replaced by `fill`."""
-    return np.where(np.isfinite(a), a, fill)
+    """`a` with its non-finite entries replaced by `fill` (`a` itself where it has none)."""
+    a = np.asarray(a)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        a = np.where(bad, fill, a)
+    return a
+
+
+def stacked(rows):
+    """`rows` (x, mv) → (f, h, g) as one flat array [f, h…, g…]: one output of a jitted call to
+    copy to the host instead of three (its Jacobian on the must-show rows 1.8 ms a call against
+    2.4 ms as a tuple, its values 0.58 against 0.79 ms, each with the split in numpy)."""
+
+    def flat(x, mv=None):
+        f, h, g = rows(x, mv)
+        return jnp.concatenate([jnp.reshape(f, (1,)), h, g])
+
+    return flat
 
 
 def _largest_violation(h, g) -> tuple[float, str, int]:
@@ -89,8 +105,8 @@ class SlsqpPolisher:
                 raise ValueError("`share` must be a polisher of the same problem")
             self._rows, self._jac = share._rows, share._jac
         else:
-            self._rows = jax.jit(problem.rows)
-            self._jac = jax.jit(jax.jacfwd(problem.rows))
+            self._rows = jax.jit(stacked(problem.rows))
+            self._jac = jax.jit(jax.jacfwd(stacked(problem.rows)))
         self._cache_x = self._vx = None
         self.cost_weight = 1.0
         self._anchor = None  # with a point here, the cost is ½‖(x − anchor)/width‖² (`nearest`)
@@ -107,10 +123,17 @@ class SlsqpPolisher:
     def _values(self, x):
         """(w·f, h, g) at x: non-finite entries replaced by large values; cached for the last x."""
         if self._vx is None or not np.array_equal(self._vx, x):
-            f, h, g = self._finish_values(x, *jax.device_get(self._rows(jnp.asarray(x), self._mv)))
+            f, h, g = self._finish_values(x, *self._split(self._rows(np.asarray(x, dtype=float), self._mv)))
             self._vcache = (float(f), h, g)
             self._vx = np.array(x)
         return self._vcache
+
+    def _split(self, out, axis: int = -1):
+        """(f, h, g) of an output of the stacked rows (:func:`stacked`), on the host, split along
+        `axis`: the last for values (one x, or a batch), 0 for a Jacobian."""
+        out = np.asarray(out)
+        p, lead = 1 + len(self.problem.h_names), (slice(None),) * (axis % out.ndim)
+        return out[(*lead, 0)], out[(*lead, slice(1, p))], out[(*lead, slice(p, None))]
 
     def _finish_values(self, x, f, h, g):
         """(w·f, h, g) from the rows' values at x (one point, or one a row of a 2-D x): non-finite
@@ -126,7 +149,7 @@ class SlsqpPolisher:
         """(w·∇f, ∂h/∂x, ∂g/∂x) at x (non-finite entries 0); cached for the last x.  Kept apart
         from :meth:`_values`: a line search asks for values at trial points it rejects."""
         if self._cache_x is None or not np.array_equal(self._cache_x, x):
-            jacs = jax.device_get(self._jac(jnp.asarray(x), self._mv))
+            jacs = self._split(self._jac(np.asarray(x, dtype=float), self._mv), axis=0)
             w = self.cost_weight
             grad = w * _clean(jacs[0], 0.0)
             if self._anchor is not None:
