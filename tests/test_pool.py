@@ -4,6 +4,7 @@ resumes its checkpoint, and two worker processes give the same records as one.""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -73,8 +74,14 @@ def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
     assert [r["success"] for r in first] == [True, False, True]
     lines = ck.read_text().splitlines()
     assert json.loads(lines[0]) == {"identity": "run A"} and len(lines) == 4
+    assert pool.resumed_count(ck, True, "run A") == 3  # the search then compiles no solver
+    assert pool.resumed_count(ck, False, "run A") == 0 and pool.resumed_count(None, True, "run A") == 0
+    assert pool.resumed_count(tmp_path / "none.jsonl", True, "run A") == 0
     # Interrupted after two starts (the third line cut short): resume solves only the third.
     ck.write_text("\n".join(lines[:3]) + "\n" + lines[3][:20])
+    assert pool.resumed_count(ck, True, "run A") == 2
+    with pytest.raises(CheckpointError, match="another run"):
+        pool.resumed_count(ck, True, "run B")
     _FakeSolver.calls = []
     again = pool.solve_starts(
         spec, xs, workers=1, checkpoint=ck, resume=True, identity="run A", log=lambda m: None
@@ -89,6 +96,30 @@ def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
         )
     with pytest.raises(ValueError, match="`workers`"):
         pool.solve_starts(spec, xs, workers=0)
+
+
+def test_a_fully_resumed_search_compiles_no_solver(monkeypatch):
+    """The search starts the compiles ahead only where its checkpoint leaves starts to solve."""
+    from semiquad_jax.design import search
+
+    started = []
+
+    @contextlib.contextmanager
+    def ahead(*args, **kwargs):
+        started.append(True)
+        yield False
+
+    done = dict(success=True, phase="rows", message="", binding="", violation=0.0)
+    monkeypatch.setattr(pool, "compiles_ahead", ahead)
+    monkeypatch.setattr(pool, "solve_starts", lambda spec, xs, *a, **k: [dict(done) for _ in xs])
+    monkeypatch.setattr(pool, "resumed_count", lambda checkpoint, resume, identity: 3 if resume else 0)
+    monkeypatch.setattr(search, "_ipopt_starts", lambda *a: np.zeros((3, 35)))
+    space, keys = DesignSpace(3, 0.0636, "rigid"), np.zeros((3, 2), dtype=np.uint32)
+    for resume, compiles in ((True, False), (False, True)):
+        started.clear()
+        pol, *_ = search._solve_ipopt(space, "energy", Margins(), None, search.SearchSettings(), keys,
+                                      time.perf_counter(), "ck.jsonl", resume, "id", {})  # fmt: skip
+        assert len(pol) == 3 and bool(started) == compiles
 
 
 def test_two_worker_processes_return_every_record_in_order():

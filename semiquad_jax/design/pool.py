@@ -31,7 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ProblemSpec", "solve_starts", "StartSolver", "map_in_workers", "worker_count", "compiles_ahead"]
+__all__ = [
+    "ProblemSpec",
+    "solve_starts",
+    "resumed_count",
+    "StartSolver",
+    "map_in_workers",
+    "worker_count",
+    "compiles_ahead",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -444,6 +452,19 @@ def _read_checkpoint(path: Path, identity: str) -> dict[int, dict]:
         rec["x"] = np.asarray(rec["x"], dtype=float)
         done[int(row["start"])] = rec
     return done
+
+
+def resumed_count(checkpoint, resume: bool, identity: str) -> int:
+    """How many starts :func:`solve_starts` would take from `checkpoint` with `resume` (0 without
+    either, or where the file does not exist yet).
+
+    Raises:
+        CheckpointError: a checkpoint of another run.
+    """
+    path = Path(checkpoint) if checkpoint is not None else None
+    if path is None or not resume or not path.exists():
+        return 0
+    return len(_read_checkpoint(path, identity))
 
 
 def solve_starts(

@@ -38,6 +38,7 @@ Then, for both:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -497,12 +498,15 @@ def _solve_ipopt(space, kind, margins, params, settings, keys, t0, checkpoint, r
     compiles the per-start solver ahead (:func:`.pool.compiles_ahead`), then every start solved,
     rows then cost (:func:`.pool.solve_starts`, worker processes).  Returns what
     :func:`_solve_al` does."""
-    from .pool import compiles_ahead, solve_starts
+    from .pool import compiles_ahead, resumed_count, solve_starts
 
     imposed = tightened(margins)
     spec = problem_spec(space, kind, imposed, params, settings)
     log = lambda m: _log(t0, m)  # noqa: E731
-    with compiles_ahead(spec, settings.workers, log) as ahead:
+    # A run resumed with every start done compiles no per-start solver.
+    pending = resumed_count(checkpoint, resume, identity) < len(keys)
+    ahead_block = compiles_ahead(spec, settings.workers, log) if pending else contextlib.nullcontext(False)
+    with ahead_block as ahead:
         xs = _ipopt_starts(space, kind, imposed, params, settings, keys, t0, timings)
         if ahead:  # this process would wait: it compiles the verification meanwhile
             t1 = time.perf_counter()
