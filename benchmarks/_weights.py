@@ -1,5 +1,5 @@
 """The ``--weight FIELD=VALUE`` option of the design benchmarks (run_design.py, continuation.py):
-any field of :class:`semiquad_jax.design.objective.ObjectiveWeights` set from the command line."""
+any field of :class:`semiquad_jax.design.problem.objective.ObjectiveWeights` set from the command line."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def add_weight_argument(ap) -> None:
 
 def weight_overrides(ap, items) -> dict:
     """{field: value} of the --weight items; a bad field or value is an argparse error."""
-    from semiquad_jax.design.objective import ObjectiveWeights
+    from semiquad_jax.design.problem.objective import ObjectiveWeights
 
     fields = {f.name for f in dataclasses.fields(ObjectiveWeights)}
     out = {}

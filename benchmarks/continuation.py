@@ -6,9 +6,9 @@
         --out benchmarks/results/continuation_lift_off.json
 
 --target: the front-impact configuration moves in `--stages` steps from the gait's own to the
-target's (:func:`semiquad_jax.design.continuation.step_continuation`).  --margin FIELD=VALUE with
+target's (:func:`semiquad_jax.design.penalty.continuation.step_continuation`).  --margin FIELD=VALUE with
 --step-length D: in the free-configuration space of step D, the ObjectiveWeights field grows in
-`--stages` steps to VALUE (:func:`~semiquad_jax.design.continuation.margin_continuation`).  Each
+`--stages` steps to VALUE (:func:`~semiquad_jax.design.penalty.continuation.margin_continuation`).  Each
 stage is a multi-start design seeded with the previous stage's best feasible gait.  The final gait is saved beside the JSON
 (``<out stem>.gait.json``) and checked by the function behind ``semiquad simulate --full``
 (reduced and 10-state model).  The default gait is the bundled degree-3 medium gait, itself found
@@ -32,7 +32,7 @@ from _weights import add_weight_argument, weight_overrides  # noqa: E402  (same 
 
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, ObjectiveWeights  # noqa: E402
-from semiquad_jax.design.continuation import margin_continuation, step_continuation  # noqa: E402
+from semiquad_jax.design.penalty.continuation import margin_continuation, step_continuation  # noqa: E402
 from semiquad_jax.gait import atomic_write_text, load_gait, save_gait  # noqa: E402
 
 BUNDLED = ROOT / "semiquad_jax" / "data" / "rigid_medium_deg3.json"

@@ -19,7 +19,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from _machine import machine_info  # noqa: E402
 
-from semiquad_jax.design.constraints import Margins, make_constraints  # noqa: E402
+from semiquad_jax.design.problem.constraints import Margins, make_constraints  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 from semiquad_jax.gait import load_gait  # noqa: E402
 

@@ -34,7 +34,7 @@ import jax  # noqa: E402
 
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
-from semiquad_jax.design.multistart import gait_of_record  # noqa: E402
+from semiquad_jax.design.results import gait_of_record  # noqa: E402
 from semiquad_jax.gait import atomic_write_text, save_gait  # noqa: E402
 
 

@@ -25,8 +25,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from semiquad_jax.design.constraints import Margins, make_constraints  # noqa: E402
-from semiquad_jax.design.search import confirmed, simulator_margins  # noqa: E402
+from semiquad_jax.design.constrained.margins import confirmed, simulator_margins  # noqa: E402
+from semiquad_jax.design.problem.constraints import Margins, make_constraints  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 from semiquad_jax.design.verify import verify  # noqa: E402
 from semiquad_jax.gait import Gait, save_gait  # noqa: E402
@@ -75,7 +75,7 @@ if a.from_x:
     data = json.loads(Path(a.from_x).read_text())
     found = [np.asarray(x) for x in (data.values() if isinstance(data, dict) else data)]
 else:
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     starts = []
     for name in SOURCES:

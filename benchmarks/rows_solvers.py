@@ -1,6 +1,6 @@
 """Batched solvers of the search's rows phase against IPOPT, on the must-show problem.
 
-The starts are those of the search (`search.screened_starts`, then the 10 batched
+The starts are those of the search (`starts.screened_starts`, then the 10 batched
 Levenberg–Marquardt steps of `design/feasibility.py`); each method then tries to reach every row
 (largest scaled violation ≤ 1e-8) from all of them:
 
@@ -36,12 +36,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import semiquad_jax  # noqa: E402, F401  (float64)
-from semiquad_jax.design import pool, search  # noqa: E402
-from semiquad_jax.design.alsolver import largest_violation  # noqa: E402
 from semiquad_jax.design.batch import _pad_batch  # noqa: E402
-from semiquad_jax.design.constraints import Margins, make_constraints  # noqa: E402
-from semiquad_jax.design.feasibility import FeasibilitySettings, batched_feasibility, stacked_rows  # noqa: E402
-from semiquad_jax.design.polish import IpoptPolisher  # noqa: E402
+from semiquad_jax.design.constrained import search, start_solver, starts  # noqa: E402
+from semiquad_jax.design.constrained.feasibility import FeasibilitySettings, batched_feasibility, stacked_rows  # noqa: E402
+from semiquad_jax.design.constrained.margins import tightened  # noqa: E402
+from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher  # noqa: E402
+from semiquad_jax.design.problem.constraints import Margins, largest_violation, make_constraints  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 
 TOL = 1e-8
@@ -220,12 +220,12 @@ def main(argv=None) -> int:
     if a.starts < 1 or a.iterations < 1:
         ap.error("--starts and --iterations must be >= 1")
     space = DesignSpace(3, 0.0636, "rigid")
-    margins = search.tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
+    margins = tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
     settings = search.SearchSettings()
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.starts)
-    xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)
-    xs, v0 = search._feasibility_phase(problem, xs, LM_STEPS)
+    xs, _ = starts.screened_starts(space, problem, keys, settings.draws, settings.spread)
+    xs, v0 = starts._feasibility_phase(problem, xs, LM_STEPS)
     report = dict(command=" ".join(sys.argv), starts=a.starts, seed=a.seed, iterations=a.iterations,
                   start_median_violation=float(np.median(v0)), methods={})  # fmt: skip
     for method in a.methods:
@@ -236,7 +236,9 @@ def main(argv=None) -> int:
             res = dict(reached=int(np.sum(v <= TOL)), median_violation=float(np.median(v)),
                        wall_s_with_compile=time.perf_counter() - t0)  # fmt: skip
         elif method == "ipopt":
-            polisher = IpoptPolisher(problem, search.ROWS_TOL, settings.ipopt_iterations, pool.GIVE_UP)
+            polisher = IpoptPolisher(
+                problem, search.ROWS_TOL, settings.ipopt_iterations, start_solver.GIVE_UP
+            )
             polisher.solve(xs[0], cost=False)  # compile
             t0 = time.perf_counter()
             recs = [polisher.solve(x, cost=False) for x in xs]

@@ -11,7 +11,7 @@ import jax  # noqa: E402
 from _weights import add_weight_argument, weight_overrides  # noqa: E402  (same folder)
 
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
-from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
+from semiquad_jax.design.problem.objective import ObjectiveWeights  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--degree", type=int, default=3)

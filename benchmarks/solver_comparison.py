@@ -3,11 +3,11 @@
     python benchmarks/solver_comparison.py --starts 256 --out benchmarks/results/solver_comparison_256.json
 
 Both start from the same PRNG seed (the same random starts): the penalty path is
-:func:`semiquad_jax.design.multistart.design` with the margins as penalty weights
-(:func:`~semiquad_jax.design.search.penalty_weights`), its `--polish` best members verified; the
-constrained path is :func:`~semiquad_jax.design.search.constrained_design`.  Every verified gait
+:func:`semiquad_jax.design.penalty.multistart.design` with the margins as penalty weights
+(:func:`~semiquad_jax.design.problem.constraints.penalty_weights`), its `--polish` best members verified; the
+constrained path is :func:`~semiquad_jax.design.constrained.search.constrained_design`.  Every verified gait
 of either is checked against the same margins with the simulator of record
-(:func:`~semiquad_jax.design.search.confirmed`).  Writes feasible and realisable counts, best cost,
+(:func:`~semiquad_jax.design.constrained.margins.confirmed`).  Writes feasible and realisable counts, best cost,
 wall time and the load average.
 """
 
@@ -25,8 +25,9 @@ from _machine import load_average, machine_info  # noqa: E402
 
 from semiquad_jax import metrics  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
-from semiquad_jax.design.constraints import Margins  # noqa: E402
-from semiquad_jax.design.search import confirmed, constrained_design, penalty_weights  # noqa: E402
+from semiquad_jax.design.constrained.margins import confirmed  # noqa: E402
+from semiquad_jax.design.constrained.search import constrained_design  # noqa: E402
+from semiquad_jax.design.problem.constraints import Margins, penalty_weights  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--degree", type=int, default=3)
@@ -51,7 +52,7 @@ margins = Margins(lift_off=a.lift_off, friction=a.friction, torque=a.torque, nor
 
 
 def margins_of(mj: dict) -> dict | None:
-    """Simulator margins from a metrics_to_json record (those of search.simulator_margins)."""
+    """Simulator margins from a metrics_to_json record (those of margins.simulator_margins)."""
     if mj.get("status") != "ok":
         return None
     return metrics.margins_to_json(metrics.margins_from_metrics(mj))

@@ -1,9 +1,9 @@
 """Where the search's per-start solve spends its time: StartSolver's phases timed apart.
 
 The starts are those of the must-show search (degree 3, d = 0.0636 m, the must-show margins;
-`search.screened_starts`, then the batched Levenberg–Marquardt steps of `design/feasibility.py`
+`starts.screened_starts`, then the batched Levenberg–Marquardt steps of `design/constrained/feasibility.py`
 where the search takes them or `--feasibility-steps` asks).
-Each start, in worker processes as in the search (`pool.solve_starts`), runs
+Each start, in worker processes as in the search (`solve.solve_starts`), runs
 
 1. the rows phase on the coarse nodes (its solvers in turn, to the hand-off), and where that succeeded
 2. the projection onto the fine rows straight from its point (what the search does not do),
@@ -32,7 +32,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from semiquad_jax.design.pool import StartSolver  # noqa: E402
+from semiquad_jax.design.constrained.start_solver import StartSolver  # noqa: E402
 
 
 class PhaseTimer(StartSolver):
@@ -101,8 +101,10 @@ def main(argv=None) -> int:
     import jax
 
     import semiquad_jax  # noqa: F401  (float64)
-    from semiquad_jax.design import pool, search
-    from semiquad_jax.design.constraints import Margins, make_constraints
+    from semiquad_jax.design import parallel
+    from semiquad_jax.design.constrained import search, solve, starts
+    from semiquad_jax.design.constrained.margins import tightened
+    from semiquad_jax.design.problem.constraints import Margins, make_constraints
     from semiquad_jax.design.space import DesignSpace
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -122,7 +124,7 @@ def main(argv=None) -> int:
     if a.workers is not None and a.workers < 1:
         ap.error(f"--workers must be >= 1, got {a.workers}")
     space = DesignSpace(3, 0.0636, "rigid")
-    margins = search.tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
+    margins = tightened(Margins(lift_off=0.01, friction=0.1, torque=0.05, normal_force=30))
     given = dict(rows_solvers=("ipopt",) if a.ipopt_only else tuple(a.rows_solvers.split(",")))
     if a.feasibility_steps is not None:
         given["feasibility_iterations"] = a.feasibility_steps
@@ -132,13 +134,13 @@ def main(argv=None) -> int:
         ap.error(str(err))
     problem = make_constraints(space, "energy", True, margins, nodes=settings.ipopt_nodes)
     keys = jax.random.split(jax.random.PRNGKey(a.seed), a.offset + a.starts)[a.offset :]
-    xs, _ = search.screened_starts(space, problem, keys, settings.draws, settings.spread)
+    xs, _ = starts.screened_starts(space, problem, keys, settings.draws, settings.spread)
     if settings.feasibility_iterations > 0:
-        xs, _ = search._feasibility_phase(problem, xs, settings.feasibility_iterations)
+        xs, _ = starts._feasibility_phase(problem, xs, settings.feasibility_iterations)
     spec = search.problem_spec(space, "energy", margins, None, settings, solver="start_phases:PhaseTimer")
     t0 = time.perf_counter()
-    recs = pool.solve_starts(spec, xs, a.workers)
-    report = dict(command=" ".join(sys.argv), seed=a.seed, offset=a.offset, workers=pool.worker_count(a.workers),
+    recs = solve.solve_starts(spec, xs, a.workers)
+    report = dict(command=" ".join(sys.argv), seed=a.seed, offset=a.offset, workers=parallel.worker_count(a.workers),
                   wall_s=time.perf_counter() - t0, **summarise(recs),
                   records=[{k: v for k, v in r.items() if k != "x"} for r in recs])  # fmt: skip
     print(json.dumps({k: v for k, v in report.items() if k != "records"}, indent=2))

@@ -35,7 +35,7 @@ import jax  # noqa: E402
 
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
-from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
+from semiquad_jax.design.problem.objective import ObjectiveWeights  # noqa: E402
 from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"

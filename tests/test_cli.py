@@ -84,17 +84,22 @@ def test_simulate_invalid_json_file(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "flag, value, needle",
+    "settings, needle",
     [
-        ("--cost-iterations", "-1", "--cost-iterations must be >= 0, got -1"),
-        ("--feasibility-steps", "-2", "--feasibility-steps must be >= 0, got -2"),
-        ("--draws", "0", "--draws must be >= 1, got 0"),
+        (dict(cost_iterations=-1), "`cost_iterations` must be >= 0, got -1"),
+        (dict(feasibility_iterations=-2), "`feasibility_iterations` must be >= 0, got -2"),
+        (dict(draws=0), "`draws` must be >= 1, got 0"),
+        (dict(rows_solvers=["elastic", "newton"]), "`rows_solvers` must be distinct names among"),
+        (dict(drawz=3), "unknown field 'drawz'; the fields are draws, "),
     ],
 )
-def test_design_search_flags_out_of_range_exit_code_2(tmp_path, capsys, flag, value, needle):
-    """The constrained search's own flags are checked before anything is built or compiled."""
+def test_design_search_settings_out_of_range_exit_code_2(tmp_path, capsys, settings, needle):
+    """The constrained search's settings (--settings FILE.json) are checked before anything is
+    built or compiled; the one-line error names the field."""
+    path = tmp_path / "settings.json"
+    path.write_text(json.dumps(settings))
     argv = ["design", "--order", "3", "--step-length", "0.0636", "--free-configuration", "--realisable",
-            "--starts", "2", "--out", str(tmp_path / "out"), flag, value]  # fmt: skip
+            "--starts", "2", "--out", str(tmp_path / "out"), "--settings", str(path)]  # fmt: skip
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1

@@ -16,88 +16,23 @@ import pytest
 
 import semiquad_jax
 from semiquad_jax import cli, metrics
-from semiquad_jax.design import search
-from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
-from semiquad_jax.design.constraints import (
+from semiquad_jax.design.constrained import margins, search
+from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+from semiquad_jax.design.problem.constraints import (
     SOFT_SCALE,
     ConstrainedProblem,
     Margins,
     achieved_margins,
     make_constraints,
 )
-from semiquad_jax.design.multistart import verify_config
-from semiquad_jax.design.polish import SlsqpPolisher
 from semiquad_jax.design.space import DesignSpace
+from semiquad_jax.design.verify import verify_config
 from semiquad_jax.gait import PhaseCurve, load_gait
 from semiquad_jax.hybrid import simulate_reduced
 from semiquad_jax.params import RobotParams
 from semiquad_jax.summary import refresh_gait_metadata
 
 REALISABLE = Path(semiquad_jax.__file__).parent / "data" / "realisable_medium_deg3.json"
-
-
-# ---------------------------------------------------------------------------- a small KKT problem
-def _kkt_problem(z):
-    """min (z0 − 2)² + (z1 − 1)² + 0.1 z2²  s.t.  z0 + z1 = 2,  z0 − z1 ≤ 0.5,  1 − z2 ≤ 0.
-    KKT point z* = (1.25, 0.75, 1), λ* = 1, μ* = (0.5, 0.2) (both inequalities active)."""
-    f = (z[0] - 2.0) ** 2 + (z[1] - 1.0) ** 2 + 0.1 * z[2] ** 2
-    return f, jnp.array([z[0] + z[1] - 2.0]), jnp.array([z[0] - z[1] - 0.5, 1.0 - z[2]])
-
-
-def test_phr_update_rules():
-    """λ ← λ + ρh, μ ← max(0, μ + ρg), ρ ← 10ρ unless the measure halved, capped; safeguards."""
-    h, g = jnp.array([0.1]), jnp.array([0.2, -0.3])
-    lam, mu, rho, measure = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 1.0, 1e8, 1e6)
-    np.testing.assert_allclose(lam, [2.0])
-    np.testing.assert_allclose(mu, [2.5, 0.0])  # 1 + 10·(−0.3) < 0 → 0
-    # max(‖h‖∞ 0.1, g₊ 0.2, |min(−g, μ/ρ)| = |min(−0.2, 0.05)|, |min(0.3, 0.1)| → 0.2)
-    assert float(measure) == pytest.approx(0.2)
-    assert float(rho) == 10.0  # 0.3 ≤ 0.5·1: halved, no increase
-    _, _, rho2, _ = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 0.3, 1e8, 1e6)
-    assert float(rho2) == 100.0
-    _, _, rho3, _ = phr_update(h, g, jnp.zeros(1), jnp.zeros(2), 5e7, 0.1, 1e8, 1e6)
-    assert float(rho3) == 1e8
-    lam4, mu4, _, _ = phr_update(
-        jnp.array([jnp.nan]), jnp.array([1e9, 0.0]), jnp.zeros(1), jnp.zeros(2), 1.0, 1.0, 1e8, 1e6
-    )
-    assert float(lam4[0]) == 0.0 and float(mu4[0]) == 1e6
-
-
-def test_al_solver_reaches_the_kkt_point_from_several_starts():
-    solver = ALSolver(_kkt_problem, ALSettings(outer_iterations=30, tol=1e-10))
-    init, step = solver.batched()
-    state = init(jnp.array([[0.0, 0.0, 0.0], [5.0, -3.0, 2.0], [-4.0, 7.0, -1.0]]))
-    for _ in range(30):
-        state = step(state)
-    assert np.all(np.asarray(state.status) == ALStatus.CONVERGED)
-    np.testing.assert_allclose(state.z, np.tile([1.25, 0.75, 1.0], (3, 1)), atol=1e-8)
-    np.testing.assert_allclose(state.lam, np.ones((3, 1)), atol=1e-5)
-    np.testing.assert_allclose(state.mu, np.tile([0.5, 0.2], (3, 1)), atol=1e-5)
-    # A converged member no longer changes.
-    again = step(state)
-    np.testing.assert_array_equal(again.z, state.z)
-    # The state keeps its types from step to step (a weakly typed field in the initial state
-    # compiled the step twice: minutes on the design rows).
-    assert step._cache_size() == 1
-    kinds = lambda st: [(v.dtype, v.weak_type) for v in st]  # noqa: E731
-    assert kinds(init(jnp.zeros((3, 3)))) == kinds(again)
-
-
-def test_al_solver_reports_an_infeasible_start_and_its_binding_row():
-    """h: z0 = 1 and z0 = 2 at once cannot hold; the member stops with a status other than
-    converged and names an equality row (index 0 or 1) as binding; no NaN."""
-
-    def bad(z):
-        return z[0] ** 2 + z[1] ** 2, jnp.array([z[0] - 1.0, z[0] - 2.0]), jnp.array([-1.0 - z[1]])
-
-    init, step = ALSolver(bad, ALSettings(outer_iterations=6, rho_max=1e4)).batched()
-    state = init(jnp.zeros((2, 2)))
-    for _ in range(6):
-        state = step(state)
-    status = np.asarray(state.status)
-    assert np.all((status == ALStatus.MAX_ITERATIONS) | (status == ALStatus.STALLED))
-    assert set(np.asarray(state.binding).tolist()) <= {0, 1}
-    assert np.all(np.isfinite(np.asarray(state.z)))
 
 
 def _tiny_constrained_problem():
@@ -152,7 +87,7 @@ def test_polisher_values_and_jacobians_from_the_stacked_rows():
     bf, bh, bg = pol._split(out)
     np.testing.assert_array_equal(bh, [[2.0], [np.nan]])
     np.testing.assert_array_equal(bg, [[3.0], [-4.0]])
-    from semiquad_jax.design.polish import _clean
+    from semiquad_jax.design.constrained.solvers.slsqp import _clean
 
     finite = np.array([1.0, -2.0])
     assert _clean(finite, 0.0) is finite  # nothing to replace: no copy
@@ -164,7 +99,7 @@ def test_working_set_adds_the_rows_a_solve_violated(cls):
     """With `working_set` = 0.5 the start's inequality (−a = −1 there) is left out: the first
     round ends at a = b = −1, which violates it; the second round has it and ends where the
     solve on every row does (a = 0, b = −√2)."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     seen = []
 
@@ -194,7 +129,7 @@ def test_working_set_adds_the_rows_a_solve_violated(cls):
 def test_nearest_feasible_point_on_a_tiny_problem(cls):
     """`nearest`: the feasible point nearest to the start (the box widths are equal here, so the
     Euclidean projection onto the circle's arc a ≥ 0), reported with the design cost a + b."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     pol = SlsqpPolisher(problem, tol=1e-9) if cls == "slsqp" else IpoptPolisher(problem, tol=1e-9)
@@ -210,7 +145,7 @@ def test_nearest_feasible_point_on_a_tiny_problem(cls):
 
 def test_ipopt_gives_up_a_start_by_its_schedule():
     """A start still violating its rows by more than v at iteration k stops there, named so."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     pol = IpoptPolisher(problem, tol=1e-9, give_up=((2, 1e-3),))
@@ -228,7 +163,7 @@ def test_ipopt_gives_up_a_start_by_its_schedule():
 def test_ipopt_stops_a_rows_only_solve_at_its_first_feasible_point():
     """Without a cost (a feasibility problem) IPOPT stops at the first iterate within `tol`,
     named so; with the cost it goes on to the optimum (a = 0, b = −√2)."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     pol = IpoptPolisher(_tiny_constrained_problem(), tol=1e-6)
     rows = pol.solve([0.5, 3.0, 3.0], cost=False)
@@ -244,8 +179,8 @@ def test_ipopt_hands_a_rows_only_solve_on_within_accept():
     """With `accept`, a rows-only solve is done, and a success, at its first iterate within it
     (named a hand-off where it is above `tol`); a solve with the cost still needs `tol`; an
     `accept` below `tol` and a hand-off outside [0, 1] are refused by name."""
-    from semiquad_jax.design.polish import IpoptPolisher
-    from semiquad_jax.design.search import SearchSettings
+    from semiquad_jax.design.constrained.search import SearchSettings
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     exact = IpoptPolisher(problem, tol=1e-9)
@@ -302,17 +237,17 @@ def test_bundled_realisable_gait_has_its_margins(realisable_metrics):
     met = realisable_metrics
     meta = json.loads(REALISABLE.read_text())["metadata"]
     assert bool(met["realisable"][0]) and bool(met["feasible"][0])
-    sim = search.simulator_margins(met, 0)
+    sim = margins.simulator_margins(met, 0)
     assert tuple(meta["margins"]) == metrics.MARGIN_KEYS
     for key, value in meta["margins"].items():
         assert sim[key] == pytest.approx(value, abs=1e-9), key
-    ok, why = search.confirmed(sim, Margins(**meta["margins_required"]), True)
+    ok, why = margins.confirmed(sim, Margins(**meta["margins_required"]), True)
     assert ok, why
 
 
 def test_saved_margins_are_those_of_simulate_json(realisable_gait, realisable_metrics, tmp_path, capsys):
     """One convention: the margins of the bundled file, of a gait saved by the search
-    (rank_and_save with search.simulator_margins) and of ``semiquad simulate --json`` agree with
+    (search.save_best with margins.simulator_margins) and of ``semiquad simulate --json`` agree with
     the margins written out by hand from the simulator's metrics (to 1e-9)."""
     params = RobotParams()
     met = realisable_metrics
@@ -326,8 +261,8 @@ def test_saved_margins_are_those_of_simulate_json(realisable_gait, realisable_me
     gait = dict(points=np.asarray(realisable_gait.points).tolist(), thetadot0=float(realisable_gait.thetadot0),
                 theta_e1=float(realisable_gait.theta_e1), theta_e3=float(realisable_gait.theta_e3))  # fmt: skip
     record = dict(confirmed=True, cost=1.0, start=0, metrics=dict(T_tot=float(met["T_tot"][0])),
-                  margins=search.simulator_margins(met, 0, params), gait=gait)  # fmt: skip
-    _, saved = search.rank_and_save(space, [record], tmp_path, 1, {})
+                  margins=margins.simulator_margins(met, 0, params), gait=gait)  # fmt: skip
+    saved = search.save_best(space, [record], tmp_path, 1, {})
     saved_file = json.loads(Path(saved[0]).read_text())
     np.testing.assert_array_equal(load_gait(saved[0]).points, realisable_gait.points)
 
@@ -351,16 +286,16 @@ def test_confirmed_accepts_at_the_edge_and_rejects_below():
     req = Margins(lift_off=0.006, friction=0.05, normal_force=30.0, torque=0.04, joint_height=0.02)
     edge = dict(lift_off=0.006, friction_stance=0.05, friction_impact=0.05, normal_force=30.0, torque=0.04,
                 clearance=-1.0, joint_height=0.02)  # fmt: skip
-    assert search.confirmed(edge, req, True) == (True, "")
-    for key in search.CONFIRMED_BY:
+    assert margins.confirmed(edge, req, True) == (True, "")
+    for key in margins.CONFIRMED_BY:
         below = dict(edge, **{key: np.nextafter(edge[key], -np.inf)})
         if key == "joint_height":
-            assert search.confirmed(below, req, True)[0]
-            below[key] = edge[key] - 2 * search.JOINT_HEIGHT_SLACK
-        assert search.confirmed(below, req, True) == (False, key), key
-        assert search.confirmed(dict(edge, **{key: None}), req, True) == (False, key), key
-    assert not search.confirmed(edge, req, False)[0]
-    assert not search.confirmed(None, req, True)[0]
+            assert margins.confirmed(below, req, True)[0]
+            below[key] = edge[key] - 2 * margins.JOINT_HEIGHT_SLACK
+        assert margins.confirmed(below, req, True) == (False, key), key
+        assert margins.confirmed(dict(edge, **{key: None}), req, True) == (False, key), key
+    assert not margins.confirmed(edge, req, False)[0]
+    assert not margins.confirmed(None, req, True)[0]
 
 
 @pytest.mark.slow  # compiles the fast path on 33 nodes and the simulator (minutes on 2 shared cores)
@@ -404,7 +339,7 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     # The margins the simulator reports on its dense grid agree with the nodes' within the
     # sampling error (the grid and the nodes differ; 1 N and 0.01 in the ratios).
     met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol, params).items()}
-    sim = search.simulator_margins(met, 0, params)
+    sim = margins.simulator_margins(met, 0, params)
     assert abs(sim["normal_force"] - float(jnp.min(s["normal_force"]))) <= 1.0
     assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
     # The fast path's achieved margins follow the same convention (μ − ratio, 1 − |τ|/τ_max, …).
@@ -415,24 +350,6 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
         assert abs(fast_margins[key] - sim[key]) <= bound, key
 
 
-@pytest.mark.slow  # compiles the batched AL step on the design rows
-def test_no_nan_under_vmap_from_random_starts():
-    """Random starts (far from feasible) give finite rows or are caught by the solver's guards:
-    the AL state after one outer step is finite for every member."""
-    space = DesignSpace(3, 0.0636, "rigid")
-    prob = make_constraints(space, "energy", True, Margins(lift_off=0.01), nodes=9)
-    fun = search._solver_fun(prob)
-    init, step = ALSolver(fun, ALSettings(outer_iterations=1, inner_iterations=1)).batched()
-    z = jax.vmap(space.random_start)(jax.random.split(jax.random.PRNGKey(3), 3))
-    state = step(init(z))
-    for name in ("z", "lam", "mu", "rho", "feasibility"):
-        assert np.all(np.isfinite(np.asarray(getattr(state, name)))), name
-    assert np.all(np.asarray(state.status) != ALStatus.RUNNING)  # one outer iteration allowed
-    names = prob.h_names + prob.g_names
-    assert all(0 <= int(b) < len(names) for b in np.asarray(state.binding))
-
-
-# ---------------------------------------------------------------------------- the command line
 def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
     gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
@@ -472,13 +389,17 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert cli.main(argv[:-2] + ["--friction-margin", "0.9", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--friction-margin" in err and len(err.splitlines()) == 1
-    # The rows phase's hand-off reaches the search's settings; outside [0, 1] it is refused.
-    assert cli.main(argv + ["--rows-handoff", "0.1"]) == 0
+    # The rows phase's hand-off reaches the search's settings from --settings; outside [0, 1] it
+    # is refused, naming the field.
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps(dict(rows_handoff=0.1)))
+    assert cli.main(argv + ["--settings", str(settings)]) == 0
     assert calls[-1][2]["settings"].rows_handoff == 0.1
     capsys.readouterr()
-    assert cli.main(argv + ["--rows-handoff", "1.5"]) == 2
-    assert (
-        capsys.readouterr().err.strip() == "semiquad design: error: --rows-handoff must be in [0, 1], got 1.5"
+    settings.write_text(json.dumps(dict(rows_handoff=1.5)))
+    assert cli.main(argv + ["--settings", str(settings)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"semiquad design: error: --settings {settings}: `rows_handoff` must be in [0, 1], got 1.5"
     )
     # Without --torque-margin the design keeps the default path's room for a controller.
     from semiquad_jax.design.cli import DEFAULT_TORQUE_MARGIN
@@ -493,7 +414,7 @@ def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypat
     closed loop at ±0.1 rad/s) imposes the 15 % torque margin and 5 mm of swing-foot clearance;
     a flag given overrides its default."""
     from semiquad_jax.design import cli as design_cli
-    from semiquad_jax.design import multistart
+    from semiquad_jax.design.penalty import multistart
 
     monkeypatch.setattr(cli, "_enable_cache", lambda: None)
     seen = []

@@ -22,7 +22,7 @@ from semiquad_jax.design import (
     make_objective,
     polish_periodicity,
 )
-from semiquad_jax.design.multistart import verify_config
+from semiquad_jax.design.verify import verify_config
 from semiquad_jax.gait import Gait, double_support_angle, load_gait
 from semiquad_jax.hybrid import Status, simulate_reduced
 from semiquad_jax.params import RobotParams
@@ -317,7 +317,7 @@ def test_polish_reaches_fast_residual_tolerance():
 def test_warm_start_maps_the_relaxed_space_by_name():
     """The closing warm start runs without the rule and maps into the rule space by parameter
     name: every shared parameter keeps its physical value, P1's second column is dropped."""
-    from semiquad_jax.design.continuation import closing_warm_start, to_space
+    from semiquad_jax.design.penalty.warmstart import closing_warm_start, to_space
 
     rule = DesignSpace(3, "medium", "rigid")
     relaxed = DesignSpace(3, "medium", "rigid", hzd_closing=False)
@@ -343,7 +343,7 @@ def test_elevated_seed_is_the_same_gait_at_higher_degree(degree):
     """The bundled degree-3 gait, elevated and packed as a seed of a degree-n space (closing rule
     included), is the same cycle on the fast path: θ̇0, phase times, positive work and the
     equality residuals agree to rounding, and no parameter was clipped by the boxes."""
-    from semiquad_jax.design.multistart import seed_starts
+    from semiquad_jax.design.penalty.multistart import seed_starts
 
     gait = load_gait(DATA / "rigid_medium_deg3.json")
     base = DesignSpace(3, "medium", "rigid")

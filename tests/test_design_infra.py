@@ -21,8 +21,9 @@ from jax.sharding import PartitionSpec
 
 import semiquad_jax  # noqa: F401  (float64)
 from semiquad_jax import cli
-from semiquad_jax.design import DesignSettings, DesignSpace, design, multistart
-from semiquad_jax.design.multistart import CheckpointError, DesignInterrupted, load_checkpoint
+from semiquad_jax.design import DesignSettings, DesignSpace, batch, design
+from semiquad_jax.design.penalty import checkpoint, multistart
+from semiquad_jax.design.penalty.multistart import CheckpointError, DesignInterrupted, load_checkpoint
 
 # Compiles dominate the run time of these tests: tests/conftest.py keeps a persistent cache, which
 # the subprocess below shares.
@@ -149,7 +150,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     identity = dict(fingerprint={"space": {}}, seed=0, starts=2, settings={})
     z = np.arange(6.0).reshape(3, 2)  # padded to 3 rows: the third is dropped
     state = (np.zeros(3, np.int32), z, z)
-    multistart._save_checkpoint(path, identity, 1, 2, 2, z, state, z, np.ones(3))
+    checkpoint.save_checkpoint(path, identity, 1, 2, 2, z, state, z, np.ones(3))
     ck = load_checkpoint(path)
     assert (
         ck["chunk"] == 1
@@ -161,9 +162,9 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
         f.write(b"half a file")
         raise OSError("disk full")
 
-    monkeypatch.setattr(multistart.np, "savez", broken)
+    monkeypatch.setattr(checkpoint.np, "savez", broken)
     with pytest.raises(OSError, match="disk full"):
-        multistart._save_checkpoint(path, identity, 2, 2, 2, z, state, z, np.ones(3))
+        checkpoint.save_checkpoint(path, identity, 2, 2, 2, z, state, z, np.ones(3))
     assert load_checkpoint(path)["chunk"] == 1
     assert [p.name for p in tmp_path.iterdir()] == ["ck.npz"]
 
@@ -185,7 +186,7 @@ import semiquad_jax
 import jax
 jax.config.update("jax_compilation_cache_dir", {cache!r})
 from semiquad_jax.design import DesignSettings, DesignSpace, design
-from semiquad_jax.design.multistart import DesignInterrupted
+from semiquad_jax.design.penalty.multistart import DesignInterrupted
 settings = DesignSettings(**json.loads({settings!r}))
 space = DesignSpace(2, "medium", "rigid")
 res = design(space, "energy", starts={starts}, seed={seed}, settings=settings, verbose=False)
@@ -308,7 +309,8 @@ def test_seed_ending_off_its_stops_is_repacked(thesis_gaits_file):
     packed seed is the published cycle); a seed whose cycle fails under the space's impact (all
     of them under the rigid one) is packed as given, with the reason in `notes`."""
     from semiquad_jax.design import DesignSpace
-    from semiquad_jax.design.multistart import seed_starts, verify_config
+    from semiquad_jax.design.penalty.multistart import seed_starts
+    from semiquad_jax.design.verify import verify_config
     from semiquad_jax.gait import load_gait
     from semiquad_jax.hybrid import simulate_reduced
 
@@ -357,7 +359,7 @@ def _fake_stage_design(feasible_at, seen):
 def test_continuation_stages_and_refinement(monkeypatch):
     """Stages at k/stages; a failing stage is split in two, and after max_refinements failures in
     a row the continuation stops and says where."""
-    from semiquad_jax.design.continuation import continuation
+    from semiquad_jax.design.penalty.continuation import continuation
 
     seen = []
 
@@ -385,9 +387,7 @@ def test_adam_member_scale_scales_each_members_steps():
     a member where it is, 0.1 moves it a tenth as far in the first step, 1 is plain Adam."""
     import jax.numpy as jnp
 
-    opt, run = multistart._adam_runner(
-        lambda z: jnp.sum((z - 3.0) ** 2), 0.03, 1, member_scale=[1.0, 0.1, 0.0]
-    )
+    opt, run = batch._adam_runner(lambda z: jnp.sum((z - 3.0) ** 2), 0.03, 1, member_scale=[1.0, 0.1, 0.0])
     z = jnp.zeros((3, 2))
     state = jax.vmap(opt.init)(z)
     z1, *_ = run(z, state, z, jnp.full((3,), jnp.inf))

@@ -9,7 +9,7 @@ from scipy.optimize import minimize_scalar
 from test_constrained import _tiny_constrained_problem
 from test_interior import _infeasible_problem
 
-from semiquad_jax.design.elastic import ElasticPolisher, elastic_row
+from semiquad_jax.design.constrained.solvers.elastic import ElasticPolisher, elastic_row
 
 
 @pytest.mark.parametrize("mu", [0.1, 0.01])

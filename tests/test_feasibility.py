@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from semiquad_jax.design.constraints import ConstrainedProblem
-from semiquad_jax.design.feasibility import FeasibilitySettings, batched_feasibility
+from semiquad_jax.design.constrained.feasibility import FeasibilitySettings, batched_feasibility
+from semiquad_jax.design.problem.constraints import ConstrainedProblem
 
 
 def _circle_problem(upper_b=3.0):
@@ -78,9 +78,10 @@ def test_on_the_design_rows_the_violation_falls_and_agrees_with_the_polisher():
     independent evaluation of the same rows) measures at the returned point."""
     import jax
 
-    from semiquad_jax.design.constraints import Margins, make_constraints
-    from semiquad_jax.design.polish import SlsqpPolisher
-    from semiquad_jax.design.search import screened_starts, tightened
+    from semiquad_jax.design.constrained.margins import tightened
+    from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+    from semiquad_jax.design.constrained.starts import screened_starts
+    from semiquad_jax.design.problem.constraints import Margins, make_constraints
     from semiquad_jax.design.space import DesignSpace
 
     space = DesignSpace(3, 0.0636, "rigid")

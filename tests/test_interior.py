@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_constrained import _tiny_constrained_problem
 
-from semiquad_jax.design.interior import InteriorPointPolisher
+from semiquad_jax.design.constrained.solvers.interior import InteriorPointPolisher
 
 
 def test_condensed_step_solves_the_full_primal_dual_system():
@@ -115,7 +115,7 @@ class _FakeRows:
     ],
 )
 def test_start_solver_tries_its_rows_solvers_in_turn_from_the_same_start(oks, solver, calls, iterations):
-    from semiquad_jax.design.pool import StartSolver
+    from semiquad_jax.design.constrained.start_solver import StartSolver
 
     solver_ = StartSolver.__new__(StartSolver)  # the phases' solvers replaced by fakes
     fakes = [_FakeRows(ok, n) for ok, n in zip(oks, (7, 9, 40), strict=True)]
@@ -133,9 +133,9 @@ def test_start_solver_tries_its_rows_solvers_in_turn_from_the_same_start(oks, so
 
 
 def test_rows_solvers_are_checked_and_built_in_order():
-    from semiquad_jax.design.elastic import ElasticPolisher
-    from semiquad_jax.design.polish import SlsqpPolisher
-    from semiquad_jax.design.pool import ProblemSpec, check_rows_solvers, rows_solvers
+    from semiquad_jax.design.constrained.solvers.elastic import ElasticPolisher
+    from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+    from semiquad_jax.design.constrained.start_solver import ProblemSpec, check_rows_solvers, rows_solvers
 
     assert check_rows_solvers(["Interior", " elastic"]) == ("interior", "elastic")
     for bad in ([], ["elastic", "elastic"], ["newton"]):

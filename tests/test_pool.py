@@ -18,10 +18,12 @@ import jax
 import numpy as np
 import pytest
 
-from semiquad_jax.design import pool
-from semiquad_jax.design.constraints import Margins, make_constraints
-from semiquad_jax.design.multistart import CheckpointError
-from semiquad_jax.design.search import SearchSettings, screened_starts
+from semiquad_jax.design import parallel
+from semiquad_jax.design.checkpoint import CheckpointError
+from semiquad_jax.design.constrained import solve, start_solver
+from semiquad_jax.design.constrained.search import SearchSettings
+from semiquad_jax.design.constrained.starts import screened_starts
+from semiquad_jax.design.problem.constraints import Margins, make_constraints
 from semiquad_jax.design.space import DesignSpace
 
 SPACE = DesignSpace(3, 0.0636, "rigid")
@@ -64,26 +66,26 @@ class _FakeSolver:
 
 
 def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
-    monkeypatch.setattr(pool, "StartSolver", _FakeSolver)
+    monkeypatch.setattr(start_solver, "StartSolver", _FakeSolver)
     _FakeSolver.calls = []
-    spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {})
+    spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {})
     xs = np.array([[0.0, 1.0, 2.0], [0.0, -1.0, 3.0], [0.0, 2.0, 4.0]])
     ck = tmp_path / "ck.jsonl"
-    first = pool.solve_starts(spec, xs, workers=1, checkpoint=ck, identity="run A", log=lambda m: None)
+    first = solve.solve_starts(spec, xs, workers=1, checkpoint=ck, identity="run A", log=lambda m: None)
     assert _FakeSolver.calls == [1.0, -1.0, 2.0]
     assert [r["success"] for r in first] == [True, False, True]
     lines = ck.read_text().splitlines()
     assert json.loads(lines[0]) == {"identity": "run A"} and len(lines) == 4
-    assert pool.resumed_count(ck, True, "run A") == 3  # the search then compiles no solver
-    assert pool.resumed_count(ck, False, "run A") == 0 and pool.resumed_count(None, True, "run A") == 0
-    assert pool.resumed_count(tmp_path / "none.jsonl", True, "run A") == 0
+    assert solve.resumed_count(ck, True, "run A") == 3  # the search then compiles no solver
+    assert solve.resumed_count(ck, False, "run A") == 0 and solve.resumed_count(None, True, "run A") == 0
+    assert solve.resumed_count(tmp_path / "none.jsonl", True, "run A") == 0
     # Interrupted after two starts (the third line cut short): resume solves only the third.
     ck.write_text("\n".join(lines[:3]) + "\n" + lines[3][:20])
-    assert pool.resumed_count(ck, True, "run A") == 2
+    assert solve.resumed_count(ck, True, "run A") == 2
     with pytest.raises(CheckpointError, match="another run"):
-        pool.resumed_count(ck, True, "run B")
+        solve.resumed_count(ck, True, "run B")
     _FakeSolver.calls = []
-    again = pool.solve_starts(
+    again = solve.solve_starts(
         spec, xs, workers=1, checkpoint=ck, resume=True, identity="run A", log=lambda m: None
     )
     assert _FakeSolver.calls == [2.0]
@@ -91,16 +93,16 @@ def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
         np.testing.assert_array_equal(a["x"], b["x"])
         assert a["success"] == b["success"] and a["f"] == b["f"]
     with pytest.raises(CheckpointError, match="another run"):
-        pool.solve_starts(
+        solve.solve_starts(
             spec, xs, workers=1, checkpoint=ck, resume=True, identity="run B", log=lambda m: None
         )
     with pytest.raises(ValueError, match="`workers`"):
-        pool.solve_starts(spec, xs, workers=0)
+        solve.solve_starts(spec, xs, workers=0)
 
 
 def test_a_fully_resumed_search_compiles_no_solver(monkeypatch):
     """The search starts the compiles ahead only where its checkpoint leaves starts to solve."""
-    from semiquad_jax.design import search
+    from semiquad_jax.design.constrained import search, starts
 
     started = []
 
@@ -110,14 +112,14 @@ def test_a_fully_resumed_search_compiles_no_solver(monkeypatch):
         yield False
 
     done = dict(success=True, phase="rows", message="", binding="", violation=0.0)
-    monkeypatch.setattr(pool, "compiles_ahead", ahead)
-    monkeypatch.setattr(pool, "solve_starts", lambda spec, xs, *a, **k: [dict(done) for _ in xs])
-    monkeypatch.setattr(pool, "resumed_count", lambda checkpoint, resume, identity: 3 if resume else 0)
-    monkeypatch.setattr(search, "_ipopt_starts", lambda *a: np.zeros((3, 35)))
+    monkeypatch.setattr(solve, "compiles_ahead", ahead)
+    monkeypatch.setattr(solve, "solve_starts", lambda spec, xs, *a, **k: [dict(done) for _ in xs])
+    monkeypatch.setattr(solve, "resumed_count", lambda checkpoint, resume, identity: 3 if resume else 0)
+    monkeypatch.setattr(starts, "search_starts", lambda *a: np.zeros((3, 35)))
     space, keys = DesignSpace(3, 0.0636, "rigid"), np.zeros((3, 2), dtype=np.uint32)
     for resume, compiles in ((True, False), (False, True)):
         started.clear()
-        pol, *_ = search._solve_ipopt(space, "energy", Margins(), None, search.SearchSettings(), keys,
+        pol, _ = search.solve_all_starts(space, "energy", Margins(), None, search.SearchSettings(), keys,
                                       time.perf_counter(), "ck.jsonl", resume, "id", {})  # fmt: skip
         assert len(pol) == 3 and bool(started) == compiles
 
@@ -125,10 +127,10 @@ def test_a_fully_resumed_search_compiles_no_solver(monkeypatch):
 def test_two_worker_processes_return_every_record_in_order():
     """The pool's processes (spawned, each building its solver once from the spec) give the
     records that one process does, in the order of the starts."""
-    spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_FakeSolver")
+    spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_FakeSolver")
     xs = np.stack([np.array([0.0, v, 1.0]) for v in (1.0, -2.0, 3.0, 0.5, -1.0)])
-    one = pool.solve_starts(spec, xs, workers=1, log=lambda m: None)
-    two = pool.solve_starts(spec, xs, workers=2, log=lambda m: None)
+    one = solve.solve_starts(spec, xs, workers=1, log=lambda m: None)
+    two = solve.solve_starts(spec, xs, workers=2, log=lambda m: None)
     for a, b, x in zip(one, two, xs, strict=True):
         np.testing.assert_array_equal(b["x"], 2.0 * x)
         np.testing.assert_array_equal(a["x"], b["x"])
@@ -136,10 +138,10 @@ def test_two_worker_processes_return_every_record_in_order():
 
 
 def test_worker_count_defaults_to_the_cpus_and_checks_its_argument():
-    assert pool.worker_count(None) == (os.cpu_count() or 1)
-    assert pool.worker_count(3) == 3
+    assert parallel.worker_count(None) == (os.cpu_count() or 1)
+    assert parallel.worker_count(3) == 3
     with pytest.raises(ValueError, match=re.escape("`workers` must be >= 1, got 0")):
-        pool.worker_count(0)
+        parallel.worker_count(0)
 
 
 def _pid_and_square(v):
@@ -151,11 +153,11 @@ def test_map_in_workers_keeps_the_order_of_the_items():
     """map_in_workers runs its function in other processes (two of them when both get work) and
     returns the results in the order of the items, whichever finishes first; 0 workers is a
     clear error."""
-    out = pool.map_in_workers(_pid_and_square, [3.0, -1.0, 2.0, 0.5, 4.0, -2.0], 2)
+    out = parallel.map_in_workers(_pid_and_square, [3.0, -1.0, 2.0, 0.5, 4.0, -2.0], 2)
     assert [v for _, v in out] == [9.0, 1.0, 4.0, 0.25, 16.0, 4.0]
     assert os.getpid() not in {p for p, _ in out}
     with pytest.raises(ValueError, match="`workers` must be >= 1, got 0"):
-        pool.map_in_workers(_pid_and_square, [1.0], 0)
+        parallel.map_in_workers(_pid_and_square, [1.0], 0)
 
 
 class _SleepySolver:
@@ -175,10 +177,10 @@ faulthandler.register(signal.SIGUSR1, file=open(os.environ["SEMIQUAD_TEST_STACKS
 # test run started with `&`) inherits SIGINT ignored, and Python then installs no handler of its own.
 signal.signal(signal.SIGINT, signal.default_int_handler)
 import numpy as np
-from semiquad_jax.design import pool
-spec = pool.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
+from semiquad_jax.design.constrained import solve, start_solver
+spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
 try:
-    pool.solve_starts(spec, np.zeros((6, 3)), workers=2, log=lambda m: None)
+    solve.solve_starts(spec, np.zeros((6, 3)), workers=2, log=lambda m: None)
 except KeyboardInterrupt:
     print("interrupted", flush=True)
 """
@@ -209,7 +211,7 @@ def _wait(predicate, timeout: float) -> bool:
 @pytest.mark.parametrize("how", ["interrupt", "kill"])
 def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
     """Ctrl-C (SIGINT) in the parent ends its workers at once instead of after every start; a
-    parent killed outright (SIGKILL) leaves no worker behind (`pool.exit_with_parent`)."""
+    parent killed outright (SIGKILL) leaves no worker behind (`parallel.exit_with_parent`)."""
     pids = tmp_path / "pids"
     pids.mkdir()
     stacks, out = tmp_path / "stacks.txt", tmp_path / "out.txt"
@@ -244,7 +246,8 @@ def test_workers_end_with_an_interrupted_or_killed_search(tmp_path, how):
         ("feasibility_iterations", -1, "`feasibility_iterations` must be >= 0, got -1"),
         ("draws", 0, "`draws` must be >= 1, got 0"),
         ("workers", 0, "`workers` must be >= 1, got 0"),
-        ("method", "newton", "`method` must be 'ipopt' or 'al', got 'newton'"),
+        ("rows_handoff", 1.5, "`rows_handoff` must be in [0, 1], got 1.5"),
+        ("cost_iterations", 2.5, "`cost_iterations` must be an integer, got 2.5"),
     ],
 )
 def test_search_settings_name_the_bad_field(field, value, needle):
@@ -268,9 +271,9 @@ def test_compiles_ahead_warms_up_in_another_process(tmp_path, monkeypatch, cache
     process calls the solver's warm_up, and leaving the block waits for it; otherwise nothing
     starts."""
     marker = tmp_path / "warmed"
-    spec = pool.ProblemSpec(3, 0.0636, "rigid", str(marker), {}, solver="test_pool:_WarmRecorder")
-    monkeypatch.setattr(pool, "_cache_dir", lambda: str(tmp_path / "xla") if cache else None)
-    with pool.compiles_ahead(spec, workers) as ahead:
+    spec = start_solver.ProblemSpec(3, 0.0636, "rigid", str(marker), {}, solver="test_pool:_WarmRecorder")
+    monkeypatch.setattr(parallel, "cache_dir", lambda: str(tmp_path / "xla") if cache else None)
+    with solve.compiles_ahead(spec, workers) as ahead:
         assert ahead == runs  # the block is told (the search compiles its verification then)
     assert marker.exists() == runs
     if runs:
@@ -285,9 +288,11 @@ class _BrokenWarm(_WarmRecorder):
 def test_compiles_ahead_says_when_its_process_failed(tmp_path, monkeypatch):
     """A warm-up that fails ends its process with a non-zero code; the block still completes and
     the log says that each worker compiles its own."""
-    spec = pool.ProblemSpec(3, 0.0636, "rigid", str(tmp_path / "w"), {}, solver="test_pool:_BrokenWarm")
-    monkeypatch.setattr(pool, "_cache_dir", lambda: str(tmp_path / "xla"))
+    spec = start_solver.ProblemSpec(
+        3, 0.0636, "rigid", str(tmp_path / "w"), {}, solver="test_pool:_BrokenWarm"
+    )
+    monkeypatch.setattr(parallel, "cache_dir", lambda: str(tmp_path / "xla"))
     said = []
-    with pool.compiles_ahead(spec, 2, said.append):
+    with solve.compiles_ahead(spec, 2, said.append):
         pass
     assert said and said[-1].startswith("the compiles ahead ended with exit code 1")

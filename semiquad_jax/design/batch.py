@@ -1,6 +1,6 @@
 """Batched optimiser runners (Adam, L-BFGS under jit(vmap)) and the placement of a batch of
-starts over several JAX devices; shared by the penalty search (:mod:`.multistart`), the warm starts
-(:mod:`.warmstart`) and the constrained search (:mod:`.search`)."""
+starts over several JAX devices; shared by the penalty search (:mod:`.penalty`) and the fast path
+(:mod:`.fast`)."""
 
 from __future__ import annotations
 

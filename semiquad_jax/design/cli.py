@@ -1,23 +1,25 @@
-"""``semiquad design``: batched multi-start gait design from the command line.
+"""``semiquad design``: the gait searches from the command line (parsing and printing; the runs
+are :mod:`.runs`).
 
-    semiquad design --order 3 --step medium --objective energy --starts 256 --seed 0 \
-        --impact rigid --out runs/rigid_medium_deg3
+    semiquad design --order 3 --step-length 0.0636 --free-configuration --realisable \
+        --lift-off-margin 0.01 --friction-margin 0.1 --torque-margin 0.05 \
+        --normal-force-margin 30 --starts 256 --out runs/realisable
 
 With --realisable and a free configuration (--step-length, or --free-configuration) the
-constrained solver runs (``design/search.py``: warm start, batched augmented Lagrangian, IPOPT
-polish, simulator of record) with the margins of --lift-off-margin, --friction-margin,
---normal-force-margin, --torque-margin, --clearance-margin, --joint-height-margin; --save K saves
-the K best distinct gaits that the simulator confirms realisable with those margins (each with the
-``margins`` it achieves) and ``summary.json`` counts them under ``counts.realisable``.
---solver penalty keeps the Adam search on the penalty objective (the margins become its weights).
+constrained search runs (:mod:`.constrained.search`: screened random starts, each solved on the
+exact rows in worker processes, the simulator of record) with the margins of --lift-off-margin,
+--friction-margin, --normal-force-margin, --torque-margin, --clearance-margin,
+--joint-height-margin; --save K saves the K best distinct gaits that the simulator confirms
+realisable with those margins (each with the ``margins`` it achieves), ``summary.json`` counts
+them under ``counts.realisable``, and --settings FILE.json tunes the search
+(docs/search_settings.md).  --solver penalty runs the Adam search on the penalty objective
+(:mod:`.penalty.multistart`; the margins become its weights) and also writes
+``phase_portrait.png`` of the best gait.
 
-Writes to --out (penalty path): the best gaits (gait JSON, simulator-verified; realisable ones first),
-``summary.json`` (success rate, best metrics, wall time, evaluations/s; with nothing feasible the
-best violation and the binding constraint), ``phase_portrait.png`` of the best gait
-(simulator of record, default grid) and ``checkpoint.npz`` (or --checkpoint FILE), the optimiser
-state after every Adam chunk.  After an interruption the same command with ``--resume``
-continues from the checkpoint; a checkpoint of another run (other space, objective, seed, starts
-or settings) is refused with exit code 2.
+Both write the gaits and ``summary.json`` to --out and a checkpoint (--checkpoint FILE; default
+``OUT/checkpoint.jsonl`` constrained, ``OUT/checkpoint.npz`` penalty).  After an interruption the
+same command with ``--resume`` continues from it; a checkpoint of another run is refused with
+exit code 2.
 """
 
 from __future__ import annotations
@@ -25,10 +27,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 __all__ = ["register", "cmd_design"]
 
@@ -36,9 +35,8 @@ __all__ = ["register", "cmd_design"]
 # (design, control, closed loop at +-0.1 rad/s) needs room for the feedback.
 DEFAULT_TORQUE_MARGIN = 0.15
 # The swing-foot clearance of the thesis-configuration (penalty) search when --clearance-margin is
-# not given: at 0.2 mm a 0.1 rad/s error put the swing foot through the floor in the first cycles;
-# at 5 mm the default path's closed loop survived 10 cycles at +-0.1 rad/s.  (The constrained
-# path keeps the exact rows' default, 0.2 mm: its gaits reach 2-3 mm by themselves.)
+# not given: a closed loop with a 0.1 rad/s error needs a few millimetres above the floor.  (The
+# constrained path keeps the exact rows' default, 0.2 mm: its gaits reach more by themselves.)
 DEFAULT_PENALTY_CLEARANCE = 0.005
 
 _OBJECTIVES = {
@@ -65,7 +63,13 @@ def register(sub) -> None:
         action="store_true",
         help="free start / front-impact configurations (step length of --step as a constraint)",
     )
-    p.add_argument("--realisable", action="store_true", help="add the realisability penalties")
+    p.add_argument(
+        "--realisable",
+        action="store_true",
+        help="gaits realisable on the floor (stance forces, friction, impacts, lift-off): with a "
+        "free configuration the constrained search with the margins below, otherwise the "
+        "penalty search with realisability penalties",
+    )
     p.add_argument(
         "--torque-margin",
         type=float,
@@ -110,66 +114,43 @@ def register(sub) -> None:
         "--solver",
         choices=("auto", "constrained", "penalty"),
         default="auto",
-        help="constrained: the exact rows solved by --method; penalty: Adam on the penalty "
-        "objective; auto (default): constrained for --realisable with a free configuration, "
-        "penalty otherwise",
+        help="constrained: the exact rows solved from screened random starts, each start in a "
+        "worker process, the gaits confirmed by the simulator with the margins; penalty: Adam on "
+        "the penalty objective; auto (default): constrained for --realisable with a free "
+        "configuration, penalty otherwise",
     )
     p.add_argument(
-        "--method",
-        choices=("ipopt", "al"),
-        default="ipopt",
-        help="the constrained solver: ipopt (default): screened random starts, each solved by IPOPT "
-        "(rows, then cost) in --workers processes; al: Adam warm start, the batched augmented "
-        "Lagrangian, IPOPT polish of the best 32",
+        "--settings",
+        default=None,
+        metavar="FILE.json",
+        help="the constrained search's settings, a JSON object of SearchSettings fields "
+        "(draws, cost_iterations, rows_solvers, ...; docs/search_settings.md); those left out "
+        "keep their defaults",
     )
     p.add_argument(
-        "--draws",
+        "--workers",
         type=int,
         default=None,
-        help="random draws per start; the one nearest to feasible is kept (--method ipopt; default 64)",
+        help="worker processes of the constrained search's per-start solve and verification "
+        "(default: the CPU count)",
     )
     p.add_argument(
-        "--workers", type=int, default=None, help="IPOPT processes (--method ipopt; default: the CPU count)"
+        "--objective",
+        choices=tuple(_OBJECTIVES),
+        default="energy",
+        help="cost: energy (cost of transport, default), speed (cycle time), torque, mixed (energy + speed)",
+    )
+    p.add_argument("--starts", type=int, default=64, help="random starts K (default 64)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the starts (default 0)")
+    p.add_argument(
+        "--impact", choices=("rigid", "thesis"), default="rigid", help="impact model (default rigid)"
     )
     p.add_argument(
-        "--feasibility-steps",
+        "--steps",
         type=int,
         default=None,
-        help="batched Levenberg–Marquardt steps on the rows from every screened start before the "
-        "per-start solve (--method ipopt; default 0: none; 10 was the default before the elastic "
-        "method)",
+        help="Adam steps of the penalty search (default 600, --quick 40); the constrained search takes none",
     )
-    p.add_argument(
-        "--cost-iterations",
-        type=int,
-        default=None,
-        help="SLSQP iterations on rows and cost after a start reaches the rows (--method ipopt; "
-        "default 30; fewer: cheaper starts, higher costs; 0: the rows' solution projected)",
-    )
-    p.add_argument(
-        "--rows-handoff",
-        type=float,
-        default=None,
-        help="the rows phase hands its point to the cost phase at the first iterate whose "
-        "largest scaled violation is within this (--method ipopt; default 0.6, the elastic "
-        "method within 0.01 at most; 0: only a point that satisfies every row)",
-    )
-    p.add_argument(
-        "--rows-solvers",
-        default=None,
-        help="the rows phase's solvers, comma-separated, each tried from the start where the one "
-        "before failed: elastic, interior, ipopt (--method ipopt; default elastic,interior)",
-    )
-    p.add_argument(
-        "--ipopt-only",
-        action="store_true",
-        help="the rows phase by IPOPT alone (the same as --rows-solvers ipopt; --method ipopt)",
-    )
-    p.add_argument("--objective", choices=tuple(_OBJECTIVES), default="energy")
-    p.add_argument("--starts", type=int, default=64, help="random starts K")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--impact", choices=("rigid", "thesis"), default="rigid")
-    p.add_argument("--steps", type=int, default=None, help="Adam steps (default 600, --quick 40)")
     p.add_argument(
         "--save",
         type=int,
@@ -177,13 +158,18 @@ def register(sub) -> None:
         help="how many gaits to save: feasible ones (penalty) or simulator-confirmed realisable ones "
         "with the margins (constrained); default 3",
     )
-    p.add_argument("--quick", action="store_true", help="a fast smoke run (few starts and steps)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a fast smoke run (at most 4 starts constrained, 8 penalty; few steps)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--checkpoint",
         default=None,
         metavar="FILE",
-        help="checkpoint written after every Adam chunk (default OUT/checkpoint.npz)",
+        help="the run's checkpoint: constrained, a line a finished start (default OUT/checkpoint.jsonl); "
+        "penalty, the Adam state after every chunk (default OUT/checkpoint.npz)",
     )
     p.add_argument(
         "--seed-gait",
@@ -229,7 +215,7 @@ def _space(args):
 def _margins(args):
     """Margins of the flags (None where not given) as a Margins, or a CliError naming the flag."""
     from ..cli import CliError
-    from .constraints import Margins
+    from .problem.constraints import Margins
 
     flags = dict(
         lift_off=("--lift-off-margin", args.lift_off_margin),
@@ -270,118 +256,46 @@ def cmd_design(args) -> int:
 
 def _cmd_constrained(args, space, margins) -> int:
     from ..cli import CliError
-    from .multistart import CheckpointError
-    from .search import MARGIN_KEYS, SearchSettings, constrained_design
+    from .checkpoint import CheckpointError
+    from .constrained.search import SearchSettings, load_settings
+    from .runs import constrained_run
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise CliError(f"cannot create --out {args.out}: {err}") from None
+    out = _out(args)
     if args.save < 0:
         raise CliError(f"--save must be >= 0, got {args.save}")
     if args.seed_gait:
         raise CliError("--seed-gait works with --solver penalty only")
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {args.workers}")
     starts = min(args.starts, 4) if args.quick else args.starts
-    for flag, value in (("--draws", args.draws), ("--workers", args.workers)):
-        if value is not None and value < 1:
-            raise CliError(f"{flag} must be >= 1, got {value}")
-    for flag, value in (
-        ("--feasibility-steps", args.feasibility_steps),
-        ("--cost-iterations", args.cost_iterations),
-    ):
-        if value is not None and value < 0:
-            raise CliError(f"{flag} must be >= 0, got {value}")
-    given = dict(method=args.method, workers=args.workers)
-    if args.feasibility_steps is not None:
-        given["feasibility_iterations"] = args.feasibility_steps
-    if args.cost_iterations is not None:
-        given["cost_iterations"] = args.cost_iterations
-    if args.rows_handoff is not None:
-        if not 0.0 <= args.rows_handoff <= 1.0:
-            raise CliError(f"--rows-handoff must be in [0, 1], got {args.rows_handoff}")
-        given["rows_handoff"] = args.rows_handoff
-    if args.ipopt_only and args.rows_solvers is not None:
-        raise CliError("--ipopt-only and --rows-solvers: give one of them")
-    if args.ipopt_only:
-        given["rows_solvers"] = ("ipopt",)
-    if args.rows_solvers is not None:
-        from .pool import check_rows_solvers
-
-        try:
-            given["rows_solvers"] = check_rows_solvers(args.rows_solvers.split(","))
-        except ValueError as err:
-            raise CliError(f"--rows-solvers: {err}") from None
-    if args.draws is not None:
-        given["draws"] = args.draws
-    if args.steps is not None:
-        given["warm_steps"] = args.steps
+    overrides = {} if args.workers is None else dict(workers=args.workers)
     if args.quick:
-        from .alsolver import ALSettings
-
-        given.update(polish=starts, polish_iterations=50, ipopt_iterations=50)
-        given.setdefault("warm_steps", 25)
-        given["al"] = ALSettings(outer_iterations=3, inner_iterations=3)
-    settings = SearchSettings(**given)
-    t0 = time.perf_counter()
-    command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
-    default_ck = "checkpoint.jsonl" if args.method == "ipopt" else "checkpoint.npz"  # a line a start
-    checkpoint = Path(args.checkpoint) if args.checkpoint else out / default_ck
+        overrides.update(polish_iterations=50, ipopt_iterations=50)
     try:
-        res = constrained_design(
-            space,
-            _OBJECTIVES[args.objective],
-            margins,
-            starts=starts,
-            seed=args.seed,
-            settings=settings,
-            save_dir=out,
-            save=args.save,
-            checkpoint=checkpoint,
-            resume=args.resume,
-            command=command or f"semiquad design {vars(args)}",
-        )
+        if args.settings is not None:
+            settings = load_settings(args.settings, **overrides)
+        else:
+            settings = SearchSettings(**overrides)
+    except ValueError as err:
+        raise CliError(f"--settings {args.settings}: {err}" if args.settings else str(err)) from None
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.jsonl"
+    try:
+        summary = constrained_run(
+            space, _OBJECTIVES[args.objective], args.objective, margins, starts=starts, seed=args.seed,
+            settings=settings, out=out, save=args.save, checkpoint=checkpoint, resume=args.resume,
+            command=_command(args),
+        )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
-    wall = time.perf_counter() - t0
-    gaits = res["results"]
-
-    def spread(key):
-        vals = [r["margins"][key] for r in gaits]
-        if not vals:
-            return None
-        q = np.quantile(vals, [0.0, 0.25, 0.5, 0.75, 1.0])
-        return dict(min=q[0], q25=q[1], median=q[2], q75=q[3], max=q[4])
-
-    best = gaits[0] if gaits else None
-    summary = dict(
-        space=res["space"],
-        objective=args.objective,
-        solver="constrained",
-        margins=res["margins"],
-        seed=args.seed,
-        starts=res["counts"]["starts"],
-        counts=res["counts"],
-        realisable_rate=res["counts"]["realisable"] / res["counts"]["starts"],
-        wall_s=wall,
-        timings=res["timings"],
-        margins_achieved={k: spread(k) for k in MARGIN_KEYS},
-        best=None
-        if best is None
-        else dict(cost=best["cost"], metrics=best["metrics"], margins=best["margins"], start=best["start"]),
-        failures=res["failures"],
-        saved=res["saved"],
-        devices=res["devices"],
-        command=res["command"],
-    )
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    best = summary["best"]
+    saved = summary["saved"]
     print(
         json.dumps(
             dict(
-                counts=res["counts"],
-                wall_s=round(wall, 1),
+                counts=summary["counts"],
+                wall_s=round(summary["wall_s"], 1),
                 best_cost=best and best["cost"],
-                saved=res["saved"][:5] + (["..."] if len(res["saved"]) > 5 else []),
+                saved=saved[:5] + (["..."] if len(saved) > 5 else []),
             ),
             default=float,
         )
@@ -390,44 +304,15 @@ def _cmd_constrained(args, space, margins) -> int:
 
 
 def _cmd_penalty(args, space, margins, given) -> int:
-
-    from .. import plots
     from ..cli import CliError
     from ..gait import load_gaits
-    from ..hybrid import simulate_reduced
-    from .multistart import CheckpointError, DesignSettings, design, gait_of_record, verify_config
-    from .objective import ObjectiveWeights
+    from .checkpoint import CheckpointError
+    from .runs import margin_weights, penalty_run, penalty_settings
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise CliError(f"cannot create --out {args.out}: {err}") from None
+    out = _out(args)
+    if args.settings is not None:
+        raise CliError("--settings works with the constrained search only")
     starts = min(args.starts, 8) if args.quick else args.starts
-    steps = args.steps if args.steps is not None else (40 if args.quick else 600)
-    settings = DesignSettings(
-        steps=steps, polish=min(starts, 4 if args.quick else 32), polish_iterations=8 if args.quick else 20
-    )
-    t0 = time.perf_counter()
-    command = "semiquad " + " ".join(sys.argv[1:]) if sys.argv and "semiquad" in sys.argv[0] else None
-    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
-    weights = None
-    if given:
-        from .search import penalty_weights
-
-        full = penalty_weights(margins)
-        names = dict(
-            torque="torque_margin",
-            clearance="clearance_margin",
-            joint_height="joint_margin",
-            normal_force="normal_margin",
-            friction="friction_margin",
-            lift_off="trailing_margin",
-        )
-        kw = {names[k]: getattr(full, names[k]) for k in given}
-        if "lift_off" in given:
-            kw["lift_off_margin"] = margins.lift_off
-        weights = ObjectiveWeights(**kw)
     seed_gaits = []
     for path in args.seed_gait:
         try:
@@ -439,85 +324,44 @@ def _cmd_penalty(args, space, margins, given) -> int:
         raise CliError(f"--seed-gait: gaits {bad} have a degree above --order {space.degree}")
     if len(seed_gaits) > starts:
         raise CliError(f"--seed-gait gives {len(seed_gaits)} gaits, more than --starts {starts}")
+    checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
     try:
-        res = design(
-            space,
-            _OBJECTIVES[args.objective],
-            starts=starts,
-            seed=args.seed,
-            realisable=args.realisable,
-            weights=weights,
-            settings=settings,
-            save_dir=out,
-            save_best=args.save,
-            verbose=True,
-            command=command or f"semiquad design {vars(args)}",
-            checkpoint=checkpoint,
-            resume=args.resume,
-            seed_gaits=seed_gaits or None,
-        )
+        summary = penalty_run(
+            space, _OBJECTIVES[args.objective], args.objective, starts=starts, seed=args.seed,
+            settings=penalty_settings(starts, args.steps, args.quick), realisable=args.realisable,
+            weights=margin_weights(margins, given), out=out, save=args.save, checkpoint=checkpoint,
+            resume=args.resume, seed_gaits=seed_gaits, command=_command(args),
+        )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
-    wall = time.perf_counter() - t0
-    feas = [r for r in res["results"] if r["feasible"]]
-    best = feas[0] if feas else (res["results"][0] if res["results"] else None)
-    summary = dict(
-        space=res["space"],
-        objective=args.objective,
-        realisable_penalties=args.realisable,
-        seed=args.seed,
-        starts=res["counts"]["starts"],
-        counts=res["counts"],
-        success_rate=res["counts"]["feasible"] / res["counts"]["starts"],
-        realisable_rate=res["counts"]["realisable"] / res["counts"]["starts"],
-        wall_s=wall,
-        value_and_grad_per_s=res["value_and_grad_per_s"],
-        timings=res["timings"],
-        best=None
-        if best is None
-        else dict(
-            feasible=best["feasible"],
-            realisable=best["realisable"],
-            cost=best["cost"],
-            metrics=best["metrics"],
-        ),
-        saved=res["saved"],
-        devices=res["sharding"]["devices"],
-        checkpoint=res["checkpoint"],
-    )
-    if not feas:
-        bv = list(res["results"])
-        summary["best_violation"] = res["best_violation"]
-        summary["binding"] = res["binding"]
-        if bv:
-            summary["best_verified_violation"] = dict(
-                penalty_total=bv[0]["penalty_total"],
-                binding=bv[0]["binding"],
-                status=bv[0]["metrics"]["status"],
-            )
-    if best is not None:
-        try:
-            gait = gait_of_record(space, best, "best")
-            sol = simulate_reduced(gait, config=verify_config(space.impact))
-            plots.phase_portrait(
-                sol,
-                labels=["best"],
-                path=out / "phase_portrait.png",
-                title=f"{space.impact}, {space.step_name}, degree {space.degree}",
-            )
-            summary["figure"] = str(out / "phase_portrait.png")
-        except Exception as err:  # noqa: BLE001 - the figure is optional
-            summary["figure_error"] = repr(err)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     print(
         json.dumps(
             dict(
-                counts=res["counts"],
-                wall_s=round(wall, 1),
+                counts=summary["counts"],
+                wall_s=round(summary["wall_s"], 1),
                 best_cost=summary["best"] and summary["best"]["cost"],
-                saved=res["saved"],
+                saved=summary["saved"],
             ),
             default=float,
         )
     )
     return 0
+
+
+def _out(args) -> Path:
+    """The --out folder, created."""
+    from ..cli import CliError
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise CliError(f"cannot create --out {args.out}: {err}") from None
+    return out
+
+
+def _command(args) -> str:
+    """The command line of this run, for the saved gaits' metadata."""
+    if sys.argv and "semiquad" in sys.argv[0]:
+        return "semiquad " + " ".join(sys.argv[1:])
+    return f"semiquad design {vars(args)}"

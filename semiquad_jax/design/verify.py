@@ -18,7 +18,7 @@ from ..bezier import reparametrise
 from ..gait import Gait
 from ..hybrid import SimConfig, Status, simulate_reduced, status_message
 from ..params import RobotParams
-from .objective import fast_gait
+from .problem.objective import fast_gait
 from .space import DesignSpace
 
 __all__ = ["verify", "verify_config", "stops_at_interval_ends"]
@@ -34,9 +34,7 @@ def verify_config(impact: str, **kwargs) -> SimConfig:
 
 # The batched functions of a verification, jitted once at module level (space, nodes, rules and
 # config static: hashable, the space by identity): a search verifies its gaits in several calls,
-# and a jax.jit built inside each call traced and looked its executable up again every time
-# (64 single-gait calls: 18.5 s a call, tracing and loading from the persistent cache; 0.12 s a
-# call now).
+# and a jax.jit built inside each call would trace and look its executable up again every time.
 @functools.partial(jax.jit, static_argnums=(0, 3))
 def _gait_batch(space, zs, params, nodes):
     """Simulator-ready gaits of a batch: (points, θ̇0, θe¹, θe³) arrays."""
@@ -87,22 +85,16 @@ def verify(
 
     `secant_steps` on θ̇0 for the nearly periodic members (residual in [1e-9, 1e-5)), each a
     simulator run of those members, and one more run at the last θ̇0.  One step from the
-    fast path's θ̇0 suffices: on the 663 gaits of the 1024-start must-show search, 592 took
-    secant steps, and one step against three left every gait feasible and realisable as
-    before, the median periodicity residual 7.8e-13 against 3.0e-13 (the largest, 7.6e-10,
-    a gait without steps) and the margins the same to 2e-8, in 25.7 s against 41.7 s.
+    fast path's θ̇0 suffices for the constrained search's gaits (docs/search_calibration.md).
 
     `chunk`: verify at most this many members at a time, every batch (the secant steps' too)
     padded to `chunk`: one compiled simulator for any number of members.  None: all at once,
     each batch padded to its bucket (:func:`_bucket`).  A batch runs until its slowest member
-    is done; on 128 gaits of the must-show search (one core) a verification took 52 ms a gait
-    in batches of 128 and 32 ms in batches of 64.
+    is done, so smaller batches waste less on slow members.
 
     `workers` (with `chunk`, and more than one batch; a space that pickles): the batches shared
-    among that many spawned processes (:func:`.pool.map_in_workers`), each tracing the simulator
-    once; the same outputs bit for bit.  XLA runs one batch on about 1.2 of the 2 cores: on the
-    666 gaits of the 1024-start must-show search (fresh processes, compilation cache warm, in
-    batches of 64) 40.6 and 43.0 s in this process, 28.5 and 26.9 s in two workers.
+    among that many spawned processes (:func:`.parallel.map_in_workers`), each tracing the
+    simulator once; the same outputs bit for bit.
 
     Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
     verified gait) and ``secant_steps_used``.
@@ -125,7 +117,7 @@ def verify(
             for i in range(0, zs.shape[0], int(chunk))
         ]  # fmt: skip
         if int(workers) > 1 and len(jobs) > 1 and _picklable(space):
-            from .pool import map_in_workers
+            from .parallel import map_in_workers
 
             parts = map_in_workers(_verify_job, jobs, int(workers))
         else:

@@ -1,31 +1,29 @@
 """Continuation of a feasible gait along a one-parameter family of design problems.
 
-The closing-impact warm start that used to live here is :mod:`.warmstart` (re-exported).
-
 Continuation of a feasible gait (:func:`continuation`): a one-parameter family of design problems
 λ ∈ (0, 1], each stage a small multi-start design seeded with the previous stage's best feasible
 gait (:func:`.multistart.seed_starts`, smaller Adam steps for the seed), a failing stage split in
 two.  :func:`step_continuation` moves the thesis's fixed front-impact configuration towards that
 of another step length (measured: the bundled medium gait carried to the long step in 4 stages,
 where 256 random starts found nothing); :func:`margin_continuation` raises one margin of
-:class:`.objective.ObjectiveWeights`, e.g. the trailing-foot lift-off velocity.
+:class:`..problem.objective.ObjectiveWeights`, e.g. the trailing-foot lift-off velocity.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 
 import numpy as np
 
+from ..problem.objective import ObjectiveWeights
+from ..progress import progress
+from ..results import gait_of_record
+from ..space import DesignSpace
 from . import multistart
-from .multistart import DesignSettings, gait_of_record
-from .objective import ObjectiveWeights, make_objective  # noqa: F401
-from .space import DesignSpace
-from .warmstart import closing_warm_start, to_space  # noqa: F401  (re-exported)
+from .multistart import DesignSettings
 
-__all__ = ["closing_warm_start", "continuation", "margin_continuation", "step_continuation", "to_space"]
+__all__ = ["continuation", "margin_continuation", "step_continuation"]
 
 
 def continuation(
@@ -74,6 +72,7 @@ def continuation(
         raise ValueError(f"`stages` must be >= 1, got {stages}")
     settings = DesignSettings(steps=150, closing_warmup=0, polish=starts) if settings is None else settings
     t0 = time.perf_counter()
+    log = progress(label, t0, verbose)
     lam, step_size, current, rows, res, refinements = 0.0, 1.0 / int(stages), gait, [], None, 0
     record, failed_at = None, None
     while lam < 1.0 - 1e-12:
@@ -112,18 +111,12 @@ def continuation(
                 wall_s=time.perf_counter() - t_s,
             )
         )
-        if verbose:
-            state = (
-                f"{len(feas)} feasible, best cost {best['cost']:.4g}, |τ| {best['metrics']['max_abs_torque']:.1f} N m"
-                if best
-                else f"none feasible (binding {res['binding']})"
-            )
-            print(
-                f"[{label} {time.perf_counter() - t0:7.1f} s] λ = {nxt:.3f} ({space.step_name}, d = "
-                f"{space.step_length:.4f} m): {state}",
-                file=sys.stderr,
-                flush=True,
-            )
+        state = (
+            f"{len(feas)} feasible, best cost {best['cost']:.4g}, |τ| {best['metrics']['max_abs_torque']:.1f} N m"
+            if best
+            else f"none feasible (binding {res['binding']})"
+        )
+        log(f"λ = {nxt:.3f} ({space.step_name}, d = {space.step_length:.4f} m): {state}")
         if best is None:
             if refinements >= max_refinements:
                 failed_at = nxt
@@ -161,7 +154,7 @@ def step_continuation(
     Raises:
         ValueError: an unknown `target` or a gait of higher degree than `degree`.
     """
-    from .space import STEP_CONFIGURATIONS
+    from ..space import STEP_CONFIGURATIONS
 
     if target not in STEP_CONFIGURATIONS:
         raise ValueError(f"`target` must be one of {tuple(STEP_CONFIGURATIONS)}, got {target!r}")
@@ -182,7 +175,7 @@ def step_continuation(
 def margin_continuation(
     gait, space: DesignSpace, field: str, target: float, weights: ObjectiveWeights | None = None, **kwargs
 ) -> dict:
-    """:func:`continuation` in one margin of :class:`.objective.ObjectiveWeights` (e.g.
+    """:func:`continuation` in one margin of :class:`..problem.objective.ObjectiveWeights` (e.g.
     ``"lift_off_margin"``): at λ the field is λ·`target`, in the fixed `space` (e.g. a free
     configuration, where the seed's configurations are variables).  For ``"lift_off_margin"`` a
     stage ends only with a gait whose trailing-foot lift-off velocities (simulator of record) are

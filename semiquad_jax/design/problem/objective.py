@@ -11,15 +11,8 @@ and the cycle's conditions become penalties:
   phase's rest end, where Y ∝ w²), and Y0 = θ̇0² ≥ `speed_margin`;
 * swing-foot clearance h/(1 − w²) ≥ `clearance_margin` at every node but w = 1 (lift-off or
   impact, where h = 0 by construction), so the foot also leaves / meets the floor transversally;
-* the rest as in :func:`make_sim_objective` (torque limit, knees/hips, θ bounds, step length of a
-  free configuration, realisability extras), sampled on the Chebyshev nodes.
-
-:func:`make_sim_objective` is the earlier objective that differentiates the simulator of record
-directly (event based; random starts rarely complete a cycle with it).
-
-The simulator of record (:func:`~semiquad_jax.hybrid.simulate_reduced`) is differentiated
-directly: event times and the impact maps carry exact gradients, and constraint samples are
-taken on each phase's dense time grid (``SimConfig.grid`` points, end points included).
+* the rest (torque limit, knees/hips, θ bounds, step length of a free configuration,
+  realisability extras, below), sampled on the Chebyshev nodes.
 
 Costs (``kind``):
 
@@ -39,13 +32,8 @@ Every cost is added to w_per·‖(θ_T − θ0, θ̇_T − θ̇0)‖² and to sq
   impact impulse with I_n > 0 and |I_t| ≤ μ I_n, trailing-foot lift-off v_y ≥ 0 after both
   impacts.
 
-A member whose cycle fails (status ≠ OK) gets `fail_penalty`·(5 − failed phase) plus a term
-measuring how far the failing phase was from finishing (θ distance to the curve's end for a
-swing phase, the remaining θ̇² for a lift phase), so failures are ranked; this failure value has
-zero gradient (stop_gradient): backpropagating into a failed phase's event root find crashed
-its adjoint linear solve.  The optimiser keeps the best iterate, so a step into failure is
-undone and Adam's momentum carries the member on.  Inputs to every nonlinear step are cleaned with ``jnp.where``; the optimiser also
-zeroes non-finite gradient entries, so failing members never produce NaNs in a batch.
+Inputs to every nonlinear step are cleaned with ``jnp.where``; the optimiser also zeroes
+non-finite gradient entries, so failing members never produce NaNs in a batch.
 """
 
 from __future__ import annotations
@@ -53,22 +41,17 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
 
-from .. import metrics, model
-from ..gait import LIFT_PHASES, Gait, PhaseCurve
-from ..hybrid import HybridSolution, SimConfig, Status, simulate_reduced
-from ..params import RobotParams
-from .space import DesignSpace
+from ...gait import Gait
+from ...hybrid import SimConfig
+from ...params import RobotParams
+from ..space import DesignSpace
 
 __all__ = [
     "ObjectiveWeights",
     "COST_KINDS",
     "make_objective",
-    "make_sim_objective",
-    "constraint_samples",
-    "design_sim_config",
     "fast_gait",
 ]
 
@@ -101,7 +84,6 @@ class ObjectiveWeights:
     # by `trailing_velocity`; None = off.
     lift_off_margin: float | None = None
     invariance: float = 0.0  # phase-1 post-impact invariance residual (full velocity periodicity)
-    fail_penalty: float = 1e3
     torque_scale: float = 1e3  # divides ∫‖τ‖² dt / d for kind "torque"
     stop: float = 100.0  # fast path: phase-3 stop residual² (relative)
     speed: float = 100.0  # fast path: per (rad/s)⁴ of Y/w² below `speed_margin`
@@ -109,15 +91,6 @@ class ObjectiveWeights:
     ordering: float = 100.0  # fast path: θ*₁ > θ0, θ*₃ < θ⁺ (free configuration)
     max_cycle_time: float | None = None  # fast path: T_tot ≤ this [s] (e.g. "no slower than a reference")
     cycle_time: float = 1e3  # per s² of T_tot above `max_cycle_time`
-
-
-def design_sim_config(impact: str, rtol: float = 1e-8, grid: int = 16, **kwargs) -> SimConfig:
-    """The simulation settings used inside the optimiser (looser than the verification)."""
-    kwargs.setdefault("max_phase_time", 1.5)
-    # Members that need thousands of steps are failing anyway (near-singular α); a low cap keeps
-    # them from slowing the whole batch.
-    kwargs.setdefault("max_steps", 256)
-    return SimConfig.for_impact(impact, rtol=rtol, atol=rtol, grid=grid, **kwargs)
 
 
 def _hinge2(x):
@@ -152,30 +125,6 @@ def _realisability_penalties(
     return pen
 
 
-def _sample(params: RobotParams, curve: PhaseCurve, theta, thetadot):
-    """The constraint quantities of :func:`metrics.phase_samples`, under the penalties' names."""
-    s = metrics.phase_samples(params, curve, theta, thetadot)
-    return dict(
-        torque=s["torque"],
-        foot_height=s["foot_height"],
-        joint_height=s["joint_heights"],
-        force_t=s["tangential_force"],
-        force_n=s["normal_force"],
-        theta=theta,
-    )
-
-
-def constraint_samples(sol: HybridSolution, params: RobotParams) -> dict:
-    """Torques, heights and stance forces on each phase's time grid, shape (4, grid, ...)."""
-    ph = sol.phases
-
-    def one_phase(points, ta, tb, thetas, thetadots):
-        curve = PhaseCurve(points, ta, tb)
-        return jax.vmap(lambda th, thd: _sample(params, curve, th, thd))(thetas, thetadots)
-
-    return jax.vmap(one_phase)(ph.points, ph.theta_a, ph.theta_b, ph.theta_grid, ph.thetadot_grid)
-
-
 def _cost_weights(kind) -> dict:
     if isinstance(kind, str):
         if kind not in COST_KINDS:
@@ -187,138 +136,6 @@ def _cost_weights(kind) -> dict:
             raise ValueError(f"`kind` weights must be named from {COST_KINDS}, got {bad}")
         return {k: float(v) for k, v in kind.items() if k != "periodicity"}
     raise ValueError(f"`kind` must be a string or a dict of weights, got {kind!r}")
-
-
-def make_sim_objective(
-    space: DesignSpace,
-    kind="energy",
-    realisable: bool = False,
-    params: RobotParams | None = None,
-    config: SimConfig | None = None,
-    weights: ObjectiveWeights | None = None,
-) -> tuple[Callable, Callable]:
-    """(loss, terms) for a design space: ``loss(z)`` a scalar, ``terms(z)`` a dict of its parts.
-
-    Both are pure, jit-, grad- and vmap-able functions of the unconstrained vector z.
-
-    Arguments:
-        space: the :class:`DesignSpace`.
-        kind: a cost name of `COST_KINDS` or a dict of weights (see the module docstring).
-        realisable: add the realisability penalties (contact forces, impulses, lift-off).
-        params: robot parameters (default Table 1).
-        config: simulation settings; must have ``grid > 0`` (default :func:`design_sim_config`).
-        weights: :class:`ObjectiveWeights`.
-    """
-    params = RobotParams() if params is None else params
-    config = design_sim_config(space.impact) if config is None else config
-    weights = ObjectiveWeights() if weights is None else weights
-    if config.grid < 4:
-        raise ValueError(f"`config.grid` must be >= 4 for constraint samples, got {config.grid}")
-    if config.impact != space.impact:
-        raise ValueError(f"`config.impact` ({config.impact!r}) differs from the space's ({space.impact!r})")
-    cost_w = _cost_weights(kind)
-    w = weights
-    mg = float(jnp.sum(params.mass)) * params.gravity
-    tau_max = params.torque_limit
-    mu = params.friction
-    lo, hi = config.theta_bounds
-    lift = jnp.array(LIFT_PHASES)
-
-    def terms(z):
-        gait = space.to_gait(z)
-        raw = simulate_reduced(gait, params, config)
-        ok = raw.status == Status.OK
-        # A failed member's outputs may be garbage with non-finite derivatives; the select of
-        # `where` stops every cotangent into the simulator for it (a NaN cotangent would crash
-        # the backward pass of the event root find), stop_gradient keeps its forward values.
-        sol = jax.tree_util.tree_map(
-            lambda v: (
-                jnp.where(ok, v, jax.lax.stop_gradient(v)) if jnp.issubdtype(v.dtype, jnp.floating) else v
-            ),
-            raw,
-        )
-        ph = sol.phases
-        s = constraint_samples(sol, params)
-        grid = ph.t_grid.shape[1]
-        interior = jnp.zeros(grid).at[1:-1].set(1.0)
-
-        residual = jnp.where(ok, sol.periodicity_residual, 0.0)
-        x_front = model.swing_foot(params, sol.impact_q[0])[0]
-        x_hind = model.swing_foot(params, sol.impact_q[1])[0]
-        step = jnp.where(ok, x_front + x_hind, space.step_length)
-        safe_step = jnp.maximum(step, 1e-3)
-        total_time = jnp.sum(ph.duration)
-
-        costs = dict(
-            energy=jnp.sum(ph.work_positive) / (mg * safe_step),
-            torque=jnp.sum(ph.torque_squared) / safe_step / w.torque_scale,
-            speed=total_time,
-        )
-        cost = sum(weight * costs[name] for name, weight in cost_w.items()) if cost_w else jnp.zeros(())
-
-        pen = dict(
-            periodicity=w.periodicity * jnp.sum(residual**2),
-            torque=w.torque * jnp.sum(_hinge2(jnp.abs(s["torque"]) / tau_max - (1 - w.torque_margin))),
-            clearance=w.clearance * jnp.sum(interior * _hinge2(w.clearance_margin - s["foot_height"])),
-            joint_height=w.joint_height * jnp.sum(_hinge2(w.joint_margin - s["joint_height"])),
-            theta=w.theta
-            * jnp.sum(_hinge2(lo + w.theta_margin - s["theta"]) + _hinge2(s["theta"] - hi + w.theta_margin)),
-        )
-        if space.free_configuration:
-            pen["step_length"] = w.step_length * (step - space.step_length) ** 2
-        if w.invariance:
-            pen["invariance"] = w.invariance * jnp.sum(jnp.where(ok, sol.invariance_residual[1], 0.0) ** 2)
-        if realisable:
-            pen.update(
-                _realisability_penalties(
-                    w,
-                    mg,
-                    mu,
-                    space.impact,
-                    s["force_n"],
-                    s["force_t"],
-                    sol.impulse,
-                    sol.trailing_foot_velocity[:, 1],
-                )
-            )
-
-        # Failure: constant by phase reached, plus a smooth distance to finishing that phase.
-        k = jnp.clip(sol.failed_phase - 1, 0, 3)
-
-        # The progress term is ranked but not differentiated: backpropagating into a failed
-        # phase (an event root find on a bad state) crashed the linear solve of its adjoint.
-        def clean(v):
-            return jax.lax.stop_gradient(jnp.where(jnp.isfinite(v), v, 0.0))
-
-        ta, tb, te = (
-            clean(raw.phases.theta_a[k]),
-            clean(raw.phases.theta_b[k]),
-            clean(raw.phases.theta_end[k]),
-        )
-        width = jnp.where(jnp.abs(tb - ta) > 1e-6, tb - ta, 1.0)
-        remaining_swing = jnp.clip((tb - te) / width, -2.0, 2.0) ** 2
-        remaining_lift = jnp.clip(clean(raw.phases.thetadot_end[k]), -20.0, 20.0) ** 2 / 10.0
-        progress = jnp.where(lift[k], remaining_lift, remaining_swing)
-        fail = w.fail_penalty * (5.0 - raw.failed_phase) + 10.0 * progress
-        total_ok = cost + sum(pen.values())
-        ok = ok & jnp.isfinite(total_ok)
-        loss = jnp.where(ok, total_ok, fail)
-        return dict(
-            loss=loss,
-            cost=jnp.where(ok, cost, jnp.nan),
-            status=sol.status,
-            failed_phase=sol.failed_phase,
-            step_length=step,
-            T_tot=total_time,
-            periodicity=jnp.max(jnp.abs(residual)),
-            **{f"cost_{name}": value for name, value in costs.items()},
-            **{f"penalty_{name}": value for name, value in pen.items()},
-        )
-
-    def loss(z):
-        return terms(z)["loss"]
-
-    return loss, terms
 
 
 def fast_gait(

@@ -7,19 +7,19 @@ Pipeline of :func:`design`:
    (:func:`.warmstart.closing_warm_start`, ``closing_warmup`` steps, not checkpointed);
    otherwise optionally screen·K drawn and the K
    with the lowest loss kept.
-2. Adam (optax) on the smooth fast-path objective (:func:`.objective.make_objective`), all starts
+2. Adam (optax) on the smooth fast-path objective (:func:`..problem.objective.make_objective`), all starts
    at once under jit(vmap), in chunks of `chunk` steps; the best iterate of every member is kept.
    Non-finite losses / gradients are replaced (loss → large, gradient → 0).  Optionally L-BFGS.
-3. Polish of the `polish` best members: damped minimum-norm Gauss–Newton on the fast path's
-   equality residuals r(z) = [periodicity, stop_residual_3], Δz = −Jᵀ(JJᵀ + λI)⁻¹ r with
-   backtracking, until ‖r‖∞ < `polish_tol` (1e-12).
+   (:func:`.adam.optimise`)
+3. Polish of the `polish` best members (:func:`.polish.polish_periodicity`): damped
+   minimum-norm Gauss–Newton on the fast path's equality residuals, until ‖r‖∞ < `polish_tol`.
 4. Verification with the simulator of record: the gait (effective points, derived θ̇0, θ*₁, θ*₃)
    is run by ``simulate_reduced`` at rtol = atol = 1e-12 and scored by
    :func:`~semiquad_jax.metrics.gait_metrics`; a member whose simulator residual is small but
    above the feasibility tolerance gets up to 3 secant steps on θ̇0 of the simulator residual.
    `feasible` and `realisable` come from the simulator.
-5. De-duplication, ranking (realisable, feasible, then cost), a JSON-able result dict; optionally
-   the best gaits are saved with ``gait.save_gait``.
+5. Ranking (realisable, feasible, then cost) without duplicates (:func:`..results.ranked`), a
+   JSON-able result dict; optionally the best gaits are saved (:func:`..results.save_records`).
 
 Several devices: with more than one JAX device (``len(jax.devices()) > 1``) the batch of starts
 of steps 2 (z, the Adam state, the best iterate and its loss, and the L-BFGS batch) is sharded
@@ -30,48 +30,40 @@ verification, runs on the default device.  Members are independent (vmap), so th
 of one device, to rounding.
 
 Checkpoints: with `checkpoint` set, :func:`design` writes the optimiser state after every Adam
-chunk (atomically) and with ``resume=True`` continues from it; see :func:`design`.
+chunk (atomically, :mod:`.checkpoint`) and with ``resume=True`` continues from it; see :func:`design`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import json
 import math
-import os
-import sys
-import tempfile
 import time
-import zipfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import metrics
-from ..gait import Gait, save_gait
-from ..params import RobotParams
-from .batch import _BIG, _adam_runner, _batch_sharding, _lbfgs_runner, _pad_batch, _placement, _sanitise  # noqa: F401
-from .objective import ObjectiveWeights, make_objective
-from .space import DesignSpace
-from .verify import _gait_batch, verify, verify_config  # noqa: F401  (re-exported)
+from ...params import RobotParams
+from .. import results
+from ..checkpoint import CheckpointError
+from ..problem.objective import ObjectiveWeights, make_objective
+from ..progress import progress
+from ..space import DesignSpace
+from ..verify import verify
+from .adam import DesignInterrupted, optimise
+from .checkpoint import load_checkpoint, resumed_state, run_identity
+from .polish import polish_periodicity
 from .warmstart import closing_warm_start
 
 __all__ = [
     "design",
     "seed_starts",
-    "polish_periodicity",
-    "verify",
     "DesignSettings",
-    "verify_config",
     "CheckpointError",
     "DesignInterrupted",
     "load_checkpoint",
 ]
-
-_CHECKPOINT_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,204 +81,13 @@ class DesignSettings:
     nodes: int = 33  # Chebyshev nodes per phase of the fast path
     secant_steps: int = 3
     # Rigid spaces with the closing-impact rule: Adam steps on the relaxed problem first (the
-    # invariance as a penalty of each weight in turn, see .continuation), then `steps` in the
+    # invariance as a penalty of each weight in turn, see .warmstart), then `steps` in the
     # rule space.  None = as many as `steps`; 0 = start directly in the rule space.
     closing_warmup: int | None = None
     closing_schedule: tuple = (10.0,)
     # Adam step size of the members that start from `seed_gaits` (a local refinement: at the
-    # random starts' 0.03 the first steps left the seeds' basin and the best iterate stayed the seed).
+    # random starts' step size the first steps would leave the seeds' basin).
     seed_learning_rate: float = 0.003
-
-
-def _log(verbose, t0, message):
-    if verbose:
-        print(f"[design {time.perf_counter() - t0:7.1f} s] {message}", file=sys.stderr, flush=True)
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be read, or that belongs to another run."""
-
-
-class DesignInterrupted(RuntimeError):
-    """Raised by :func:`design` after Adam chunk `stop_after_chunks` (a hook that simulates an
-    interruption, for tests); the checkpoint, if any, holds the state at `chunk`."""
-
-    def __init__(self, chunk: int, n_chunks: int, checkpoint):
-        super().__init__(
-            f"design stopped after Adam chunk {chunk}/{n_chunks}"
-            + (f"; checkpoint {checkpoint}" if checkpoint is not None else "")
-        )
-        self.chunk, self.n_chunks, self.checkpoint = chunk, n_chunks, checkpoint
-
-
-# ---------------------------------------------------------------------------- checkpoints
-def _jsonable(x):
-    return json.loads(json.dumps(x, sort_keys=True, default=lambda v: np.asarray(v).tolist()))
-
-
-def _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings) -> dict:
-    """What a checkpoint must match to be resumed: `fingerprint` (design space and objective),
-    seed, starts and settings (all JSON-able)."""
-    weights = ObjectiveWeights() if weights is None else weights
-    objective = dict(
-        kind=objective_kind if isinstance(objective_kind, str | dict) else repr(objective_kind),
-        realisable=bool(realisable),
-        weights=dataclasses.asdict(weights),
-        params={f.name: getattr(params, f.name) for f in dataclasses.fields(params)},
-    )
-    return _jsonable(
-        dict(
-            fingerprint=dict(space=space.describe(), objective=objective),
-            seed=int(seed),
-            starts=int(starts),
-            settings=dataclasses.asdict(settings),
-        )
-    )
-
-
-def _differences(saved, now, prefix="") -> list[str]:
-    if isinstance(saved, dict) and isinstance(now, dict):
-        out = []
-        for k in sorted(set(saved) | set(now)):
-            name = f"{prefix}.{k}" if prefix else str(k)
-            if k not in saved or k not in now:
-                out.append(f"{name} ({'only in the checkpoint' if k in saved else 'not in the checkpoint'})")
-            else:
-                out += _differences(saved[k], now[k], name)
-        return out
-    if saved == now:
-        return []
-
-    def short(v):
-        t = json.dumps(v)
-        return t if len(t) <= 60 else t[:57] + "..."
-
-    return [f"{prefix} (checkpoint {short(saved)}, now {short(now)})"]
-
-
-def _save_checkpoint(
-    path: Path, identity: dict, chunk: int, n_chunks: int, starts: int, z, state, best_z, best_loss
-) -> None:
-    """Write the optimiser state after `chunk` Adam chunks to `path` atomically (a temporary file
-    in the same folder, then ``os.replace``).  Batch arrays are stored without the padding rows."""
-    leaves = jax.tree_util.tree_leaves(state)
-    arrays = dict(
-        version=np.array(_CHECKPOINT_VERSION),
-        chunk=np.array(chunk),
-        n_chunks=np.array(n_chunks),
-        seed=np.array(identity["seed"]),
-        starts=np.array(identity["starts"]),
-        settings=np.array(json.dumps(identity["settings"], sort_keys=True)),
-        fingerprint=np.array(json.dumps(identity["fingerprint"], sort_keys=True)),
-        z=np.asarray(z)[:starts],
-        best_z=np.asarray(best_z)[:starts],
-        best_loss=np.asarray(best_loss)[:starts],
-        adam_leaves=np.array(len(leaves)),
-        **{f"adam_{i}": np.asarray(leaf)[:starts] for i, leaf in enumerate(leaves)},
-    )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def load_checkpoint(path) -> dict:
-    """The contents of a :func:`design` checkpoint: ``chunk``, ``n_chunks`` (ints), ``z``,
-    ``best_z``, ``best_loss``, ``adam_leaves`` (list, the leaves of the optax Adam state, batch
-    axis first) as numpy arrays, and ``identity`` (dict: fingerprint, seed, starts, settings).
-
-    Raises:
-        CheckpointError: the file cannot be read or is not a checkpoint of this version.
-    """
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-        if int(data["version"]) != _CHECKPOINT_VERSION:
-            raise CheckpointError(
-                f"checkpoint {path} has version {int(data['version'])}, expected {_CHECKPOINT_VERSION}"
-            )
-        return dict(
-            chunk=int(data["chunk"]),
-            n_chunks=int(data["n_chunks"]),
-            z=data["z"],
-            best_z=data["best_z"],
-            best_loss=data["best_loss"],
-            adam_leaves=[data[f"adam_{i}"] for i in range(int(data["adam_leaves"]))],
-            identity=dict(
-                fingerprint=json.loads(str(data["fingerprint"])),
-                seed=int(data["seed"]),
-                starts=int(data["starts"]),
-                settings=json.loads(str(data["settings"])),
-            ),
-        )
-    except CheckpointError:
-        raise
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
-        raise CheckpointError(f"cannot read checkpoint {path}: {err}") from None
-
-
-def _fast_residual(space, params, nodes):
-
-    def residual(z):
-        f = space.cycle(space.to_gait(z), params, nodes)
-        r = jnp.stack([f["periodicity"], f["stop_residual_3"]])
-        return jnp.where(jnp.isfinite(r), r, 1e3)
-
-    return residual
-
-
-def polish_periodicity(
-    space: DesignSpace, zs, params=None, iterations=20, tol=1e-12, damping=1e-14, nodes: int = 33
-):
-    """Damped minimum-norm Gauss–Newton on the fast path's [periodicity, stop_residual_3], per
-    member (vmap).  A step that increases the residual is halved (up to 6 times) and otherwise
-    rejected.  Returns (z, residual ∞-norm)."""
-    params = RobotParams() if params is None else params
-    residual = _fast_residual(space, params, nodes)
-
-    def member(z):
-        def body(carry, _):
-            z, r = carry
-            jac = jax.jacfwd(residual)(z)
-            jac = jnp.where(jnp.isfinite(jac), jac, 0.0)
-            gram = jac @ jac.T + damping * jnp.eye(2)
-            dz = -jac.T @ jnp.linalg.solve(gram, r)
-            dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
-            # Cap the step: the linearisation is only local.
-            dz = dz * jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(dz)), 1e-30))
-            norm = jnp.max(jnp.abs(r))
-
-            def try_step(c, scale):
-                z_best, r_best, n_best, done = c
-                z_try = z + scale * dz
-                r_try = residual(z_try)
-                n_try = jnp.max(jnp.abs(r_try))
-                accept = (~done) & (n_try < n_best)
-                return (
-                    jnp.where(accept, z_try, z_best),
-                    jnp.where(accept, r_try, r_best),
-                    jnp.where(accept, n_try, n_best),
-                    done | accept,
-                ), None
-
-            converged = norm < tol
-            (z_new, r_new, _, _), _ = jax.lax.scan(
-                try_step, (z, r, jnp.where(converged, -1.0, norm), converged), 0.5 ** jnp.arange(7.0)
-            )
-            return (z_new, r_new), None
-
-        (z, r), _ = jax.lax.scan(body, (z, residual(z)), None, iterations)
-        return z, jnp.max(jnp.abs(r))
-
-    return jax.jit(jax.vmap(member))(zs)
 
 
 def _violation(terms_row: dict) -> tuple[float, str]:
@@ -364,14 +165,14 @@ def design(
     chunk = max(1, min(settings.chunk, settings.steps)) if settings.steps else 1
     n_chunks = math.ceil(settings.steps / chunk) if settings.steps else 0
     ckpt_path = None if checkpoint is None else Path(checkpoint)
-    identity = _run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
+    identity = run_identity(space, objective_kind, realisable, weights, params, seed, starts, settings)
     z_seed = seed_info = None
     if seed_gaits:
         z_seed, seed_info = seed_starts(space, seed_gaits)
         if len(seed_gaits) > starts:
             raise ValueError(f"`seed_gaits` has {len(seed_gaits)} gaits, more than `starts` ({starts})")
         identity["seed_gaits"] = seed_info["fingerprint"]
-    saved_state = _resumed_state(ckpt_path, identity, (starts, space.count()), n_chunks) if resume else None
+    saved_state = resumed_state(ckpt_path, identity, (starts, space.count()), n_chunks) if resume else None
 
     loss_fn, terms_fn = make_objective(space, objective_kind, realisable, params, weights, settings.nodes)
     timings = {}
@@ -382,7 +183,7 @@ def design(
             space, objective_kind, realisable, params, weights, settings, starts, seed, chunk, batch_loss,
             z_seed, seed_info, verbose, t0, timings,
         )  # fmt: skip
-    run = _optimise(
+    run = optimise(
         loss_fn, batch_loss, z, saved_state, starts, settings, chunk, n_chunks, seed_info, ckpt_path,
         identity, stop_after_chunks, verbose, t0, timings,
     )  # fmt: skip
@@ -395,14 +196,12 @@ def design(
     terms_pol = jax.device_get(jax.jit(jax.vmap(terms_fn))(z_pol))
     terms_all = jax.device_get(jax.jit(jax.vmap(terms_fn))(best_z))
     timings["total_s"] = time.perf_counter() - t0
-    _log(
-        verbose,
-        t0,
+    progress(t0=t0, enabled=verbose)(
         f"verified {len(idx)}: ok {int(np.sum(met['status'] == 0))}, feasible {int(np.sum(met['feasible']))}, "
         f"realisable {int(np.sum(met['realisable']))}",
     )
     records = _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_info)
-    unique = _unique_ranked(records)
+    unique = results.ranked(records, key=_rank_key)
     best_violation, binding = _best_violation(terms_all, starts)
     saved = _save_best(space, unique, save_dir, save_best, objective_kind, seed, realisable, command)
 
@@ -455,25 +254,6 @@ def _checked_settings(settings, steps, starts, resume, checkpoint, stop_after_ch
     return settings
 
 
-def _resumed_state(ckpt_path: Path, identity: dict, shape: tuple, n_chunks: int) -> dict | None:
-    """The checkpoint at `ckpt_path` when it matches this run (identity, z of `shape`, at most
-    `n_chunks` chunks), None when there is none (a note on stderr); CheckpointError otherwise."""
-    if not ckpt_path.exists():
-        print(f"[design] note: no checkpoint at {ckpt_path}; starting afresh", file=sys.stderr, flush=True)
-        return None
-    saved_state = load_checkpoint(ckpt_path)
-    diff = _differences(saved_state["identity"], identity)
-    if diff:
-        raise CheckpointError(f"checkpoint {ckpt_path} does not match this run: " + "; ".join(diff))
-    if saved_state["z"].shape != shape or saved_state["chunk"] > n_chunks:
-        raise CheckpointError(
-            f"checkpoint {ckpt_path} is inconsistent: z {saved_state['z'].shape}, "
-            f"chunk {saved_state['chunk']}/{saved_state['n_chunks']}; expected z {shape}, "
-            f"{n_chunks} chunks"
-        )
-    return saved_state
-
-
 def _initial_starts(
     space, objective_kind, realisable, params, weights, settings, starts, seed, chunk, batch_loss,
     z_seed, seed_info, verbose, t0, timings,
@@ -516,12 +296,10 @@ def _initial_starts(
         z = z[keep]
         timings["screen_evaluations"] = len(keys)
         timings["screen_s"] = time.perf_counter() - t_s
-        _log(verbose, t0, f"screened {len(keys)} random starts: kept {starts}")
+        progress(t0=t0, enabled=verbose)(f"screened {len(keys)} random starts: kept {starts}")
     if seed_info is not None:
         z = z.at[: len(z_seed)].set(z_seed)
-        _log(
-            verbose,
-            t0,
+        progress(t0=t0, enabled=verbose)(
             f"{len(z_seed)} seed gaits replace the first random starts "
             f"(largest box clip {seed_info['max_clip']:.2g}; "
             f"{sum(1 for m in seed_info['stop_shift'] if m and m > 1e-9)} re-written to end at their stops"
@@ -529,130 +307,6 @@ def _initial_starts(
             + ")",
         )
     return z
-
-
-def _optimise(
-    loss_fn, batch_loss, z, saved_state, starts, settings, chunk, n_chunks, seed_info, ckpt_path,
-    identity, stop_after_chunks, verbose, t0, timings,
-) -> dict:  # fmt: skip
-    """Stage 2: Adam in chunks (from `z`, or from `saved_state`), checkpointed; the last iterate;
-    L-BFGS. The batch is sharded over the devices when there are several. Returns best_z,
-    best_loss (unpadded, on the default device), evaluations, start_chunk and the result's
-    `sharding` entry; adds the stage's timings to `timings`."""
-    devices = jax.devices()
-    sharding = _batch_sharding(devices)
-    padded = starts if sharding is None else -(-starts // len(devices)) * len(devices)
-    member_scale = None
-    if seed_info is not None:  # seeded members refine with smaller steps (padding rows copy rows 0, 1, …)
-        rows = np.concatenate([np.arange(starts), np.arange(padded - starts) % starts])
-        member_scale = np.where(
-            rows < seed_info["count"], settings.seed_learning_rate / settings.learning_rate, 1.0
-        )
-    opt, adam_chunk = _adam_runner(loss_fn, settings.learning_rate, chunk, sharding, member_scale)
-    start_chunk, z, state, best_z, best_loss = _adam_start(opt, z, saved_state, starts, ckpt_path)
-    if saved_state is not None:
-        _log(verbose, t0, f"resumed from {ckpt_path} at chunk {start_chunk}/{n_chunks}")
-    if sharding is not None:
-        z, state, best_z, best_loss = jax.device_put(
-            _pad_batch((z, state, best_z, best_loss), padded), sharding
-        )
-        _log(
-            verbose,
-            t0,
-            f"batch of {starts} starts sharded over {len(devices)} devices"
-            + (f" (padded to {padded})" if padded > starts else ""),
-        )
-    t_opt = time.perf_counter()
-    t_ckpt = 0.0
-    evals = 0
-    for i in range(start_chunk, n_chunks):
-        t_c = time.perf_counter()
-        z, state, best_z, best_loss = jax.block_until_ready(adam_chunk(z, state, best_z, best_loss))
-        evals += starts * chunk
-        if i == start_chunk:
-            timings["adam_first_chunk_s"] = time.perf_counter() - t_c
-        bl = np.asarray(best_loss)[:starts]
-        _log(
-            verbose,
-            t0,
-            f"adam {min((i + 1) * chunk, settings.steps)}/{settings.steps}: best {np.min(bl):.4g}, "
-            f"median {np.median(bl):.4g}",
-        )
-        if ckpt_path is not None:
-            t_w = time.perf_counter()
-            _save_checkpoint(ckpt_path, identity, i + 1, n_chunks, starts, z, state, best_z, best_loss)
-            t_ckpt += time.perf_counter() - t_w
-        if stop_after_chunks is not None and i + 1 >= stop_after_chunks and i + 1 < n_chunks:
-            raise DesignInterrupted(i + 1, n_chunks, ckpt_path)
-    if ckpt_path is not None:
-        timings["checkpoint_s"] = t_ckpt
-    placement = _placement(z)
-    best_z, best_loss, lbfgs_evals = _last_and_lbfgs(
-        loss_fn, batch_loss, z, best_z, best_loss, n_chunks, settings, starts, verbose, t0
-    )
-    evals += lbfgs_evals
-    if sharding is not None:  # drop the padding; the rest runs on the default device
-        best_z, best_loss = (
-            jnp.asarray(np.asarray(best_z)[:starts]),
-            jnp.asarray(np.asarray(best_loss)[:starts]),
-        )
-    timings["optimise_s"] = time.perf_counter() - t_opt
-    timings["optimise_excluding_first_chunk_s"] = timings["optimise_s"] - timings.get(
-        "adam_first_chunk_s", 0.0
-    )
-    return dict(
-        best_z=best_z,
-        best_loss=best_loss,
-        evaluations=evals,
-        start_chunk=start_chunk,
-        sharding=dict(
-            num_devices=len(devices),
-            devices=[str(d) for d in devices],
-            spec=None if sharding is None else str(sharding.spec),
-            padded_starts=padded,
-            **placement,
-        ),
-    )
-
-
-def _adam_start(opt, z, saved_state, starts, ckpt_path):
-    """(first chunk, z, Adam state, best z, best loss) from the starts `z`, or from a checkpoint."""
-    if saved_state is None:
-        best_loss = jnp.full((starts,), jnp.inf, dtype=z.dtype)  # not weak: one compile
-        return 0, z, jax.vmap(opt.init)(z), z, best_loss
-    z = jnp.asarray(saved_state["z"])
-    treedef = jax.tree_util.tree_structure(jax.vmap(opt.init)(z))
-    if treedef.num_leaves != len(saved_state["adam_leaves"]):
-        raise CheckpointError(
-            f"checkpoint {ckpt_path} has {len(saved_state['adam_leaves'])} Adam state leaves, "
-            f"expected {treedef.num_leaves}"
-        )
-    state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in saved_state["adam_leaves"]])
-    best_z, best_loss = jnp.asarray(saved_state["best_z"]), jnp.asarray(saved_state["best_loss"])
-    return saved_state["chunk"], z, state, best_z, best_loss
-
-
-def _last_and_lbfgs(loss_fn, batch_loss, z, best_z, best_loss, n_chunks, settings, starts, verbose, t0):
-    """The best iterate with Adam's last one compared too (or, without Adam steps, the loss of
-    the starts), then L-BFGS from it where `settings.lbfgs_steps`: (best z, best loss, the
-    L-BFGS evaluations)."""
-    if n_chunks:  # the last iterate too
-        last = np.asarray(batch_loss(z))
-        better = last < np.asarray(best_loss)
-        best_z = jnp.where(better[:, None], z, best_z)
-        best_loss = jnp.where(better, last, best_loss)
-    else:
-        best_loss = batch_loss(best_z)
-    if not settings.lbfgs_steps:
-        return best_z, best_loss, 0
-    run_lbfgs = _lbfgs_runner(loss_fn, settings.lbfgs_steps)
-    z_l, _ = jax.block_until_ready(run_lbfgs(best_z))
-    loss_l = batch_loss(z_l)
-    better = np.asarray(loss_l < best_loss)
-    best_z = jnp.where(better[:, None], z_l, best_z)
-    best_loss = jnp.where(better, loss_l, best_loss)
-    _log(verbose, t0, f"l-bfgs {settings.lbfgs_steps} steps: best {float(jnp.min(best_loss[:starts])):.4g}")
-    return best_z, best_loss, starts * settings.lbfgs_steps
 
 
 def _polish_and_verify(space, best_z, best_loss, params, settings, verbose, t0, timings):
@@ -672,7 +326,9 @@ def _polish_and_verify(space, best_z, best_loss, params, settings, verbose, t0, 
     )
     res_pol = np.asarray(res_pol)
     timings["polish_s"] = time.perf_counter() - t_pol
-    _log(verbose, t0, f"polished {len(idx)}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}")
+    progress(t0=t0, enabled=verbose)(
+        f"polished {len(idx)}: fast residual < 1e-12 for {int(np.sum(res_pol < 1e-12))}"
+    )
     t_ver = time.perf_counter()
     met = verify(space, z_pol, params, nodes=settings.nodes, secant_steps=settings.secant_steps)
     timings["verify_s"] = time.perf_counter() - t_ver
@@ -688,12 +344,7 @@ def _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_in
     cost_key = _COST_KEYS.get(objective_kind if isinstance(objective_kind, str) else "", None)
     records = []
     for j, i in enumerate(idx):
-        m = {
-            k: met[k][j]
-            for k in met
-            if k not in ("points", "thetadot0", "theta_e1", "theta_e3", "secant_steps_used")
-        }
-        mj = metrics.metrics_to_json(m)
+        mj, gait = results.verified_fields(met, j)
         tj = {k: float(np.asarray(v[j])) for k, v in terms_pol.items() if np.ndim(v[j]) == 0}
         viol, binding = _violation(tj)
         cost = mj.get(cost_key) if cost_key else tj["cost"]
@@ -703,8 +354,8 @@ def _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_in
                 seeded=bool(seed_info is not None and i < seed_info["count"]),
                 loss=float(tj["loss"]),
                 fast_residual=float(res_pol[j]),
-                feasible=bool(m["feasible"]),
-                realisable=bool(m["realisable"]),
+                feasible=bool(met["feasible"][j]),
+                realisable=bool(met["realisable"][j]),
                 cost=cost,
                 fast_cost=tj["cost"],
                 penalty_total=viol,
@@ -712,39 +363,17 @@ def _member_records(objective_kind, idx, met, terms_pol, res_pol, z_pol, seed_in
                 metrics=mj,
                 fast_terms=tj,
                 secant_steps=int(met["secant_steps_used"][j]),
-                gait=dict(
-                    points=np.asarray(met["points"][j]).tolist(),
-                    thetadot0=float(met["thetadot0"][j]),
-                    theta_e1=float(met["theta_e1"][j]),
-                    theta_e3=float(met["theta_e3"][j]),
-                ),
+                gait=gait,
                 z=np.asarray(z_pol[j]).tolist(),
             )
         )
     return records
 
 
-def _unique_ranked(records: list[dict]) -> list[dict]:
-    """The records ranked (realisable, feasible, then cost; the infeasible by their penalty),
-    each kept unless an earlier one has the same feasibility, cost and cycle time to 1e-6."""
-
-    def key(r):
-        c = r["cost"] if r["cost"] is not None and np.isfinite(r["cost"]) else np.inf
-        return (not r["realisable"], not r["feasible"], c if r["feasible"] else r["penalty_total"])
-
-    unique = []
-    for r in sorted(records, key=key):
-        dup = any(
-            r["feasible"] == u["feasible"]
-            and r["cost"] is not None
-            and u["cost"] is not None
-            and abs(r["cost"] - u["cost"]) <= 1e-6 * max(1.0, abs(u["cost"]))
-            and abs(r["metrics"]["T_tot"] - u["metrics"]["T_tot"]) <= 1e-6 * max(1.0, u["metrics"]["T_tot"])
-            for u in unique
-        )
-        if not dup:
-            unique.append(r)
-    return unique
+def _rank_key(r: dict):
+    """Realisable first, then feasible, then by cost (the infeasible by their total penalty)."""
+    c = r["cost"] if r["cost"] is not None and np.isfinite(r["cost"]) else np.inf
+    return (not r["realisable"], not r["feasible"], c if r["feasible"] else r["penalty_total"])
 
 
 def _best_violation(terms_all: dict, starts: int) -> tuple[float, str]:
@@ -759,28 +388,23 @@ def _best_violation(terms_all: dict, starts: int) -> tuple[float, str]:
 
 def _save_best(space, unique, save_dir, save_best, objective_kind, seed, realisable, command) -> list[str]:
     """The `save_best` best feasible gaits of `unique` saved in `save_dir` (none without one)."""
-    saved = []
-    if save_dir is None:
-        return saved
-    Path(save_dir).mkdir(parents=True, exist_ok=True)
-    for r in [u for u in unique if u["feasible"]][:save_best]:
-        name = f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
-        path = Path(save_dir) / f"{name}.json"
-        save_gait(
-            gait_of_record(space, r, name),
-            path,
-            metadata=dict(
-                space=space.describe(),
-                objective=str(objective_kind),
-                seed=seed,
-                realisable_penalties=realisable,
-                metrics=r["metrics"],
-                command=command,
-                verified_with="simulate_reduced rtol=atol=1e-12",
-            ),
-        )
-        saved.append(str(path))
-    return saved
+    metadata = dict(
+        space=space.describe(),
+        objective=str(objective_kind),
+        seed=seed,
+        realisable_penalties=realisable,
+        command=command,
+        verified_with="simulate_reduced rtol=atol=1e-12",
+    )
+    return results.save_records(
+        space,
+        [u for u in unique if u["feasible"]][:save_best],
+        save_dir,
+        lambda r: (
+            f"{space.impact}_{space.step_name}_deg{space.degree}_{'realisable_' if r['realisable'] else ''}{r['start']}"
+        ),
+        lambda r: dict(metadata, metrics=r["metrics"]),
+    )
 
 
 def _counts(starts, idx, res_pol, met, unique, seed_info) -> dict:
@@ -821,7 +445,7 @@ def seed_starts(space: DesignSpace, gaits, repack: bool = True) -> tuple[jax.Arr
     Raises:
         ValueError: a gait of higher degree than the space.
     """
-    from .verify import stops_at_interval_ends
+    from ..verify import stops_at_interval_ends
 
     zs, clips, degrees, shifts, notes = [], [], [], [], []
     for g in gaits:
@@ -854,9 +478,3 @@ def seed_starts(space: DesignSpace, gaits, repack: bool = True) -> tuple[jax.Arr
         fingerprint=np.round(np.asarray(jax.vmap(space.to_physical)(z)), 10).tolist(),
     )
     return z, info
-
-
-def gait_of_record(space: DesignSpace, record: dict, name: str = "") -> Gait:
-    """The verified gait of a result record."""
-    g = record["gait"]
-    return Gait(jnp.asarray(g["points"]), g["thetadot0"], g["theta_e1"], g["theta_e3"], space.rules, name)

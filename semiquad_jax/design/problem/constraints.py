@@ -38,11 +38,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import metrics
-from ..hybrid import SimConfig
-from ..params import RobotParams
+from ... import metrics
+from ...hybrid import SimConfig
+from ...params import RobotParams
+from ..space import DesignSpace
 from .objective import COST_KINDS, ObjectiveWeights
-from .space import DesignSpace
 
 __all__ = [
     "MARGIN_FIELDS",
@@ -52,6 +52,8 @@ __all__ = [
     "flat_rows",
     "make_constraints",
     "achieved_margins",
+    "largest_violation",
+    "penalty_weights",
     "ROW_SCALES",
 ]
 
@@ -331,3 +333,24 @@ def achieved_margins(fast: dict, params: RobotParams | None = None) -> dict:
         min_joint_height=np.min(s["joint_height"]),
     )
     return metrics.margins_to_json(metrics.margins_from_metrics(at_nodes, params))
+
+
+def largest_violation(h, g):
+    """max(‖h‖∞, max g₊) of scaled rows (0 without rows): how far from feasible a point is."""
+    return jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+
+
+def penalty_weights(margins: Margins) -> ObjectiveWeights:
+    """The penalty objective's weights (:class:`.objective.ObjectiveWeights`) that ask for the
+    margins of `margins`: the same limits as soft terms."""
+    mg = float(np.sum(RobotParams().mass)) * RobotParams().gravity
+    mu = float(RobotParams().friction)
+    return ObjectiveWeights(
+        torque_margin=margins.torque,
+        clearance_margin=margins.clearance,
+        joint_margin=margins.joint_height,
+        normal_margin=margins.normal_force / mg,
+        friction_margin=margins.friction / mu,
+        trailing_margin=max(margins.lift_off, 1e-4),
+        trailing_velocity=1e6,
+    )

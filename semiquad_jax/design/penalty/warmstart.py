@@ -8,25 +8,36 @@ of the other constraints are near satisfied.  :func:`closing_warm_start` relaxes
 penalty first: Adam runs in the same space without the rule (P1's second column free) with the
 invariance residual penalised by each weight of `schedule` in turn, and the best iterates are
 then mapped into the rule space by parameter name (:func:`to_space`; the rule recomputes the
-dropped column).  Every weight compiles its own objective (about 15 s on 2 cores).
+dropped column).  Every weight compiles its own objective.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .batch import _adam_runner, _sanitise
-from .objective import ObjectiveWeights, make_objective
-from .space import DesignSpace
+from ..batch import _adam_runner, _sanitise
+from ..problem.objective import ObjectiveWeights, make_objective
+from ..progress import progress
+from ..space import DesignSpace
 
-__all__ = ["closing_warm_start", "to_space"]
+__all__ = ["relaxed_space", "closing_warm_start", "to_space"]
+
+
+def relaxed_space(space: DesignSpace) -> DesignSpace:
+    """The space without the closing-impact rule (P1's second column free), or `space` itself
+    when it has none."""
+    if not space.hzd_closing:
+        return space
+    step = space.step_length if space.free_configuration else space.step_name
+    return DesignSpace(
+        space.degree, step, space.impact, space.rules.hzd_invariance, space.rules.c1_at_stop, False
+    )
 
 
 def to_space(source: DesignSpace, target: DesignSpace, zs) -> jax.Array:
@@ -74,18 +85,12 @@ def closing_warm_start(
     if not schedule or min(schedule) <= 0:
         raise ValueError(f"`schedule` must be a non-empty sequence of weights > 0, got {schedule}")
     weights = ObjectiveWeights() if weights is None else weights
-    relaxed = DesignSpace(
-        space.degree,
-        space.step_name if not space.free_configuration else space.step_length,
-        space.impact,
-        hzd=space.rules.hzd_invariance,
-        c1=space.rules.c1_at_stop,
-        hzd_closing=False,
-    )
+    relaxed = relaxed_space(space)
     z = jax.vmap(relaxed.random_start)(keys)
     per_stage = max(chunk, int(math.ceil(steps / len(schedule) / chunk)) * chunk) if steps else 0
     info = dict(schedule=list(schedule), steps_per_stage=per_stage, stages=[])
     t0 = time.perf_counter()
+    log = progress("design warm start", t0, verbose)
     for weight in schedule:
         if not per_stage:
             break
@@ -115,11 +120,5 @@ def closing_warm_start(
                 seconds=time.perf_counter() - t0,
             )
         )
-        if verbose:
-            print(
-                f"[design warm start {time.perf_counter() - t0:7.1f} s] invariance weight {weight:g}: "
-                f"best {np.min(bl):.4g}, median {np.median(bl):.4g}",
-                file=sys.stderr,
-                flush=True,
-            )
+        log(f"invariance weight {weight:g}: best {np.min(bl):.4g}, median {np.median(bl):.4g}")
     return to_space(relaxed, space, z), info

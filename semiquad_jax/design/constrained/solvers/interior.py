@@ -1,6 +1,6 @@
 """A dense primal-dual interior point for the rows phase: few variables, many rows.
 
-The rows phase of the search (:class:`.pool.StartSolver`) asks for a point that satisfies the
+The rows phase of the search (:class:`..start_solver.StartSolver`) asks for a point that satisfies the
 scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~.constraints.ConstrainedProblem` inside its box, from
 a start far from it (largest violation ~1–30).  IPOPT does that reliably, but spends ~23 ms an
 iteration inside itself (MUMPS on a 1137-row KKT matrix, 35 variables and 1102 rows on 17 nodes),
@@ -25,7 +25,7 @@ The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility proble
   (the next iteration would be the same).
 
 It has no second-order correction, no watchdog and no restoration phase of its own, so it fails
-from starts that IPOPT gets through; :class:`.pool.StartSolver` therefore runs it first, with an
+from starts that IPOPT gets through; :class:`..start_solver.StartSolver` therefore runs it first, with an
 early give-up schedule (:data:`GIVE_UP`), and IPOPT from the same start where it fails.  Measured
 on 96 screened starts of seed 0 (the must-show search, starts 24–119, one process each, side by
 side): the two together reached the rows from 79 starts in 52.6 s (57 of them by this solver,
@@ -39,7 +39,7 @@ import time
 import jax
 import numpy as np
 
-from .polish import SlsqpPolisher, _largest_violation, _StopRules, stacked
+from .slsqp import SlsqpPolisher, _largest_violation, _StopRules, stacked
 
 __all__ = ["InteriorPointPolisher", "GIVE_UP", "ITERATIONS"]
 

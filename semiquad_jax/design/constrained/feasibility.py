@@ -1,5 +1,5 @@
 """A batched feasibility phase: projected Levenberg–Marquardt on the rows of a
-:class:`~.constraints.ConstrainedProblem`, every start at once on the fast path.
+:class:`~..problem.constraints.ConstrainedProblem`, every start at once on the fast path.
 
 For each start it lowers the squared violation of the scaled rows
 
@@ -10,17 +10,13 @@ forward-mode Jacobian (the equalities and the active inequalities) and D = max d
 width² (a trust region in box-relative units), several dampings λ tried at once each iteration
 and the best trial point taken where it lowers φ (otherwise the next iteration's dampings are
 100 times larger), each step clipped into the box.  A fixed number of iterations runs as one
-`lax.scan` per member, `vmap`ped and chunked over the batch (:func:`.fast.chunked_vmap`), on one
-device: split across two host devices (shard_map) it hung in its first call (jax 0.10.2).
+`lax.scan` per member, `vmap`ped and chunked over the batch (:func:`..fast.chunked_vmap`), on one
+device (split across two host devices with shard_map, its first call hung).
 
-What it is for, measured on the must-show search (degree 3, d = 0.0636 m, the must-show
-margins, 17 nodes; 24 screened starts of seed 0, one thread): it costs 1.6 ms a member and
-iteration where an IPOPT iteration costs ~30 ms, and 10 iterations take the median largest
-violation of the screened starts from ~30 to ~1.1; from there IPOPT reaches every row from 19
-of the 24 starts (33 s) where from the screened starts it reached 12 (27 s).  On its own it does
-not reach the rows: after 100 iterations 1 of the 24 (the batched augmented Lagrangian of
-``alsolver.py``, 10 × 6 iterations, none) — nearly all stop with the two lift-off rows at ~1.05,
-the trailing foot leaving the floor at ~0 m/s, a point that Gauss–Newton steps do not leave.
+It brings the screened starts nearer the rows before the per-start solve (SearchSettings's
+`feasibility_iterations`; none by default: the elastic method gets through from the screened
+starts themselves); on its own it does not reach the rows (most stop with the lift-off rows just
+violated, a point that Gauss–Newton steps do not leave).
 """
 
 from __future__ import annotations
@@ -31,8 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .alsolver import largest_violation
-from .constraints import ConstrainedProblem
+from ..problem.constraints import ConstrainedProblem, largest_violation
 
 __all__ = ["FeasibilitySettings", "batched_feasibility", "stacked_rows"]
 
@@ -142,7 +137,7 @@ def batched_feasibility(
     Raises:
         ValueError: `xs` has not one column per parameter of the problem.
     """
-    from .fast import chunked_vmap
+    from ..fast import chunked_vmap
 
     settings = FeasibilitySettings() if settings is None else settings
     xs = jnp.atleast_2d(jnp.asarray(xs, dtype=float))

@@ -1,6 +1,6 @@
 """An elastic (smoothed ℓ1) barrier method for the rows phase: the least violation by Gauss–Newton.
 
-The rows phase of the search (:class:`.pool.StartSolver`) asks for a point that satisfies the
+The rows phase of the search (:class:`..start_solver.StartSolver`) asks for a point that satisfies the
 scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~.constraints.ConstrainedProblem` inside its box, from
 a start far from it.  The dense interior point of interior.py linearises every row and asks the
 step to satisfy them all: from a start far off, its Newton steps are tens of box widths long and
@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 from .interior import InteriorPointPolisher
-from .polish import _largest_violation
+from .slsqp import _largest_violation
 
 __all__ = ["ElasticPolisher", "elastic_row", "ITERATIONS", "GIVE_UP", "HANDOFF"]
 

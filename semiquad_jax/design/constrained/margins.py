@@ -1,0 +1,61 @@
+"""The margins of the constrained search: those its rows impose (the requested ones plus a
+sampling allowance) and those the simulator of record confirms."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ... import metrics
+from ...params import RobotParams
+from ..problem.constraints import Margins
+
+__all__ = ["SAMPLING_ALLOWANCE", "tightened", "simulator_margins", "confirmed", "CONFIRMED_BY", "MARGIN_KEYS"]
+
+# Margins are imposed a little tighter than requested: the rows are sampled on Chebyshev nodes,
+# the verification on the simulator's dense grid.
+SAMPLING_ALLOWANCE = dict(lift_off=5e-4, friction=0.01, normal_force=1.0, torque=0.005)
+
+MARGIN_KEYS = metrics.MARGIN_KEYS  # one list of margin names, the simulator's
+# The requested margin (a field of Margins) that each achieved margin must reach. `clearance` is
+# left out: its row bounds h/(1 − w²) at the fast path's nodes, another quantity than the
+# simulator's swing clearance.
+CONFIRMED_BY = dict(
+    lift_off="lift_off",
+    friction_stance="friction",
+    friction_impact="friction",
+    normal_force="normal_force",
+    torque="torque",
+    joint_height="joint_height",
+)
+# Slack of the joint-height check: its row has no sampling allowance, the polish meets it to 1e-9.
+JOINT_HEIGHT_SLACK = 1e-9
+
+
+def tightened(margins: Margins) -> Margins:
+    """`margins` plus :data:`SAMPLING_ALLOWANCE` (the margins the solver imposes)."""
+    return dataclasses.replace(margins, **{k: getattr(margins, k) + v for k, v in SAMPLING_ALLOWANCE.items()})
+
+
+def simulator_margins(met: dict, j: int, params: RobotParams | None = None) -> dict | None:
+    """The margins the simulator of record measures for member j of :func:`..verify.verify`:
+    :func:`~semiquad_jax.metrics.margins_from_metrics` as ``semiquad simulate --json`` reports
+    them (:func:`~semiquad_jax.metrics.margins_to_json`: positive = inside, in the units of the
+    margin flags; None for a failed cycle, and for a ratio without a positive normal impulse)."""
+    member = {k: np.asarray(met[k][j]) for k in met}
+    ok = int(member["status"]) == 0
+    return metrics.margins_to_json(metrics.margins_from_metrics(member, params), ok) if ok else None
+
+
+def confirmed(achieved: dict | None, margins: Margins, realisable_flag: bool) -> tuple[bool, str]:
+    """Whether simulator margins (:func:`simulator_margins`) meet the requested ones: each
+    achieved margin ≥ the requested one of :data:`CONFIRMED_BY` (joint height within
+    :data:`JOINT_HEIGHT_SLACK`); (ok, the first one that fails or '')."""
+    if not realisable_flag or achieved is None:
+        return False, "not realisable in the simulator"
+    for name, field in CONFIRMED_BY.items():
+        need = getattr(margins, field) - (JOINT_HEIGHT_SLACK if name == "joint_height" else 0.0)
+        if achieved[name] is None or not achieved[name] >= need:
+            return False, name
+    return True, ""
