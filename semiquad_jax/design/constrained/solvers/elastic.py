@@ -1,11 +1,10 @@
 """An elastic (smoothed ℓ1) barrier method for the rows phase: the least violation by Gauss–Newton.
 
 The rows phase of the search (:class:`..start_solver.StartSolver`) asks for a point that satisfies the
-scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~.constraints.ConstrainedProblem` inside its box, from
+scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~...problem.constraints.ConstrainedProblem` inside its box, from
 a start far from it.  The dense interior point of interior.py linearises every row and asks the
 step to satisfy them all: from a start far off, its Newton steps are tens of box widths long and
-the fraction-to-the-boundary rule on the slacks cuts them to ~0.1–1 % (measured on starts at the
-lift-off plateau: a_max ~0.003, ‖dy‖ ~20–100), so it creeps.  IPOPT gets through from such starts
+the fraction-to-the-boundary rule on the slacks cuts them to a small fraction, so it creeps.  IPOPT gets through from such starts
 in its restoration phase, which minimises the ℓ1 norm of the violation with elastic variables.
 
 This module solves that elastic problem as the whole rows phase.  Every row as an inequality,
@@ -23,22 +22,13 @@ Hessian Jᵀ diag(ψ'') J (the rows' own curvature left out, as in Levenberg–M
 damping λ·max diag added; the step is cut by the fraction to the box's boundary (τ = 0.99) and
 then by an Armijo backtracking search on the sum (the shorter steps evaluated in one batched
 call).  μ starts at :data:`MU_START` and halves down to :data:`MU_FLOOR` whenever a step is
-short (‖α dy‖ < 10⁻³) or the predicted decrease is below 10 μ.  A larger μ lets the 1099
+short (‖α dy‖ < 10⁻³) or the predicted decrease is below 10 μ.  A larger μ lets the many
 satisfied rows' barrier terms outweigh the few violated ones (the solve then parks inside the
 feasible side of every satisfied row); a smaller one sharpens ψ into a kinked ℓ1 with more
 local minima.  A solve stops within `accept` (success, as the other rows solvers), by the
 give-up schedule, at a stationary point (μ at its floor and three short steps running, or no
-damping giving a decrease: a local least violation, most at the lift-off plateau ~1.05), or at
-its iteration limit.
-
-Measured on 96 screened starts of seed 0 after the batched Levenberg–Marquardt steps (the
-must-show search, starts 24–119, one process; `accept` 0.6, no give-up): this solver reached the
-rows from 80 in 21.8 s (iterations: median 18, at most 48; the 16 failures 2.7 s of it); the
-interior point from 66, and IPOPT after it from 14 more, 80 in ~52 s; this solver and then the
-interior point from the same start from 85.  Other schedules of μ (start, floor): (0.1, 0.01)
-79 in 28.0 s, (0.1, 0.03) 43, (0.01, 10⁻³) 62; dividing by 5, (0.1, 10⁻³) and (0.1, 10⁻⁶) 75.  On starts
-300–395: 69 with (0.03, 0.003) and with (0.1, 0.01).  From the screened starts without the
-Levenberg–Marquardt steps, (0.1, 0.01): 78 (median 24.5 iterations).
+damping giving a decrease: a local least violation, most at the lift-off plateau), or at its
+iteration limit.
 """
 
 from __future__ import annotations
@@ -66,11 +56,8 @@ BACKTRACKS = 10  # the full step and 9 halvings (the interior point's batched tr
 ITERATIONS = 60
 GIVE_UP = ()
 # The largest violation at which it hands its point on in the search (the rows phase's hand-off
-# where that is smaller; pool.rows_solvers).  SLSQP's cost phase ends its 30 iterations at a
-# violation ~0.9 wherever it starts, and the projection onto the fine rows gets back from there
-# only where the cost phase began close to the rows: of 9 screened starts (seed 0) whose
-# projection had failed, hand-offs at 0.6, 0.1 and 0.01 brought 2, 5 and 9 through (16.1, 9.8
-# and 5.7 s, this solver's iterations 194, 219 and 266 in all).
+# where that is smaller; start_solver.rows_solvers): the projection onto the fine rows gets back
+# to them only where the cost phase began close to the rows.
 HANDOFF = 0.01
 
 

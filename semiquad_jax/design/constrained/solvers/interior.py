@@ -1,10 +1,10 @@
 """A dense primal-dual interior point for the rows phase: few variables, many rows.
 
 The rows phase of the search (:class:`..start_solver.StartSolver`) asks for a point that satisfies the
-scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~.constraints.ConstrainedProblem` inside its box, from
-a start far from it (largest violation ~1–30).  IPOPT does that reliably, but spends ~23 ms an
-iteration inside itself (MUMPS on a 1137-row KKT matrix, 35 variables and 1102 rows on 17 nodes),
-where the rows and their Jacobian cost ~3.5 ms.  With so few variables the Newton system condenses
+scaled rows h(x) = 0, g(x) ≤ 0 of a :class:`~...problem.constraints.ConstrainedProblem` inside its box, from
+a start far from it.  IPOPT does that reliably, but spends most of an iteration inside itself
+(MUMPS on a sparse KKT matrix of some thousand rows for a few dozen variables), several times
+what the rows and their Jacobian cost.  With so few variables the Newton system condenses
 to a dense (n + p) × (n + p) one (p equalities), which numpy solves in microseconds.
 
 The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility problem needs:
@@ -12,9 +12,9 @@ The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility proble
 * variables y = x[1:] / width (x[0] = θ̇0 fixed, as in the other polishers), the box as
   log-barrier bounds, a slack s ≥ 0 per inequality (g + s = 0), barrier parameter μ fixed at
   :data:`MU` (a rows-only solve stops at its first iterate within `accept`, long before μ would
-  fall; IPOPT's runs here kept μ = 0.1 throughout);
-* the Hessian of the Lagrangian taken as a proximal term δ·I, δ ≥ :data:`PROXIMAL` (IPOPT with a zero Hessian
-  reached the rows from 71 of 96 starts against 72 with its limited-memory one): the primal-dual
+  fall);
+* the Hessian of the Lagrangian taken as a proximal term δ·I, δ ≥ :data:`PROXIMAL` (a feasibility
+  problem needs little curvature): the primal-dual
   barrier terms alone give the condensed matrix Σ_y + δI + J_gᵀ Σ_s J_g, positive definite;
 * the fraction-to-the-boundary rule (τ = 0.99) and IPOPT's filter line search on
   (θ = ‖h‖₁ + ‖g + s‖₁, the barrier function), at most :data:`BACKTRACKS` halvings;
@@ -26,10 +26,7 @@ The method is IPOPT's (Wächter & Biegler 2006) cut to what a feasibility proble
 
 It has no second-order correction, no watchdog and no restoration phase of its own, so it fails
 from starts that IPOPT gets through; :class:`..start_solver.StartSolver` therefore runs it first, with an
-early give-up schedule (:data:`GIVE_UP`), and IPOPT from the same start where it fails.  Measured
-on 96 screened starts of seed 0 (the must-show search, starts 24–119, one process each, side by
-side): the two together reached the rows from 79 starts in 52.6 s (57 of them by this solver,
-15.5 s of it here), IPOPT alone from 72 in 63.4 s.
+early give-up schedule (:data:`GIVE_UP`), after the elastic method and before IPOPT where asked.
 """
 
 from __future__ import annotations
@@ -52,15 +49,11 @@ BACKTRACKS = 10  # halvings of the step per line search before a restoration
 GAMMA_THETA, GAMMA_PHI, ETA_PHI, S_THETA, S_PHI = 1e-5, 1e-8, 1e-8, 1.1, 2.3
 KAPPA_SIGMA = 1e10  # bound multipliers kept within this factor of μ / slack
 PROX_MAX = 1e4  # the restoration's largest proximal term δ
-# δ's floor (variables in box widths).  On 96 screened starts (seed 0, starts 24–119, 60
-# iterations, no give-up) 0, 0.01, 0.1 and 1 reached the rows from 69, 70, 69 and 66; without
-# it the tiny problem of the tests creeps linearly (no curvature along its circle).
+# δ's floor (variables in box widths): without it the tiny problem of the tests creeps linearly
+# (no curvature along its circle).
 PROXIMAL = 0.1
-# Its iteration limit and give-up schedule as the first try of StartSolver.  From its histories
-# on the 96 starts above (60 iterations, no schedule: 69 reached the rows in 16.6 s, their
-# iterations 1–60, median 14; the failures plateau, most near 1.05): this schedule keeps 66 of
-# the 69 for 12.6 s; ((10, 10), (20, 3), (30, 1)) within 40 iterations kept 58 for 9.7 s, each
-# start passed on costing IPOPT ~1 s.
+# Its iteration limit and give-up schedule in StartSolver: the failures plateau early, so a
+# start still far from the rows after a few dozen iterations is given up.
 ITERATIONS = 60
 GIVE_UP = ((15, 12.0), (20, 6.0), (30, 1.6), (40, 1.1))
 
@@ -210,8 +203,8 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
 
     def _batch_values(self, xs):
         """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
-        batched call: a line search's shorter steps together (a single call costs ~0.8 ms on the
-        must-show rows, nearly all of it dispatch; compiled once per polisher)."""
+        batched call: a line search's shorter steps together (a single call is nearly all dispatch;
+        compiled once per polisher)."""
         return self._finish_values(xs, *self._split(self._trials(np.asarray(xs, dtype=float), self._mv)))
 
     @staticmethod

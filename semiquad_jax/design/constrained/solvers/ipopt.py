@@ -89,8 +89,8 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
                 return [self._output(np.asarray(arg[0], dtype=float).ravel())]
 
             # Zero-copy evaluation into casadi's buffers: returning a (1102, 35) Jacobian as a
-            # numpy array costs casadi an element-by-element conversion, ~3 ms a call (measured:
-            # 7.5 ms → 0.4 ms a callback), several calls an IPOPT iteration.
+            # numpy array costs casadi an element-by-element conversion, several calls an IPOPT
+            # iteration.
             def has_eval_buffer(self):
                 return True
 
@@ -180,9 +180,7 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
                     "print_time": False,
                     "ipopt.sb": "yes",
                     # MUMPS's workspace at 50 % above its estimate (IPOPT's default: 1000 %): the
-                    # whole workspace was allocated and zeroed at every factorisation, a sixth of
-                    # the time in page faults (perf); 48 starts of the must-show rows, the same
-                    # 1536 iterations: 30.4 → 21.0 and 31.5 → 28.2 ms an iteration (two runs).
+                    # whole workspace is allocated and zeroed at every factorisation.
                     "ipopt.mumps_mem_percent": 50,
                     "iteration_callback": progress,
                     **self.options,

@@ -1,9 +1,13 @@
-"""Exact-constraint polish: scipy's SLSQP on a :class:`~.constraints.ConstrainedProblem`.
+"""Exact-constraint polish: scipy's SLSQP on a :class:`~...problem.constraints.ConstrainedProblem`.
 
 The cost, equality and inequality rows and their exact Jacobians (forward mode: x has at most
 ~80 entries) are jitted once per problem and cached; SLSQP runs one candidate at a time in the
 physical parameters x with the space's box as bounds (x[0] = θ̇0 is fixed: the fast path derives
 it).  A candidate is accepted when ‖h‖∞ ≤ `tol` and max g ≤ `tol`.
+
+:class:`SlsqpPolisher` also holds what every rows solver shares (the compiled rows and Jacobians,
+the scaling, the working set, the record of a solve): the IPOPT, interior-point and elastic
+solvers are its subclasses and override :meth:`SlsqpPolisher._solve_rows`.
 """
 
 from __future__ import annotations
@@ -35,8 +39,7 @@ def _clean(a, fill):
 
 def stacked(rows):
     """`rows` (x, mv) → (f, h, g) as one flat array [f, h…, g…]: one output of a jitted call to
-    copy to the host instead of three (its Jacobian on the must-show rows 1.8 ms a call against
-    2.4 ms as a tuple, its values 0.58 against 0.79 ms, each with the split in numpy)."""
+    copy to the host instead of three (the split is done in numpy)."""
 
     def flat(x, mv=None):
         f, h, g = rows(x, mv)
@@ -66,16 +69,12 @@ class SlsqpPolisher:
             only the inequality rows within δ of active (g > −δ) at its start; where its end
             point violates a row left out, that row and those within δ there are added and the
             solve goes on from there, at most :data:`WORKING_SET_ROUNDS` times (the success test
-            is on every row either way).  Most rows are far from active — of the 1099
-            inequalities of the must-show search on 17 nodes, 158–278 have g > −0.5 at its
-            screened starts —, and the solvers' own work grows with the rows.
+            is on every row either way).  Most rows are far from active at the screened starts,
+            and the solvers' own work grows with the rows.
         diverged: None, or (n, v): a solve stops where each of its last n iterates violates a row
             by more than v (scaled), the message "diverged at iteration k (violation …)".  A
-            projection that fails does so at once: on 24 failed projections of the must-show
-            search its violation went from ~0.9 to 20–1300 at the first iterate and stayed
-            there for the 30 iterations (~2.5 s each on 33 nodes); (3, 10) stops 21 of them at
-            their third iterate and none of 40 that succeeded (whose violation can jump above 10
-            for one or two iterates, up to 240, and come back).
+            projection that fails does so at once, its violation far above the rows from its
+            first iterate on; one that succeeds may jump above them for an iterate or two.
     """
 
     def __init__(
