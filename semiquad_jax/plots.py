@@ -28,6 +28,7 @@ __all__ = [
     "stick_animation",
     "transverse_plot",
     "tolerance_map",
+    "survival_map",
     "save_figure",
 ]
 
@@ -445,4 +446,92 @@ def tolerance_map(results_dict, path=None, title=None):
     axes[0, -1].legend(fontsize=8, loc="upper right", frameon=True)  # large errors: all at 0
     if title:
         fig.suptitle(title, fontsize=10)
+    return save_figure(fig, path)
+
+
+_AXIS_LABELS = {"thetadot": "θ̇0 error [rad/s]", "theta": "θ0 error [rad]", "floor": "floor step [mm]"}
+
+
+_VERDICT_TAGS = {
+    "fell": "F",
+    "knee_or_hip_on_floor": "K",
+    "stance_lost": "L",
+    "slipped": "S",
+    "no_impact": "NI",
+    "no_stop": "NS",
+    "step_limit": "SL",
+    "foot_through_floor": "FT",
+    "solver_failure": "SF",
+    "singular": "SG",
+    "invalid_input": "IN",
+}
+
+
+def _axis_label(name):
+    return _AXIS_LABELS.get(name, f"{name} error [{'rad/s' if name.startswith('d') else 'rad'}]")
+
+
+def survival_map(result: dict, path=None, title=None):
+    """The basin of a closed loop on a grid (:func:`semiquad_jax.control.robustness.measure`):
+    survived, or fell in phase 1–4 of the cycle (colour) with the verdict's tag as a label
+    (F fell, K knee or hip on the floor, L stance foot lost, S slipped, NI no impact, NS no stop,
+    SL step limit, FT foot through the floor, SF solver failure).
+
+    A 2-D grid is drawn as a map (first axis horizontal), a 1-D grid as a strip; a grid of more
+    axes is an error (slice it first).  Floor heights are shown in mm.
+    """
+    plt = _plt()
+    from matplotlib.colors import ListedColormap
+
+    names = list(result["axes"])
+    if not 1 <= len(names) <= 2:
+        raise ValueError(f"`result` must have a 1-D or 2-D grid to draw, got axes {names}")
+    shape = [len(result["axes"][n]) for n in names]
+    points = result["points"]
+    cell = np.array([0 if p["survived"] else 1 + (p["failed_phase"] - 1) % 4 for p in points]).reshape(shape)
+    tags = [_VERDICT_TAGS.get(p["verdict"], "?") for p in points]
+    labels = np.array(["" if p["survived"] else t for p, t in zip(points, tags, strict=True)]).reshape(shape)
+    if len(names) == 1:
+        cell, labels, names = cell[:, None], labels[:, None], names + [None]
+    scale = {n: (1000.0 if n == "floor" else 1.0) for n in names}
+    xs = np.asarray(result["axes"][names[0]]) * scale[names[0]]
+    ys = np.asarray(result["axes"][names[1]]) * scale[names[1]] if names[1] else np.array([0.0])
+    colours = ["#4caf50", "#d32f2f", "#f57c00", "#7b1fa2", "#1565c0"]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2 if names[1] else 2.0))
+
+    def edges(v):
+        if len(v) == 1:
+            return np.array([v[0] - 0.5, v[0] + 0.5])
+        mid = 0.5 * (v[1:] + v[:-1])
+        return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+    ax.pcolormesh(
+        edges(xs), edges(ys), cell.T, cmap=ListedColormap(colours), vmin=-0.5, vmax=4.5, edgecolors="white"
+    )
+    for i, x in enumerate(xs):
+        for j, y in enumerate(ys):
+            if labels[i, j]:
+                ax.text(x, y, labels[i, j], ha="center", va="center", fontsize=6, color="white")
+    ax.set_xlabel(_axis_label(names[0]))
+    if names[1]:
+        ax.set_ylabel(_axis_label(names[1]))
+    else:
+        ax.set_yticks([])
+    from matplotlib.patches import Patch
+
+    legend = [Patch(color=colours[0], label="survived")] + [
+        Patch(color=colours[k], label=f"fell in phase {k}") for k in range(1, 5)
+    ]
+    ax.legend(handles=legend, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+    counts = ", ".join(
+        f"{_VERDICT_TAGS.get(k, '?')} {k} {n}"
+        for k, n in sorted(result.get("verdict_counts", {}).items())
+        if k != "survived"
+    )
+    ax.set_title(
+        title
+        or f"survival over {result['cycles']} cycles: {100 * result['surviving_fraction']:.0f} % of the grid"
+        + (f"\n({counts})" if counts else ""),
+        fontsize=9,
+    )
     return save_figure(fig, path)

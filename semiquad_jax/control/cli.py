@@ -8,6 +8,10 @@ the transverse model and the TransverseFeedback laws) and CTRL/summary.txt.
 
 ``closedloop GAIT.json --controller CTRL``: run the full model under one of those laws (or the
 constraint PD / open loop) from the nominal start plus errors, optionally over a bump in the floor.
+
+``robustness GAIT.json --controller CTRL``: the same closed loop over a whole grid of initial errors
+and floor steps in one batched run (control.robustness): the basin's half-widths per axis, the
+surviving fraction, a survival map.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ __all__ = [
     "load_controller",
     "cmd_control",
     "cmd_closedloop",
+    "cmd_robustness",
+    "robustness_run",
     "parse_errors",
     "LAWS",
 ]
@@ -221,6 +227,11 @@ def parse_errors(items) -> dict:
     return errors
 
 
+# Samples per phase at which a closed-loop run's stance force, friction and knee/hip heights are
+# checked (closed_loop.verdict), the same for `closedloop` and `robustness`.
+ROBUSTNESS_GRID_SAMPLES = 16
+
+
 def make_law(name: str, tm, gains):
     from .. import full
     from .closed_loop import feedback_law
@@ -234,21 +245,17 @@ def make_law(name: str, tm, gains):
     return feedback_law(tm, gains[name])
 
 
-def closedloop_run(
-    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=True
-):
-    """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
+def controller_orbit(gait, data, tm):
+    """The nominal reduced solution of `gait` at the controller's polished θ̇0, checked to be the
+    orbit the controller `data` / `tm` was computed for (CliError otherwise)."""
     import jax.numpy as jnp
 
-    from .. import full
     from ..hybrid import SimConfig, simulate_reduced
     from ..params import RobotParams
-    from .closed_loop import run_cycles
 
-    params = RobotParams()
     impact = data["impact"]
     gait = dataclasses.replace(gait, thetadot0=jnp.asarray(float(data["thetadot0"])))
-    sol = simulate_reduced(gait, params, SimConfig.for_impact(impact, grid=0))
+    sol = simulate_reduced(gait, RobotParams(), SimConfig.for_impact(impact, grid=0))
     if int(sol.status) != 0:
         raise _cli_error()(f"gait {gait.name!r}: the nominal reduced cycle fails (status {int(sol.status)})")
     if not np.allclose(np.asarray(sol.phases.duration), np.asarray(tm.duration), rtol=1e-6, atol=1e-9):
@@ -256,14 +263,27 @@ def closedloop_run(
             "the gait does not match the controller (phase durations differ); "
             "was the controller computed for this gait and impact mode?"
         )
+    return sol
+
+
+def closedloop_run(
+    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=True
+):
+    """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
+    from .. import full
+    from ..hybrid import SimConfig
+    from ..params import RobotParams
+    from .closed_loop import run_cycles
+
+    sol = controller_orbit(gait, data, tm)
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), cycles)
     law = make_law(law_name, tm, gains)
-    config = SimConfig.for_impact(impact, grid=8)
+    config = SimConfig.for_impact(data["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
     return run_cycles(
         sol,
         tm,
         law,
-        params,
+        RobotParams(),
         config,
         errors or {},
         cycles=cycles,
@@ -304,8 +324,9 @@ def cmd_closedloop(args) -> int:
         "initial_transverse_error": r["initial_error"],
         "final_transverse_error": r["final_error"] if np.isfinite(r["final_error"]) else None,
         "max_abs_torque": r["max_abs_torque"],
-        "status": Status(r["status"]).name.lower(),
-        "failed_phase": r["failed_phase"] or None,
+        "status": r["verdict"],
+        "failed_phase": r["verdict_phase"] or None,
+        "simulator_status": Status(r["status"]).name.lower(),
         "initial_swing_foot_vy": r["initial_swing_foot_vy"],
         "lift_off_contact": bool(args.lift_off_contact),
         "max_contact_impulse": r["max_contact_impulse"],
@@ -339,6 +360,104 @@ def cmd_closedloop(args) -> int:
             from ..summary import contact_line
 
             print("  " + contact_line(out["contacts"]))
+    return 0
+
+
+def _grid_from_args(args):
+    """robustness.grid_axes from --errors / --floor (CliError naming the argument)."""
+    from .robustness import DEFAULT_ERRORS, DEFAULT_FLOOR, grid_axes, parse_axis
+
+    def parsed(flag, fn):
+        try:
+            return fn()
+        except ValueError as err:
+            raise _cli_error()(f"{flag}: {err}") from None
+
+    def errors_axes():
+        errors = {}
+        for spec in args.errors:
+            name, lo, hi, n = parse_axis(spec)
+            if name == "floor":
+                raise ValueError("use --floor LO:HI:N for floor steps")
+            if name in errors:
+                raise ValueError(f"axis {name!r} given twice")
+            errors[name] = (lo, hi, n)
+        return errors
+
+    errors = parsed("--errors", errors_axes) if args.errors else DEFAULT_ERRORS
+    floor = DEFAULT_FLOOR
+    if args.floor is not None and args.floor.lower() == "none":
+        floor = None
+    elif args.floor is not None:
+        floor = parsed("--floor", lambda: parse_axis(args.floor, "floor")[1:])
+    return parsed("--errors", lambda: grid_axes(errors, floor))
+
+
+def robustness_text(r: dict) -> str:
+    """A few lines: the basin's half-widths per axis, the surviving fraction, the verdicts."""
+    lines = [
+        f"gait {r['id']} ({r['impact']} impact), law {r['law']}: {len(r['points'])} closed loops of "
+        f"{r['cycles']} cycles in {r['seconds']:.1f} s",
+        f"  surviving fraction {r['surviving_fraction']:.3f}",
+    ]
+    for name, hw in r["half_widths"].items():
+        scale, unit = (
+            (1000.0, "mm")
+            if name == "floor"
+            else (1.0, "rad/s" if name.startswith("d") or name == "thetadot" else "rad")
+        )
+
+        def side(key, hw=hw, scale=scale):
+            v = hw[key]
+            return "—" if v is None else ("" if hw[f"{key}_bounded"] else "≥ ") + f"{scale * v:+.4g}"
+
+        lines.append(f"  basin along {name}: {side('minus')} … {side('plus')} {unit}")
+    fell = {k: v for k, v in r["verdict_counts"].items() if k != "survived"}
+    if fell:
+        lines.append(
+            "  fell: " + ", ".join(f"{k} {v}" for k, v in sorted(fell.items(), key=lambda kv: -kv[1]))
+        )
+    return "\n".join(lines)
+
+
+def robustness_run(gait, data, tm, gains, law_name, axes, cycles, lift_off_contact=True) -> dict:
+    """robustness.measure of `gait` under law `law_name` of a loaded controller; the dict plus the
+    gait's id, the impact mode, the law and the controller's weights."""
+    from ..hybrid import SimConfig
+    from ..params import RobotParams
+    from .robustness import measure
+
+    sol = controller_orbit(gait, data, tm)
+    law = make_law(law_name, tm, gains)
+    config = SimConfig.for_impact(data["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
+    r = measure(sol, tm, law, axes, cycles, RobotParams(), config, lift_off_contact)
+    return {"id": gait.name, "impact": data["impact"], "law": law_name, "weights": data.get("weights"), **r}
+
+
+def cmd_robustness(args) -> int:
+    from ..cli import _load
+
+    if args.cycles < 1:
+        raise _cli_error()(f"--cycles must be >= 1, got {args.cycles}")
+    axes = _grid_from_args(args)
+    if args.controller is None:
+        raise _cli_error()(
+            f"--law {args.law} needs --controller CTRL (the directory written by `semiquad control GAIT --out CTRL`)"
+        )
+    data, tm, gains = load_controller(args.controller)
+    gait = _load(args.file, args.id if args.id is not None else data["id"])
+    r = robustness_run(gait, data, tm, gains, args.law, axes, args.cycles, args.lift_off_contact)
+    if args.plot:
+        from .. import plots
+
+        if len(axes) > 2:
+            raise _cli_error()(f"--plot draws a 1-D or 2-D grid; this one has {len(axes)} axes")
+        plots.survival_map(r, path=args.plot, title=None)
+        r["plot"] = str(args.plot)
+    if args.save:
+        Path(args.save).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.save).write_text(json.dumps(r, indent=1))
+    print(json.dumps(r) if args.json else robustness_text(r))
     return 0
 
 
@@ -421,3 +540,31 @@ def register(sub) -> None:
     p.add_argument("--cycles", type=int, required=True, help="number of cycles")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_closedloop)
+
+    p = sub.add_parser(
+        "robustness",
+        help="the closed loop's basin over a grid of initial errors and floor steps (one batched run)",
+    )
+    p.add_argument("file", help="gait JSON")
+    p.add_argument("--controller", default=None, help="controller directory (or its controller.json)")
+    p.add_argument("--id", default=None, help="gait id (default: the controller's)")
+    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    p.add_argument(
+        "--errors",
+        nargs="+",
+        metavar="NAME=LO:HI:N",
+        help="error axes of the grid, NAME in theta, q2..q5, thetadot, dq2..dq5 "
+        "(default thetadot=-0.4:0.4:17)",
+    )
+    p.add_argument(
+        "--floor",
+        default=None,
+        metavar="LO:HI:N",
+        help="floor steps [m] under the first front-foot landing (default -0.01:0.01:9; 'none': flat)",
+    )
+    p.add_argument("--cycles", type=int, default=10, help="cycles per closed loop (default 10)")
+    add_lift_off_flags(p)
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="draw the survival map there")
+    p.add_argument("--save", default=None, metavar="FILE.json", help="write the whole result there")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_robustness)

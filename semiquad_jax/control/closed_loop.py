@@ -26,7 +26,16 @@ from .transverse import (
     transverse_coordinates_table,
 )
 
-__all__ = ["TransverseFeedback", "feedback_law", "transverse_error", "run_cycles", "tolerance_sweep"]
+__all__ = [
+    "TransverseFeedback",
+    "feedback_law",
+    "transverse_error",
+    "run_cycles",
+    "run_summary",
+    "tolerance_sweep",
+    "verdict",
+    "VERDICTS",
+]
 
 
 class TransverseFeedback(eqx.Module):
@@ -72,17 +81,93 @@ def transverse_error(tm: TransverseModel, x, k=0):
     return law.coordinates(k, tm.curve(k), x)
 
 
-def _summary(tm, params, config, res, x0):
-    """Per-run numbers (vmap-able): survived, cycles, ‖x⊥‖ at the start and after the last cycle,
-    and the lifting foot's vertical velocity at the start (negative: the foot starts moving into
-    the floor, and the torque law has to reverse it within the first instants — the model has no
-    double-support phase to absorb it)."""
+# Verdicts of a closed-loop run, index = code.  A run is fallen only for a fall: θ out of range,
+# a knee or the hip on the floor, the stance foot lost (normal force below zero) or sliding (the
+# tangential force beyond the friction cone), a phase that never ends (no impact, no stop, the
+# step limit).  The remaining codes are the simulator's own failures, named as such.
+VERDICTS = (
+    "survived",
+    "fell",
+    "knee_or_hip_on_floor",
+    "stance_lost",
+    "slipped",
+    "no_impact",
+    "no_stop",
+    "step_limit",
+    "foot_through_floor",
+    "solver_failure",
+    "singular",
+    "invalid_input",
+)
+_FROM_STATUS = {
+    Status.OK: "survived",
+    Status.FELL: "fell",
+    Status.NO_IMPACT: "no_impact",
+    Status.NO_STOP: "no_stop",
+    Status.STEP_LIMIT: "step_limit",
+    Status.FOOT_THROUGH_FLOOR: "foot_through_floor",
+    Status.SOLVER_FAILURE: "solver_failure",
+    Status.SINGULAR: "singular",
+    Status.INVALID_INPUT: "invalid_input",
+}
+_STATUS_VERDICT = jnp.array([VERDICTS.index(_FROM_STATUS[s]) for s in Status])
+
+
+def _stance_checks(params: RobotParams, q, qdot, u):
+    """(stance normal force [N], friction ratio |F_t|/F_n, lowest knee or hip height [m]) at one
+    sample of a run: the stance-foot reaction of q̈ = M⁻¹(Bu − h)."""
+    qdd = model.forward_dynamics(params, q, qdot, u)
+    force = model.stance_foot_force(params, q, qdot, qdd)
+    ratio = jnp.abs(force[0]) / jnp.maximum(force[1], 1e-12)
+    return force[1], ratio, jnp.min(model.joint_positions(params, q)[1:5, 1])
+
+
+def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
+    """The physical verdict of a run (vmap-able): (code into VERDICTS, phase 1.. where it happened,
+    0 if the run survived).
+
+    The simulator's status gives the failing phase; in rigid mode the samples of every phase up to
+    it are also checked for the stance foot lost or sliding and a knee or the hip on the floor,
+    and the earliest phase where one happens is the verdict's (at the same phase the sampled
+    violation, which precedes the phase's end, is named).  Thesis mode keeps the simulator's
+    verdict: its impact is not physical, and its gaits are not realisable by construction.
+    """
+    phases = res.phase_status.shape[0]
+    sim_code = _STATUS_VERDICT[res.status]
+    sim_phase = res.failed_phase
+    if config.impact != "rigid":
+        return sim_code, sim_phase
+    n, ratio, low = jax.vmap(jax.vmap(lambda x, u: _stance_checks(params, x[:5], x[5:], u)))(
+        res.x_grid, res.u_grid
+    )
+    valid = jnp.arange(phases) < jnp.where(sim_phase > 0, sim_phase, phases)  # samples of the run
+    checks = jnp.stack(
+        [jnp.any(low < 0, axis=1), jnp.any(n < 0, axis=1), jnp.any(ratio > params.friction, axis=1)]
+    )
+    checks = checks & valid[None, :]
+    codes = jnp.array([VERDICTS.index(v) for v in ("knee_or_hip_on_floor", "stance_lost", "slipped")])
+    hit = jnp.any(checks, axis=0)  # per phase
+    first = jnp.argmax(hit)
+    physical = jnp.any(hit)
+    phys_code = codes[jnp.argmax(checks[:, first])]
+    use_phys = physical & ((sim_phase == 0) | (first + 1 <= sim_phase))
+    return jnp.where(use_phys, phys_code, sim_code), jnp.where(use_phys, first + 1, sim_phase)
+
+
+def run_summary(tm, params, config, res, x0):
+    """Per-run numbers (vmap-able): survived (by :func:`verdict`), the verdict and its phase, cycles,
+    ‖x⊥‖ at the start and after the last cycle, and the lifting foot's vertical velocity at the
+    start (negative: the foot starts moving into the floor, and the torque law has to reverse it
+    within the first instants — the model has no double-support phase to absorb it)."""
     x_last = switch_map(params, config, 3, tm.curve(0), res.x_end[-1])
-    ok = res.status == Status.OK
+    code, phase = verdict(params, config, res)
+    ok = code == 0
     final = jnp.where(ok, jnp.linalg.norm(transverse_error(tm, x_last)), jnp.nan)
     return dict(
         survived=ok,
-        cycles_completed=res.cycles_completed,
+        verdict=code,
+        verdict_phase=phase,
+        cycles_completed=jnp.where(ok, res.cycles_completed, (phase - 1) // 4),
         initial_error=jnp.linalg.norm(transverse_error(tm, x0)),
         final_error=final,
         max_abs_torque=res.max_abs_torque,
@@ -107,7 +192,8 @@ def run_cycles(
     lift_off_contact: bool = True,
 ) -> dict:
     """Run `cycles` full-order cycles from the nominal start plus `errors` ({name: value}, names of
-    full.ERROR_NAMES); returns survived, cycles_completed, initial/final ‖x⊥‖, max |τ|, the status,
+    full.ERROR_NAMES); returns survived and its verdict (a name of VERDICTS, with
+    ``verdict_phase``, see :func:`verdict`), cycles_completed, initial/final ‖x⊥‖, max |τ|, the status,
     and how often the floor held a lifting foot (`lift_off_contact`, on by default, see
     :func:`full.simulate_full`): ``contacts`` (:func:`full.contact_report`: count, per cycle, phases,
     largest impulse) and ``max_contact_impulse`` [N s]."""
@@ -115,7 +201,7 @@ def run_cycles(
     config = SimConfig() if config is None else config
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
     res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, floor, lift_off_contact)
-    out = _summary(tm, params, config, res, x0)
+    out = run_summary(tm, params, config, res, x0)
     out = {
         key: (
             bool(v)
@@ -126,6 +212,7 @@ def run_cycles(
         )
         for key, v in out.items()
     }
+    out["verdict"] = VERDICTS[out["verdict"]]
     out["contacts"] = full.contact_report(res)
     return out
 
@@ -178,7 +265,7 @@ def tolerance_sweep(
 
         def one(x0, law=law):
             res = full.simulate_full(sol, x0, law, params, config, cycles, saturate, None, lift_off_contact)
-            return _summary(tm, params, config, res, x0)
+            return run_summary(tm, params, config, res, x0)
 
         runs = {k: np.asarray(v) for k, v in jax.vmap(one)(x0s).items()}
         per_size = []

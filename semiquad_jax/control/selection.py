@@ -1,0 +1,120 @@
+"""The controller's weights chosen by the basin they give, not fixed in advance.
+
+The transverse cost's weights (Q = diag(q_I, q_y I4, q_ẏ I4), R = r I4) decide how hard the law
+pulls the joints back onto the constraint and how much of the speed error it corrects per cycle.
+No one choice holds every gait: stiff constraint gains fight a speed error with large joint
+accelerations (and the stance foot slips), soft ones let the joints drift into the floor.  So
+:func:`select_weights` tries a small set of candidates on the gait itself: for each, the periodic
+Riccati gain (what the polished SDP gain converges to) and its closed loop's basin on a coarse grid
+(:func:`.robustness.measure`), and keeps the candidate with the widest basin — the θ̇0 half-widths
+first (the smaller side), then the floor's, then the surviving fraction.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .closed_loop import feedback_law
+from .riccati import Weights, periodic_riccati
+from .robustness import grid_axes, measure
+
+__all__ = ["CANDIDATES", "SELECTION_ERRORS", "SELECTION_FLOOR", "diagonal_weights", "select_weights"]
+
+# (q_I, q_y, q_ẏ, r): from a constraint loop of kp = sqrt(q_y / r) = 100 (the thesis's proportions)
+# to 400 with a damped speed term; "soft" corrects the speed error least per cycle.
+CANDIDATES = {
+    "thesis": (10.0, 100.0, 1.0, 0.01),
+    "stiff": (0.1, 1600.0, 8.0, 0.01),
+    "medium": (1.0, 400.0, 4.0, 0.01),
+    "soft": (0.1, 100.0, 1.0, 0.01),
+}
+SELECTION_ERRORS = {"thetadot": (-0.4, 0.4, 9)}
+SELECTION_FLOOR = (-0.01, 0.01, 5)
+
+
+def diagonal_weights(q_i: float, q_y: float, q_ydot: float, r: float) -> Weights:
+    """Weights with Q = diag(q_I, q_y I4, q_ẏ I4), R = r I4, Q_J = 0 (each finite and > 0)."""
+    values = (q_i, q_y, q_ydot, r)
+    for name, v in zip(("q_I", "q_y", "q_ydot", "r"), values, strict=True):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"weight {name} must be finite and > 0, got {v}")
+    return Weights(q=np.diag([float(q_i)] + [float(q_y)] * 4 + [float(q_ydot)] * 4), r=float(r) * np.eye(4))
+
+
+def _score(result: dict) -> tuple:
+    """Larger is better: the θ̇0 basin's smaller side, the floor's, the surviving fraction."""
+
+    def side(name):
+        hw = result["half_widths"].get(name)
+        return 0.0 if hw is None else min(-hw["minus"], hw["plus"])
+
+    return (round(side("thetadot"), 9), round(side("floor"), 9), result["surviving_fraction"])
+
+
+def select_weights(
+    params,
+    config,
+    sol,
+    tm,
+    candidates: dict | None = None,
+    errors: dict | None = None,
+    floor=SELECTION_FLOOR,
+    cycles: int = 10,
+    log=None,
+) -> dict:
+    """The candidate weights whose Riccati closed loop has the widest basin on `sol`'s orbit.
+
+    Arguments:
+        params, config: robot parameters and the run settings (config.impact the gait's).
+        sol, tm: the polished nominal orbit and its transverse model.
+        candidates: {name: (q_I, q_y, q_ẏ, r)} (default CANDIDATES).
+        errors, floor, cycles: the grid of :func:`.robustness.grid_axes` each candidate is measured
+            on (default θ̇0 −0.4…0.4 in 9 points × floor −10…10 mm in 5, 10 cycles).
+
+    Returns:
+        JSON-able: ``chosen`` (name), ``weights`` (its 4 numbers), ``reason``, ``candidates`` (per
+        name: weights, the reference's Riccati sweeps, half_widths, surviving_fraction,
+        verdict_counts, seconds) and ``grid`` (the axes measured).
+    """
+    candidates = CANDIDATES if candidates is None else candidates
+    if not candidates:
+        raise ValueError("`candidates` is empty: give at least one (q_I, q_y, q_ydot, r)")
+    log = log or (lambda msg: None)
+    axes = grid_axes(SELECTION_ERRORS if errors is None else errors, floor)
+    ph = sol.phases
+    table, scores = {}, {}
+    for name, values in candidates.items():
+        t0 = time.perf_counter()
+        w = diagonal_weights(*values)
+        reference = periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
+        r = measure(sol, tm, feedback_law(tm, reference.gain), axes, cycles, params, config)
+        scores[name] = _score(r)
+        table[name] = {
+            "weights": [float(v) for v in values],
+            "riccati_sweeps": int(reference.sweeps),
+            "half_widths": r["half_widths"],
+            "surviving_fraction": r["surviving_fraction"],
+            "verdict_counts": r["verdict_counts"],
+            "seconds": time.perf_counter() - t0,
+        }
+        hw = r["half_widths"]["thetadot"] if "thetadot" in r["half_widths"] else None
+        basin = "" if hw is None else f"θ̇0 basin {hw['minus']:+.2f} … {hw['plus']:+.2f} rad/s, "
+        log(
+            f"weights {name} {tuple(values)}: {basin}surviving {r['surviving_fraction']:.2f} "
+            f"({table[name]['seconds']:.1f} s)"
+        )
+    chosen = max(scores, key=lambda n: scores[n])
+    reason = (
+        f"widest basin of {len(candidates)} candidates on {len(r['points'])} closed loops each (θ̇0 half-width's smaller side {scores[chosen][0]:.3g} rad/s, floor "
+        f"{1000 * scores[chosen][1]:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
+    )
+    return {
+        "chosen": chosen,
+        "weights": [float(v) for v in candidates[chosen]],
+        "reason": reason,
+        "candidates": table,
+        "grid": {a.name: [float(v) for v in a.values] for a in axes},
+        "cycles": int(cycles),
+    }
