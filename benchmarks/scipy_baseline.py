@@ -2,7 +2,7 @@
 
 This module deliberately does **not** import `semiquad_jax`: it is the plain implementation a user
 would otherwise write, used as an independent reference by `tests/test_scipy_reference.py` and as
-the baseline of `benchmarks/speed.py`.  It follows the conventions of DESIGN.md §2–6 and of
+the baseline of `benchmarks/speed.py`.  It follows the conventions of docs/model.md §2–6 and of
 `semiquad_jax.hybrid` (same phase intervals, guards, column rules, impact maps and status codes).
 
 Model (closed form, no autodiff).  With absolute angles a = S q (S the lower-triangular matrix of

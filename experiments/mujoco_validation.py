@@ -211,7 +211,7 @@ def main() -> None:
             ),
             ("solref (0.002, 2) (softer)", dict(contact=ContactSettings(solref=(0.002, 2.0)))),
             (
-                "DESIGN.md §13 contact: solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s",
+                "docs/model.md §13 contact: solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s",
                 dict(
                     contact=ContactSettings(timestep=1e-4, solref=(0.002, 1.0), foot_radius=0.0015),
                     settings=WalkSettings(steps=steps, control_period=5),

@@ -5,7 +5,7 @@ A curve of degree n over the interval [θa, θb] with control points P_0..P_n is
     Φ(θ) = Σ_i C(n, i) (1 − s)^(n−i) s^i P_i,        s = (θ − θa) / (θb − θa).
 
 θb < θa is allowed (phases 3 and 4 run with decreasing θ); s outside [0, 1]
-extrapolates the polynomial, which the phase-1/3 convention of DESIGN.md §3 needs.
+extrapolates the polynomial, which the phase-1/3 convention of docs/model.md §3 needs.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gaits as data: four phases of Bezier virtual holonomic constraints (DESIGN.md §3).
+"""Gaits as data: four phases of Bezier virtual holonomic constraints (docs/model.md §3).
 
 Phase 1: hind leg in stance, front leg lifts, ends at θ̇ = 0.  Phase 2: front leg swings down,
 ends at the front-foot impact, then F²⁻³.  Phase 3: front leg in stance, hind leg lifts, ends
@@ -17,7 +17,7 @@ the first column of phases 2–4 to the configuration where the previous phase e
 θ̇ = 0 switches sets the second column of phases 2 and 4 so that Φ′ is continuous (accelerations
 and torques are then continuous, since all rates vanish there); HZD impact invariance sets the
 second column of phase 3 so that the post-impact joint rates lie on the phase-3 constraint
-(Westervelt–Grizzle).  The thesis's own C² claim is not reproduced (DESIGN.md §3).
+(Westervelt–Grizzle).  The thesis's own C² claim is not reproduced (docs/model.md §3).
 """
 
 from __future__ import annotations

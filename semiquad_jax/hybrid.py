@@ -4,7 +4,7 @@ One call simulates one gait cycle of the reduced model α θ̈ + β θ̇² + γ 
 
 * phases 1 and 3 end where θ̇ = 0 (root-found event); the next phase starts at rest;
 * phases 2 and 4 end at the swing-foot impact, where θ reaches the curve's end θ_end (the
-  swing foot is on the floor there by construction; DESIGN.md §4), then the impact map (rigid or
+  swing foot is on the floor there by construction; docs/model.md §4), then the impact map (rigid or
   thesis) and the relabelling F²⁻³ / F⁴⁻¹; the reduced model restarts with θ̇⁺ = first component of the relabelled rates.
 
 The four phases are data scanned by one ``lax.scan`` over one ``diffeqsolve``, so the function

@@ -11,7 +11,7 @@ Two impact maps are provided:
   gives the post-impact rates, the base (trailing-foot) velocity and the impulse F on the
   landing foot (tangential, normal).
 * :func:`thesis_impact` — the thesis-compatibility map that leaves all joint velocities
-  unchanged.  The published gaits are consistent only with it (DESIGN.md §4); it is never the
+  unchanged.  The published gaits are consistent only with it (docs/model.md §4); it is never the
   default.
 
 :func:`relabel` swaps stance and swing legs (eqs. 47–48): θ⁺ = Σ q_i ± π,

@@ -1,4 +1,4 @@
-"""Metrics of a simulated gait cycle (DESIGN.md §7): timing, periodicity, torques, clearance,
+"""Metrics of a simulated gait cycle (docs/model.md §7): timing, periodicity, torques, clearance,
 step length, speed, energy, impacts and the realisability checks the thesis never made.
 
 Everything here is a pure function of a :class:`~semiquad_jax.hybrid.HybridSolution`, so it

@@ -11,7 +11,7 @@ G = ∂V/∂q, and B = [0; I4] (eq. 18).  The hot path (:func:`dynamics_terms`) 
 quantities from the link Jacobians J_i = ∂p_ci/∂q (one forward-mode Jacobian of the kinematics):
 M = Σ m_i J_iᵀJ_i + Sᵀ diag(I) S + N I_m diag(0, 1, 1, 1, 1) (S the lower-triangular ones, ȧ = S q̇),
 C q̇ = Σ m_i J_iᵀ (J̇_i q̇), G = g Σ m_i J_iᵀ e_y; the tests check it against the Hessian form.  Kinematic typos of eqs. (1) and (19) are
-corrected as in Appendix C (DESIGN.md §2).
+corrected as in Appendix C (docs/model.md §2).
 """
 
 from __future__ import annotations

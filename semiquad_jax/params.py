@@ -3,7 +3,7 @@
 The robot is a planar chain of five rigid links: link 1 is the stance shank (its
 foot is the passive ankle, coordinate q1 = θ), link 2 the stance thigh, link 3 the
 body, link 4 the swing thigh and link 5 the swing shank.  Both legs are identical,
-so one parameter set and one model serve both stance legs (DESIGN.md §2).
+so one parameter set and one model serve both stance legs (docs/model.md §2).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Shared test configuration.
 
 `semiquad_jax` is imported first: it switches JAX to float64, which must happen before any array
-exists (DESIGN.md §6).  Strict rank promotion (`jax_numpy_rank_promotion = "raise"`) is *not* set:
+exists (docs/model.md §6).  Strict rank promotion (`jax_numpy_rank_promotion = "raise"`) is *not* set:
 the package relies on implicit rank promotion in `model.kinetic_energy` and `model.angular_momentum`
 ((5, 2) link velocities/positions against a (2,) base velocity or point, so the rigid impact fails
 under it) and in `reduced.speed_profile` ((64, 1) panel half-widths times the (8,) Gauss nodes).

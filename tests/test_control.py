@@ -1,4 +1,4 @@
-"""Transverse linearisation, Riccati/SDP gains and the closed loop (DESIGN.md §8–9).
+"""Transverse linearisation, Riccati/SDP gains and the closed loop (docs/model.md §8–9).
 
 Test gait: the thesis's 2_velocity_small under the thesis-compatibility impact (the rigid-impact
 gait file semiquad_jax/data/rigid_medium_deg3.json was not there when these were written), with θ̇0
@@ -137,7 +137,7 @@ def test_jump_matrix_matches_finite_differences(setup, k):
 
 
 def test_linearisation_formula_matches_autodiff_of_full_model(setup):
-    """A, B of DESIGN §8 against d/dx of the x⊥ rate of the full model under u = N⁻¹(v − ℛ)."""
+    """A, B (docs/model.md §8) against d/dx of the x⊥ rate of the full model, u = N⁻¹(v − ℛ)."""
     params, _, sol, tm = setup
     k, i = 1, 17
     curve, th_s, thd_s, _, _ = _phase_data(sol, k)
@@ -283,7 +283,7 @@ def test_constant_gain_catches_the_place_poles_warning():
 
 
 # ---------------------------------------------------------------------------- residuals between the samples
-# Riccati residuals and SDP LMIs between the samples (DESIGN.md §9), on 2_velocity_small (thesis impact).
+# Riccati residuals and SDP LMIs between the samples (docs/model.md §9), on 2_velocity_small (thesis impact).
 #
 # The orbit, transverse model and periodic Riccati reference are the fixtures above.  The SDP is
 # the one `semiquad control` solves by default (12 cubic B-splines per phase, knots and 21 LMI times

@@ -1,6 +1,6 @@
 """Tests of the gait-design layer: the design space, the fast-path objective's gradients, the
 fast path against the simulator of record, the multi-start driver, and the impact-kinematics
-proof that no realisable gait exists with the thesis's fixed configurations (DESIGN.md §7)."""
+proof that no realisable gait exists with the thesis's fixed configurations (docs/model.md §7)."""
 
 from __future__ import annotations
 
@@ -282,7 +282,7 @@ def test_saved_gait_is_an_orbit_of_the_full_model():
     assert float(fs.max_abs_torque) <= RobotParams().torque_limit
     # The lifting foot's velocity at the nominal start is the impact map's trailing-foot velocity
     # after the closing impact (two independent paths), and with the thesis's hind-impact
-    # configuration it points down (DESIGN.md §7: no realisable gait there).
+    # configuration it points down (docs/model.md §7: no realisable gait there).
     vy = float(model.swing_foot_velocity(RobotParams(), x0[:5], x0[5:])[1])
     np.testing.assert_allclose(vy, float(sol.trailing_foot_velocity[1, 1]), rtol=1e-8, atol=1e-12)
     assert vy < 0

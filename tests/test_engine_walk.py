@@ -145,7 +145,7 @@ def test_walk_settings_reject_bad_values(kwargs, message):
 
 
 def test_landing_foot_does_not_bounce_with_the_default_contact():
-    """With the contact of DESIGN.md §13 (solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s) the front
+    """With the contact of docs/model.md §13 (solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s) the front
     foot bounces off the floor at its landing (on for ~8 ms, then off for ~11 ms, under any law:
     here the constraint PD), and every step came out 5–10 mm long; with the defaults (solref
     (0.0003, 2), r = 0.5 mm, dt = 5e-5 s) it lands once and stays."""

@@ -166,7 +166,7 @@ def test_thesis_file_loads_five_gaits(thesis_gaits_file, thesis_entries):
         assert float(g.theta_e1) == entry["theta_e1"]
         assert float(g.theta_e3) == entry["theta_e3"]
         assert g.rules == ColumnRules(continuity=True, c1_at_stop=False, hzd_invariance=False)
-        # all published gaits start from the double-support configuration of DESIGN.md §2/§7
+        # all published gaits start from the double-support configuration of docs/model.md §2/§7
         assert float(double_support_angle(params, g.points[0, :, 0])) == pytest.approx(2.2, abs=1e-12)
 
 

@@ -155,7 +155,7 @@ def test_thesis_mode_events_sit_on_their_guards(thesis_gait_id, thesis_solutions
 
 
 def test_thesis_mode_impacts_keep_the_rates(thesis_gait_id, thesis_solutions):
-    """θ̇⁺ = Σ q̇⁻ (DESIGN.md §4): the velocity-preserving map followed by the relabelling."""
+    """θ̇⁺ = Σ q̇⁻ (docs/model.md §4): the velocity-preserving map followed by the relabelling."""
     sol = thesis_solutions[thesis_gait_id]
     np.testing.assert_allclose(sol.impact_qdot_plus[:, 0], np.sum(sol.impact_qdot_minus, axis=1), rtol=1e-14)
     np.testing.assert_array_equal(sol.impulse, np.zeros((2, 2)))

@@ -180,7 +180,7 @@ def test_relabel_preserves_double_support(sign):
         assert float(model.potential_energy(PARAMS, q_new)) == pytest.approx(
             float(model.potential_energy(PARAMS, qk)), abs=1e-12
         )
-    # the check configuration of DESIGN.md §2 maps onto its mirror image, hind-impact configuration
+    # the check configuration of docs/model.md §2 maps onto its mirror image, hind-impact configuration
     q_ds = jnp.array([2.2, *DS_JOINTS])
     q_new, _ = relabel(q_ds, jnp.zeros(5), sign)
     np.testing.assert_allclose(q_new[1:], -DS_JOINTS, atol=1e-15)

@@ -15,7 +15,7 @@ from semiquad_jax.params import RobotParams
 
 PARAMS = RobotParams()
 N_STATES = 16
-# The double-support check configuration of DESIGN.md §2.
+# The double-support check configuration of docs/model.md §2.
 DS_JOINTS = np.array([-1.3, -0.9, -0.9, -1.3])
 DS_THETA = 2.2
 
@@ -59,7 +59,7 @@ def test_mass_matrix_symmetric_positive_definite():
 
 
 def test_mass_matrix_stance_row_independent_of_rotor_inertia():
-    """DESIGN.md §2: rotor inertia acts on the relative joint rates q̇2..5 only, not on row 1."""
+    """docs/model.md §2: rotor inertia acts on the relative joint rates q̇2..5 only, not on row 1."""
     q, _, _ = random_states(2, 4)
     heavy = RobotParams(rotor_inertia=1e-4, gear_ratio=50.0)
     for qk in q:
@@ -142,7 +142,7 @@ def test_angular_momentum_about_stance_foot_changes_by_gravity_only():
 
 
 def test_double_support_configuration():
-    """DESIGN.md §2: q2..5 = [−1.3, −0.9, −0.9, −1.3] is symmetric double support at θ = 2.2."""
+    """docs/model.md §2: q2..5 = [−1.3, −0.9, −0.9, −1.3] is symmetric double support at θ = 2.2."""
     q = jnp.concatenate([jnp.array([DS_THETA]), jnp.asarray(DS_JOINTS)])
     assert abs(float(model.swing_foot_height(PARAMS, q))) < 1e-14
     assert float(double_support_angle(PARAMS, jnp.asarray(DS_JOINTS))) == pytest.approx(DS_THETA, abs=1e-13)

@@ -135,7 +135,7 @@ def test_ch06_quick_writes_json(sol, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((tmp_path / "ch06_orders.json").read_text())
     thesis = {r["id"]: r for r in data["runs"]["thesis"]}
-    # Thesis-mode reproduction of the published cycle times (DESIGN.md §4: within 2%).
+    # Thesis-mode reproduction of the published cycle times (docs/model.md §4: within 2%).
     assert thesis["2_velocity_small"]["status"] == "ok"
     assert abs(thesis["2_velocity_small"]["T_tot_relative_error"]) < 0.02
     assert (tmp_path / "ch06_phase_portraits_thesis.png").stat().st_size > 1000

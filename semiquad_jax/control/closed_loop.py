@@ -2,7 +2,7 @@
 
 :class:`TransverseFeedback` implements u = N⁻¹(v − ℛ) (ÿ = v, transverse.feedback_linearising_torque)
 with v = K(τ) x⊥, where τ is the nominal time at which the orbit of the current phase passes the
-state's θ (projection by θ, DESIGN.md §9: the real switches come earlier or later than the nominal
+state's θ (projection by θ, docs/model.md §9: the real switches come earlier or later than the nominal
 ones, so clock time would be the wrong schedule) and x⊥ uses a Hermite table of Y*(θ).
 Saturation is applied by :func:`semiquad_jax.full.simulate_full`.
 """

@@ -1,4 +1,4 @@
-"""SDP approximation of the hybrid periodic Riccati solution (thesis §9.3, Gusev; DESIGN.md §9).
+"""SDP approximation of the hybrid periodic Riccati solution (thesis §9.3, Gusev; docs/model.md §9).
 
 In phase k, H_k(t) = Σ_j φ_j(τ) S_{k,j} with τ = t/T_k ∈ [0, 1], S_{k,j} symmetric 9×9 and φ_j a
 :class:`PhaseBasis` (one basis per phase, since H jumps at the switches):

@@ -1,4 +1,4 @@
-"""Transverse linearisation of the hybrid orbit (thesis ch. 8, corrected in DESIGN.md §8).
+"""Transverse linearisation of the hybrid orbit (thesis ch. 8, corrected in docs/model.md §8).
 
 In phase k the full state x = (q, q̇) ∈ R¹⁰ is described relative to the nominal orbit by the
 transverse coordinates x⊥ = [I, y, ẏ] ∈ R⁹:
@@ -132,7 +132,7 @@ def passive_row(params: RobotParams, curve: PhaseCurve, theta, thetadot, thetadd
 
 
 def linearisation(params: RobotParams, curve: PhaseCurve, theta, thetadot):
-    """A (9×9), B (9×4) of the transverse linearisation at the nominal (θ*, θ̇*) (DESIGN.md §8)."""
+    """A (9×9), B (9×4) of the transverse linearisation at the nominal (θ*, θ̇*) (docs/model.md §8)."""
     alpha, beta, _ = reduced.alpha_beta_gamma(params, curve, theta)
     thetaddot = reduced.theta_acceleration(params, curve, theta, thetadot)
     zero = jnp.zeros(4)

@@ -1,4 +1,4 @@
-"""A batched safeguarded PHR augmented-Lagrangian solver in JAX (DESIGN.md §12).
+"""A batched safeguarded PHR augmented-Lagrangian solver in JAX (docs/model.md §12).
 
 For min f(z) s.t. h(z) = 0, g(z) ≤ 0 (rows scaled to O(1)), each member minimises
 

@@ -1,6 +1,6 @@
 """The θ-domain fast path: one gait cycle by spectral quadrature, no ODE solver, no events.
 
-With Y = θ̇², the reduced dynamics dY/dθ = −2(βY + γ)/α is linear in Y (DESIGN.md §5), so each
+With Y = θ̇², the reduced dynamics dY/dθ = −2(βY + γ)/α is linear in Y (docs/model.md §5), so each
 phase is solved in closed form up to quadrature.  Here the stop points of the lift phases are
 *design variables*: phase 1 is the curve over [θ0, θ*₁] with θ*₁ = θe¹ and phase 3 over
 [θ⁺, θ*₃] with θ*₃ = θe³, so every interval is known before integrating, and
@@ -89,7 +89,7 @@ def chebyshev_operators(nodes: int):
 def _chain_constants(params):
     """Constants of the closed-form chain algebra.  Link i's centre of mass is
     p_ci = Σ_j W_ij u(a_j), u(a) = (cos a, sin a), a = S q the absolute angles (S lower-triangular
-    ones), W_ij = l_j for j < i and the centre offset for j = i.  Then (DESIGN.md §2, the energies
+    ones), W_ij = l_j for j < i and the centre offset for j = i.  Then (docs/model.md §2, the energies
     of model.py written out) M = Sᵀ (K ∘ cos(a_j − a_l) + diag I) S + N I_m diag(0, 1, 1, 1, 1),
     C(q, q̇) q̇ = Sᵀ (K ∘ sin(a_j − a_l)) ȧ², G = g Sᵀ (w ∘ cos a), with K = Wᵀ diag(m) W and
     w = Wᵀ m; the stance-foot force is Σ_j w_j (u′(a_j) ä_j − u(a_j) ȧ_j²) + m_tot g e_y.

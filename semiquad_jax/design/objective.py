@@ -1,4 +1,4 @@
-"""Differentiable gait-design objectives: costs plus smooth penalty constraints (DESIGN.md §7).
+"""Differentiable gait-design objectives: costs plus smooth penalty constraints (docs/model.md §7).
 
 :func:`make_objective` (the default) evaluates the cycle with the θ-domain fast path
 :func:`~semiquad_jax.design.fast.fast_cycle`: no ODE solver, no events, smooth in z everywhere.

@@ -1,4 +1,4 @@
-"""The constrained gait search, in stages with one job each (DESIGN.md §12).
+"""The constrained gait search, in stages with one job each (docs/model.md §12).
 
 Method ``"ipopt"`` (the default, :func:`_solve_ipopt`):
 

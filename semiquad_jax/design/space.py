@@ -1,6 +1,6 @@
 """The design space: a flat, unconstrained parameter vector ↔ a :class:`~semiquad_jax.gait.Gait`.
 
-Free parameters (in this order), for Bezier degree n and the column rules of DESIGN.md §3
+Free parameters (in this order), for Bezier degree n and the column rules of docs/model.md §3
 (position continuity always; C¹ at θ̇ = 0, ``c1``; HZD impact invariance, ``hzd``):
 
 ====================  ===========================================  =====================
@@ -55,7 +55,7 @@ __all__ = [
     "STEP_LENGTHS",
 ]
 
-# Thesis design choices (DESIGN.md §7): start configuration (first column of P1) and the
+# Thesis design choices (docs/model.md §7): start configuration (first column of P1) and the
 # front-foot impact configuration (last column of P2) that sets the step.
 START_CONFIGURATION = (-1.3, -0.9, -0.9, -1.3)
 STEP_CONFIGURATIONS = {
@@ -201,7 +201,7 @@ class DesignSpace:
         self._blocks = blocks
         box12 = _JOINT_BOX_12
         box34 = np.stack([-box12[::-1, 1], -box12[::-1, 0]], axis=1)
-        # Stop points (design variables of the fast path, DESIGN.md §5): phase 1 rises from θ0
+        # Stop points (design variables of the fast path, docs/model.md §5): phase 1 rises from θ0
         # (double support at the start configuration) to θ*₁ < π − 0.1; phase 3 falls from θ⁺
         # (double support at the relabelled front-impact configuration) to θ*₃ > 0.1.  With a free
         # configuration the boxes widen by the configuration box and the objective penalises

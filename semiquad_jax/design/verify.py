@@ -219,7 +219,7 @@ def stops_at_interval_ends(gait: Gait, impact: str, params: RobotParams | None =
     """The same gait written so that each lift phase stops exactly at its interval end.
 
     A design space identifies θe¹, θe³ with the stop points θ*₁, θ*₃ (the fast path's variables,
-    DESIGN.md §5), while a gait in general (the thesis's, for one) stops before or beyond them:
+    docs/model.md §5), while a gait in general (the thesis's, for one) stops before or beyond them:
     packed as it is, it would be a different gait.  Here the gait is simulated (the verification
     settings of `impact`); P1 and P3 are re-written over [θ0, θ*₁] and [θ⁺, θ*₃]
     (:func:`~semiquad_jax.bezier.reparametrise`, the same polynomials), every run-time column is

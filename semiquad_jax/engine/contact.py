@@ -1,7 +1,7 @@
 """Foot contact forces read from MuJoCo, and a debounced contact flag.
 
 Stiff contact chatters for a few milliseconds at touchdown and an impact spreads over 1–3 ms
-(DESIGN.md §13), so a phase switch on the first contact sample would flip the stance label back
+(docs/model.md §13), so a phase switch on the first contact sample would flip the stance label back
 and forth.  :class:`Debounced` turns the raw flag "normal force above a threshold" into a state
 that changes only after the raw flag has held its new value for a hold time; it remembers when
 the change began (the onset), which is the time reported as the touchdown or lift-off.

@@ -11,7 +11,7 @@ state mapping is then free of offsets (:mod:`semiquad_jax.engine.mapping`).  Cen
 symmetric, Appendix C; the toolkit uses l − s from the proximal joint for links 1–2).
 
 Point feet are spheres of radius r at the shank tips; the floor plane is lowered by r so that the
-foot centre, the toolkit's foot point, rests at z = 0.  Contact settings (DESIGN.md §13) make the
+foot centre, the toolkit's foot point, rests at z = 0.  Contact settings (docs/model.md §13) make the
 contact close to the rigid, inelastic, no-slip one of the toolkit: elliptic cone, large impratio,
 Newton with a tight tolerance, dt = 5e-5 s, a stiff and overdamped solref; the feet carry priority 1 so that
 their μ (the robot's) is used, not a mix with the floor's default.
@@ -36,7 +36,7 @@ _MIN_INERTIA = 1e-9  # MuJoCo needs a positive inertia; a link with I_i = 0 gets
 class ContactSettings:
     """MuJoCo solver and foot-contact settings.
 
-    The defaults are DESIGN.md §13's, made stiffer and overdamped after the walks of the bundled
+    The defaults are docs/model.md §13's, made stiffer and overdamped after the walks of the bundled
     realisable gait (README "MuJoCo"): with solref (0.002, 1), r = 1.5 mm and dt = 1e-4 s every
     landing foot bounced off the floor (8 ms on, 11 ms off) and every step came out 5–10 mm long;
     with solref (0.0003, 2) no foot bounces, and r = 0.5 mm with dt = 5e-5 s brings the rolling of

@@ -81,7 +81,7 @@ def mujoco_walk(
     `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
     under the first front-foot landing; `mu`: the feet's friction; `support`: the law of a gain
     law outside single support, "same" (the gain law throughout, default) or "pd" (the constraint
-    PD; :func:`.walk.walk`'s `support_law`: with the contact settings of DESIGN.md §13 the SDP law
+    PD; :func:`.walk.walk`'s `support_law`: with the contact settings of docs/model.md §13 the SDP law
     needed it, with the current defaults it walks without).  Returns (result, its summary with the run's
     settings)."""
     params = RobotParams() if params is None else params

@@ -72,7 +72,7 @@ class WalkSettings:
             of the whole robot, in which the torques spin the unloaded links (θ̇ falls from 3.71 to
             3.36 rad/s in 0.1 ms on the bundled realisable gait) and a transverse law fires.  The
             default, 20 µm, is what the stiff contact pushes out within a few steps; 0.2 mm delayed
-            the first impact by 2.5 ms instead of 0.6 ms (with DESIGN.md §13's contact).
+            the first impact by 2.5 ms instead of 0.6 ms (with docs/model.md §13's contact).
         law_switch: when the law passes to the next phase at a landing: "contact", at the swing
             foot's first contact (the toolkit's impact; the phase's report still waits for the
             confirmation), or "confirmed", after the debounce (the law tracks the finished swing
