@@ -4,6 +4,7 @@ The public API (the pipeline from the bottom up):
 
 * :class:`RobotParams` — physical parameters (thesis Table 1).
 * :class:`Gait`, :func:`load_gait`, :func:`save_gait` — four-phase Bezier gaits as data.
+* :func:`thesis_gait`, :func:`thesis_gaits` — the thesis's published gaits (shipped in ``data/``).
 * :func:`simulate_reduced`, :class:`SimConfig`, :class:`Status` — the hybrid zero dynamics.
 * :func:`gait_metrics` — timing, periodicity, torques, energy, realisability.
 * :func:`simulate_full`, :class:`ConstraintPD`, :class:`NominalTorque` — the 10-state model.
@@ -33,6 +34,8 @@ _PUBLIC = {
     "load_gait": "gait",
     "load_gaits": "gait",
     "save_gait": "gait",
+    "thesis_gait": "gait",
+    "thesis_gaits": "gait",
     "SimConfig": "hybrid",
     "Status": "hybrid",
     "simulate_reduced": "hybrid",

@@ -44,6 +44,11 @@ __all__ = [
     "load_entries",
     "load_gaits",
     "load_gait",
+    "thesis_gait",
+    "thesis_gaits",
+    "bundled_gait_files",
+    "DATA_DIR",
+    "THESIS_GAITS_FILE",
     "THETA_E_RANGE",
     "save_gait",
     "PHASE_DIRECTION",
@@ -60,6 +65,15 @@ LIFT_PHASES = (True, False, True, False)
 # wider interval than its motion uses; that θ stays physical is checked at run time
 # (`SimConfig.theta_bounds`, status FELL naming the phase).
 THETA_E_RANGE = (-2.0 * np.pi, 3.0 * np.pi)
+
+# The gait files that ship with the package: the thesis's published gaits (its Appendix A, see
+# data/README.md) and gaits designed with this toolkit.  A gait-file argument may name them
+# short (:func:`_resolve`): ``thesis:ID`` is one published gait, ``bundled:NAME`` the file
+# data/NAME.json.
+DATA_DIR = Path(__file__).resolve().parent / "data"
+THESIS_GAITS_FILE = DATA_DIR / "thesis_gaits.json"
+THESIS_PREFIX = "thesis:"
+BUNDLED_PREFIX = "bundled:"
 
 
 class ColumnRules(NamedTuple):
@@ -216,9 +230,36 @@ class Gait(eqx.Module):
         )
 
 
+def bundled_gait_files() -> dict[str, Path]:
+    """The gait files that ship with the package (``semiquad_jax/data/*.json``), by name (the
+    file's stem, as ``bundled:NAME`` names it); ``thesis_gaits`` is the published gaits."""
+    return {path.stem: path for path in sorted(DATA_DIR.glob("*.json"))}
+
+
+def _resolve(path) -> tuple[Path, str | None]:
+    """A gait-file argument as (file, the one id it selects or None).  ``thesis:ID`` selects the
+    published gait ID of :data:`THESIS_GAITS_FILE`; ``bundled:NAME`` is the file
+    ``data/NAME.json`` (:func:`bundled_gait_files`); anything else is a path.
+
+    Raises:
+        ValueError: a ``bundled:`` name that is not a bundled file (the names are listed).
+    """
+    text = str(path)
+    if text.startswith(THESIS_PREFIX):
+        return THESIS_GAITS_FILE, text[len(THESIS_PREFIX) :]
+    if text.startswith(BUNDLED_PREFIX):
+        name = text[len(BUNDLED_PREFIX) :]
+        files = bundled_gait_files()
+        if name not in files:
+            raise ValueError(f"no bundled gait file {name!r}; names: {sorted(files)}")
+        return files[name], None
+    return Path(path), None
+
+
 def _read_entries(path) -> list:
-    """The raw entries of a gait file: our format (one gait, or {"gaits": [...]}) or the thesis's."""
-    path = Path(path)
+    """The raw entries of a gait file: our format (one gait, or {"gaits": [...]}) or the thesis's;
+    for ``thesis:ID`` (:func:`_resolve`) that published entry alone."""
+    path, only = _resolve(path)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
@@ -228,6 +269,11 @@ def _read_entries(path) -> list:
     entries = data["gaits"] if isinstance(data, dict) and "gaits" in data else [data]
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"gait file {path} holds no gaits")
+    if only is not None:
+        ids = [_entry_id(e, i) for i, e in enumerate(entries)]
+        if only not in ids:
+            raise ValueError(f"no thesis gait with id {only!r}; ids: {ids}")
+        entries = [entries[ids.index(only)]]
     return entries
 
 
@@ -281,7 +327,8 @@ def load_gaits(path) -> list[Gait]:
 
 def load_gait(path, gait_id: str | None = None) -> Gait:
     """One gait of a file, by `gait_id` (default: the first).  Only that entry is parsed and
-    validated: a malformed other entry does not matter."""
+    validated: a malformed other entry does not matter.  `path` may be a short name of a
+    shipped gait: ``thesis:ID`` (then `gait_id` is ID or None) or ``bundled:NAME``."""
     entries = _read_entries(path)
     ids = [_entry_id(e, i) for i, e in enumerate(entries)]
     if gait_id is None:
@@ -294,6 +341,22 @@ def load_gait(path, gait_id: str | None = None) -> Gait:
         return _parse(entries[index])
     except ValueError as err:
         raise ValueError(f"gait {ids[index]!r} of {path}: {err}") from None
+
+
+def thesis_gaits() -> dict[str, Gait]:
+    """The thesis's published gaits (Appendix A; :data:`THESIS_GAITS_FILE`), by id, as
+    :func:`load_gaits` reads them."""
+    return {gait.name: gait for gait in load_gaits(THESIS_GAITS_FILE)}
+
+
+def thesis_gait(gait_id: str) -> Gait:
+    """One published gait of the thesis by its id (``2_velocity_small`` …), as :func:`load_gait`
+    reads it.
+
+    Raises:
+        ValueError: `gait_id` is not a published gait's id (the ids are listed).
+    """
+    return load_gait(THESIS_PREFIX + str(gait_id))
 
 
 def atomic_write_text(path, text: str) -> None:

@@ -76,6 +76,43 @@ def test_simulate_bad_input_exit_code_2(thesis_gaits_file, capsys, argv, needle)
     assert needle in err and len(err.splitlines()) == 1
 
 
+def test_simulate_short_names_of_shipped_gaits(thesis_gaits_file, capsys):
+    """``thesis:ID`` and ``bundled:NAME --id ID`` run the same gait as the file and --id."""
+    outs = []
+    for argv in (
+        [str(thesis_gaits_file), "--id", "2_velocity_small"],
+        ["thesis:2_velocity_small"],
+        ["bundled:thesis_gaits", "--id", "2_velocity_small"],
+    ):
+        assert cli.main(["simulate", *argv, "--impact", "thesis", "--json"]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    assert outs[0]["id"] == "2_velocity_small" and outs[0]["status"] == "ok"
+    assert outs[1] == outs[0] and outs[2] == outs[0]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (
+            ["simulate", "thesis:no_such_gait"],
+            "no thesis gait with id 'no_such_gait'; ids: ['2_energy_long', ",
+        ),
+        (["simulate", "bundled:no_such_file"], "no bundled gait file 'no_such_file'; names: ["),
+        (
+            ["control", "thesis:no_such_gait", "--out", "{tmp}"],
+            "no thesis gait with id 'no_such_gait'; ids: ",
+        ),
+    ],
+)
+def test_short_name_errors_exit_code_2(tmp_path, capsys, argv, needle):
+    """An unknown short name is a one-line error listing what there is, in every command."""
+    argv = [a.replace("{tmp}", str(tmp_path / "ctrl")) for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+    assert "2_velocity_small" in err or "rigid_medium_deg3" in err
+
+
 def test_simulate_invalid_json_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import semiquad_jax as sq
 from semiquad_jax.bezier import bernstein, bezier, elevate, reparametrise
 from semiquad_jax.gait import (
+    THESIS_GAITS_FILE,
     ColumnRules,
     Gait,
     PhaseCurve,
+    bundled_gait_files,
     double_support_angle,
     load_entries,
     load_gait,
@@ -179,6 +183,43 @@ def test_load_gait_by_id(thesis_gaits_file):
 def test_load_gait_unknown_id(thesis_gaits_file):
     with pytest.raises(ValueError, match="no_such_gait"):
         load_gait(thesis_gaits_file, "no_such_gait")
+
+
+def test_thesis_gaits_ship_with_the_package(thesis_entries):
+    """`sq.thesis_gaits()` / `sq.thesis_gait(ID)`: every published entry of the shipped file, by id,
+    each the gait its raw entry parses to; the file names its source."""
+    assert THESIS_GAITS_FILE.parent == Path(sq.__file__).resolve().parent / "data"
+    source = json.loads(THESIS_GAITS_FILE.read_text())["source"]
+    assert "Creation and Control of Gaits for the SemiQuad Robot" in source and "NTNU" in source
+    gaits = sq.thesis_gaits()
+    assert list(gaits) == list(thesis_entries) and len(gaits) == 5
+    for gid, entry in thesis_entries.items():
+        expected = Gait.from_dict(entry).to_dict()
+        assert gaits[gid].to_dict() == expected
+        assert sq.thesis_gait(gid).to_dict() == expected
+        assert load_gait(f"thesis:{gid}").to_dict() == expected
+        assert [g.to_dict() for g in load_gaits(f"thesis:{gid}")] == [expected]
+        assert [i for i, _ in load_entries(f"thesis:{gid}")] == [gid]
+
+
+def test_thesis_gait_unknown_id_lists_the_ids(thesis_entries):
+    for call in (lambda: sq.thesis_gait("no_such_gait"), lambda: load_gaits("thesis:no_such_gait")):
+        with pytest.raises(ValueError, match="no thesis gait with id 'no_such_gait'") as info:
+            call()
+        assert all(repr(gid) in str(info.value) for gid in thesis_entries)
+    with pytest.raises(ValueError, match="no gait with id '2_velocity_long' in thesis:2_velocity_small"):
+        load_gait("thesis:2_velocity_small", "2_velocity_long")
+
+
+def test_bundled_gaits_by_name():
+    """``bundled:NAME`` is the file data/NAME.json; an unknown name lists the names."""
+    files = bundled_gait_files()
+    assert {"thesis_gaits", "realisable_medium_deg3", "rigid_medium_deg3"} <= set(files)
+    for name, path in files.items():
+        assert path == THESIS_GAITS_FILE.parent / f"{name}.json"
+        assert [g.to_dict() for g in load_gaits(f"bundled:{name}")] == [g.to_dict() for g in load_gaits(path)]
+    with pytest.raises(ValueError, match="no bundled gait file 'nope'; names: .*'rigid_medium_deg3'"):
+        load_gait("bundled:nope")
 
 
 def test_load_gaits_bad_files(tmp_path):
