@@ -4,7 +4,7 @@
         [--out benchmarks/results/cli_latency.json]
 
 Each run is a fresh subprocess of
-``semiquad simulate ../shared/reference/thesis_gaits.json --id 2_velocity_small --impact thesis``
+``semiquad simulate thesis:2_velocity_small --impact thesis``
 (``python -m semiquad_jax.cli``, this checkout first on the path):
 
 * cold: a fresh, empty cache folder (``SEMIQUAD_JAX_CACHE``) per run, so nothing compiled or
@@ -33,8 +33,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
-COMMAND = ["-m", "semiquad_jax.cli", "simulate", str(GAITS), "--id", "2_velocity_small", "--impact", "thesis"]
+COMMAND = ["-m", "semiquad_jax.cli", "simulate", "thesis:2_velocity_small", "--impact", "thesis"]
 
 
 def load_average():
@@ -81,14 +80,12 @@ def main(argv=None) -> int:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.traced_runs < 0:
         raise ValueError(f"--traced-runs must be >= 0, got {args.traced_runs}")
-    if not GAITS.exists():
-        raise ValueError(f"the published gaits are not at {GAITS} (shared/ beside the checkout)")
 
     python = sys.executable
     base = {**os.environ, "PYTHONPATH": str(ROOT)}
     base.pop("SEMIQUAD_JAX_SHIPPED_EXPORTS", None)
     report = {
-        "command": "semiquad simulate ../shared/reference/thesis_gaits.json --id 2_velocity_small --impact thesis",
+        "command": "semiquad simulate thesis:2_velocity_small --impact thesis",
         "python": python,
         "cpu_count": os.cpu_count(),
         "load_average_at_start": load_average(),

@@ -27,12 +27,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from semiquad_jax.design import fast  # noqa: E402  (enables float64)
-from semiquad_jax.gait import Gait, load_gaits  # noqa: E402
+from semiquad_jax.gait import THESIS_GAITS_FILE, Gait, load_gaits  # noqa: E402
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--gaits", default=str(ROOT.parent / "shared" / "reference" / "thesis_gaits.json"))
+    parser.add_argument("--gaits", default=str(THESIS_GAITS_FILE))
     parser.add_argument("--batch", type=int, default=1024)
     parser.add_argument("--chunk", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=3)

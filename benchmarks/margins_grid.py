@@ -23,7 +23,7 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from benchmarks._machine import machine_info  # noqa: E402
-from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
+from semiquad_jax.gait import THESIS_GAITS_FILE, load_gait, load_gaits  # noqa: E402
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.metrics import MARGIN_KEYS, gait_margins  # noqa: E402
 
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     cases = [(load_gait(ROOT / "semiquad_jax/data/rigid_medium_deg3.json"), "rigid")]
-    cases += [(g, "thesis") for g in load_gaits(ROOT.parent / "shared/reference/thesis_gaits.json")]
+    cases += [(g, "thesis") for g in load_gaits(THESIS_GAITS_FILE)]
     rows = []
     worst = {g: {k: 0.0 for k in MARGIN_KEYS} for g in GRIDS}
     for gait, impact in cases:

@@ -38,23 +38,22 @@ import jax  # noqa: E402
 from semiquad_jax import metrics  # noqa: E402
 from semiquad_jax.design.fast import fast_cycle  # noqa: E402
 from semiquad_jax.design.verify import stops_at_interval_ends, verify_config  # noqa: E402
-from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
+from semiquad_jax.gait import THESIS_GAITS_FILE, bundled_gait_files, load_gait, load_gaits  # noqa: E402
 from semiquad_jax.hybrid import simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
 DEFAULT_NODES = (9, 11, 13, 17, 21, 25, 33, 49)
-THESIS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 
 
 def gait_set() -> list[tuple[str, object, str]]:
     """(name, gait, impact) of every gait compared."""
     out = []
-    for path in sorted((ROOT / "semiquad_jax" / "data").glob("*.json")):
-        out.append((path.stem, load_gait(path), "rigid"))
+    for name, path in bundled_gait_files().items():
+        if path != THESIS_GAITS_FILE:  # the designed gaits (rigid impact)
+            out.append((name, load_gait(path), "rigid"))
     for path in sorted((ROOT / "benchmarks" / "results" / "orders_rigid_random_gaits").glob("*.json")):
         out.append((path.stem, load_gait(path), "rigid"))
-    if THESIS.exists():
-        out += [(g.name, g, "thesis") for g in load_gaits(THESIS)]
+    out += [(g.name, g, "thesis") for g in load_gaits(THESIS_GAITS_FILE)]
     return out
 
 

@@ -40,11 +40,17 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from semiquad_jax.design import fast  # noqa: E402  (enables float64)
-from semiquad_jax.gait import PHASE_DIRECTION, Gait, double_support_angle, load_gaits  # noqa: E402
+from semiquad_jax.gait import (  # noqa: E402
+    PHASE_DIRECTION,
+    THESIS_GAITS_FILE,
+    Gait,
+    double_support_angle,
+    load_gaits,
+)
 from semiquad_jax.impact import impact_map, relabel  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
-DEFAULT_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
+DEFAULT_GAITS = THESIS_GAITS_FILE
 
 
 def population(base: Gait, size: int, scale: float, seed: int) -> np.ndarray:

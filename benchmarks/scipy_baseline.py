@@ -24,7 +24,7 @@ Typical use::
 
     import json
     from benchmarks.scipy_baseline import Robot, gait_from_mapping, simulate_cycle
-    entry = json.load(open("shared/reference/thesis_gaits.json"))["gaits"][0]
+    entry = json.load(open("semiquad_jax/data/thesis_gaits.json"))["gaits"][0]
     result = simulate_cycle(gait_from_mapping(entry), impact="thesis", rtol=1e-10, atol=1e-10)
     print(result.status, result.durations, result.total_time)
 """

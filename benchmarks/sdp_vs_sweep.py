@@ -42,11 +42,10 @@ from semiquad_jax.control import riccati as ric  # noqa: E402  (enables float64)
 from semiquad_jax.control import sdp  # noqa: E402
 from semiquad_jax.control import transverse as tr  # noqa: E402
 from semiquad_jax.control.controller import polish_periodic  # noqa: E402
-from semiquad_jax.gait import load_gait  # noqa: E402
+from semiquad_jax.gait import THESIS_GAITS_FILE, load_gait  # noqa: E402
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
-THESIS_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 RIGID_GAIT = ROOT / "semiquad_jax" / "data" / "rigid_medium_deg3.json"
 FULL_GRID = [(m, n) for m in (8, 12, 16) for n in (21, 31, 41)]
 QUICK_GRID = [(8, 21), (12, 21), (12, 31)]
@@ -272,7 +271,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help=f"grid {QUICK_GRID} instead of {FULL_GRID}")
     p.add_argument("--out", required=True, help="JSON output (the Markdown table goes next to it)")
-    p.add_argument("--thesis-gaits", default=str(THESIS_GAITS), help="thesis gait file (id 2_velocity_small)")
+    p.add_argument(
+        "--thesis-gaits", default=str(THESIS_GAITS_FILE), help="thesis gait file (id 2_velocity_small)"
+    )
     p.add_argument("--rigid-gait", default=str(RIGID_GAIT), help="rigid-impact gait file ('' to skip)")
     args = p.parse_args(argv)
     out = Path(args.out)

@@ -70,7 +70,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import scipy_baseline as sb  # noqa: E402  (same folder)
 
-from semiquad_jax.gait import Gait, load_gaits  # noqa: E402  (enables float64)
+from semiquad_jax.gait import THESIS_GAITS_FILE, Gait, load_gaits  # noqa: E402  (enables float64)
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
@@ -81,7 +81,7 @@ QUICK_GRAD_BATCHES = (1, 16, 256)
 # The θ-domain fast path is cheap per member: its batches go further (1024 in --quick too).
 FULL_THETA_BATCHES = (1, 16, 64, 256, 1024, 4096)
 QUICK_THETA_BATCHES = (1, 64, 256, 1024)
-DEFAULT_GAITS = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
+DEFAULT_GAITS = THESIS_GAITS_FILE
 
 _T0 = time.perf_counter()
 

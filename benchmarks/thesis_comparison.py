@@ -2,7 +2,7 @@
 
     python benchmarks/thesis_comparison.py [--quick] [--starts K] --out benchmarks/results/thesis_comparison.json
 
-For every published gait of ``shared/reference/thesis_gaits.json``: the same degree, step, start
+For every published gait of ``semiquad_jax/data/thesis_gaits.json``: the same degree, step, start
 and impact configurations and the same model (``--impact thesis``); our design from random starts
 with the gait's own objective —
 
@@ -36,9 +36,8 @@ import jax  # noqa: E402
 from semiquad_jax.cli import simulate_summary  # noqa: E402
 from semiquad_jax.design import DesignSettings, DesignSpace, design  # noqa: E402
 from semiquad_jax.design.objective import ObjectiveWeights  # noqa: E402
-from semiquad_jax.gait import load_gait, load_gaits  # noqa: E402
+from semiquad_jax.gait import THESIS_GAITS_FILE, load_gait, load_gaits  # noqa: E402
 
-SHARED = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 KEYS = (
     "status",
     "T_tot",
@@ -144,7 +143,7 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=64)
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--gaits", default=str(SHARED))
+    ap.add_argument("--gaits", default=str(THESIS_GAITS_FILE))
     ap.add_argument("--ids", nargs="+", default=None, help="only these published gaits")
     ap.add_argument(
         "--no-c1",

@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-THESIS_GAITS = SHARED / "reference" / "thesis_gaits.json"
+THESIS_GAITS = ROOT / "semiquad_jax" / "data" / "thesis_gaits.json"  # the published gaits, shipped
 RIGID_GAIT = ROOT / "semiquad_jax" / "data" / "rigid_medium_deg3.json"
 
 if str(ROOT) not in sys.path:  # run as `python experiments/NAME.py` from anywhere

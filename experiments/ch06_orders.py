@@ -1,6 +1,6 @@
 """Thesis ch. 6: the published gaits (Appendix A) re-simulated, and optionally re-designed.
 
-For each gait of ``shared/reference/thesis_gaits.json``: one reduced cycle in thesis mode
+For each gait of ``semiquad_jax/data/thesis_gaits.json``: one reduced cycle in thesis mode
 (velocity-preserving impact, docs/model.md §4) and in rigid mode; T_tot against the published value,
 status, the metrics of :func:`semiquad_jax.gait_metrics`; phase portraits per mode.
 With ``--design`` the multi-start search of :mod:`semiquad_jax.design` is run for the orders and

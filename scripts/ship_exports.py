@@ -4,8 +4,8 @@ A shipped export spares a first ``semiquad simulate`` the trace of the reduced c
 only compiles).  It records the source files it was traced from and is ignored once one of them
 changes (tests/test_aot.py fails then), so run this after changing the simulator or the metrics:
 it writes one export per distinct gait shape and column rules of the given files (default: the
-bundled gaits and the published ones, ``../shared/reference/thesis_gaits.json``) under both
-impact modes, and removes the folder's other exports.
+gaits that ship with the package, ``semiquad_jax/data/*.json``, the published ones among them)
+under both impact modes, and removes the folder's other exports.
 
     python scripts/ship_exports.py [GAIT_FILE ...]
 """
@@ -20,12 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from semiquad_jax.aot import SHIPPED_DIR  # noqa: E402
-from semiquad_jax.gait import load_gaits  # noqa: E402
+from semiquad_jax.gait import bundled_gait_files, load_gaits  # noqa: E402
 from semiquad_jax.summary import ship_exports  # noqa: E402
-
-DEFAULT_FILES = sorted((ROOT / "semiquad_jax" / "data").glob("*.json")) + [
-    ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
-]
 
 
 def main(argv=None) -> int:
@@ -34,7 +30,7 @@ def main(argv=None) -> int:
         "files", nargs="*", type=Path, help="gait files (default: bundled and published gaits)"
     )
     args = parser.parse_args(argv)
-    files = args.files or [f for f in DEFAULT_FILES if f.exists()]
+    files = args.files or list(bundled_gait_files().values())
     gaits = [g for f in files for g in load_gaits(f)]
     old = set(SHIPPED_DIR.glob("*.export"))
     paths = ship_exports(gaits)

@@ -6,8 +6,8 @@ the package relies on implicit rank promotion in `model.kinetic_energy` and `mod
 ((5, 2) link velocities/positions against a (2,) base velocity or point, so the rigid impact fails
 under it) and in `reduced.speed_profile` ((64, 1) panel half-widths times the (8,) Gauss nodes).
 
-The thesis's gaits live in the shared folder beside the checkout (`../shared/reference`); tests
-that need them are skipped, with the reason, where that folder is missing.
+The thesis's published gaits ship with the package (`semiquad_jax/data/thesis_gaits.json`); the
+fixtures below give them as the file, its raw entries and `Gait`s.
 
 Compiles dominate the suite's time, so the test run keeps a persistent XLA compilation cache in
 the checkout (`.jax_cache/`, git-ignored; `SEMIQUAD_JAX_CACHE` overrides it).  It is exported in
@@ -47,29 +47,14 @@ jax.config.update("jax_compilation_cache_dir", _CACHE)
 # Cache every compile of half a second or more (the default, 1 s, leaves many of the tests' out).
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
-from semiquad_jax.gait import load_gaits  # noqa: E402
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-THESIS_GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
-MISSING_REASON = f"shared reference gaits not found at {THESIS_GAITS_FILE} (shared/ beside main/)"
-
-
-def _thesis_gait_ids() -> list[str]:
-    if not THESIS_GAITS_FILE.exists():
-        return []
-    return [entry["id"] for entry in json.loads(THESIS_GAITS_FILE.read_text())["gaits"]]
+from semiquad_jax.gait import THESIS_GAITS_FILE, load_gaits  # noqa: E402
 
 
 def pytest_generate_tests(metafunc):
     """Parametrise every test that asks for `thesis_gait_id` over the published gaits."""
     if "thesis_gait_id" in metafunc.fixturenames:
-        ids = _thesis_gait_ids()
-        if ids:
-            metafunc.parametrize("thesis_gait_id", ids)
-        else:
-            metafunc.parametrize(
-                "thesis_gait_id", [pytest.param(None, marks=pytest.mark.skip(reason=MISSING_REASON))]
-            )
+        ids = [entry["id"] for entry in json.loads(THESIS_GAITS_FILE.read_text())["gaits"]]
+        metafunc.parametrize("thesis_gait_id", ids)
 
 
 @pytest.fixture(scope="session")
@@ -98,18 +83,17 @@ def run_on_two_devices():
 
 @pytest.fixture(scope="session")
 def thesis_gaits_file() -> Path:
-    if not THESIS_GAITS_FILE.exists():
-        pytest.skip(MISSING_REASON)
+    """The published gaits' file (shipped with the package)."""
     return THESIS_GAITS_FILE
 
 
 @pytest.fixture(scope="session")
-def thesis_entries(thesis_gaits_file) -> dict:
+def thesis_entries() -> dict:
     """The published entries (with `T_tot`), by id."""
-    return {entry["id"]: entry for entry in json.loads(thesis_gaits_file.read_text())["gaits"]}
+    return {entry["id"]: entry for entry in json.loads(THESIS_GAITS_FILE.read_text())["gaits"]}
 
 
 @pytest.fixture(scope="session")
-def thesis_gaits(thesis_gaits_file) -> dict:
+def thesis_gaits() -> dict:
     """The published gaits as `Gait`s, by id."""
-    return {gait.name: gait for gait in load_gaits(thesis_gaits_file)}
+    return {gait.name: gait for gait in load_gaits(THESIS_GAITS_FILE)}

@@ -269,8 +269,6 @@ def test_ipopt_hands_a_rows_only_solve_on_within_accept():
 # ---------------------------------------------------------------------------- the design rows
 @pytest.fixture(scope="module")
 def realisable_gait():
-    if not REALISABLE.exists():
-        pytest.skip(f"bundled gait {REALISABLE} missing")
     return load_gait(REALISABLE)
 
 

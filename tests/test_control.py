@@ -8,7 +8,6 @@ moved to the fixed point of the reduced return map so that the orbit is periodic
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,12 +19,9 @@ from semiquad_jax.control import closed_loop as cl
 from semiquad_jax.control import riccati as ric
 from semiquad_jax.control import sdp
 from semiquad_jax.control import transverse as tr
-from semiquad_jax.gait import load_gait
+from semiquad_jax.gait import thesis_gait
 from semiquad_jax.hybrid import SimConfig, simulate_reduced
 from semiquad_jax.params import RobotParams
-
-GAITS_FILE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis_gaits.json"
-pytestmark = pytest.mark.skipif(not GAITS_FILE.exists(), reason=f"reference gaits not found at {GAITS_FILE}")
 
 FD_STEP = 1e-5
 FD_RTOL = 1e-5
@@ -58,7 +54,7 @@ def _periodic(gait, params, config):
 def setup():
     params = RobotParams()
     config = SimConfig.thesis(grid=0)
-    gait = _periodic(load_gait(GAITS_FILE, "2_velocity_small"), params, config)
+    gait = _periodic(thesis_gait("2_velocity_small"), params, config)
     sol = simulate_reduced(gait, params, config)
     assert int(sol.status) == 0 and abs(float(sol.periodicity_residual[1])) < 1e-9
     tm = tr.linearise_orbit(sol, params, config, samples=41)

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from semiquad_jax import cli
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
-pytestmark = pytest.mark.skipif(not GAITS_FILE.exists(), reason=f"reference gaits not found at {GAITS_FILE}")
+GAIT = "thesis:2_velocity_small"  # the published gait, shipped with the package
 
 
 def _json(capsys, argv):
@@ -32,9 +29,7 @@ def test_control_writes_controller(controller, capsys):
         capsys,
         [
             "control",
-            str(GAITS_FILE),
-            "--id",
-            "2_velocity_small",
+            GAIT,
             "--impact",
             "thesis",
             "--out",
@@ -59,13 +54,12 @@ def test_control_writes_controller(controller, capsys):
 
 @pytest.mark.slow  # needs the controller of the test above
 def test_closedloop_reduces_transverse_error(controller, capsys):
-    if not (controller / "controller.json").exists():
-        pytest.skip("control did not write the controller")
+    assert (controller / "controller.json").is_file(), "control did not write the controller"
     out = _json(
         capsys,
         [
             "closedloop",
-            str(GAITS_FILE),
+            GAIT,
             "--controller",
             str(controller),
             "--law",
@@ -85,9 +79,7 @@ def test_closedloop_reduces_transverse_error(controller, capsys):
 
 @pytest.mark.parametrize("bad", ["foo=0.1", "thetadot=abc", "thetadot"])
 def test_closedloop_rejects_bad_error(controller, capsys, bad):
-    code = cli.main(
-        ["closedloop", str(GAITS_FILE), "--controller", str(controller), "--error", bad, "--cycles", "1"]
-    )
+    code = cli.main(["closedloop", GAIT, "--controller", str(controller), "--error", bad, "--cycles", "1"])
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("semiquad closedloop: error:") and len(err.splitlines()) == 1
@@ -102,7 +94,7 @@ def test_closedloop_rejects_bad_error(controller, capsys, bad):
     ],
 )
 def test_control_rejects_bad_weights(tmp_path, capsys, weights, needle):
-    argv = ["control", str(GAITS_FILE), "--id", "2_velocity_small", "--out", str(tmp_path / "c")]
+    argv = ["control", GAIT, "--out", str(tmp_path / "c")]
     assert cli.main([*argv, "--weights", *weights]) == 2
     assert f"--weights {needle}" in capsys.readouterr().err
 

@@ -177,10 +177,7 @@ def test_objective_finite_far_from_feasible():
 def test_saved_gait_is_periodic_and_fast_path_agrees():
     """The saved rigid medium degree-3 gait: periodic to 1e-9 in the simulator of record, and the
     θ-domain fast path reproduces its phase times, θ̇0 and cost."""
-    path = DATA / "rigid_medium_deg3.json"
-    if not path.exists():
-        pytest.skip("no saved gait yet")
-    gait = load_gait(path)
+    gait = load_gait(DATA / "rigid_medium_deg3.json")
     sol = simulate_reduced(gait, config=verify_config("rigid"))
     met = jax.device_get(metrics.gait_metrics(sol))
     assert int(met["status"]) == Status.OK
@@ -304,11 +301,8 @@ def test_tiny_multistart_runs_without_nan(tmp_path):
 
 def test_polish_reaches_fast_residual_tolerance():
     """Gauss–Newton on [periodicity, stop_residual_3] from a perturbed periodic gait."""
-    path = DATA / "rigid_medium_deg3.json"
-    if not path.exists():
-        pytest.skip("no saved gait yet")
     space = DesignSpace(3, "medium", "rigid")
-    z = space.from_gait(load_gait(path))
+    z = space.from_gait(load_gait(DATA / "rigid_medium_deg3.json"))
     z = z + 1e-3 * jax.random.normal(jax.random.PRNGKey(2), z.shape)
     _, res = polish_periodicity(space, z[None], iterations=12)
     assert float(res[0]) < 1e-12

@@ -39,8 +39,6 @@ def test_first_impact_matches_the_toolkits_full_model(path, mu, dt_bound, dq_bou
     0.98 ms late, configuration within 6.1e-4 rad, ‖Δx‖ = 0.56 (rates within 0.45 rad/s);
     realisable gait at μ = 0.7: impact 0.08 ms early, configuration within 1.3e-3 rad, ‖Δx‖ = 0.23
     (rates within 0.2 rad/s; slips 0.36 and 0.29 mm).  The bounds are about twice these."""
-    if not Path(path).exists():
-        pytest.skip(f"{Path(path).name} is not bundled")
     sol, law = prepare(sq.load_gait(path), "pd")
     _, pre_impact, _, _ = nominal_cycle(sol, sq.RobotParams())
     x_ref = pre_impact[0]

@@ -1,7 +1,7 @@
 """Gait files as users bring them (issue 11): curves written over wider intervals than their
 motion, files with a broken entry, the thesis's floor tolerance, and the multi-gait table.
 
-Every gait here is built from the published ones (``../shared/reference``), simulated in thesis
+Every gait here is built from the published ones (``semiquad_jax/data/thesis_gaits.json``), simulated in thesis
 mode with the simulator of record (:func:`semiquad_jax.summary.verification_config`).
 """
 

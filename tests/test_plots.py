@@ -18,19 +18,18 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from semiquad_jax import cli, plots  # noqa: E402
-from semiquad_jax.gait import load_gait  # noqa: E402
+from semiquad_jax.gait import thesis_gait  # noqa: E402
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-GAITS_FILE = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 PNG_MAGIC = b"\x89PNG"
 
 
 @pytest.fixture(scope="module")
 def sol():
     cli._enable_cache()  # shared with the experiment subprocess below
-    s = simulate_reduced(load_gait(GAITS_FILE, "2_velocity_small"), config=SimConfig.thesis())
+    s = simulate_reduced(thesis_gait("2_velocity_small"), config=SimConfig.thesis())
     assert int(s.status) == 0
     return s
 

@@ -19,19 +19,13 @@ import numpy as np
 import pytest
 
 from semiquad_jax import model
-from semiquad_jax.gait import ColumnRules, load_gaits
+from semiquad_jax.gait import THESIS_GAITS_FILE, ColumnRules, thesis_gaits
 from semiquad_jax.hybrid import SimConfig, Status, simulate_reduced
 from semiquad_jax.params import RobotParams
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-GAITS_FILE = SHARED / "reference" / "thesis_gaits.json"
 TOL = 1e-12  # solver tolerances on both sides
 AGREE = 1e-8  # absolute agreement of times [s], angles [rad] and rates [rad/s]
-
-pytestmark = pytest.mark.skipif(
-    not GAITS_FILE.exists(), reason=f"shared reference gaits not found at {GAITS_FILE} (shared/ beside main/)"
-)
 
 
 def _load_baseline():
@@ -48,12 +42,12 @@ sb = _load_baseline()
 
 @pytest.fixture(scope="module")
 def thesis_entries():
-    return json.loads(GAITS_FILE.read_text())["gaits"]
+    return json.loads(THESIS_GAITS_FILE.read_text())["gaits"]
 
 
 @pytest.fixture(scope="module")
 def jax_gaits():
-    return {g.name: g for g in load_gaits(GAITS_FILE)}
+    return thesis_gaits()
 
 
 def _scipy(gait, config):
