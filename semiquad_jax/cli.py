@@ -18,6 +18,13 @@ from .summary import simulate_summary
 __all__ = ["main", "simulate_summary"]
 
 
+# The help of every command's gait-file argument (the short names are resolved in gait.py).
+GAIT_FILE_HELP = (
+    "gait JSON (our format or the thesis format), or a gait that ships with the package: "
+    "thesis:ID (a published gait, e.g. thesis:2_velocity_small) or bundled:NAME (semiquad_jax/data/NAME.json)"
+)
+
+
 class CliError(Exception):
     """A user error: printed as one line, exit code 2."""
 
@@ -179,7 +186,7 @@ def build_parser(extra: bool = True) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="simulate one gait cycle and print its metrics")
-    p.add_argument("file", help="gait JSON (our format or the thesis format)")
+    p.add_argument("file", help=GAIT_FILE_HELP)
     p.add_argument(
         "--id",
         default=None,

@@ -343,8 +343,10 @@ def cmd_closedloop(args) -> int:
 
 
 def register(sub) -> None:
+    from ..cli import GAIT_FILE_HELP
+
     p = sub.add_parser("control", help="transverse linearisation and orbital-stabilising gains for a gait")
-    p.add_argument("file", help="gait JSON (our format or the thesis format)")
+    p.add_argument("file", help=GAIT_FILE_HELP)
     p.add_argument(
         "--out", required=True, help="controller directory to write (controller.json, summary.txt)"
     )
@@ -396,7 +398,7 @@ def register(sub) -> None:
     p = sub.add_parser(
         "closedloop", help="full-model run of a gait under a controller from `semiquad control`"
     )
-    p.add_argument("file", help="gait JSON")
+    p.add_argument("file", help=GAIT_FILE_HELP)
     p.add_argument("--controller", required=True, help="controller directory (or its controller.json)")
     p.add_argument("--id", default=None, help="gait id (default: the controller's)")
     p.add_argument(

@@ -86,6 +86,7 @@ def cmd_mujoco(args) -> int:
 
 
 def register(sub) -> None:
+    from ..cli import GAIT_FILE_HELP
     from .run import LAWS, SUPPORT
     from .walk import LAW_SWITCHES
 
@@ -95,7 +96,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_mjcf)
 
     p = sub.add_parser("mujoco", help="walk a gait in MuJoCo under one of the toolkit's torque laws")
-    p.add_argument("file", help="gait JSON")
+    p.add_argument("file", help=GAIT_FILE_HELP)
     p.add_argument(
         "--controller",
         default=None,
