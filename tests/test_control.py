@@ -1,4 +1,4 @@
-"""Transverse linearisation, Riccati/SDP gains and the closed loop (DESIGN.md §8–9).
+"""Transverse linearisation, Riccati/SDP gains and the closed loop (docs/model.md §8–9).
 
 Test gait: the thesis's 2_velocity_small under the thesis-compatibility impact (the rigid-impact
 gait file semiquad_jax/data/rigid_medium_deg3.json was not there when these were written), with θ̇0
@@ -8,7 +8,6 @@ moved to the fixed point of the reduced return map so that the orbit is periodic
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,12 +19,9 @@ from semiquad_jax.control import closed_loop as cl
 from semiquad_jax.control import riccati as ric
 from semiquad_jax.control import sdp
 from semiquad_jax.control import transverse as tr
-from semiquad_jax.gait import load_gait
+from semiquad_jax.gait import thesis_gait
 from semiquad_jax.hybrid import SimConfig, simulate_reduced
 from semiquad_jax.params import RobotParams
-
-GAITS_FILE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis_gaits.json"
-pytestmark = pytest.mark.skipif(not GAITS_FILE.exists(), reason=f"reference gaits not found at {GAITS_FILE}")
 
 FD_STEP = 1e-5
 FD_RTOL = 1e-5
@@ -58,7 +54,7 @@ def _periodic(gait, params, config):
 def setup():
     params = RobotParams()
     config = SimConfig.thesis(grid=0)
-    gait = _periodic(load_gait(GAITS_FILE, "2_velocity_small"), params, config)
+    gait = _periodic(thesis_gait("2_velocity_small"), params, config)
     sol = simulate_reduced(gait, params, config)
     assert int(sol.status) == 0 and abs(float(sol.periodicity_residual[1])) < 1e-9
     tm = tr.linearise_orbit(sol, params, config, samples=41)
@@ -137,7 +133,7 @@ def test_jump_matrix_matches_finite_differences(setup, k):
 
 
 def test_linearisation_formula_matches_autodiff_of_full_model(setup):
-    """A, B of DESIGN §8 against d/dx of the x⊥ rate of the full model under u = N⁻¹(v − ℛ)."""
+    """A, B (docs/model.md §8) against d/dx of the x⊥ rate of the full model, u = N⁻¹(v − ℛ)."""
     params, _, sol, tm = setup
     k, i = 1, 17
     curve, th_s, thd_s, _, _ = _phase_data(sol, k)
@@ -283,7 +279,7 @@ def test_constant_gain_catches_the_place_poles_warning():
 
 
 # ---------------------------------------------------------------------------- residuals between the samples
-# Riccati residuals and SDP LMIs between the samples (DESIGN.md §9), on 2_velocity_small (thesis impact).
+# Riccati residuals and SDP LMIs between the samples (docs/model.md §9), on 2_velocity_small (thesis impact).
 #
 # The orbit, transverse model and periodic Riccati reference are the fixtures above.  The SDP is
 # the one `semiquad control` solves by default (12 cubic B-splines per phase, knots and 21 LMI times

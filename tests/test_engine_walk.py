@@ -39,8 +39,6 @@ def test_first_impact_matches_the_toolkits_full_model(path, mu, dt_bound, dq_bou
     0.98 ms late, configuration within 6.1e-4 rad, ‖Δx‖ = 0.56 (rates within 0.45 rad/s);
     realisable gait at μ = 0.7: impact 0.08 ms early, configuration within 1.3e-3 rad, ‖Δx‖ = 0.23
     (rates within 0.2 rad/s; slips 0.36 and 0.29 mm).  The bounds are about twice these."""
-    if not Path(path).exists():
-        pytest.skip(f"{Path(path).name} is not bundled")
     sol, law = prepare(sq.load_gait(path), "pd")
     _, pre_impact, _, _ = nominal_cycle(sol, sq.RobotParams())
     x_ref = pre_impact[0]
@@ -145,7 +143,7 @@ def test_walk_settings_reject_bad_values(kwargs, message):
 
 
 def test_landing_foot_does_not_bounce_with_the_default_contact():
-    """With the contact of DESIGN.md §13 (solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s) the front
+    """With the contact of docs/model.md §13 (solref (0.002, 1), r = 1.5 mm, dt = 1e-4 s) the front
     foot bounces off the floor at its landing (on for ~8 ms, then off for ~11 ms, under any law:
     here the constraint PD), and every step came out 5–10 mm long; with the defaults (solref
     (0.0003, 2), r = 0.5 mm, dt = 5e-5 s) it lands once and stays."""

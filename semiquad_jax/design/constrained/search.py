@@ -1,4 +1,4 @@
-"""The constrained gait search, in stages with one job each (DESIGN.md §12).
+"""The constrained gait search, in stages with one job each (docs/model.md §12).
 
 1. **starts** (:func:`.starts.search_starts`): each start the best of ``draws`` random draws of
    the space by its largest scaled row violation (batched on the fast path), then, if asked
