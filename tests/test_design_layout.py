@@ -1,5 +1,6 @@
 """The layout of ``semiquad_jax/design/``: its modules import one another only downward (no
-circle, function-level imports included), read from the source with ``ast``."""
+circle, function-level imports included), and the whole package has no import circle, read from
+the source with ``ast``."""
 
 import ast
 from pathlib import Path
@@ -37,8 +38,9 @@ def _imports(path: Path, modules: set) -> set:
     return out
 
 
-def _graph() -> dict:
-    files = sorted(DESIGN.rglob("*.py"))
+def _graph(root: Path = DESIGN) -> dict:
+    """Module → the modules under `root` that it imports (function-level imports included)."""
+    files = sorted(root.rglob("*.py"))
     modules = {_module(f) for f in files}
     return {_module(f): _imports(f, modules) for f in files}
 
@@ -65,9 +67,38 @@ def _circle(graph: dict) -> list | None:
     return None
 
 
+# The floors of design/, bottom first: a module imports only modules of its own floor or below.
+_FLOORS = (
+    ("space", "fast", "batch", "checkpoint", "parallel", "progress"),
+    ("problem",),
+    ("verify", "results"),
+    ("penalty", "constrained"),
+    ("runs",),
+    ("cli", ""),
+)
+
+
+def _floor(module: str) -> int:
+    top = module.removeprefix("semiquad_jax.design").removeprefix(".").partition(".")[0]
+    return next(i for i, names in enumerate(_FLOORS) if top in names)
+
+
 def test_the_circle_finder_finds_a_circle():
     assert _circle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _circle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
+
+
+def test_the_import_reader_sees_function_level_and_relative_imports():
+    graph = _graph()
+    # runs.py imports the searches inside its functions only.
+    assert "semiquad_jax.design.constrained.search" in graph["semiquad_jax.design.runs"]
+    assert "semiquad_jax.design.penalty.multistart" in graph["semiquad_jax.design.runs"]
+    # `from .interior import …` two folders down, and `from ...problem.constraints import …`.
+    assert (
+        "semiquad_jax.design.constrained.solvers.interior"
+        in graph["semiquad_jax.design.constrained.solvers.elastic"]
+    )
+    assert "semiquad_jax.design.problem.constraints" in graph["semiquad_jax.design.constrained.solvers.slsqp"]
 
 
 def test_design_imports_only_downward():
@@ -79,3 +110,16 @@ def test_design_imports_only_downward():
         for m, deps in graph.items():
             if m.startswith(f"semiquad_jax.design.{a}"):
                 assert not any(d.startswith(f"semiquad_jax.design.{b}") for d in deps), (m, deps)
+
+
+def test_design_floors_import_only_floors_below():
+    graph = _graph()
+    assert {_floor(m) for m in graph} == set(range(len(_FLOORS)))
+    upward = [(m, d) for m, deps in graph.items() for d in deps if _floor(d) > _floor(m)]
+    assert not upward, upward
+
+
+def test_the_package_has_no_import_circle():
+    graph = _graph(PACKAGE)
+    assert "semiquad_jax.design.cli" in graph and "semiquad_jax.control.cli" in graph
+    assert _circle(graph) is None, " -> ".join(_circle(graph))

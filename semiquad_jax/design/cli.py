@@ -11,9 +11,9 @@ exact rows in worker processes, the simulator of record) with the margins of --l
 --friction-margin, --normal-force-margin, --torque-margin, --clearance-margin,
 --joint-height-margin; --save K saves the K best distinct gaits that the simulator confirms
 realisable with those margins (each with the ``margins`` it achieves), ``summary.json`` counts
-them under ``counts.realisable``, and --settings FILE.json tunes the search
-(docs/search_settings.md).  --solver penalty runs the Adam search on the penalty objective
-(:mod:`.penalty.multistart`; the margins become its weights) and also writes
+them under ``counts.realisable``, and --settings FILE.json tunes the search (docs/search.md,
+"Settings of the constrained search").  --solver penalty runs the Adam search on the penalty
+objective (:mod:`.penalty.multistart`; the margins become its weights) and also writes
 ``phase_portrait.png`` of the best gait.
 
 Both write the gaits and ``summary.json`` to --out and a checkpoint (--checkpoint FILE; default
@@ -124,7 +124,7 @@ def register(sub) -> None:
         default=None,
         metavar="FILE.json",
         help="the constrained search's settings, a JSON object of SearchSettings fields "
-        "(draws, cost_iterations, rows_solvers, ...; docs/search_settings.md); those left out "
+        "(draws, cost_iterations, rows_solvers, ...; docs/search.md); those left out "
         "keep their defaults",
     )
     p.add_argument(
@@ -287,19 +287,8 @@ def _cmd_constrained(args, space, margins) -> int:
         )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
-    best = summary["best"]
     saved = summary["saved"]
-    print(
-        json.dumps(
-            dict(
-                counts=summary["counts"],
-                wall_s=round(summary["wall_s"], 1),
-                best_cost=best and best["cost"],
-                saved=saved[:5] + (["..."] if len(saved) > 5 else []),
-            ),
-            default=float,
-        )
-    )
+    _print_result(summary, saved[:5] + (["..."] if len(saved) > 5 else []))
     return 0
 
 
@@ -334,18 +323,24 @@ def _cmd_penalty(args, space, margins, given) -> int:
         )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
+    _print_result(summary, summary["saved"])
+    return 0
+
+
+def _print_result(summary: dict, saved: list) -> None:
+    """The command's one line on stdout: the counts, the wall time, the best cost, `saved`."""
+    best = summary["best"]
     print(
         json.dumps(
             dict(
                 counts=summary["counts"],
                 wall_s=round(summary["wall_s"], 1),
-                best_cost=summary["best"] and summary["best"]["cost"],
-                saved=summary["saved"],
+                best_cost=best and best["cost"],
+                saved=saved,
             ),
             default=float,
         )
     )
-    return 0
 
 
 def _out(args) -> Path:

@@ -162,6 +162,100 @@ def _cost(kind, f, mg, safe_step, torque_scale):
     return total, costs
 
 
+def _equality_rows(f: dict, space: DesignSpace, invariance: bool) -> dict:
+    """The equality rows of a fast-path cycle `f`: periodicity, the phase-3 stop, with
+    `invariance` the closing impact's HZD residual, with a free configuration the step length."""
+    eq = dict(
+        # θ after the closing impact equals θ0 by construction (the hind-impact configuration
+        # is the relabelled start): its row would be identically zero, a singular Jacobian row.
+        periodicity=jnp.reshape(f["periodicity"], (1,)),
+        stop=jnp.reshape(f["stop_residual_3"], (1,)),
+    )
+    if invariance:
+        eq["invariance"] = f["invariance_residual"]
+    if space.free_configuration:
+        eq["step_length"] = jnp.reshape((f["step_length"] - space.step_length) / ROW_SCALES["length"], (1,))
+    return eq
+
+
+def _motion_rows(f: dict, gait, mm: dict, theta_bounds, tau_max: float) -> dict:
+    """The inequality rows every space has, at the nodes of `f` with the margins `mm`: speed (no
+    early stop), torque, clearance, joint height, θ bounds, the ordering of the stops.  Rows that
+    a node cannot violate by construction are set to a satisfied value (−1), so every space has
+    the same row count."""
+    s = f["samples"]
+    wn = f["nodes_w"]
+    not_rest = (wn > 0)[None, :]
+    not_end = (wn < 1)[None, :]
+    length = ROW_SCALES["length"]
+    lo_th, hi_th = theta_bounds
+    y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
+    clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
+    tau = s["torque"] / tau_max
+    return dict(
+        speed=jnp.concatenate(
+            [
+                jnp.where(not_rest, mm["speed"] - y_ratio, -1.0).ravel(),
+                jnp.reshape(mm["speed"] - f["y0"], (1,)),
+            ]
+        ),
+        torque=jnp.concatenate([(tau - (1 - mm["torque"])).ravel(), (-tau - (1 - mm["torque"])).ravel()]),
+        clearance=jnp.where(not_end, (mm["clearance"] - clear) / length, -1.0).ravel(),
+        joint_height=((mm["joint_height"] - s["joint_height"]) / length).ravel(),
+        theta=jnp.concatenate(
+            [
+                (lo_th + mm["theta"] - s["theta"]).ravel(),
+                (s["theta"] - hi_th + mm["theta"]).ravel(),
+            ]
+        ),
+        ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
+    )
+
+
+def _contact_rows(f: dict, mm: dict, mu, mg: float, rigid: bool) -> dict:
+    """The realisability rows of `f` with the margins `mm` and the friction coefficient `mu`
+    used: stance normal force and friction at every node, with the rigid impact the impulses'
+    normal and friction rows at both impacts, the trailing foot's lift-off."""
+    s = f["samples"]
+    imp = ROW_SCALES["impulse"]
+    fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
+    rows = dict(
+        normal_force=(mm["normal_force"] / mg - fn).ravel(),
+        friction_stance=jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()]),
+    )
+    if rigid:
+        i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
+        rows["impulse_normal"] = (1e-3 - i_n) / imp
+        rows["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
+    rows["lift_off"] = (mm["lift_off"] - f["trailing_vy"]) / ROW_SCALES["lift_off"]
+    return rows
+
+
+def _soft(v):
+    """c·asinh(v/c), c = `SOFT_SCALE`: far from feasible (near a singular α) rows reach 1e30 and
+    more; this keeps their sign (the feasible set) and their value and slope near 0, and grows
+    only logarithmically."""
+    return SOFT_SCALE * jnp.arcsinh(v / SOFT_SCALE)
+
+
+def _row_names(evaluate, x) -> tuple[tuple, tuple]:
+    """The names of the flat h and g rows of `evaluate`, one a row, from one abstract evaluation
+    at `x`: the order of the dicts as built (a pytree of a dict would come back with its keys
+    sorted, not in the order `flat_rows` concatenates them)."""
+    order = {}
+
+    def shapes(x):
+        d = evaluate(x)
+        order["h"], order["g"] = list(d["h"]), list(d["g"])
+        return [d["h"][k] for k in order["h"]], [d["g"][k] for k in order["g"]]
+
+    sh = jax.eval_shape(shapes, x)
+    names = lambda keys, shapes: tuple(  # noqa: E731
+        k for k, v in zip(keys, shapes, strict=True) for _ in range(int(np.prod(v.shape)))
+    )
+    return names(order["h"], sh[0]), names(order["g"], sh[1])
+
+
 def make_constraints(
     space: DesignSpace,
     kind="energy",
@@ -187,72 +281,28 @@ def make_constraints(
         raise ValueError("`invariance` rows need a space without the closing rule (hzd_closing=False)")
     params = RobotParams() if params is None else params
     margins = Margins() if margins is None else margins
-    lo_th, hi_th = SimConfig.for_impact(space.impact).theta_bounds
+    theta_bounds = SimConfig.for_impact(space.impact).theta_bounds
     mg = float(np.sum(params.mass)) * params.gravity
     tau_max = float(params.torque_limit)
     torque_scale = ObjectiveWeights().torque_scale
     rigid = space.impact == "rigid"
-    length, lift, imp = ROW_SCALES["length"], ROW_SCALES["lift_off"], ROW_SCALES["impulse"]
 
     def evaluate(x, mv=None):
         """Rows at x; `mv` (optional) the margins as an array in MARGIN_FIELDS order (traced, so
         that one compile serves every margin: a continuation in the margins)."""
         mv = margin_vector(margins) if mv is None else mv
         mm = dict(zip(MARGIN_FIELDS, (mv[i] for i in range(len(MARGIN_FIELDS))), strict=True))
-        mu = float(params.friction) - mm["friction"]
         gait = space.physical_to_gait(x)
         # Each phase differentiated by its own curve and interval (fast_cycle's local_jacobians):
         # the rows' forward-mode Jacobians, which every solver here takes, carry 18 tangents
         # through a phase's nodes instead of one a parameter.
         f = space.cycle(gait, params, nodes, local_jacobians=True)
-        s = f["samples"]
-        wn = f["nodes_w"]
-        not_rest = (wn > 0)[None, :]
-        not_end = (wn < 1)[None, :]
         step = f["step_length"]
         cost, costs = _cost(kind, f, mg, jnp.maximum(step, 1e-3), torque_scale)
-        y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
-        clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
-        tau = s["torque"] / tau_max
-        eq = dict(
-            # θ after the closing impact equals θ0 by construction (the hind-impact configuration
-            # is the relabelled start): its row would be identically zero, a singular Jacobian row.
-            periodicity=jnp.reshape(f["periodicity"], (1,)),
-            stop=jnp.reshape(f["stop_residual_3"], (1,)),
-        )
-        if invariance:
-            eq["invariance"] = f["invariance_residual"]
-        if space.free_configuration:
-            eq["step_length"] = jnp.reshape((step - space.step_length) / length, (1,))
-        # Rows that a node cannot violate by construction are set to a satisfied value (−1),
-        # so every space has the same row count.
-        ineq = dict(
-            speed=jnp.concatenate(
-                [
-                    jnp.where(not_rest, mm["speed"] - y_ratio, -1.0).ravel(),
-                    jnp.reshape(mm["speed"] - f["y0"], (1,)),
-                ]
-            ),
-            torque=jnp.concatenate([(tau - (1 - mm["torque"])).ravel(), (-tau - (1 - mm["torque"])).ravel()]),
-            clearance=jnp.where(not_end, (mm["clearance"] - clear) / length, -1.0).ravel(),
-            joint_height=((mm["joint_height"] - s["joint_height"]) / length).ravel(),
-            theta=jnp.concatenate(
-                [
-                    (lo_th + mm["theta"] - s["theta"]).ravel(),
-                    (s["theta"] - hi_th + mm["theta"]).ravel(),
-                ]
-            ),
-            ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
-        )
+        eq = _equality_rows(f, space, invariance)
+        ineq = _motion_rows(f, gait, mm, theta_bounds, tau_max)
         if realisable:
-            fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
-            ineq["normal_force"] = (mm["normal_force"] / mg - fn).ravel()
-            ineq["friction_stance"] = jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()])
-            if rigid:
-                i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
-                ineq["impulse_normal"] = (1e-3 - i_n) / imp
-                ineq["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
-            ineq["lift_off"] = (mm["lift_off"] - f["trailing_vy"]) / lift
+            ineq.update(_contact_rows(f, mm, float(params.friction) - mm["friction"], mg, rigid))
         terms = dict(
             cost=cost,
             T_tot=f["T_tot"],
@@ -260,13 +310,10 @@ def make_constraints(
             thetadot0=f["thetadot0"],
             **{f"cost_{k}": v for k, v in costs.items()},
         )
-        # Far from feasible (near a singular α) rows reach 1e30 and more; c·asinh(·/c) keeps their
-        # sign (the feasible set) and their value and slope near 0, and grows only logarithmically.
-        soft = lambda v: SOFT_SCALE * jnp.arcsinh(v / SOFT_SCALE)  # noqa: E731
         return dict(
-            f=soft(cost),
-            h={k: soft(v) for k, v in eq.items()},
-            g={k: soft(v) for k, v in ineq.items()},
+            f=_soft(cost),
+            h={k: _soft(v) for k, v in eq.items()},
+            g={k: _soft(v) for k, v in ineq.items()},
             terms=terms,
             fast=f,
         )
@@ -280,18 +327,7 @@ def make_constraints(
     def g_fn(x):
         return flat_rows(evaluate(x))[2]
 
-    # Row names, from one abstract evaluation: the order of the dicts as built (a pytree of a
-    # dict would come back with its keys sorted, not in the order `flat_rows` concatenates them).
-    order = {}
-
-    def shapes(x):
-        d = evaluate(x)
-        order["h"], order["g"] = list(d["h"]), list(d["g"])
-        return [d["h"][k] for k in order["h"]], [d["g"][k] for k in order["g"]]
-
-    sh = jax.eval_shape(shapes, jnp.asarray(space.lower))
-    h_names = tuple(k for k, v in zip(order["h"], sh[0], strict=True) for _ in range(int(np.prod(v.shape))))
-    g_names = tuple(k for k, v in zip(order["g"], sh[1], strict=True) for _ in range(int(np.prod(v.shape))))
+    h_names, g_names = _row_names(evaluate, jnp.asarray(space.lower))
     return ConstrainedProblem(
         evaluate,
         f_fn,
