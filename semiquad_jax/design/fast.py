@@ -392,8 +392,8 @@ def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
 def chunked_vmap(fn, chunk: int = 64, devices=None):
     """`jax.vmap(fn)` over the leading axis, evaluated `chunk` members at a time (`jax.lax.map`
     with `batch_size`): a cycle's temporaries are tens of kB per member, so a plain vmap over
-    1024 members works far outside the caches and its throughput falls with the batch (measured:
-    2.7k → 4.2k gaits/s and value+grad 1.1k → 1.7k /s at batch 1024, one process, load 13).
+    1024 members works far outside the caches and its throughput falls with the batch
+    (docs/performance.md, "The fast path").
     `chunk` ≤ 0 gives the plain vmap.
 
     With `devices` (two or more JAX devices; on CPU e.g. the host devices of

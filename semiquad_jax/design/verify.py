@@ -85,7 +85,8 @@ def verify(
 
     `secant_steps` on θ̇0 for the nearly periodic members (residual in [1e-9, 1e-5)), each a
     simulator run of those members, and one more run at the last θ̇0.  One step from the
-    fast path's θ̇0 suffices for the constrained search's gaits (docs/search_calibration.md).
+    fast path's θ̇0 suffices for the constrained search's gaits (docs/performance.md, "The
+    per-start solver").
 
     `chunk`: verify at most this many members at a time, every batch (the secant steps' too)
     padded to `chunk`: one compiled simulator for any number of members.  None: all at once,

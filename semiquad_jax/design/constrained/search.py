@@ -49,7 +49,8 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class SearchSettings:
-    """Settings of :func:`constrained_design` (docs/search_settings.md describes each field).
+    """Settings of :func:`constrained_design` (docs/search.md describes each field,
+    docs/performance.md why these values).
 
     Raises:
         ValueError: a field out of its range (the message names the field).

@@ -4,8 +4,7 @@ Continuation of a feasible gait (:func:`continuation`): a one-parameter family o
 λ ∈ (0, 1], each stage a small multi-start design seeded with the previous stage's best feasible
 gait (:func:`.multistart.seed_starts`, smaller Adam steps for the seed), a failing stage split in
 two.  :func:`step_continuation` moves the thesis's fixed front-impact configuration towards that
-of another step length (measured: the bundled medium gait carried to the long step in 4 stages,
-where 256 random starts found nothing); :func:`margin_continuation` raises one margin of
+of another step length; :func:`margin_continuation` raises one margin of
 :class:`..problem.objective.ObjectiveWeights`, e.g. the trailing-foot lift-off velocity.
 """
 
