@@ -5,8 +5,9 @@
    the constrained solver), falling back to the bundled realisable gait;
 2. verify it with the event-based simulator and in the 10-state model under constraint control;
 3. synthesise the orbitally stabilising controller (``semiquad control``: Riccati reference, SDP);
-4. run perturbed closed-loop simulations (``semiquad closedloop``, θ̇0 errors of ±0.1 rad/s for
-   10 cycles, 40 N m saturation, lift-off contact);
+4. run perturbed closed loops in one batch (``semiquad robustness``, θ̇0 errors of ±0.1 and
+   ±0.2 rad/s for 10 cycles, 40 N m saturation, lift-off contact, the controller's default law;
+   its survival map) and walk the gait in MuJoCo (``semiquad mujoco``, 10 steps);
 5. write the gait, a summary and the figures to the output folder.
 
 Every stage is the corresponding CLI command run in-process, so the demo shows exactly what a
@@ -162,56 +163,23 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
             "sweeps)",
         )
 
-    # 4. Perturbed closed loop.
-    # The SDP gain where it is verified stabilising, else the periodic Riccati reference.
-    law = "sdp" if control and control.get("spectral_radius_sdp", 2.0) < 1.0 else "reference"
+    # 4. Perturbed closed loops: θ̇0 errors of ±0.1 and ±0.2 rad/s, one batched robustness run
+    # under the controller's default law, with its survival map.
     cycles = 10
     _say(
         t0,
-        f"4/5 closed loop ({law} law) with θ̇0 ± 0.1 rad/s, 40 N m saturation, lift-off contact, {cycles} cycles …",
+        f"4/5 closed loops (the controller's default law) with θ̇0 errors −0.2 … +0.2 rad/s, 40 N m "
+        f"saturation, lift-off contact, {cycles} cycles, one batch …",
     )
-    summary["stages"]["closedloop"] = {}
-    for error in ("0.1", "-0.1"):
-        if rc != 0:
-            summary["stages"]["closedloop"][error] = {"skipped": "no controller"}
-            continue
-        rc2, loop, err2 = _run_json(
-            [
-                "closedloop",
-                str(gait_path),
-                "--controller",
-                str(ctrl_dir),
-                "--impact",
-                "rigid",
-                "--law",
-                law,
-                "--error",
-                f"thetadot={error}",
-                "--cycles",
-                str(cycles),
-                "--json",
-                # A realisable gait needs no contact on its orbit; perturbed, the floor may have
-                # to hold a lifting foot (the single-foot model would put it through).
-                "--lift-off-contact",
-            ]
+    figures = {"survival_map": out / "survival_map.png"}
+    if rc != 0:
+        summary["stages"]["closedloop"] = {"skipped": "no controller"}
+        summary["stages"]["mujoco"] = {"skipped": "no controller"}
+    else:
+        summary["stages"]["closedloop"] = _closed_loops(
+            t0, gait_path, ctrl_dir, cycles, figures["survival_map"]
         )
-        summary["stages"]["closedloop"][error] = {
-            "exit_code": rc2,
-            "result": loop,
-            **({"error": err2.strip()} if rc2 else {}),
-        }
-        if loop:
-            final = loop.get("final_transverse_error")
-            ending = (
-                f"{final:.3g}"
-                if final is not None
-                else f"none ({loop.get('status')} in phase {loop.get('failed_phase')})"
-            )
-            _say(
-                t0,
-                f"   θ̇0 {error:>4} rad/s: survived {loop.get('survived')}, cycles {loop.get('cycles_completed')}, "
-                f"transverse error {loop.get('initial_transverse_error'):.3g} → {ending}",
-            )
+        summary["stages"]["mujoco"] = _mujoco_walk(t0, gait_path, ctrl_dir, MUJOCO_STEPS)
 
     # 5. Figures.
     _say(t0, "5/5 figures …")
@@ -220,12 +188,12 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
     config = verification_config("rigid")
     sol = verified_solution(gait, "rigid")
     full = simulate_full(sol, nominal_start(sol), ConstraintPD(), config=config, cycles=FULL_CYCLES)
-    figures = {
-        "phase_portrait": out / "phase_portrait.png",
-        "joints": out / "joints.png",
-        "torques": out / "torques.png",
-        "animation": out / "walk.gif",
-    }
+    figures.update(
+        phase_portrait=out / "phase_portrait.png",
+        joints=out / "joints.png",
+        torques=out / "torques.png",
+        animation=out / "walk.gif",
+    )
     plots.phase_portrait(
         [sol, full], labels=["reduced (nominal)", "full model, constraint PD"], path=figures["phase_portrait"]
     )
@@ -241,6 +209,60 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
     print(f"summary:  {out / 'summary.json'}")
     print(f"figures:  {', '.join(str(v) for v in figures.values())}")
     return summary
+
+
+def _closed_loops(t0, gait_path, ctrl_dir, cycles, plot) -> dict:
+    """`semiquad robustness` over θ̇0 errors −0.2, −0.1, 0, +0.1, +0.2 rad/s on the flat floor;
+    per error its verdict, and the survival map drawn at `plot`."""
+    rc, r, err = _run_json(
+        [
+            "robustness", str(gait_path), "--controller", str(ctrl_dir), "--errors",
+            "thetadot=-0.2:0.2:5", "--floor", "none", "--cycles", str(cycles), "--plot", str(plot), "--json",
+        ]
+    )  # fmt: skip
+    if rc != 0 or not r:
+        return {"exit_code": rc, "error": err.strip()}
+    stage = {"exit_code": rc, "law": r["law"], "contact_aware": r.get("contact_aware"), "cycles": cycles,
+             "seconds": r["seconds"], "runs": {}}  # fmt: skip
+    for p in r["points"]:
+        key = f"{p['thetadot']:+.1f}"
+        stage["runs"][key] = {
+            k: p[k] for k in ("survived", "verdict", "failed_phase", "cycles_completed", "final_error")
+        }
+        ending = (
+            f"{p['final_error']:.3g}" if p["survived"] else f"{p['verdict']} in phase {p['failed_phase']}"
+        )
+        _say(
+            t0,
+            f"   θ̇0 {key} rad/s: {'survived' if p['survived'] else 'fell'} ({p['cycles_completed']} cycles), ‖x⊥‖ at the end {ending}",
+        )
+    stage["all_survived"] = all(v["survived"] for v in stage["runs"].values())
+    return stage
+
+
+# Gait cycles of the demo's MuJoCo walk.
+MUJOCO_STEPS = 10
+
+
+def _mujoco_walk(t0, gait_path, ctrl_dir, steps) -> dict:
+    """`semiquad mujoco` of the gait under its controller's default law: steps walked, mean speed
+    against the nominal, the largest step-length error and slip."""
+    _say(t0, f"   walking {steps} steps in MuJoCo (an independent physics engine) …")
+    rc, w, err = _run_json(
+        ["mujoco", str(gait_path), "--controller", str(ctrl_dir), "--steps", str(steps), "--json"]
+    )
+    if rc != 0 or not w:
+        return {"exit_code": rc, "error": err.strip()}
+    keys = ("survived", "steps_walked", "failure", "mean_speed", "nominal_speed", "speed_error",
+            "step_length_error_mm", "max_slip_mm", "wall_time_s", "law")  # fmt: skip
+    stage = {"exit_code": rc, "steps_requested": steps, **{k: w.get(k) for k in keys}}
+    speed = "—" if w.get("speed_error") is None else f"{100 * w['speed_error']:+.1f} %"
+    _say(
+        t0,
+        f"   MuJoCo: {w['steps_walked']}/{steps} steps ({w.get('failure') or 'no failure'}), speed vs nominal {speed}, "
+        f"step-length error {w.get('step_length_error_mm')} mm, slip {w.get('max_slip_mm')} mm",
+    )
+    return stage
 
 
 def _cmd_demo(args) -> int:

@@ -53,6 +53,10 @@ def full_dynamics(params: RobotParams, x, u):
 class NominalTorque(eqx.Module):
     """Open loop: the torques of the nominal reduced motion at the same time within the phase."""
 
+    # The law reads z, the nominal reduced motion integrated beside the robot's state (a law
+    # without this attribute is taken to read it too).
+    uses_nominal_state = True
+
     def __call__(self, params, k, curve, t, q, qdot, z):
         _, tau, _, _ = _reduced_field(params, curve, z[0], z[1])
         return tau
@@ -70,6 +74,7 @@ class ConstraintPD(eqx.Module):
 
     kp: float = 400.0
     kd: float = 40.0
+    uses_nominal_state = False
 
     def __call__(self, params, k, curve, t, q, qdot, z):
         phi, dphi, ddphi = curve(q[0])
@@ -224,12 +229,17 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         u = law(params, k, curve, t, x[:5], x[5:], z)
         return jnp.clip(u, -limit, limit) if saturate else u
 
+    # z, the nominal reduced motion, is integrated only for a law that reads it: it runs on past
+    # the nominal phase end when the robot's phase lasts longer, and the reduced field beyond the
+    # constraint's range can blow up (α → 0) and stall the step size of a run that is fine.
+    track = bool(getattr(law, "uses_nominal_state", True))
+
     def rhs(t, y, args):
         k, curve = args
         x, z = y[:10], y[10:]
         u = torque(k, curve, t, x, z)
-        zdd = _reduced_field(params, curve, z[0], z[1])[0]
-        return jnp.concatenate([full_dynamics(params, x, u), jnp.stack([z[1], zdd])])
+        zdot = jnp.stack([z[1], _reduced_field(params, curve, z[0], z[1])[0]]) if track else jnp.zeros(2)
+        return jnp.concatenate([full_dynamics(params, x, u), zdot])
 
     def step(carry, i):
         x, failed = carry

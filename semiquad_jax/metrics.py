@@ -13,7 +13,7 @@ import numpy as np
 
 from . import model, reduced
 from .gait import LIFT_PHASES, PhaseCurve
-from .hybrid import HybridSolution, Status, status_message
+from .hybrid import RIGID_FLOOR_TOLERANCE, HybridSolution, Status, status_message
 from .params import RobotParams
 
 __all__ = [
@@ -86,11 +86,16 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     min_clearance (swing foot between lift-off and impact, end points excluded; negative: the
     deepest dip below the floor, allowed within SimConfig.floor_tolerance), swing_clearance (the
     same away from the floor contacts, see SWING_CONTACT_FRACTION), min_joint_height
-    (knees and hips), step_length d, speed v = d/T_tot, froude = v/√(g(l1+l2)), cost_of_transport
+    (knees and hips), max_joint_speed (max |q̇_i| per coordinate θ, q2..q5 [rad/s]), step_length d, speed v = d/T_tot, froude = v/√(g(l1+l2)), cost_of_transport
     = Σ∫max(τq̇, 0)dt/(m g d), cost_of_transport_abs (|τq̇|), torque_squared_per_distance
     = ∫‖τ‖²dt/d, thetadot_after_impacts, invariance_residual (max abs), min_normal_force,
     max_friction_ratio (stance), impact_normal_impulse, impact_friction_ratio,
     trailing_foot_vy, and the flags feasible / realisable.
+
+    A swing-foot dip within the rigid simulator's numerical floor tolerance
+    (hybrid.RIGID_FLOOR_TOLERANCE, 1 µm), which the simulator itself accepts as a completed cycle,
+    is not a clearance violation for `feasible` either: one rule for both verdicts.  (The thesis
+    mode's larger tolerance is a modelling allowance, not a numerical one, and is not extended.)
     """
     params = RobotParams() if params is None else params
     traj = trajectory(sol, params)
@@ -136,6 +141,7 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
         min_clearance=min_clearance,
         swing_clearance=swing_clearance,
         min_joint_height=jnp.min(traj["joint_height"]),
+        max_joint_speed=jnp.max(jnp.abs(traj["qdot"]), axis=(0, 1)),
         step_length=step,
         speed=speed,
         froude=speed / jnp.sqrt(g * (params.length[0] + params.length[1])),
@@ -156,7 +162,7 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
         (sol.status == Status.OK)
         & periodic
         & (out["max_abs_torque"] <= params.torque_limit)
-        & (min_clearance > 0)
+        & (min_clearance > -RIGID_FLOOR_TOLERANCE)
     )
     realisable = (
         feasible

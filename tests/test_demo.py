@@ -24,4 +24,11 @@ def test_reduced_demo_writes_its_files(tmp_path):
         assert summary["stages"]["control"]["result"]["spectral_radius_reference"] < 1.0
     else:
         assert control["error"]
-    assert "closedloop" in written["stages"]
+    assert "closedloop" in written["stages"] and "mujoco" in written["stages"]
+    if control["exit_code"] == 0:  # the batched closed loops, their survival map, the MuJoCo walk
+        loops = written["stages"]["closedloop"]
+        assert loops["exit_code"] == 0 and set(loops["runs"]) == {"-0.2", "-0.1", "+0.0", "+0.1", "+0.2"}
+        assert loops["law"] == control["result"]["default_law"]
+        assert (tmp_path / "survival_map.png").stat().st_size > 0
+        walk = written["stages"]["mujoco"]
+        assert walk["exit_code"] == 0 and walk["steps_requested"] == 10 and 0 <= walk["steps_walked"] <= 10

@@ -1,6 +1,7 @@
 """The batched robustness measurement (control.robustness): its grid, half-widths, verdicts and
 bad input; the batched runs against the one-at-a-time closed loop (slow: builds a controller)."""
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -132,7 +133,7 @@ def test_verdict_at_rest_upright_survives_and_a_simulator_failure_is_named():
         ),
         (["--floor", "0.01:-0.01:3"], "--floor: grid axis floor: need LO <= HI"),
         (["--cycles", "0"], "--cycles must be >= 1, got 0"),
-        ([], "--law sdp needs --controller CTRL"),
+        ([], "--law default needs --controller CTRL"),
     ],
 )
 def test_robustness_bad_input_is_one_line(capsys, extra, needle):
@@ -140,3 +141,113 @@ def test_robustness_bad_input_is_one_line(capsys, extra, needle):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def rigid_start():
+    """The bundled realisable gait's phase-1 constraint and its nominal start state."""
+    from pathlib import Path
+
+    from semiquad_jax.gait import load_gait
+    from semiquad_jax.hybrid import simulate_reduced
+
+    path = Path(__file__).resolve().parents[1] / "semiquad_jax" / "data" / "realisable_medium_deg3.json"
+    params = RobotParams()
+    sol = simulate_reduced(load_gait(path), params, SimConfig.for_impact("rigid", grid=0))
+    assert int(sol.status) == 0
+    x = full.nominal_start(sol)
+    return params, sol.phases.curve(0), x[:5], x[5:]
+
+
+def _stance_margins(params, q, qdot, u, mu, n_min):
+    qdd = full.model.forward_dynamics(params, q, qdot, u)
+    f_t, f_n = full.model.stance_foot_force(params, q, qdot, qdd)
+    return np.array([f_n - n_min, mu * f_n - abs(f_t), params.torque_limit - float(jnp.max(jnp.abs(u)))])
+
+
+def test_contact_aware_feedback_keeps_the_stance_foot_planted(rigid_start):
+    """A feedback that would pull the stance foot off the floor or out of the friction cone is
+    scaled back to the constraint's edge; a small one passes unchanged."""
+    from semiquad_jax.control.transverse import feedback_linearising_torque
+
+    params, curve, q, qdot = rigid_start
+    mu, n_min = 0.6, 5.0
+    z = jnp.zeros((4, 3))
+    law = cl.TransverseFeedback(z, z, z, z, jnp.zeros((4, 3, 4, 9)), (mu, n_min))
+    for v in (jnp.array([400.0, -400.0, 400.0, -400.0]), jnp.array([-300.0, 300.0, 300.0, -300.0])):
+        plain = feedback_linearising_torque(params, curve, q, qdot, v)
+        assert np.min(_stance_margins(params, q, qdot, plain, mu, n_min)) < 0  # the test bites
+        u = law._contact_aware(params, curve, q, qdot, v)
+        m = _stance_margins(params, q, qdot, u, mu, n_min)
+        assert np.min(m) > -1e-7 and np.min(m) < 1e-6  # on the edge of the binding constraint
+        u0 = feedback_linearising_torque(params, curve, q, qdot, jnp.zeros(4))
+        s = float(jnp.linalg.norm(u - u0) / jnp.linalg.norm(plain - u0))
+        assert 0 < s < 1 and np.allclose(u - u0, s * (plain - u0), atol=1e-9)  # along the feedback
+    small = jnp.array([1e-3, -1e-3, 2e-3, 0.0])
+    np.testing.assert_allclose(
+        law._contact_aware(params, curve, q, qdot, small),
+        feedback_linearising_torque(params, curve, q, qdot, small),
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+def test_verdict_leaves_the_double_support_instants_out_of_the_stance_checks():
+    """At a lift phase's first instant and a swing phase's touchdown both feet are on the floor: a
+    stance force below zero there alone is no fall; the same force at any other sample is."""
+    params = RobotParams()
+    tilted = jnp.array([1.2, 0.0, 0.0, 0.0, 0.0])  # a straight chain leaning forward, at rest
+    # A torque that pulls the stance foot off the floor (found, not assumed: the largest unloading).
+    candidates = [s * 400.0 * jnp.eye(4)[j] for j in range(4) for s in (1.0, -1.0)]
+    forces = [float(cl._stance_checks(params, tilted, jnp.zeros(5), u)[0]) for u in candidates]
+    pull = candidates[int(np.argmin(forces))]
+    assert min(forces) < 0
+    run = _fake_run(tilted)
+    code, _ = cl.verdict(params, SimConfig.for_impact("rigid"), run)
+    assert cl.VERDICTS[int(code)] == "survived"  # zero torque: the foot stays loaded, no slip
+    cases = [(0, 0, "survived"), (2, 0, "survived"), (1, 2, "survived"), (3, 2, "survived")]
+    cases += [(0, 1, "stance_lost"), (1, 0, "stance_lost"), (0, 2, "stance_lost"), (3, 1, "stance_lost")]
+    for phase, sample, expected in cases:
+        u = run.u_grid.at[phase, sample].set(pull)
+        code, at = cl.verdict(params, SimConfig.for_impact("rigid"), eqx.tree_at(lambda r: r.u_grid, run, u))
+        assert cl.VERDICTS[int(code)] == expected, (phase, sample)
+        assert int(at) == (0 if expected == "survived" else phase + 1)
+
+
+def _radii(sdp, polished, reference=0.1):
+    return {
+        "spectral_radius_sdp": sdp,
+        "spectral_radius_sdp_polished": polished,
+        "spectral_radius_reference": reference,
+    }
+
+
+@pytest.mark.parametrize(
+    "sdp, polished, expected",
+    [(0.105, 0.1, "sdp"), (0.5, 0.10001, "sdp_polished"), (0.5, 0.2, "reference"), (0.0999, 0.5, "sdp")],
+)
+def test_default_law_is_the_first_gain_close_to_the_riccati_reference(sdp, polished, expected):
+    from semiquad_jax.control.controller import DEFAULT_LAW_TOLERANCE, choose_default_law
+
+    law, reason = choose_default_law(_radii(sdp, polished))
+    assert law == expected and reason.startswith(expected)
+    assert DEFAULT_LAW_TOLERANCE == 1e-2  # the issue's bound; the cases above straddle it
+
+
+def test_make_law_resolves_default_and_the_contact_limits_of_the_file():
+    from semiquad_jax.control.controller import ControllerError, _diagonal, make_law, resolve_law_name
+    from semiquad_jax.control.selection import diagonal_weights
+
+    z = jnp.zeros((4, 3))
+    tm = type("TM", (), dict(t=z, theta=z, thetadot=z, y_slope=z, samples=3))()
+    gains = {"sdp": np.zeros((4, 3, 4, 9)), "reference": np.ones((4, 3, 4, 9))}
+    data = {"default_law": "reference", "stance_limits": [0.6, 5.0]}
+    law = make_law("default", tm, gains, data)
+    assert law.stance_limits == (0.6, 5.0) and float(law.gain[0, 0, 0, 0]) == 1.0
+    assert make_law("sdp", tm, gains, data, contact_aware=False).stance_limits is None
+    assert make_law("default", tm, gains, {}).stance_limits is None  # an older file: sdp, plain
+    assert isinstance(make_law("default", tm, gains, None), full.ConstraintPD)
+    assert resolve_law_name("default", {}) == "sdp" and resolve_law_name("lqr", data) == "lqr"
+    with pytest.raises(ControllerError, match="has no 'lqr' gain"):
+        make_law("lqr", tm, gains, data)
+    assert _diagonal(diagonal_weights(0.1, 1600.0, 8.0, 0.01)) == [0.1, 1600.0, 8.0, 0.01]

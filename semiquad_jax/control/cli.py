@@ -44,9 +44,11 @@ from .controller import (  # noqa: F401  (re-exported: the CLI's names of the li
     LAWS,
     ControllerError,
     polish_periodic,
+    resolve_law_name,
 )
 from .controller import build_controller as _build_controller
 from .controller import load_controller as _load_controller
+from .controller import make_law as _make_law
 
 
 def _cli_error():
@@ -136,7 +138,38 @@ def _summary_text(s: dict) -> str:
             "of points)",
             "    jump LMI min eigenvalues: " + ", ".join(f"{v:.3g}" for v in s["jump_lmi_min_eigenvalue"]),
         ]
+    lines += _choice_text(s)
     return "\n".join(lines)
+
+
+def _choice_text(s: dict) -> list[str]:
+    """The weights the controller was computed with (and how they were chosen), its default law."""
+    lines = []
+    sel = s.get("weight_selection")
+    if sel:
+        lines.append(
+            f"  weights: {sel['chosen']} {tuple(sel['weights'])} (q_I, q_y, q_ydot, r), {sel['reason']}:"
+        )
+        for name, c in sel["candidates"].items():
+            hw = c["half_widths"]
+            parts = []
+            for axis, unit, scale in (("thetadot", "rad/s", 1.0), ("floor", "mm", 1000.0)):
+                if axis in hw:
+                    parts.append(
+                        f"{axis} {scale * hw[axis]['minus']:+.3g} … {scale * hw[axis]['plus']:+.3g} {unit}"
+                    )
+            lines.append(
+                f"    {name:<7} {tuple(c['weights'])}: {', '.join(parts)}, surviving {c['surviving_fraction']:.2f} "
+                f"({c['seconds']:.1f} s)"
+            )
+    elif s.get("weights_diagonal"):
+        lines.append(f"  weights: {tuple(s['weights_diagonal'])} (q_I, q_y, q_ydot, r), given")
+    if s.get("stance_limits"):
+        mu, n_min = s["stance_limits"]
+        lines.append(f"  gain laws contact-aware: friction ratio <= {mu:g}, normal force >= {n_min:g} N")
+    if s.get("default_law"):
+        lines.append(f"  default law: {s['default_law_reason']}")
+    return lines
 
 
 def cmd_control(args) -> int:
@@ -179,6 +212,7 @@ def cmd_control(args) -> int:
         sdp_grading=args.sdp_grading,
         polish_sweeps=args.polish_sweeps,
         weights=weights,
+        contact_aware=not args.no_contact_aware,
     )
     out.mkdir(parents=True, exist_ok=True)
     (out / "controller.json").write_text(json.dumps(data))
@@ -232,17 +266,9 @@ def parse_errors(items) -> dict:
 ROBUSTNESS_GRID_SAMPLES = 16
 
 
-def make_law(name: str, tm, gains):
-    from .. import full
-    from .closed_loop import feedback_law
-
-    if name == "pd":
-        return full.ConstraintPD()
-    if name == "open":
-        return full.NominalTorque()
-    if name not in gains:
-        raise _cli_error()(f"the controller has no {name!r} gain")
-    return feedback_law(tm, gains[name])
+def make_law(name: str, tm, gains, data=None, contact_aware=None):
+    """:func:`.controller.make_law`, its ControllerError as the CLI's one-line error."""
+    return _as_cli_error(_make_law, name, tm, gains, data, contact_aware)
 
 
 def controller_orbit(gait, data, tm):
@@ -267,8 +293,9 @@ def controller_orbit(gait, data, tm):
 
 
 def closedloop_run(
-    gait, data, tm, gains, law_name="sdp", errors=None, floor_dh=None, cycles=3, lift_off_contact=True
-):
+    gait, data, tm, gains, law_name="default", errors=None, floor_dh=None, cycles=3, lift_off_contact=True,
+    contact_aware=None,
+):  # fmt: skip
     """One full-model run (saturated at params.torque_limit); the dict of closed_loop.run_cycles."""
     from .. import full
     from ..hybrid import SimConfig
@@ -277,7 +304,7 @@ def closedloop_run(
 
     sol = controller_orbit(gait, data, tm)
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), cycles)
-    law = make_law(law_name, tm, gains)
+    law = make_law(law_name, tm, gains, data, contact_aware)
     config = SimConfig.for_impact(data["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
     return run_cycles(
         sol,
@@ -310,12 +337,15 @@ def cmd_closedloop(args) -> int:
     gait = _load(args.file, args.id if args.id is not None else data["id"])
     t0 = time.perf_counter()
     r = closedloop_run(
-        gait, data, tm, gains, args.law, errors, args.floor, args.cycles, args.lift_off_contact
-    )
+        gait, data, tm, gains, args.law, errors, args.floor, args.cycles, args.lift_off_contact,
+        contact_aware=not args.no_contact_aware,
+    )  # fmt: skip
+    law_name = resolve_law_name(args.law, data)
     out = {
         "id": gait.name,
         "impact": data["impact"],
-        "law": args.law,
+        "law": law_name,
+        "contact_aware": _contact_aware(data, args),
         "errors": errors,
         "floor": args.floor,
         "cycles": args.cycles,
@@ -339,7 +369,9 @@ def cmd_closedloop(args) -> int:
         err = ", ".join(f"{k}={v:+g}" for k, v in errors.items()) or "none"
         fin = "—" if out["final_transverse_error"] is None else f"{out['final_transverse_error']:.4g}"
         print(
-            f"gait {gait.name} ({data['impact']} impact), law {args.law}, errors {err}"
+            f"gait {gait.name} ({data['impact']} impact), law {law_name}"
+            + (" (contact-aware)" if out["contact_aware"] else "")
+            + f", errors {err}"
             + (f", floor bump {args.floor:+g} m" if args.floor is not None else "")
         )
         print(
@@ -420,18 +452,36 @@ def robustness_text(r: dict) -> str:
     return "\n".join(lines)
 
 
-def robustness_run(gait, data, tm, gains, law_name, axes, cycles, lift_off_contact=True) -> dict:
-    """robustness.measure of `gait` under law `law_name` of a loaded controller; the dict plus the
-    gait's id, the impact mode, the law and the controller's weights."""
+def _contact_aware(data, args) -> bool:
+    """Whether the gain law of this run is contact-aware (the controller records stance limits,
+    and --no-contact-aware was not given)."""
+    law = resolve_law_name(args.law, data)
+    return law in GAIN_LAWS and data.get("stance_limits") is not None and not args.no_contact_aware
+
+
+def robustness_run(
+    gait, data, tm, gains, law_name, axes, cycles, lift_off_contact=True, contact_aware=None
+) -> dict:
+    """robustness.measure of `gait` under law `law_name` of a loaded controller ("default": its
+    default law); the dict plus the gait's id, the impact mode, the law and the controller's
+    weights."""
     from ..hybrid import SimConfig
     from ..params import RobotParams
     from .robustness import measure
 
     sol = controller_orbit(gait, data, tm)
-    law = make_law(law_name, tm, gains)
+    law = make_law(law_name, tm, gains, data, contact_aware)
     config = SimConfig.for_impact(data["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
     r = measure(sol, tm, law, axes, cycles, RobotParams(), config, lift_off_contact)
-    return {"id": gait.name, "impact": data["impact"], "law": law_name, "weights": data.get("weights"), **r}
+    name = resolve_law_name(law_name, data)
+    return {
+        "id": gait.name,
+        "impact": data["impact"],
+        "law": name,
+        "contact_aware": bool(getattr(law, "stance_limits", None)),
+        "weights": data.get("weights_diagonal") or data.get("weights"),
+        **r,
+    }
 
 
 def cmd_robustness(args) -> int:
@@ -446,7 +496,10 @@ def cmd_robustness(args) -> int:
         )
     data, tm, gains = load_controller(args.controller)
     gait = _load(args.file, args.id if args.id is not None else data["id"])
-    r = robustness_run(gait, data, tm, gains, args.law, axes, args.cycles, args.lift_off_contact)
+    r = robustness_run(
+        gait, data, tm, gains, args.law, axes, args.cycles, args.lift_off_contact,
+        contact_aware=not args.no_contact_aware,
+    )  # fmt: skip
     if args.plot:
         from .. import plots
 
@@ -459,6 +512,21 @@ def cmd_robustness(args) -> int:
         Path(args.save).write_text(json.dumps(r, indent=1))
     print(json.dumps(r) if args.json else robustness_text(r))
     return 0
+
+
+def add_law_flags(p) -> None:
+    """--law and --no-contact-aware, as closedloop, robustness and mujoco take them."""
+    p.add_argument(
+        "--law",
+        choices=LAWS,
+        default="default",
+        help="torque law (default: the controller's default_law, see `semiquad control`)",
+    )
+    p.add_argument(
+        "--no-contact-aware",
+        action="store_true",
+        help="the plain linear feedback, not scaled to keep the stance foot inside its friction cone",
+    )
 
 
 def register(sub) -> None:
@@ -508,8 +576,15 @@ def register(sub) -> None:
         default=None,
         metavar=("Q_I", "Q_Y", "Q_YDOT", "R"),
         help="weights of the transverse cost: Q = diag(q_I, q_y I4, q_ydot I4), R = r I4 "
-        "(default 10 100 1 0.01); the constraint loop alone then behaves like kp = sqrt(q_y/r), "
-        "kd = sqrt(q_ydot/r + 2 kp)",
+        "(default in rigid mode: chosen on the gait, the candidate whose closed loop survives the "
+        "widest grid of errors and floor steps, recorded in controller.json; thesis mode: 10 100 1 "
+        "0.01); the constraint loop alone then behaves like kp = sqrt(q_y/r), kd = sqrt(q_ydot/r + 2 kp)",
+    )
+    p.add_argument(
+        "--no-contact-aware",
+        action="store_true",
+        help="gain laws as the plain linear feedback (default in rigid mode: contact-aware, the "
+        "feedback scaled down where it would take the stance foot out of its friction cone)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_control)
@@ -526,7 +601,7 @@ def register(sub) -> None:
         default=None,
         help="impact model (default and only allowed value: the controller's)",
     )
-    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    add_law_flags(p)
     p.add_argument(
         "--error",
         action="append",
@@ -550,7 +625,7 @@ def register(sub) -> None:
     p.add_argument("file", help="gait JSON")
     p.add_argument("--controller", default=None, help="controller directory (or its controller.json)")
     p.add_argument("--id", default=None, help="gait id (default: the controller's)")
-    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    add_law_flags(p)
     p.add_argument(
         "--errors",
         nargs="+",

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import full, model
-from ..gait import PHASE_DIRECTION
+from ..gait import LIFT_PHASES, PHASE_DIRECTION
 from ..hybrid import HybridSolution, SimConfig, Status
 from ..params import RobotParams
 from .transverse import (
@@ -41,9 +41,18 @@ __all__ = [
 class TransverseFeedback(eqx.Module):
     """v = K(τ(θ)) x⊥, u = N⁻¹(v − ℛ); arrays per phase on the transverse model's time grid.
 
+    With `stance_limits` (μ', N_min) the feedback is *contact-aware*: v is scaled by the largest
+    s ∈ [0, 1] for which the stance foot's reaction stays inside the friction cone |F_t| ≤ μ' F_n,
+    above F_n ≥ N_min, and the torques inside ±torque_limit.  The reaction and the torques are
+    affine in s (u = N⁻¹(s v − ℛ), q̈ = M⁻¹(Bu − h), F = m p̈_c + m g), so s is the smallest ratio
+    over the constraints that s = 1 would violate: one closed-form line search a call.  A constraint
+    already violated at s = 0 (by the nominal torques alone) cannot be mended by scaling and is
+    left out.  Without it (None), v is the plain linear feedback.
+
     Attributes:
         t, theta, thetadot, y_slope: the nominal samples (4, N) (TransverseModel).
         gain: K at the samples (4, N, 4, 9).
+        stance_limits: (μ', N_min [N]) or None.
     """
 
     t: jax.Array
@@ -51,6 +60,8 @@ class TransverseFeedback(eqx.Module):
     thetadot: jax.Array
     y_slope: jax.Array
     gain: jax.Array
+    stance_limits: tuple | None = eqx.field(static=True, default=None)
+    uses_nominal_state = False  # scheduled by the projection of θ, not by the nominal motion
 
     def projection(self, k, theta):
         """τ(θ): nominal time within phase k at which the orbit has this θ (clamped to the phase)."""
@@ -64,15 +75,46 @@ class TransverseFeedback(eqx.Module):
         x = jnp.concatenate([q, qdot])
         tau = self.projection(k, q[0])
         v = interpolate_gain(tau, self.t[k], self.gain[k]) @ self.coordinates(k, curve, x)
-        return feedback_linearising_torque(params, curve, q, qdot, v)
+        if self.stance_limits is None:
+            return feedback_linearising_torque(params, curve, q, qdot, v)
+        return self._contact_aware(params, curve, q, qdot, v)
+
+    def _contact_aware(self, params, curve, q, qdot, v):
+        mu, n_min = self.stance_limits
+        u0 = feedback_linearising_torque(params, curve, q, qdot, jnp.zeros_like(v))
+        u1 = feedback_linearising_torque(params, curve, q, qdot, v)
+
+        def margins(u):
+            qdd = model.forward_dynamics(params, q, qdot, u)
+            f_t, f_n = model.stance_foot_force(params, q, qdot, qdd)
+            limit = params.torque_limit
+            return jnp.concatenate(
+                [jnp.stack([f_n - n_min, mu * f_n - f_t, mu * f_n + f_t]), limit - u, limit + u]
+            )
+
+        c0, c1 = margins(u0), margins(u1)
+        slope = c1 - c0
+        # s ≤ c0 / (c0 − c1) for each constraint that holds at 0 and fails at 1.
+        binding = (c0 >= 0) & (c1 < 0)
+        ratio = jnp.where(binding, c0 / jnp.where(binding, -slope, 1.0), 1.0)
+        s = jnp.clip(jnp.min(ratio), 0.0, 1.0)
+        return u0 + s * (u1 - u0)
 
 
-def feedback_law(tm: TransverseModel, gain) -> TransverseFeedback:
-    """The torque law for gain samples `gain` (4, N, 4, 9) on `tm`'s grid."""
+def feedback_law(tm: TransverseModel, gain, stance_limits: tuple | None = None) -> TransverseFeedback:
+    """The torque law for gain samples `gain` (4, N, 4, 9) on `tm`'s grid; `stance_limits`
+    (μ', N_min [N]) makes it contact-aware (:class:`TransverseFeedback`)."""
     gain = jnp.asarray(gain, dtype=float)
     if gain.shape != (4, tm.samples, 4, 9):
         raise ValueError(f"`gain` must have shape (4, {tm.samples}, 4, 9), got {gain.shape}")
-    return TransverseFeedback(tm.t, tm.theta, tm.thetadot, tm.y_slope, gain)
+    if stance_limits is not None:
+        mu, n_min = (float(v) for v in stance_limits)
+        if not (0 < mu and n_min >= 0):
+            raise ValueError(
+                f"`stance_limits` (mu, n_min) must have mu > 0 and n_min >= 0, got {stance_limits}"
+            )
+        stance_limits = (mu, n_min)
+    return TransverseFeedback(tm.t, tm.theta, tm.thetadot, tm.y_slope, gain, stance_limits)
 
 
 def transverse_error(tm: TransverseModel, x, k=0):
@@ -129,8 +171,12 @@ def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
     The simulator's status gives the failing phase; in rigid mode the samples of every phase up to
     it are also checked for the stance foot lost or sliding and a knee or the hip on the floor,
     and the earliest phase where one happens is the verdict's (at the same phase the sampled
-    violation, which precedes the phase's end, is named).  Thesis mode keeps the simulator's
-    verdict: its impact is not physical, and its gaits are not realisable by construction.
+    violation, which precedes the phase's end, is named).  The two instants of double support
+    are left out of the stance-foot checks: a lift phase's first sample (the foot about to lift is
+    still on the floor) and a swing phase's last one (the touchdown).  There the stance foot's
+    reaction alone is not the contact's, and a torque step of the law unloads one foot onto the
+    other rather than lifting the robot.  Thesis mode keeps the simulator's verdict: its impact
+    is not physical, and its gaits are not realisable by construction.
     """
     phases = res.phase_status.shape[0]
     sim_code = _STATUS_VERDICT[res.status]
@@ -141,8 +187,17 @@ def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
         res.x_grid, res.u_grid
     )
     valid = jnp.arange(phases) < jnp.where(sim_phase > 0, sim_phase, phases)  # samples of the run
+    samples = n.shape[1]
+    lift = jnp.resize(jnp.asarray(LIFT_PHASES), phases)
+    index = jnp.arange(samples)[None, :]
+    double = (lift[:, None] & (index == 0)) | (~lift[:, None] & (index == samples - 1))
+    single = ~double  # the samples in single support
     checks = jnp.stack(
-        [jnp.any(low < 0, axis=1), jnp.any(n < 0, axis=1), jnp.any(ratio > params.friction, axis=1)]
+        [
+            jnp.any(low < 0, axis=1),
+            jnp.any((n < 0) & single, axis=1),
+            jnp.any((ratio > params.friction) & single, axis=1),
+        ]
     )
     checks = checks & valid[None, :]
     codes = jnp.array([VERDICTS.index(v) for v in ("knee_or_hip_on_floor", "stance_lost", "slipped")])

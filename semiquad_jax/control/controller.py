@@ -39,11 +39,25 @@ __all__ = [
     "LAWS",
     "GAIN_LAWS",
     "DEFAULT_GRADING",
+    "DEFAULT_LAW_TOLERANCE",
+    "choose_default_law",
+    "default_stance_limits",
+    "make_law",
+    "resolve_law_name",
 ]
 
 FORMAT = "semiquad_jax.controller/1"
-LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
+LAWS = ("default", "sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
 GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
+# The law a controller is used with when none is named (its "default_law"): the raw SDP gain where
+# its closed loop's spectral radius is within this of the periodic Riccati reference's, else the
+# polished SDP gain where that one is, else the reference itself (choose_default_law).
+DEFAULT_LAW_TOLERANCE = 1e-2
+# The contact-aware law's stance-foot limits by default (closed_loop.TransverseFeedback): the
+# feedback keeps the friction ratio this far below the robot's μ and the normal force above
+# STANCE_MIN_FORCE [N], where the nominal torques leave room for it.
+STANCE_FRICTION_MARGIN = 0.1
+STANCE_MIN_FORCE = 5.0
 # B-spline grading of the SDP by impact mode (benchmarks/sdp_basis_sweep.py): raw SDP spectral
 # radius against the reference's with 12 functions, 21 LMI times — thesis gait 2_velocity_small:
 # graded 3 → |Δρ| 6e-4, uniform 9.9e-3; rigid bundled gait: graded 3 → 0.10, uniform 8.2e-3;
@@ -224,6 +238,8 @@ def build_controller(
     dense_factor: int = 10,
     polish_sweeps: int = 2,
     weights=None,
+    contact_aware: bool = True,
+    selection_cycles: int | None = None,
 ):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
@@ -243,8 +259,14 @@ def build_controller(
         polish_sweeps: backward Riccati sweeps (with the jump updates) from the SDP's H at the
             cycle end, giving the "sdp_polished" gain.  On the bundled rigid gait one sweep leaves
             the spectral radius 4e-3 above the reference's, two 1e-5.
-        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights; default
-            its defaults: q_I 10, q_y 100, q_ẏ 1, R 0.01 I).  Every gain is computed with them.
+        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights), with
+            which every gain is computed.  None: in rigid mode chosen on the gait by the basin they
+            give (:func:`.selection.select_weights` over its CANDIDATES; the comparison is recorded
+            as ``weight_selection``), in thesis mode the thesis's (riccati.Weights()).
+        contact_aware: record the stance-foot limits (:func:`default_stance_limits`) with which the
+            gain laws are built (:func:`make_law`), and select the weights with them; False: the
+            plain linear feedback.
+        selection_cycles: cycles of each closed loop of the weight selection (default its own).
         log: callable for progress lines.
 
     Raises:
@@ -262,9 +284,9 @@ def build_controller(
     if int(polish_sweeps) < 1:
         raise ControllerError(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
     log = log or (lambda msg: None)
-    w = ric.Weights() if weights is None else weights
     params = RobotParams()
     config = SimConfig.for_impact(impact, grid=0)
+    stance_limits = default_stance_limits(params) if contact_aware and impact == "rigid" else None
     theta_dot_input = float(gait.thetadot0)
     seconds = {}
     t0 = time.perf_counter()
@@ -279,6 +301,26 @@ def build_controller(
     seconds["linearise"] = time.perf_counter() - t0
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")
     ph = sol.phases
+    selection = None
+    if weights is not None:
+        w = weights
+    elif impact != "rigid":
+        w = ric.Weights()
+    else:
+        from .selection import diagonal_weights, select_weights
+
+        t0 = time.perf_counter()
+        extra = {} if selection_cycles is None else {"cycles": int(selection_cycles)}
+        try:
+            selection = select_weights(
+                params, SimConfig.for_impact(impact, grid=16), sol, tm, log=log,
+                stance_limits=stance_limits, **extra,
+            )  # fmt: skip
+        except ValueError as err:  # a candidate's Riccati sweep that cannot be integrated
+            raise ControllerError(f"gait {gait.name!r}: selecting the weights: {err}") from None
+        w = diagonal_weights(*selection["weights"])
+        seconds["weight_selection"] = time.perf_counter() - t0
+        log(f"weights {selection['chosen']} {tuple(selection['weights'])}: {selection['reason']}")
     t0 = time.perf_counter()
     try:
         reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
@@ -323,6 +365,7 @@ def build_controller(
         polish=seconds["polish"], linearise=seconds["linearise"], reference=seconds["reference"],
         sdp_build=float(res.build_time), sdp_solve=float(res.solve_time), sdp_polish_sweep=more["sdp_polish_sweep"],
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
+        weight_selection=seconds.get("weight_selection", 0.0),
     )  # fmt: skip
     try:  # once a gain
         closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
@@ -335,13 +378,27 @@ def build_controller(
         failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
         seconds=seconds,
     )  # fmt: skip
-    return (
-        summary,
-        _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary),
-        tm,
-        sol,
-        gains,
-    )
+    law, reason = choose_default_law(summary)
+    summary["default_law"], summary["default_law_reason"] = law, reason
+    summary["weights_diagonal"] = _diagonal(w)
+    summary["weight_selection"] = selection
+    summary["stance_limits"] = None if stance_limits is None else list(stance_limits)
+    data = _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary)
+    data.update(
+        default_law=law, default_law_reason=reason, weights_diagonal=_diagonal(w),
+        weight_selection=selection, stance_limits=summary["stance_limits"],
+    )  # fmt: skip
+    return summary, data, tm, sol, gains
+
+
+def _diagonal(w):
+    """(q_I, q_y, q_ẏ, r) of weights of the diagonal form Q = diag(q_I, q_y I4, q_ẏ I4), R = r I4,
+    Q_J = 0, else None."""
+    q, r, qj = (np.asarray(v, dtype=float) for v in (w.q, w.r, w.q_jump))
+    d = np.diag(q)
+    form = np.allclose(q, np.diag(d)) and np.allclose(r, r[0, 0] * np.eye(4)) and not np.any(qj)
+    form = form and np.allclose(d[1:5], d[1]) and np.allclose(d[5:], d[5])
+    return [float(d[0]), float(d[1]), float(d[5]), float(r[0, 0])] if form else None
 
 
 def _summary(
@@ -454,6 +511,68 @@ def dense_summary(check, factor: int) -> dict:
         "lmi_min_eigenvalue_samples_relative": float(np.min(check.lmi_min_eigenvalue_samples_relative)),
         "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue],
     }
+
+
+def choose_default_law(summary: dict) -> tuple[str, str]:
+    """(law name, reason): the first of sdp, sdp_polished whose closed-loop spectral radius is
+    within DEFAULT_LAW_TOLERANCE of the reference's, else "reference"."""
+    ref = summary["spectral_radius_reference"]
+    for name in ("sdp", "sdp_polished"):
+        rho = summary[f"spectral_radius_{name}"]
+        if abs(rho - ref) <= DEFAULT_LAW_TOLERANCE:
+            return name, (
+                f"{name}: closed-loop spectral radius {rho:.4g} within {DEFAULT_LAW_TOLERANCE:g} of the "
+                f"Riccati reference's {ref:.4g}"
+            )
+    return "reference", (
+        f"reference: neither the SDP gain ({summary['spectral_radius_sdp']:.4g}) nor the polished one "
+        f"({summary['spectral_radius_sdp_polished']:.4g}) is within {DEFAULT_LAW_TOLERANCE:g} of the "
+        f"Riccati reference's spectral radius {ref:.4g}"
+    )
+
+
+def default_stance_limits(params) -> tuple[float, float]:
+    """(μ', N_min) of the contact-aware law for robot `params` (STANCE_FRICTION_MARGIN below μ)."""
+    return (
+        max(float(params.friction) - STANCE_FRICTION_MARGIN, 0.5 * float(params.friction)),
+        STANCE_MIN_FORCE,
+    )
+
+
+def make_law(name: str, tm, gains: dict, data: dict | None = None, contact_aware: bool | None = None):
+    """The torque law `name` of a controller: a name of LAWS, "default" being the controller's
+    ``default_law`` (sdp for files written before it was recorded).
+
+    The gain laws are contact-aware (closed_loop.TransverseFeedback with the controller's
+    ``stance_limits``) unless `contact_aware` is False or the file records none; "pd" and "open"
+    need no controller.
+
+    Raises:
+        ControllerError: an unknown law, or a gain law the controller does not have.
+    """
+    from .. import full
+    from .closed_loop import feedback_law
+
+    name = resolve_law_name(name, data)
+    data = data or {}
+    if name not in LAWS:
+        raise ControllerError(f"law must be one of {', '.join(LAWS)}, got {name!r}")
+    if name == "pd":
+        return full.ConstraintPD()
+    if name == "open":
+        return full.NominalTorque()
+    if name not in gains:
+        raise ControllerError(f"the controller has no {name!r} gain; it has {', '.join(gains)}")
+    limits = data.get("stance_limits") if contact_aware is not False else None
+    return feedback_law(tm, gains[name], None if limits is None else tuple(limits))
+
+
+def resolve_law_name(name: str, data: dict | None) -> str:
+    """The law `name` stands for: "default" is the controller's default_law (sdp for files that
+    record none), the constraint PD without a controller (`data` None)."""
+    if name != "default":
+        return name
+    return "pd" if data is None else data.get("default_law", "sdp")
 
 
 def load_controller(path):

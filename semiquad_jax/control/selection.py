@@ -20,7 +20,14 @@ from .closed_loop import feedback_law
 from .riccati import Weights, periodic_riccati
 from .robustness import grid_axes, measure
 
-__all__ = ["CANDIDATES", "SELECTION_ERRORS", "SELECTION_FLOOR", "diagonal_weights", "select_weights"]
+__all__ = [
+    "CANDIDATES",
+    "SELECTION_ERRORS",
+    "SELECTION_FLOOR",
+    "SELECTION_CYCLES",
+    "diagonal_weights",
+    "select_weights",
+]
 
 # (q_I, q_y, q_ẏ, r): from a constraint loop of kp = sqrt(q_y / r) = 100 (the thesis's proportions)
 # to 400 with a damped speed term; "soft" corrects the speed error least per cycle.
@@ -30,8 +37,12 @@ CANDIDATES = {
     "medium": (1.0, 400.0, 4.0, 0.01),
     "soft": (0.1, 100.0, 1.0, 0.01),
 }
-SELECTION_ERRORS = {"thetadot": (-0.4, 0.4, 9)}
-SELECTION_FLOOR = (-0.01, 0.01, 5)
+# The selection's grid: θ̇0 errors of ±0.2 rad/s and floor steps of ±5 mm, each with the others
+# (9 closed loops a candidate), over SELECTION_CYCLES cycles — enough to tell the candidates
+# apart at a fraction of the default robustness grid's cost.
+SELECTION_ERRORS = {"thetadot": (-0.2, 0.2, 3)}
+SELECTION_FLOOR = (-0.005, 0.005, 3)
+SELECTION_CYCLES = 6
 
 
 def diagonal_weights(q_i: float, q_y: float, q_ydot: float, r: float) -> Weights:
@@ -61,8 +72,9 @@ def select_weights(
     candidates: dict | None = None,
     errors: dict | None = None,
     floor=SELECTION_FLOOR,
-    cycles: int = 10,
+    cycles: int = SELECTION_CYCLES,
     log=None,
+    stance_limits: tuple | None = None,
 ) -> dict:
     """The candidate weights whose Riccati closed loop has the widest basin on `sol`'s orbit.
 
@@ -71,7 +83,8 @@ def select_weights(
         sol, tm: the polished nominal orbit and its transverse model.
         candidates: {name: (q_I, q_y, q_ẏ, r)} (default CANDIDATES).
         errors, floor, cycles: the grid of :func:`.robustness.grid_axes` each candidate is measured
-            on (default θ̇0 −0.4…0.4 in 9 points × floor −10…10 mm in 5, 10 cycles).
+            on (default θ̇0 −0.2, 0, +0.2 rad/s × floor −5, 0, +5 mm, 6 cycles).
+        stance_limits: (μ', N_min) of the contact-aware law (closed_loop.feedback_law), or None.
 
     Returns:
         JSON-able: ``chosen`` (name), ``weights`` (its 4 numbers), ``reason``, ``candidates`` (per
@@ -89,7 +102,7 @@ def select_weights(
         t0 = time.perf_counter()
         w = diagonal_weights(*values)
         reference = periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
-        r = measure(sol, tm, feedback_law(tm, reference.gain), axes, cycles, params, config)
+        r = measure(sol, tm, feedback_law(tm, reference.gain, stance_limits), axes, cycles, params, config)
         scores[name] = _score(r)
         table[name] = {
             "weights": [float(v) for v in values],
@@ -117,4 +130,5 @@ def select_weights(
         "candidates": table,
         "grid": {a.name: [float(v) for v in a.values] for a in axes},
         "cycles": int(cycles),
+        "stance_limits": None if stance_limits is None else [float(v) for v in stance_limits],
     }

@@ -66,6 +66,7 @@ def cmd_mujoco(args) -> int:
             settings,
             contact,
             support=args.support,
+            contact_aware=not args.no_contact_aware,
         )
     except ValueError as err:
         raise _cli_error()(str(err)) from None
@@ -87,7 +88,7 @@ def cmd_mujoco(args) -> int:
 
 def register(sub) -> None:
     from ..cli import GAIT_FILE_HELP
-    from .run import LAWS, SUPPORT
+    from .run import SUPPORT
     from .walk import LAW_SWITCHES
 
     p = sub.add_parser("mjcf", help="write the robot's MJCF model for MuJoCo")
@@ -103,7 +104,9 @@ def register(sub) -> None:
         help="controller directory from `semiquad control` (needed for gain laws)",
     )
     p.add_argument("--id", default=None, help="gait id (default: the controller's, else the first)")
-    p.add_argument("--law", choices=LAWS, default="sdp", help="torque law (default sdp)")
+    from ..control.cli import add_law_flags
+
+    add_law_flags(p)
     p.add_argument(
         "--support",
         choices=SUPPORT,

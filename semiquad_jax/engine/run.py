@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import full
-from ..control.controller import GAIN_LAWS, LAWS
+from ..control.controller import GAIN_LAWS, LAWS, resolve_law_name
 from ..hybrid import SimConfig, simulate_reduced
 from ..params import RobotParams
 from .mjcf import ContactSettings
@@ -24,7 +24,10 @@ __all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
 SUPPORT = ("pd", "same")
 
 
-def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params: RobotParams | None = None):
+def prepare(
+    gait, law_name: str, controller=None, impact: str = "rigid", params: RobotParams | None = None,
+    contact_aware: bool | None = None,
+):  # fmt: skip
     """(nominal reduced solution, torque law) for `law_name` ∈ LAWS.
 
     Arguments:
@@ -34,14 +37,17 @@ def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params:
         controller: (data, transverse model, gains) of ``control.controller.load_controller``; needed for
             the gain laws; when given, its θ̇0 and impact mode are used.
         impact: the nominal cycle's impact mode without a controller ("rigid" or "thesis").
+        contact_aware: False for the plain linear feedback where the controller records stance
+            limits (control.controller.make_law).
 
     Raises:
         ValueError: an unknown law, a gain law without a controller or gain, or a gait whose
             nominal cycle fails or does not match the controller.
     """
-    from ..control.closed_loop import feedback_law
+    from ..control.controller import make_law
 
     params = RobotParams() if params is None else params
+    law_name = resolve_law_name(law_name, controller[0] if controller is not None else None)
     if law_name not in LAWS:
         raise ValueError(f"`law` must be one of {', '.join(LAWS)}, got {law_name!r}")
     if controller is not None:
@@ -59,14 +65,12 @@ def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params:
         raise ValueError(f"law {law_name!r} needs a controller (semiquad control GAIT --out CTRL)")
     if not np.allclose(np.asarray(sol.phases.duration), np.asarray(tm.duration), rtol=1e-6, atol=1e-9):
         raise ValueError("the gait does not match the controller (phase durations differ)")
-    if law_name not in gains:
-        raise ValueError(f"the controller has no {law_name!r} gain; it has {', '.join(gains)}")
-    return sol, feedback_law(tm, gains[law_name])
+    return sol, make_law(law_name, tm, gains, data, contact_aware)
 
 
 def mujoco_walk(
     gait,
-    law_name: str = "sdp",
+    law_name: str = "default",
     controller=None,
     impact: str = "rigid",
     errors: dict | None = None,
@@ -76,6 +80,7 @@ def mujoco_walk(
     contact: ContactSettings | None = None,
     params: RobotParams | None = None,
     support: str = "same",
+    contact_aware: bool | None = None,
 ) -> tuple[WalkResult, dict]:
     """Walk `gait` in MuJoCo under law `law_name` (see :func:`prepare`) from the nominal start plus
     `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
@@ -91,7 +96,8 @@ def mujoco_walk(
         raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
     if support not in SUPPORT:
         raise ValueError(f"`support` must be one of {', '.join(SUPPORT)}, got {support!r}")
-    sol, law = prepare(gait, law_name, controller, impact, params)
+    law_name = resolve_law_name(law_name, controller[0] if controller is not None else None)
+    sol, law = prepare(gait, law_name, controller, impact, params, contact_aware)
     gain_law = law_name in GAIN_LAWS
     support_law = full.ConstraintPD() if gain_law and support == "pd" else None
     x0 = full.perturb_state(full.nominal_start(sol), errors or {})
@@ -102,6 +108,7 @@ def mujoco_walk(
         "id": gait.name,
         "law": law_name,
         "support_law": "pd" if support_law is not None else law_name,
+        "contact_aware": bool(getattr(law, "stance_limits", None)),
         "impact": controller[0]["impact"] if controller is not None else impact,
         "errors": errors or {},
         "floor": floor,
