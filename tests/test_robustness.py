@@ -251,3 +251,41 @@ def test_make_law_resolves_default_and_the_contact_limits_of_the_file():
     with pytest.raises(ControllerError, match="has no 'lqr' gain"):
         make_law("lqr", tm, gains, data)
     assert _diagonal(diagonal_weights(0.1, 1600.0, 8.0, 0.01)) == [0.1, 1600.0, 8.0, 0.01]
+
+
+def test_select_weights_keeps_the_widest_basin_and_the_first_of_a_tie(monkeypatch):
+    """The choice logic on made-up basins (the closed loops themselves are measured elsewhere):
+    the θ̇0 half-width's smaller side decides, then the floor's, then the surviving fraction."""
+    from semiquad_jax.control import selection
+
+    basins = {  # q_y of each candidate → (θ̇0 minus, plus, floor minus, plus, surviving)
+        1600.0: (-0.2, 0.1, -0.005, 0.005, 0.5),
+        400.0: (-0.05, 0.3, -0.005, 0.005, 0.9),  # wider on one side only: the smaller side counts
+        100.0: (-0.2, 0.1, -0.005, 0.005, 0.6),  # ties stiff on both axes, more survivors: wins
+    }
+
+    class Reference:
+        def __init__(self, weights):
+            self.gain, self.sweeps = float(weights.q[1, 1]), 1
+
+    def fake_measure(sol, tm, law, axes, cycles, params, config):
+        lo, hi, flo, fhi, frac = basins[law]
+        hw = {"thetadot": {"minus": lo, "plus": hi}, "floor": {"minus": flo, "plus": fhi}}
+        return {"half_widths": hw, "surviving_fraction": frac, "verdict_counts": {}, "points": [0] * 9}
+
+    monkeypatch.setattr(selection, "periodic_riccati", lambda p, tm, a, b, weights: Reference(weights))
+    monkeypatch.setattr(selection, "feedback_law", lambda tm, gain, limits=None: gain)
+    monkeypatch.setattr(selection, "measure", fake_measure)
+    sol = type("Sol", (), {"phases": type("Ph", (), {"theta_end": 0, "thetadot_end": 0})()})()
+    cands = {
+        "stiff": (0.1, 1600.0, 8.0, 0.01),
+        "medium": (1.0, 400.0, 4.0, 0.01),
+        "soft": (0.1, 100.0, 1.0, 0.01),
+    }
+    r = selection.select_weights(None, None, sol, None, candidates=cands)
+    assert r["chosen"] == "soft" and r["weights"] == [0.1, 100.0, 1.0, 0.01]
+    assert set(r["candidates"]) == set(cands) and r["candidates"]["medium"]["surviving_fraction"] == 0.9
+    basins[100.0] = basins[1600.0]  # an exact tie: the earlier candidate
+    assert selection.select_weights(None, None, sol, None, candidates=cands)["chosen"] == "stiff"
+    with pytest.raises(ValueError, match="`candidates` is empty"):
+        selection.select_weights(None, None, sol, None, candidates={})

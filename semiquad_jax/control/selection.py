@@ -30,12 +30,15 @@ __all__ = [
 ]
 
 # (q_I, q_y, q_ẏ, r): from a constraint loop of kp = sqrt(q_y / r) = 100 (the thesis's proportions)
-# to 400 with a damped speed term; "soft" corrects the speed error least per cycle.
+# to 400 with a damped speed term; "soft" corrects the speed error least per cycle.  A tie goes to
+# the earlier candidate: "stiff" first, the weights with which the bundled gait walks in MuJoCo
+# (a small q_I does not answer MuJoCo's compliant landing at the torque limit; docs/mujoco.md),
+# the thesis's last.
 CANDIDATES = {
-    "thesis": (10.0, 100.0, 1.0, 0.01),
     "stiff": (0.1, 1600.0, 8.0, 0.01),
     "medium": (1.0, 400.0, 4.0, 0.01),
     "soft": (0.1, 100.0, 1.0, 0.01),
+    "thesis": (10.0, 100.0, 1.0, 0.01),
 }
 # The selection's grid: θ̇0 errors of ±0.2 rad/s and floor steps of ±5 mm, each with the others
 # (9 closed loops a candidate), over SELECTION_CYCLES cycles — enough to tell the candidates
@@ -118,10 +121,10 @@ def select_weights(
             f"weights {name} {tuple(values)}: {basin}surviving {r['surviving_fraction']:.2f} "
             f"({table[name]['seconds']:.1f} s)"
         )
-    chosen = max(scores, key=lambda n: scores[n])
+    chosen = max(scores, key=lambda n: scores[n])  # the first of equal scores
     reason = (
         f"widest basin of {len(candidates)} candidates on {len(r['points'])} closed loops each (θ̇0 half-width's smaller side {scores[chosen][0]:.3g} rad/s, floor "
-        f"{1000 * scores[chosen][1]:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
+        f"{1000 * scores[chosen][1] + 0.0:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
     )
     return {
         "chosen": chosen,
