@@ -185,6 +185,18 @@ def register(sub) -> None:
         action="store_true",
         help="continue from the checkpoint if it exists (it must come from the same command)",
     )
+    p.add_argument(
+        "--rank",
+        choices=("cost", "robustness"),
+        default="cost",
+        help="order of the confirmed gaits: cost (default), or robustness — the --top cheapest each "
+        "get a controller (OUT/controllers/NAME/) and a robustness measurement (the default "
+        "grid of `semiquad robustness`, in the worker processes) and are ranked by basin: θ̇0 "
+        "half-widths, then the floor's, then cost (constrained search only)",
+    )
+    p.add_argument(
+        "--top", type=int, default=8, help="gaits ranked by robustness with --rank robustness (default 8)"
+    )
     p.set_defaults(func=cmd_design)
 
 
@@ -256,6 +268,7 @@ def cmd_design(args) -> int:
 
 def _cmd_constrained(args, space, margins) -> int:
     from ..cli import CliError
+    from ..ranking import RankingError
     from .checkpoint import CheckpointError
     from .constrained.search import SearchSettings, load_settings
     from .runs import constrained_run
@@ -268,6 +281,11 @@ def _cmd_constrained(args, space, margins) -> int:
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
     starts = min(args.starts, 4) if args.quick else args.starts
+    rank_top = None
+    if args.rank == "robustness":
+        if not 1 <= args.top <= starts:
+            raise CliError(f"--top must be in [1, --starts = {starts}], got {args.top}")
+        rank_top = args.top
     overrides = {} if args.workers is None else dict(workers=args.workers)
     if args.quick:
         overrides.update(polish_iterations=50, ipopt_iterations=50)
@@ -283,10 +301,12 @@ def _cmd_constrained(args, space, margins) -> int:
         summary = constrained_run(
             space, _OBJECTIVES[args.objective], args.objective, margins, starts=starts, seed=args.seed,
             settings=settings, out=out, save=args.save, checkpoint=checkpoint, resume=args.resume,
-            command=_command(args),
+            command=_command(args), rank_top=rank_top,
         )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
+    except RankingError as err:  # --top beyond the confirmed gaits (found only after the search)
+        raise CliError(f"--top: {err} (the search is in the checkpoint: rerun with --resume)") from None
     saved = summary["saved"]
     _print_result(summary, saved[:5] + (["..."] if len(saved) > 5 else []))
     return 0
@@ -301,6 +321,8 @@ def _cmd_penalty(args, space, margins, given) -> int:
     out = _out(args)
     if args.settings is not None:
         raise CliError("--settings works with the constrained search only")
+    if args.rank != "cost":
+        raise CliError("--rank robustness works with the constrained search only")
     starts = min(args.starts, 8) if args.quick else args.starts
     seed_gaits = []
     for path in args.seed_gait:

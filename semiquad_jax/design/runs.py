@@ -38,23 +38,52 @@ def _spread(values) -> dict | None:
     return dict(min=q[0], q25=q[1], median=q[2], q75=q[3], max=q[4])
 
 
+def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None = None, controllers=None):
+    """The ranking stage of ``--rank robustness``: the `top` cheapest confirmed gaits get a
+    controller (written under `controllers`/NAME/ when given) and a robustness block, one gait a
+    worker process, and are reordered by basin (:func:`semiquad_jax.ranking.rank_by_robustness`)."""
+    from .constrained.search import record_name
+    from .progress import progress
+    from .results import gait_of_record
+
+    def rerank(ranking):
+        from ..ranking import rank_by_robustness
+
+        gaits = [gait_of_record(space, r, record_name(space, r)) for r in ranking]
+        return rank_by_robustness(
+            ranking, gaits, space.impact, top=top, cycles=cycles, workers=workers,
+            controller_root=controllers, log=progress(),
+        )  # fmt: skip
+
+    return rerank
+
+
 def constrained_run(
     space, kind, objective_name: str, margins: Margins, *, starts, seed, settings, out: Path, save,
-    checkpoint, resume, command,
+    checkpoint, resume, command, rank_top: int | None = None,
 ) -> dict:  # fmt: skip
     """:func:`.constrained.search.constrained_design` with these values, its ``summary.json``
-    written to `out`; returns the summary.
+    written to `out`; with `rank_top` the confirmed gaits ranked by robustness
+    (:func:`robustness_reranker`, controllers in OUT/controllers/) and the summary's
+    ``robustness`` the distribution of their blocks and ``ranked`` their table; returns the
+    summary.
 
     Raises:
         CheckpointError: `resume` with a checkpoint of another run.
+        ValueError: `rank_top` larger than the number of confirmed gaits.
     """
     from .constrained import search
     from .constrained.margins import MARGIN_KEYS
 
     t0 = time.perf_counter()
+    rerank = None
+    if rank_top is not None:
+        rerank = robustness_reranker(
+            space, int(rank_top), workers=settings.workers, controllers=out / "controllers"
+        )
     res = search.constrained_design(
         space, kind, margins, starts=starts, seed=seed, settings=settings, save_dir=out, save=save,
-        checkpoint=checkpoint, resume=resume, command=command,
+        checkpoint=checkpoint, resume=resume, command=command, rerank=rerank,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     gaits = res["results"]
@@ -79,6 +108,11 @@ def constrained_run(
         devices=res["devices"],
         command=res["command"],
     )
+    if rank_top is not None:
+        from ..ranking import ranked_table, robustness_distribution
+
+        summary["robustness"] = robustness_distribution(gaits)
+        summary["ranked"] = ranked_table(gaits[: int(rank_top)])
     _write_summary(out, summary)
     return summary
 

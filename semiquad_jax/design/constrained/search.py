@@ -44,6 +44,7 @@ __all__ = [
     "solve_all_starts",
     "verify_and_rank",
     "save_best",
+    "record_name",
 ]
 
 
@@ -244,15 +245,27 @@ def verify_and_rank(space, solved, margins, params, nodes, workers=1) -> tuple[l
 
 
 # ---------------------------------------------------------------------------- stage 4
+def record_name(space, record: dict) -> str:
+    """The name of a ranked record's gait (and of its saved file)."""
+    return f"{space.impact}_{space.step_name}_deg{space.degree}_realisable_{record['start']}"
+
+
 def save_best(space, ranking, save_dir, save: int, metadata: dict) -> list[str]:
     """Stage 4: the first `save` records of `ranking` saved in `save_dir`, each with its metrics,
-    achieved margins and start; returns the paths."""
+    achieved margins, start and, where a ranking stage measured it, its ``robustness`` block;
+    returns the paths."""
     return results.save_records(
         space,
         ranking[:save],
         save_dir,
-        lambda r: f"{space.impact}_{space.step_name}_deg{space.degree}_realisable_{r['start']}",
-        lambda r: dict(metadata, metrics=r["metrics"], margins=r["margins"], start=r["start"]),
+        lambda r: record_name(space, r),
+        lambda r: dict(
+            metadata,
+            metrics=r["metrics"],
+            margins=r["margins"],
+            start=r["start"],
+            **({"robustness": r["robustness"]} if "robustness" in r else {}),
+        ),  # fmt: skip
     )
 
 
@@ -269,8 +282,12 @@ def constrained_design(
     checkpoint=None,
     resume: bool = False,
     command: str | None = None,
+    rerank=None,
 ) -> dict:
-    """The constrained search (module docstring), all stages; returns a JSON-able dict with
+    """The constrained search (module docstring), all stages; `rerank`, a function of the ranking
+    (the distinct confirmed records by cost) returning it reordered (e.g. by robustness,
+    :func:`semiquad_jax.ranking.rank_by_robustness`), runs between the verification and the
+    saving.  Returns a JSON-able dict with
     ``counts`` (starts, solver_converged, polished, polish_converged, feasible, realisable — the
     simulator-confirmed gaits with the requested margins, distinct —), ``timings``, ``results``
     (the distinct confirmed gaits by cost, each with metrics and ``margins``), ``failures``
@@ -308,6 +325,10 @@ def constrained_design(
         space, solved, margins, params, settings.polish_nodes, worker_count(settings.workers)
     )
     timings["verify_s"] = time.perf_counter() - t3
+    if rerank is not None:
+        t4 = time.perf_counter()
+        ranking = rerank(ranking)
+        timings["rank_s"] = time.perf_counter() - t4
     solver = f"IPOPT from screened random starts ({settings.draws} draws a start)"
     metadata = dict(
         space=space.describe(),
