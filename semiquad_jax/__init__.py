@@ -8,6 +8,8 @@ The public API (the pipeline from the bottom up):
 * :func:`simulate_reduced`, :class:`SimConfig`, :class:`Status` — the hybrid zero dynamics.
 * :func:`gait_metrics` — timing, periodicity, torques, energy, realisability.
 * :func:`simulate_full`, :class:`ConstraintPD`, :class:`NominalTorque` — the 10-state model.
+* :func:`load_library`, :class:`Library` — a gait library (gaits with their controllers) and the
+  distance of a state to every gait of it (docs/library.md).
 
 The names are loaded on first use (module ``__getattr__``): ``import semiquad_jax`` costs only
 JAX, so that a command that needs one module (``semiquad simulate``) does not import the others
@@ -39,6 +41,8 @@ _PUBLIC = {
     "SimConfig": "hybrid",
     "Status": "hybrid",
     "simulate_reduced": "hybrid",
+    "Library": "library",
+    "load_library": "library",
     "gait_metrics": "metrics",
     "RobotParams": "params",
 }

@@ -1,4 +1,4 @@
-"""Command line: ``semiquad simulate | design | control | closedloop | demo``.
+"""Command line: ``semiquad simulate | design | control | closedloop | demo | library``.
 
 The library modules have no side effects; this thin entry point parses arguments, turns on
 JAX's persistent compilation cache (compiles of 10–40 s are then paid once per machine) and
@@ -226,6 +226,7 @@ def _extra_commands():
         ("semiquad_jax.control.cli", "register"),
         ("semiquad_jax.demo", "register"),
         ("semiquad_jax.engine.cli", "register"),
+        ("semiquad_jax.library.cli", "register"),
     ):
         try:
             mod = __import__(module, fromlist=[name])

@@ -1,0 +1,64 @@
+"""The figure of ``semiquad library show --plot``: the gaits by step length and speed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["library_figure", "basin_width"]
+
+
+def basin_width(record: dict, axis: str = "thetadot") -> float | None:
+    """The smaller side of an entry's basin half-widths along `axis` (min(−minus, plus)), None
+    without a robustness block or that axis."""
+    hw = ((record.get("basin") or {}).get("half_widths") or {}).get(axis)
+    if not hw or hw.get("minus") is None or hw.get("plus") is None:
+        return None
+    return float(min(-hw["minus"], hw["plus"]))
+
+
+def library_figure(records: list[dict], path=None, title=None):
+    """Step length [m] against speed [m/s], one marker per gait: colour the cost of transport, size
+    the θ̇0 basin's smaller half-width (hollow markers: no robustness block), the ids beside them.
+    Returns the matplotlib Figure (saved to `path` if given)."""
+    from ..plots import _plt, save_figure
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.0, 4.8))
+    rows = [r for r in records if r.get("speed") is not None and r.get("step_length") is not None]
+    if not rows:
+        ax.text(0.5, 0.5, "no usable gait", ha="center", va="center", transform=ax.transAxes)
+        return save_figure(fig, path)
+    speed = np.array([r["speed"] for r in rows])
+    step = np.array([r["step_length"] for r in rows])
+    cot = np.array([r.get("cost_of_transport", np.nan) for r in rows], dtype=float)
+    widths = [basin_width(r) for r in rows]
+    known = np.array([w is not None for w in widths])
+    w = np.array([0.0 if v is None else v for v in widths])
+    top = max(float(w.max()), 1e-9)
+    sizes = 40.0 + 400.0 * w / top
+    vmin, vmax = np.nanmin(cot), np.nanmax(cot)
+    if known.any():
+        ax.scatter(
+            speed[known], step[known], s=sizes[known], c=cot[known], cmap="viridis",
+            vmin=vmin, vmax=vmax, edgecolors="k", linewidths=0.6,
+        )  # fmt: skip
+    norm = plt.Normalize(vmin, vmax)
+    if (~known).any():
+        ax.scatter(
+            speed[~known], step[~known], s=60.0, facecolors="none",
+            edgecolors=plt.get_cmap("viridis")(norm(cot[~known])), linewidths=1.5,
+        )  # fmt: skip
+    mappable = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
+    fig.colorbar(mappable, ax=ax, label="cost of transport (positive work)")
+    for r, x, y in zip(rows, speed, step, strict=True):
+        ax.annotate(str(r["id"]), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7)
+    ax.set_xlabel("speed [m/s]")
+    ax.set_ylabel("step length [m]")
+    note = (
+        f"marker size: θ̇0 basin half-width (largest {top:.3g} rad/s)"
+        if known.any()
+        else "no robustness blocks (hollow markers)"
+    )
+    ax.set_title(title or f"{len(rows)} gaits; {note}", fontsize=9)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
