@@ -6,6 +6,8 @@ import numpy as np
 
 __all__ = ["library_figure", "basin_width"]
 
+MIN_SPAN = 0.005  # [m, m/s]: half the shortest axis range drawn
+
 
 def basin_width(record: dict, axis: str = "thetadot") -> float | None:
     """The smaller side of an entry's basin half-widths along `axis` (min(−minus, plus)), None
@@ -54,11 +56,17 @@ def library_figure(records: list[dict], path=None, title=None):
         ax.annotate(str(r["id"]), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7)
     ax.set_xlabel("speed [m/s]")
     ax.set_ylabel("step length [m]")
-    note = (
-        f"marker size: θ̇0 basin half-width (largest {top:.3g} rad/s)"
-        if known.any()
-        else "no robustness blocks (hollow markers)"
-    )
+    ax.margins(x=0.35, y=0.2)  # room for the ids
+    for values, setter in ((speed, ax.set_xlim), (step, ax.set_ylim)):
+        if np.ptp(values) < MIN_SPAN:  # gaits of one step length (or speed): a readable axis
+            mid = 0.5 * (values.min() + values.max())
+            setter(mid - MIN_SPAN, mid + MIN_SPAN)
+    if not known.any():
+        note = "no robustness blocks (hollow markers)"
+    elif w.max() > 0:
+        note = f"marker size: θ̇0 basin half-width (largest {top:.3g} rad/s)"
+    else:
+        note = "every measured θ̇0 basin half-width is 0"
     ax.set_title(title or f"{len(rows)} gaits; {note}", fontsize=9)
     ax.grid(alpha=0.3)
     return save_figure(fig, path)
