@@ -310,8 +310,9 @@ class Library:
 
 
 def _index_path(root) -> Path:
+    """LIB/library.json for a directory LIB; a path ending in .json is the index itself."""
     root = Path(root)
-    return root / INDEX if root.is_dir() or not root.suffix else root
+    return root if root.suffix == ".json" and not root.is_dir() else root / INDEX
 
 
 def _read_index(path: Path) -> dict:
