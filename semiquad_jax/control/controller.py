@@ -75,6 +75,42 @@ class ControllerError(ValueError):
     """A stage of the controller failed (the message names the gait and the stage)."""
 
 
+class _StageClock:
+    """Wall and process-CPU seconds of consecutive stages: :meth:`lap` ends the stage running
+    since the previous lap (or the clock's start).  The CPU seconds count every thread of the
+    process (the SDP solver's and XLA's), so on a busy machine they say what a stage costs where
+    the wall seconds say how long it waited too."""
+
+    def __init__(self):
+        self.wall, self.cpu = {}, {}
+        self._start = self._last = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> float:
+        """End stage `name` (seconds added up if it runs more than once); returns its wall seconds."""
+        now = (time.perf_counter(), time.process_time())
+        wall, cpu = now[0] - self._last[0], now[1] - self._last[1]
+        self.wall[name] = self.wall.get(name, 0.0) + wall
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu
+        self._last = now
+        return wall
+
+    def timings(self) -> dict:
+        """{"wall_seconds": {stage: s, …, "total": s}, "cpu_seconds": {…}} (the controller file's
+        `timings`)."""
+        total = (time.perf_counter() - self._start[0], time.process_time() - self._start[1])
+        return {
+            "wall_seconds": {**self.wall, "total": total[0]},
+            "cpu_seconds": {**self.cpu, "total": total[1]},
+        }
+
+    def text(self) -> str:
+        """One line: each stage's wall (CPU) seconds and the total."""
+        t = self.timings()
+        return "stage timings, wall (CPU) s: " + ", ".join(
+            f"{name} {t['wall_seconds'][name]:.1f} ({t['cpu_seconds'][name]:.1f})" for name in t["wall_seconds"]
+        )
+
+
 def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
     """θ̇0 moved to the fixed point of the reduced return map θ̇0 ↦ θ̇(end of cycle) by secant
     iteration; returns (gait, |residual|).
@@ -267,9 +303,11 @@ def build_controller(
     config = SimConfig.for_impact(impact, grid=0)
     theta_dot_input = float(gait.thetadot0)
     seconds = {}
+    clock = _StageClock()
     t0 = time.perf_counter()
     gait, res_abs, sol = nominal_orbit(gait, params, config, log)
     seconds["polish"] = time.perf_counter() - t0
+    clock.lap("polish")
     t0 = time.perf_counter()
     try:
         tm = tr.linearise_orbit(sol, params, config, samples=samples)
@@ -277,6 +315,7 @@ def build_controller(
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     mono = tr.monodromy(tm.jumps, tm.transitions)
     seconds["linearise"] = time.perf_counter() - t0
+    clock.lap("linearise")
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")
     ph = sol.phases
     t0 = time.perf_counter()
@@ -285,6 +324,7 @@ def build_controller(
     except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     seconds["reference"] = time.perf_counter() - t0
+    clock.lap("reference")
     log(
         f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {seconds['reference']:.1f} s"
     )
@@ -301,6 +341,7 @@ def build_controller(
         dense_factor,
         log,
     )
+    clock.lap("sdp")
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
     check = sdp.dense_check(
@@ -308,10 +349,12 @@ def build_controller(
         linearisation=dense_ab,
     )  # fmt: skip
     seconds["dense_check"] = time.perf_counter() - t0
+    clock.lap("dense_check")
     log(f"dense check ({check.times.shape[1]} points/phase) in {seconds['dense_check']:.1f} s")
     polished, (constant, constant_info), lqr, more = other_gains(
         params, tm, sol, res, w, polish_sweeps, gait.name
     )
+    clock.lap("other_gains")
     gains = {
         "sdp": np.asarray(res.gain),
         "sdp_polished": np.asarray(polished.gain),
@@ -328,6 +371,7 @@ def build_controller(
         closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
     except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
+    clock.lap("closed_loop")
     summary = _summary(
         gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
         params=params, tm=tm, mono=mono, gains=gains, closed=closed, reference=reference, polished=polished,
@@ -335,9 +379,13 @@ def build_controller(
         failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
         seconds=seconds,
     )  # fmt: skip
+    data = _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary)
+    clock.lap("summary")
+    data["timings"] = clock.timings()
+    log(clock.text())
     return (
         summary,
-        _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary),
+        data,
         tm,
         sol,
         gains,

@@ -278,7 +278,12 @@ def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
 TRANSITION_MAX_STEPS = 8192
 
 
-def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True):
+def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True, jump_ts=None):
+    """Dopri8 over [0, duration], saved at `ts`; with `jump_ts` the steps end exactly at those
+    times (where the field is only continuous), instead of being rejected around them."""
+    controller = diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16)
+    if jump_ts is not None:
+        controller = diffrax.ClipStepSizeController(controller, jump_ts=jump_ts)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
@@ -287,7 +292,7 @@ def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True):
         dt0=None,
         y0=y0,
         saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
+        stepsize_controller=controller,
         max_steps=TRANSITION_MAX_STEPS,
         throw=throw,
     )
@@ -313,7 +318,12 @@ def phase_transition(
     """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
     nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
     sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`; with `throw` False, an integration that stops
-    at its step limit leaves the times it did not reach non-finite instead of raising."""
+    at its step limit leaves the times it did not reach non-finite instead of raising.
+
+    The interpolated gain has a kink at every sample, so with a gain the steps are clipped to end
+    at `ts`: Dopri8 at rtol 1e-12 otherwise rejects more than half its steps around the kinks
+    (about 1300 steps a phase on the bundled realisable gait, 60 to 220 with the clipping, the same
+    transition matrix to 1e-11)."""
 
     def field(t, y, args):
         theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
@@ -324,7 +334,7 @@ def phase_transition(
         return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
-    ys = _phase_solve(field, y0, duration, ts, rtol, throw).ys
+    ys = _phase_solve(field, y0, duration, ts, rtol, throw, jump_ts=None if gain is None else ts).ys
     return ys[:, 0], ys[:, 1], ys[:, 2:].reshape(-1, 9, 9)
 
 
