@@ -21,6 +21,7 @@ Errors are :class:`ControllerError` (a ValueError) naming the gait and the stage
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -107,8 +108,36 @@ class _StageClock:
         """One line: each stage's wall (CPU) seconds and the total."""
         t = self.timings()
         return "stage timings, wall (CPU) s: " + ", ".join(
-            f"{name} {t['wall_seconds'][name]:.1f} ({t['cpu_seconds'][name]:.1f})" for name in t["wall_seconds"]
+            f"{name} {t['wall_seconds'][name]:.1f} ({t['cpu_seconds'][name]:.1f})"
+            for name in t["wall_seconds"]
         )
+
+
+def _fields(module) -> dict:
+    return {f.name: getattr(module, f.name) for f in dataclasses.fields(module)}
+
+
+def _cycle_kernel(gait, params, config):
+    from ..hybrid import simulate_reduced
+
+    sol = simulate_reduced(gait, params, config)
+    return {**_fields(sol), "phases": _fields(sol.phases)}
+
+
+@functools.cache
+def _stored_cycle():
+    from .stored import stored_jit
+
+    return stored_jit("control_reduced_cycle")(_cycle_kernel)
+
+
+def reduced_cycle(gait, params, config):
+    """`hybrid.simulate_reduced` as a stored executable (aot.stored_jit: a warm run loads it
+    instead of tracing the simulator); the same HybridSolution."""
+    from ..hybrid import HybridSolution, PhaseLog
+
+    out = _stored_cycle()(dataclasses.replace(gait, name=""), params, config)
+    return HybridSolution(**{**out, "phases": PhaseLog(**out["phases"])})
 
 
 def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
@@ -120,10 +149,8 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
             where it completes."""
     import jax.numpy as jnp
 
-    from ..hybrid import simulate_reduced
-
     def residual(v):
-        sol = simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
+        sol = reduced_cycle(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
         if int(sol.status) != 0:
             return np.nan
         return float(sol.thetadot_final) - v
@@ -148,13 +175,11 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
 
 def nominal_orbit(gait, params, config, log=None):
     """Stage 1: (gait with θ̇0 polished, |periodicity residual|, its reduced solution)."""
-    from ..hybrid import simulate_reduced
-
     log = log or (lambda msg: None)
     theta_dot_input = float(gait.thetadot0)
     gait, res_abs = polish_periodic(gait, params, config)
     log(f"θ̇0 polished {theta_dot_input:.8f} → {float(gait.thetadot0):.10f} rad/s (|residual| {res_abs:.2e})")
-    sol = simulate_reduced(gait, params, config)
+    sol = reduced_cycle(gait, params, config)
     if int(sol.status) != 0:
         raise ControllerError(
             f"gait {gait.name!r}: the polished reduced cycle fails (status {int(sol.status)})"

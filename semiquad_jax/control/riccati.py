@@ -24,7 +24,6 @@ import warnings
 from typing import NamedTuple
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +31,16 @@ import scipy.linalg
 import scipy.signal
 
 from .. import reduced
-from .transverse import N_PERP, TransverseModel, linearisation, phase_transition
+from .stored import stored_jit
+from .transverse import (
+    N_PERP,
+    TransverseModel,
+    _check_reached_end,
+    linearisation,
+    phase_transition,
+    states_at_steps,
+)
+from .transverse import _max_steps as transverse_max_steps
 
 __all__ = [
     "Weights",
@@ -153,7 +161,11 @@ def _symmetrise(h):
     return 0.5 * (h + jnp.swapaxes(h, -1, -2))
 
 
-@eqx.filter_jit
+def _max_steps():
+    return _MAX_STEPS  # read when a kernel is traced: part of its stored key
+
+
+@stored_jit("control_backward_phase", static_key=_max_steps)
 def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative):
     r_inv = jnp.linalg.inv(r)
 
@@ -166,6 +178,11 @@ def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end,
         return jnp.concatenate([jnp.stack([-thetadot, -acc]), dh.ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), _symmetrise(h_end).ravel()])
+    s_saved = (duration - ts)[::-1]  # increasing in s
+    pid = diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16)
+    # Saved times checked by diffrax at run time would put host callbacks into the function (see
+    # transverse._phase_solve): H is read off steps made to end at the sample times, Ḣ (and H with
+    # it) off the dense interpolant, which diffrax evaluates anywhere without checks.
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
@@ -173,17 +190,21 @@ def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end,
         t1=duration,
         dt0=None,
         y0=y0,
-        saveat=diffrax.SaveAt(ts=(duration - ts)[::-1], dense=derivative),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
+        saveat=diffrax.SaveAt(t1=True, dense=True) if derivative else diffrax.SaveAt(t0=True, steps=True),
+        stepsize_controller=pid if derivative else diffrax.ClipStepSizeController(pid, step_ts=s_saved),
         max_steps=_MAX_STEPS,
         throw=False,
     )
-    h = sol.ys[::-1, 2:].reshape(-1, 9, 9)
     ok = sol.result == diffrax.RESULTS.successful
+    if derivative:  # NaN beyond the last step
+        ys = jax.vmap(sol.evaluate)(s_saved)
+    else:
+        ys = states_at_steps(sol.ts, sol.ys, s_saved, duration)
+    h = ys[::-1, 2:].reshape(-1, 9, 9)
     # The step at which the solve stopped, as a fraction of the phase (t = T − s), for the message.
-    reached = 1.0 - jnp.max(jnp.where(jnp.isfinite(sol.ys[:, 0]), (duration - ts)[::-1], 0.0)) / duration
+    reached = 1.0 - jnp.max(jnp.where(jnp.isfinite(ys[:, 0]), s_saved, 0.0)) / duration
     if not derivative:
-        return h, None, ok, reached
+        return h, ok, reached
     # s = T − t, so dH/dt = −dH/ds.
     hdot = -jax.vmap(sol.derivative)(duration - ts)[:, 2:].reshape(-1, 9, 9)
     return h, _symmetrise(hdot), ok, reached
@@ -217,9 +238,8 @@ def backward_phase(
         ValueError: naming `phase` (1-based, when given) if the integration stops (step limit,
             non-finite H), with how far back from the phase end it got.
     """
-    h, hdot, ok, reached = _backward_phase(
-        params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative
-    )
+    out = _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative)
+    (h, hdot, ok, reached) = out if derivative else (out[0], None, *out[1:])
     if not bool(ok) or not bool(jnp.all(jnp.isfinite(h))):
         where = "" if phase is None else f"phase {phase}: "
         raise ValueError(
@@ -292,9 +312,11 @@ def periodic_riccati(
     )
 
 
-@eqx.filter_jit
+@stored_jit("control_phase_samples", static_key=transverse_max_steps)
 def _phase_samples(params, curve, theta_start, thetadot_start, duration, ts):
-    theta, thetadot, _ = phase_transition(params, curve, theta_start, thetadot_start, duration, ts)
+    theta, thetadot, _ = phase_transition(
+        params, curve, theta_start, thetadot_start, duration, ts, throw=False
+    )
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
     return theta, thetadot, a, b
 
@@ -312,7 +334,8 @@ def sample_linearisation(params, tm: TransverseModel, times):
         forwards from the phase start (as in transverse.linearise_orbit).
 
     Raises:
-        ValueError: if `times` is not (4, N) with N ≥ 2, increasing and within the phases.
+        ValueError: if `times` is not (4, N) with N ≥ 2, increasing and within the phases, or a
+            phase's integration stops at its step limit (names the phase).
     """
     times = np.asarray(times, dtype=float)
     durations = np.asarray(tm.duration)
@@ -336,6 +359,13 @@ def sample_linearisation(params, tm: TransverseModel, times):
         )
         for k in range(4)
     ]
+    for k, o in enumerate(out):
+        _check_reached_end(
+            k,
+            o,
+            "the nominal motion at the sample times",
+            "its linear dynamics too stiff to integrate along this cycle",
+        )
     return np.stack([np.asarray(o[2]) for o in out]), np.stack([np.asarray(o[3]) for o in out])
 
 

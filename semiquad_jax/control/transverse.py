@@ -37,6 +37,7 @@ from ..gait import LIFT_PHASES, PHASE_DIRECTION, PhaseCurve
 from ..hybrid import HybridSolution, SimConfig
 from ..impact import impact_map, relabel
 from ..params import RobotParams
+from .stored import stored_jit
 
 __all__ = [
     "TransverseModel",
@@ -52,6 +53,7 @@ __all__ = [
     "feedback_linearising_torque",
     "jump_matrix",
     "phase_transition",
+    "states_at_steps",
     "transverse_jacobian",
     "lift_matrix",
     "interpolate_gain",
@@ -278,24 +280,50 @@ def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
 TRANSITION_MAX_STEPS = 8192
 
 
-def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True, jump_ts=None):
-    """Dopri8 over [0, duration], saved at `ts`; with `jump_ts` the steps end exactly at those
-    times (where the field is only continuous), instead of being rejected around them."""
+def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True, saved: str = "dense"):
+    """Dopri8 over [0, duration]; returns the states at the times `ts` (increasing, from 0 to
+    `duration`), taken as `saved` says:
+
+    * "dense": the solver's dense interpolant at `ts` (the values SaveAt(ts=...) would save; the
+      steps do not depend on `ts`);
+    * "steps": the steps clipped to end at `ts` (ClipStepSizeController's step times), the states
+      read off the steps (no interpolant stored: cheaper than "dense" for a few saved times);
+    * "kinks": the field only continuous at `ts`: the steps clipped to end just before each (its
+      jump times, where diffrax restarts the step instead of rejecting steps across the kink).
+
+    Saved times (SaveAt(ts=...)) are not used: diffrax checks them at run time by host callbacks,
+    which keep a compiled function out of JAX's persistent compilation cache and out of an export.
+    Times not reached (the step limit, with `throw` False) come back non-finite."""
     controller = diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16)
-    if jump_ts is not None:
-        controller = diffrax.ClipStepSizeController(controller, jump_ts=jump_ts)
-    return diffrax.diffeqsolve(
+    saveat = diffrax.SaveAt(t1=True, dense=True)
+    if saved != "dense":
+        clip = dict(jump_ts=ts) if saved == "kinks" else dict(step_ts=ts)
+        controller = diffrax.ClipStepSizeController(controller, **clip)
+        saveat = diffrax.SaveAt(t0=True, steps=True)
+    sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
         t0=0.0,
         t1=duration,
         dt0=None,
         y0=y0,
-        saveat=diffrax.SaveAt(ts=ts),
+        saveat=saveat,
         stepsize_controller=controller,
         max_steps=TRANSITION_MAX_STEPS,
         throw=throw,
     )
+    if saved == "dense":
+        return jax.vmap(sol.evaluate)(ts)  # NaN beyond the last step
+    return states_at_steps(sol.ts, sol.ys, ts, duration)
+
+
+def states_at_steps(saved_ts, saved_ys, ts, scale):
+    """The rows of `saved_ys` (a solve's SaveAt(t0=True, steps=True) output: unused rows after
+    its last step have time +inf) at the step times equal to `ts`, or at most 4 ulp of `scale`
+    before them (a step clipped to end just before a jump time); NaN where no step ended there."""
+    idx = jnp.clip(jnp.searchsorted(saved_ts, ts, side="right") - 1, 0, saved_ts.shape[0] - 1)
+    hit = (ts - saved_ts[idx] <= 4 * jnp.finfo(saved_ts.dtype).eps * scale) & jnp.isfinite(saved_ts[idx])
+    return jnp.where(hit.reshape((-1,) + (1,) * (saved_ys.ndim - 1)), saved_ys[idx], jnp.nan)
 
 
 def interpolate_gain(t, t_grid, gain):
@@ -314,16 +342,18 @@ def phase_transition(
     gain=None,
     rtol: float = 1e-12,
     throw: bool = True,
+    saved: str = "dense",
 ):
     """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
     nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
-    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`; with `throw` False, an integration that stops
-    at its step limit leaves the times it did not reach non-finite instead of raising.
+    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`, taken as `saved` ("dense" or "steps", see
+    :func:`_phase_solve`) says; with `throw` False, an integration that stops at its step limit
+    leaves the times it did not reach non-finite instead of raising.
 
     The interpolated gain has a kink at every sample, so with a gain the steps are clipped to end
-    at `ts`: Dopri8 at rtol 1e-12 otherwise rejects more than half its steps around the kinks
-    (about 1300 steps a phase on the bundled realisable gait, 60 to 220 with the clipping, the same
-    transition matrix to 1e-11)."""
+    just before each (`saved` "kinks"): Dopri8 at rtol 1e-12 otherwise rejects more than half its
+    steps around the kinks (about 1300 steps a phase on the bundled realisable gait, 60 to 220
+    with the clipping, the same transition matrix to 1e-11)."""
 
     def field(t, y, args):
         theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
@@ -334,27 +364,33 @@ def phase_transition(
         return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
-    ys = _phase_solve(field, y0, duration, ts, rtol, throw, jump_ts=None if gain is None else ts).ys
+    ys = _phase_solve(field, y0, duration, ts, rtol, throw, "kinks" if gain is not None else saved)
     return ys[:, 0], ys[:, 1], ys[:, 2:].reshape(-1, 9, 9)
 
 
-@eqx.filter_jit
+def _max_steps():
+    return TRANSITION_MAX_STEPS  # read when a kernel is traced: part of its stored key
+
+
+# The kernels below are stored executables (aot.stored_jit): a warm `semiquad control` loads them
+# compiled instead of tracing diffrax (seconds each) and compiling.
+@stored_jit("control_phase_linearisation", static_key=_max_steps)
 def _phase_linearisation(params, curve, theta_start, thetadot_start, duration, samples: int):
     ts = jnp.linspace(0.0, duration, samples)
     theta, thetadot, phi = phase_transition(
-        params, curve, theta_start, thetadot_start, duration, ts, throw=False
+        params, curve, theta_start, thetadot_start, duration, ts, throw=False, saved="steps"
     )
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
     slope = jax.vmap(lambda th, thd: _speed_slope(params, curve, th, thd**2))(theta, thetadot)
     return ts, theta, thetadot, slope, a, b, phi[-1]
 
 
-@eqx.filter_jit
+@stored_jit("control_jumps")
 def _all_jumps(params, config, sol):
     return jnp.stack([jump_matrix(params, config, sol, k) for k in range(4)])
 
 
-@eqx.filter_jit
+@stored_jit("control_closed_loop_phase", static_key=_max_steps)
 def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
     _, _, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)
     return phi[-1]
