@@ -20,6 +20,11 @@ of the differential equation for any (H, Ḣ).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
+import glob
+import os
 import warnings
 from typing import NamedTuple
 
@@ -99,7 +104,7 @@ def place_constant_gain(tm: TransverseModel, poles=None) -> tuple[np.ndarray, di
     """
     poles = np.linspace(-6.0, -10.0, N_PERP) if poles is None else np.asarray(poles)
     a0, b0 = np.asarray(tm.a[0, 0]), np.asarray(tm.b[0, 0])
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _one_blas_thread():
         warnings.simplefilter("always")
         placed = scipy.signal.place_poles(a0, b0, poles)
     gain = -placed.gain_matrix
@@ -123,6 +128,36 @@ def constant_gain(tm: TransverseModel, poles=None) -> np.ndarray:
     return place_constant_gain(tm, poles)[0]
 
 
+@functools.cache
+def _openblas_threads_setter():
+    """`openblas_set_num_threads_local` of scipy's bundled OpenBLAS (the LAPACK of scipy.linalg),
+    or None where scipy has none."""
+    pattern = os.path.join(os.path.dirname(scipy.__file__), os.pardir, "scipy.libs", "libscipy_openblas*")
+    for path in sorted(glob.glob(pattern)):
+        try:
+            setter = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        setter.restype, setter.argtypes = ctypes.c_int, [ctypes.c_int]
+        return setter
+    return None
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """scipy.linalg's OpenBLAS on one thread (for the calling thread) within the block: threaded, a
+    triangular solve of the algebraic Riccati equation's 9×9 blocks took 5 to 15 ms instead of
+    0.02 ms on a busy two-core machine (the pool woken every call).  Results unchanged; a no-op
+    without scipy's bundled OpenBLAS."""
+    setter = _openblas_threads_setter()
+    previous = None if setter is None else setter(1)
+    try:
+        yield
+    finally:
+        if setter is not None:
+            setter(previous)
+
+
 def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarray:
     """K(t) = −R⁻¹BᵀP(t) with P(t) the stabilising solution of the algebraic Riccati equation of
     (A(t), B(t)) frozen at each sample.  Where it has none (at θ̇* = 0 the I-row of A and B vanishes,
@@ -132,7 +167,8 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
     for k in range(4):
         for j in range(tm.samples):
             try:
-                p = scipy.linalg.solve_continuous_are(a[k, j], b[k, j], weights.q, weights.r)
+                with _one_blas_thread():
+                    p = scipy.linalg.solve_continuous_are(a[k, j], b[k, j], weights.q, weights.r)
             except (np.linalg.LinAlgError, ValueError):
                 continue
             if (
