@@ -41,6 +41,7 @@ from .transverse import (
     N_PERP,
     TransverseModel,
     _check_reached_end,
+    host,
     linearisation,
     phase_transition,
     states_at_steps,
@@ -103,7 +104,7 @@ def place_constant_gain(tm: TransverseModel, poles=None) -> tuple[np.ndarray, di
     radius over the cycle is what says whether it stabilises anything.
     """
     poles = np.linspace(-6.0, -10.0, N_PERP) if poles is None else np.asarray(poles)
-    a0, b0 = np.asarray(tm.a[0, 0]), np.asarray(tm.b[0, 0])
+    a0, b0 = np.asarray(tm.a)[0, 0], np.asarray(tm.b)[0, 0]
     with warnings.catch_warnings(record=True) as caught, _one_blas_thread():
         warnings.simplefilter("always")
         placed = scipy.signal.place_poles(a0, b0, poles)
@@ -275,12 +276,12 @@ def backward_phase(
             non-finite H), with how far back from the phase end it got.
     """
     out = _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative)
-    (h, hdot, ok, reached) = out if derivative else (out[0], None, *out[1:])
-    if not bool(ok) or not bool(jnp.all(jnp.isfinite(h))):
+    h, hdot, ok, reached = host(out) if derivative else (np.asarray(out[0]), None, *host(out[1:]))
+    if not bool(ok) or not np.all(np.isfinite(h)):
         where = "" if phase is None else f"phase {phase}: "
         raise ValueError(
             f"{where}backward Riccati integration stopped (step limit {_MAX_STEPS} or non-finite H) "
-            f"with |H(T)| = {float(jnp.linalg.norm(h_end)):.3g}; H is saved down to "
+            f"with |H(T)| = {float(np.linalg.norm(np.asarray(h_end))):.3g}; H is saved down to "
             f"t = {float(reached) * float(duration):.4g} s of T = {float(duration):.4g} s"
         )
     return (h, hdot) if derivative else h
@@ -306,15 +307,16 @@ def periodic_riccati(
         weights: Q, R, Q_J.
         h_start: initial guess of H₁(0) (default Q), e.g. an SDP solution to polish.
     """
-    q, r, qj = (jnp.asarray(w) for w in weights)
-    h_next = jnp.asarray(weights.q if h_start is None else h_start)
-    jumps = np.asarray(tm.jumps)
+    q, r, qj = (np.asarray(w, dtype=float) for w in weights)
+    h_next = np.asarray(weights.q if h_start is None else h_start, dtype=float)
+    tm, theta_end, thetadot_end = host(tm), np.asarray(theta_end), np.asarray(thetadot_end)
+    jumps = tm.jumps
     residual = np.inf
     hs = [None] * 4
     for sweep in range(1, max_sweeps + 1):  # noqa: B007 (the count is returned)
         h0_old = h_next
         for k in (3, 2, 1, 0):
-            h_end = jumps[k].T @ np.asarray(h_next) @ jumps[k] + np.asarray(qj)
+            h_end = jumps[k].T @ h_next @ jumps[k] + qj
             try:
                 hs[k] = backward_phase(
                     params,
@@ -323,7 +325,7 @@ def periodic_riccati(
                     thetadot_end[k],
                     tm.duration[k],
                     tm.t[k],
-                    jnp.asarray(h_end),
+                    h_end,
                     q,
                     r,
                     rtol,
@@ -334,7 +336,7 @@ def periodic_riccati(
                     f"periodic Riccati sweep {sweep}, {err}; the orbit may not be stabilisable"
                 ) from None
             h_next = hs[k][0]
-        residual = float(jnp.linalg.norm(h_next - h0_old) / jnp.linalg.norm(h_next))
+        residual = float(np.linalg.norm(h_next - h0_old) / np.linalg.norm(h_next))
         if not np.isfinite(residual):
             raise ValueError(
                 f"periodic Riccati sweep {sweep} diverged (non-finite H at the start of phase 1); "
@@ -342,10 +344,8 @@ def periodic_riccati(
             )
         if residual < tol:
             break
-    h = np.stack([np.asarray(v) for v in hs])
-    return RiccatiSolution(
-        h=h, gain=riccati_gain(np.asarray(tm.b), h, weights.r), sweeps=sweep, residual=residual
-    )
+    h = np.stack(hs)
+    return RiccatiSolution(h=h, gain=riccati_gain(tm.b, h, weights.r), sweeps=sweep, residual=residual)
 
 
 @stored_jit("control_phase_samples", static_key=transverse_max_steps)
@@ -384,6 +384,7 @@ def sample_linearisation(params, tm: TransverseModel, times):
         or np.any(times[:, -1] > durations + tol)
     ):
         raise ValueError("`times` must increase within each phase and lie in [0, T_k]")
+    tm = host(tm)
     out = [
         _phase_samples(
             params,
@@ -391,7 +392,7 @@ def sample_linearisation(params, tm: TransverseModel, times):
             tm.theta_start[k],
             tm.thetadot_start[k],
             tm.duration[k],
-            jnp.asarray(np.clip(times[k], 0.0, durations[k])),
+            np.clip(times[k], 0.0, durations[k]),
         )
         for k in range(4)
     ]
@@ -440,7 +441,8 @@ def reference_on_grid(
         (h, hdot), each (4, N, 9, 9); Ḣ is the derivative of the solver's interpolant.
     """
     q, r, qj = (np.asarray(w, dtype=float) for w in weights)
-    jumps = np.asarray(tm.jumps)
+    tm, theta_end, thetadot_end = host(tm), np.asarray(theta_end), np.asarray(thetadot_end)
+    jumps = tm.jumps
     h0 = np.asarray(solution.h)[:, 0]
     hs, hdots = [], []
     for k in range(4):
@@ -451,10 +453,10 @@ def reference_on_grid(
             theta_end[k],
             thetadot_end[k],
             tm.duration[k],
-            jnp.asarray(times[k], dtype=float),
-            jnp.asarray(h_end),
-            jnp.asarray(q),
-            jnp.asarray(r),
+            np.asarray(times[k], dtype=float),
+            h_end,
+            q,
+            r,
             rtol,
             derivative=True,
             phase=k + 1,

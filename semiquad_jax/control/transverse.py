@@ -54,6 +54,7 @@ __all__ = [
     "jump_matrix",
     "phase_transition",
     "states_at_steps",
+    "host",
     "transverse_jacobian",
     "lift_matrix",
     "interpolate_gain",
@@ -396,10 +397,17 @@ def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts,
     return phi[-1]
 
 
+def host(tree):
+    """`tree` (e.g. a TransverseModel, a PhaseLog) with NumPy arrays for leaves: indexed and
+    checked on the host, where each eager JAX operation would compile a program of its own (a
+    warm `semiquad control` compiled some 40 of them, about 3 s on a busy machine)."""
+    return jax.tree_util.tree_map(np.asarray, tree)
+
+
 def _check_reached_end(k: int, arrays, what: str, why: str) -> None:
     """Raise a ValueError naming phase k+1 where a transition integration run with ``throw=False``
     stopped at its step limit (`arrays`, computed from it, are then not all finite)."""
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in arrays):
+    if not all(np.all(np.isfinite(np.asarray(a))) for a in arrays):
         raise ValueError(
             f"phase {k + 1}: {what} did not reach the phase's end within {TRANSITION_MAX_STEPS} "
             f"solver steps ({why})"
@@ -412,7 +420,7 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
     Raises:
         ValueError: a phase's integration stopped at its step limit (names the phase).
     """
-    gains = jnp.asarray(gains)
+    gains, tm = np.asarray(gains), host(tm)
     phis = []
     for k in range(4):
         phi = _closed_loop_phase(
@@ -424,8 +432,8 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
             "the closed-loop transition matrix",
             "the gain makes the linear closed loop too stiff to integrate",
         )
-        phis.append(phi)
-    return jnp.stack(phis)
+        phis.append(np.asarray(phi))
+    return jnp.asarray(np.stack(phis))
 
 
 def linearise_orbit(
@@ -451,7 +459,7 @@ def linearise_orbit(
         raise ValueError(f"`sol` must be a completed nominal cycle (status 0), got status {int(sol.status)}")
     if samples < 4:
         raise ValueError(f"`samples` must be >= 4, got {samples}")
-    ph = sol.phases
+    ph = host(sol.phases)
     per_phase = [
         _phase_linearisation(
             params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], samples
@@ -465,7 +473,8 @@ def linearise_orbit(
             "the open-loop transverse linearisation",
             "its linear dynamics too stiff to integrate along this cycle",
         )
-    stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
+    stack = [jnp.asarray(np.stack(v)) for v in zip(*per_phase, strict=True)]
+    ph = sol.phases
     return TransverseModel(
         t=stack[0],
         theta=stack[1],
@@ -486,7 +495,7 @@ def linearise_orbit(
 
 def closed_loop_monodromy(params, tm: TransverseModel, gains):
     """Monodromy of the linear hybrid closed loop with gain samples `gains` (4, N, 4, 9)."""
-    return monodromy(tm.jumps, closed_loop_transitions(params, tm, jnp.asarray(gains)))
+    return monodromy(tm.jumps, closed_loop_transitions(params, tm, gains))
 
 
 def spectral_radius(matrix) -> float:
@@ -495,9 +504,10 @@ def spectral_radius(matrix) -> float:
 
 def monodromy(jumps, transitions):
     """J4Φ4 J3Φ3 J2Φ2 J1Φ1 from per-phase jump and transition matrices (4, 9, 9)."""
+    jumps, transitions = np.asarray(jumps), np.asarray(transitions)
     out = np.eye(N_PERP)
     for k in range(4):
-        out = np.asarray(jumps[k]) @ np.asarray(transitions[k]) @ out
+        out = jumps[k] @ transitions[k] @ out
     return out
 
 
