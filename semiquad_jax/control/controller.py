@@ -21,6 +21,7 @@ Errors are :class:`ControllerError` (a ValueError) naming the gait and the stage
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -89,6 +90,70 @@ class ControllerError(ValueError):
     """A stage of the controller failed (the message names the gait and the stage)."""
 
 
+class _StageClock:
+    """Wall and process-CPU seconds of consecutive stages: :meth:`lap` ends the stage running
+    since the previous lap (or the clock's start).  The CPU seconds count every thread of the
+    process (the SDP solver's and XLA's), so on a busy machine they say what a stage costs where
+    the wall seconds say how long it waited too."""
+
+    def __init__(self):
+        self.wall, self.cpu = {}, {}
+        self._start = self._last = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> float:
+        """End stage `name` (seconds added up if it runs more than once); returns its wall seconds."""
+        now = (time.perf_counter(), time.process_time())
+        wall, cpu = now[0] - self._last[0], now[1] - self._last[1]
+        self.wall[name] = self.wall.get(name, 0.0) + wall
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu
+        self._last = now
+        return wall
+
+    def timings(self) -> dict:
+        """{"wall_seconds": {stage: s, …, "total": s}, "cpu_seconds": {…}} (the controller file's
+        `timings`)."""
+        total = (time.perf_counter() - self._start[0], time.process_time() - self._start[1])
+        return {
+            "wall_seconds": {**self.wall, "total": total[0]},
+            "cpu_seconds": {**self.cpu, "total": total[1]},
+        }
+
+    def text(self) -> str:
+        """One line: each stage's wall (CPU) seconds and the total."""
+        t = self.timings()
+        return "stage timings, wall (CPU) s: " + ", ".join(
+            f"{name} {t['wall_seconds'][name]:.1f} ({t['cpu_seconds'][name]:.1f})"
+            for name in t["wall_seconds"]
+        )
+
+
+def _fields(module) -> dict:
+    return {f.name: getattr(module, f.name) for f in dataclasses.fields(module)}
+
+
+def _cycle_kernel(gait, params, config):
+    from ..hybrid import simulate_reduced
+
+    sol = simulate_reduced(gait, params, config)
+    return {**_fields(sol), "phases": _fields(sol.phases)}
+
+
+@functools.cache
+def _stored_cycle():
+    from .stored import stored_jit
+
+    return stored_jit("control_reduced_cycle")(_cycle_kernel)
+
+
+def reduced_cycle(gait, params, config):
+    """`hybrid.simulate_reduced` as a stored executable (aot.stored_jit: a warm run loads it
+    instead of tracing the simulator); the same HybridSolution."""
+    from ..hybrid import HybridSolution, PhaseLog
+
+    out = _stored_cycle()(dataclasses.replace(gait, name=""), params, config)
+    return HybridSolution(**{**out, "phases": PhaseLog(**out["phases"])})
+
+
 def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
     """θ̇0 moved to the fixed point of the reduced return map θ̇0 ↦ θ̇(end of cycle) by secant
     iteration; returns (gait, |residual|).
@@ -98,10 +163,8 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
             where it completes."""
     import jax.numpy as jnp
 
-    from ..hybrid import simulate_reduced
-
     def residual(v):
-        sol = simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
+        sol = reduced_cycle(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
         if int(sol.status) != 0:
             return np.nan
         return float(sol.thetadot_final) - v
@@ -126,13 +189,11 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
 
 def nominal_orbit(gait, params, config, log=None):
     """Stage 1: (gait with θ̇0 polished, |periodicity residual|, its reduced solution)."""
-    from ..hybrid import simulate_reduced
-
     log = log or (lambda msg: None)
     theta_dot_input = float(gait.thetadot0)
     gait, res_abs = polish_periodic(gait, params, config)
     log(f"θ̇0 polished {theta_dot_input:.8f} → {float(gait.thetadot0):.10f} rad/s (|residual| {res_abs:.2e})")
-    sol = simulate_reduced(gait, params, config)
+    sol = reduced_cycle(gait, params, config)
     if int(sol.status) != 0:
         raise ControllerError(
             f"gait {gait.name!r}: the polished reduced cycle fails (status {int(sol.status)})"
@@ -289,9 +350,11 @@ def build_controller(
     stance_limits = default_stance_limits(params) if contact_aware and impact == "rigid" else None
     theta_dot_input = float(gait.thetadot0)
     seconds = {}
+    clock = _StageClock()
     t0 = time.perf_counter()
     gait, res_abs, sol = nominal_orbit(gait, params, config, log)
     seconds["polish"] = time.perf_counter() - t0
+    clock.lap("polish")
     t0 = time.perf_counter()
     try:
         tm = tr.linearise_orbit(sol, params, config, samples=samples)
@@ -299,6 +362,7 @@ def build_controller(
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     mono = tr.monodromy(tm.jumps, tm.transitions)
     seconds["linearise"] = time.perf_counter() - t0
+    clock.lap("linearise")
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")
     ph = sol.phases
     selection = None
@@ -320,6 +384,7 @@ def build_controller(
             raise ControllerError(f"gait {gait.name!r}: selecting the weights: {err}") from None
         w = diagonal_weights(*selection["weights"])
         seconds["weight_selection"] = time.perf_counter() - t0
+        clock.lap("weight_selection")
         log(f"weights {selection['chosen']} {tuple(selection['weights'])}: {selection['reason']}")
     t0 = time.perf_counter()
     try:
@@ -327,6 +392,7 @@ def build_controller(
     except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     seconds["reference"] = time.perf_counter() - t0
+    clock.lap("reference")
     log(
         f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {seconds['reference']:.1f} s"
     )
@@ -343,6 +409,7 @@ def build_controller(
         dense_factor,
         log,
     )
+    clock.lap("sdp")
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
     check = sdp.dense_check(
@@ -350,10 +417,12 @@ def build_controller(
         linearisation=dense_ab,
     )  # fmt: skip
     seconds["dense_check"] = time.perf_counter() - t0
+    clock.lap("dense_check")
     log(f"dense check ({check.times.shape[1]} points/phase) in {seconds['dense_check']:.1f} s")
     polished, (constant, constant_info), lqr, more = other_gains(
         params, tm, sol, res, w, polish_sweeps, gait.name
     )
+    clock.lap("other_gains")
     gains = {
         "sdp": np.asarray(res.gain),
         "sdp_polished": np.asarray(polished.gain),
@@ -371,6 +440,7 @@ def build_controller(
         closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
     except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
+    clock.lap("closed_loop")
     summary = _summary(
         gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
         params=params, tm=tm, mono=mono, gains=gains, closed=closed, reference=reference, polished=polished,
@@ -388,6 +458,9 @@ def build_controller(
         default_law=law, default_law_reason=reason, weights_diagonal=_diagonal(w),
         weight_selection=selection, stance_limits=summary["stance_limits"],
     )  # fmt: skip
+    clock.lap("summary")
+    data["timings"] = clock.timings()
+    log(clock.text())
     return summary, data, tm, sol, gains
 
 

@@ -37,6 +37,7 @@ from ..gait import LIFT_PHASES, PHASE_DIRECTION, PhaseCurve
 from ..hybrid import HybridSolution, SimConfig
 from ..impact import impact_map, relabel
 from ..params import RobotParams
+from .stored import stored_jit
 
 __all__ = [
     "TransverseModel",
@@ -52,6 +53,8 @@ __all__ = [
     "feedback_linearising_torque",
     "jump_matrix",
     "phase_transition",
+    "states_at_steps",
+    "host",
     "transverse_jacobian",
     "lift_matrix",
     "interpolate_gain",
@@ -278,19 +281,50 @@ def lift_matrix(params: RobotParams, curve: PhaseCurve, theta, thetadot):
 TRANSITION_MAX_STEPS = 8192
 
 
-def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True):
-    return diffrax.diffeqsolve(
+def _phase_solve(field, y0, duration, ts, rtol, throw: bool = True, saved: str = "dense"):
+    """Dopri8 over [0, duration]; returns the states at the times `ts` (increasing, from 0 to
+    `duration`), taken as `saved` says:
+
+    * "dense": the solver's dense interpolant at `ts` (the values SaveAt(ts=...) would save; the
+      steps do not depend on `ts`);
+    * "steps": the steps clipped to end at `ts` (ClipStepSizeController's step times), the states
+      read off the steps (no interpolant stored: cheaper than "dense" for a few saved times);
+    * "kinks": the field only continuous at `ts`: the steps clipped to end just before each (its
+      jump times, where diffrax restarts the step instead of rejecting steps across the kink).
+
+    Saved times (SaveAt(ts=...)) are not used: diffrax checks them at run time by host callbacks,
+    which keep a compiled function out of JAX's persistent compilation cache and out of an export.
+    Times not reached (the step limit, with `throw` False) come back non-finite."""
+    controller = diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16)
+    saveat = diffrax.SaveAt(t1=True, dense=True)
+    if saved != "dense":
+        clip = dict(jump_ts=ts) if saved == "kinks" else dict(step_ts=ts)
+        controller = diffrax.ClipStepSizeController(controller, **clip)
+        saveat = diffrax.SaveAt(t0=True, steps=True)
+    sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
         t0=0.0,
         t1=duration,
         dt0=None,
         y0=y0,
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
+        saveat=saveat,
+        stepsize_controller=controller,
         max_steps=TRANSITION_MAX_STEPS,
         throw=throw,
     )
+    if saved == "dense":
+        return jax.vmap(sol.evaluate)(ts)  # NaN beyond the last step
+    return states_at_steps(sol.ts, sol.ys, ts, duration)
+
+
+def states_at_steps(saved_ts, saved_ys, ts, scale):
+    """The rows of `saved_ys` (a solve's SaveAt(t0=True, steps=True) output: unused rows after
+    its last step have time +inf) at the step times equal to `ts`, or at most 4 ulp of `scale`
+    before them (a step clipped to end just before a jump time); NaN where no step ended there."""
+    idx = jnp.clip(jnp.searchsorted(saved_ts, ts, side="right") - 1, 0, saved_ts.shape[0] - 1)
+    hit = (ts - saved_ts[idx] <= 4 * jnp.finfo(saved_ts.dtype).eps * scale) & jnp.isfinite(saved_ts[idx])
+    return jnp.where(hit.reshape((-1,) + (1,) * (saved_ys.ndim - 1)), saved_ys[idx], jnp.nan)
 
 
 def interpolate_gain(t, t_grid, gain):
@@ -309,11 +343,18 @@ def phase_transition(
     gain=None,
     rtol: float = 1e-12,
     throw: bool = True,
+    saved: str = "dense",
 ):
     """Transition matrices Φ(t_j, 0) of ẋ⊥ = (A + B K(t)) x⊥ at the times `ts`, integrated with the
     nominal reduced motion; K = 0 (the open loop v = 0) or linear interpolation of `gain` (N, 4, 9)
-    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`; with `throw` False, an integration that stops
-    at its step limit leaves the times it did not reach non-finite instead of raising."""
+    sampled at `ts`.  Returns (θ*, θ̇*, Φ) at `ts`, taken as `saved` ("dense" or "steps", see
+    :func:`_phase_solve`) says; with `throw` False, an integration that stops at its step limit
+    leaves the times it did not reach non-finite instead of raising.
+
+    The interpolated gain has a kink at every sample, so with a gain the steps are clipped to end
+    just before each (`saved` "kinks"): Dopri8 at rtol 1e-12 otherwise rejects more than half its
+    steps around the kinks (about 1300 steps a phase on the bundled realisable gait, 60 to 220
+    with the clipping, the same transition matrix to 1e-11)."""
 
     def field(t, y, args):
         theta, thetadot, phi = y[0], y[1], y[2:].reshape(9, 9)
@@ -324,36 +365,49 @@ def phase_transition(
         return jnp.concatenate([jnp.stack([thetadot, acc]), (a @ phi).ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_start, thetadot_start]), jnp.eye(9).ravel()])
-    ys = _phase_solve(field, y0, duration, ts, rtol, throw).ys
+    ys = _phase_solve(field, y0, duration, ts, rtol, throw, "kinks" if gain is not None else saved)
     return ys[:, 0], ys[:, 1], ys[:, 2:].reshape(-1, 9, 9)
 
 
-@eqx.filter_jit
+def _max_steps():
+    return TRANSITION_MAX_STEPS  # read when a kernel is traced: part of its stored key
+
+
+# The kernels below are stored executables (aot.stored_jit): a warm `semiquad control` loads them
+# compiled instead of tracing diffrax (seconds each) and compiling.
+@stored_jit("control_phase_linearisation", static_key=_max_steps)
 def _phase_linearisation(params, curve, theta_start, thetadot_start, duration, samples: int):
     ts = jnp.linspace(0.0, duration, samples)
     theta, thetadot, phi = phase_transition(
-        params, curve, theta_start, thetadot_start, duration, ts, throw=False
+        params, curve, theta_start, thetadot_start, duration, ts, throw=False, saved="steps"
     )
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
     slope = jax.vmap(lambda th, thd: _speed_slope(params, curve, th, thd**2))(theta, thetadot)
     return ts, theta, thetadot, slope, a, b, phi[-1]
 
 
-@eqx.filter_jit
+@stored_jit("control_jumps")
 def _all_jumps(params, config, sol):
     return jnp.stack([jump_matrix(params, config, sol, k) for k in range(4)])
 
 
-@eqx.filter_jit
+@stored_jit("control_closed_loop_phase", static_key=_max_steps)
 def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
     _, _, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)
     return phi[-1]
 
 
+def host(tree):
+    """`tree` (e.g. a TransverseModel, a PhaseLog) with NumPy arrays for leaves: indexed and
+    checked on the host, where each eager JAX operation would compile a program of its own (a
+    warm `semiquad control` compiled some 40 of them, about 3 s on a busy machine)."""
+    return jax.tree_util.tree_map(np.asarray, tree)
+
+
 def _check_reached_end(k: int, arrays, what: str, why: str) -> None:
     """Raise a ValueError naming phase k+1 where a transition integration run with ``throw=False``
     stopped at its step limit (`arrays`, computed from it, are then not all finite)."""
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in arrays):
+    if not all(np.all(np.isfinite(np.asarray(a))) for a in arrays):
         raise ValueError(
             f"phase {k + 1}: {what} did not reach the phase's end within {TRANSITION_MAX_STEPS} "
             f"solver steps ({why})"
@@ -366,7 +420,7 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
     Raises:
         ValueError: a phase's integration stopped at its step limit (names the phase).
     """
-    gains = jnp.asarray(gains)
+    gains, tm = np.asarray(gains), host(tm)
     phis = []
     for k in range(4):
         phi = _closed_loop_phase(
@@ -378,8 +432,8 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
             "the closed-loop transition matrix",
             "the gain makes the linear closed loop too stiff to integrate",
         )
-        phis.append(phi)
-    return jnp.stack(phis)
+        phis.append(np.asarray(phi))
+    return jnp.asarray(np.stack(phis))
 
 
 def linearise_orbit(
@@ -405,7 +459,7 @@ def linearise_orbit(
         raise ValueError(f"`sol` must be a completed nominal cycle (status 0), got status {int(sol.status)}")
     if samples < 4:
         raise ValueError(f"`samples` must be >= 4, got {samples}")
-    ph = sol.phases
+    ph = host(sol.phases)
     per_phase = [
         _phase_linearisation(
             params, ph.curve(k), ph.theta_start[k], ph.thetadot_start[k], ph.duration[k], samples
@@ -419,7 +473,8 @@ def linearise_orbit(
             "the open-loop transverse linearisation",
             "its linear dynamics too stiff to integrate along this cycle",
         )
-    stack = [jnp.stack(v) for v in zip(*per_phase, strict=True)]
+    stack = [jnp.asarray(np.stack(v)) for v in zip(*per_phase, strict=True)]
+    ph = sol.phases
     return TransverseModel(
         t=stack[0],
         theta=stack[1],
@@ -440,7 +495,7 @@ def linearise_orbit(
 
 def closed_loop_monodromy(params, tm: TransverseModel, gains):
     """Monodromy of the linear hybrid closed loop with gain samples `gains` (4, N, 4, 9)."""
-    return monodromy(tm.jumps, closed_loop_transitions(params, tm, jnp.asarray(gains)))
+    return monodromy(tm.jumps, closed_loop_transitions(params, tm, gains))
 
 
 def spectral_radius(matrix) -> float:
@@ -449,9 +504,10 @@ def spectral_radius(matrix) -> float:
 
 def monodromy(jumps, transitions):
     """J4Φ4 J3Φ3 J2Φ2 J1Φ1 from per-phase jump and transition matrices (4, 9, 9)."""
+    jumps, transitions = np.asarray(jumps), np.asarray(transitions)
     out = np.eye(N_PERP)
     for k in range(4):
-        out = np.asarray(jumps[k]) @ np.asarray(transitions[k]) @ out
+        out = jumps[k] @ transitions[k] @ out
     return out
 
 
