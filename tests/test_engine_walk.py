@@ -200,3 +200,22 @@ def test_mujoco_cli_accepts_every_gain_of_a_controller():
     from semiquad_jax.engine.run import LAWS as MUJOCO_LAWS
 
     assert set(GAIN_LAWS) <= set(LAWS) and set(MUJOCO_LAWS) == set(LAWS)
+
+
+def test_quiet_periods_and_their_replay_reproduce_the_step_by_step_loop():
+    """A control period stepped at once (``mj_step`` with ``nstep``) and replayed step by step
+    where it holds an event gives the events of the loop that looks after every physics step
+    (`every_step`): the same impacts at the same times and states, the same stances."""
+    sol, law = prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")
+    runs = [
+        walk(sol, law, settings=WalkSettings(steps=1, stop_after_impacts=2, every_step=every))
+        for every in (False, True)
+    ]
+    fast, slow = runs
+    assert len(fast.impacts) == len(slow.impacts) == 2
+    for a, b in zip(fast.impacts, slow.impacts, strict=True):
+        assert a["t"] == b["t"] and a["foot"] == b["foot"]
+        np.testing.assert_array_equal(a["state"], b["state"])
+    assert [(s["leg"], s["t_on"], s["t_off"]) for s in fast.stances] == [
+        (s["leg"], s["t_on"], s["t_off"]) for s in slow.stances
+    ]

@@ -18,15 +18,18 @@ Outside single support (the stance foot off the floor, or both feet on it) the l
 replaced by another one (`support_law`, e.g. the constraint PD): the transverse laws' feedback of
 the integral of motion needs the pinned stance foot of their model.
 
-A gait *step* here is one cycle of the gait (both feet land once; its step length is the toolkit's
-d, the advance per cycle).  Per step the report gives the period and step length against the
-nominal, the slip of each stance foot (the horizontal travel of the foot between its touchdown
-and its lift-off), the largest friction ratio |F_t|/F_n and the smallest normal force of the stance
-foot in single support, what the trailing foot did after each impact (whether and when it left
-the floor: the double-support time), the peak torque and the distance ‖x − x*‖ of the state
-(toolkit coordinates) from the nominal pre-impact state at each impact.  The walk fails when θ
-leaves its bounds, a knee or hip reaches the floor, no foot touches the floor for `flight_time`,
-or a phase lasts longer than `max_phase_time`.
+The physics runs a control period at a time inside MuJoCo (``mj_step`` with ``nstep``) where
+the period starts settled (a foot on the floor, no contact change being debounced) and ends as it
+started (the feet's raw contacts, the sign of θ̇ in a lift phase, no time limit or fall).  Any
+other period is stepped again from its saved start one physics step at a time (MuJoCo is
+deterministic given ``mjSTATE_INTEGRATION``), so the contact events, their times and the phase
+logic are those of a loop that looks after every physics step (`WalkSettings.every_step`).  In a
+quiet period the running extremes of the stances (slip, friction ratio, normal force) and the
+fall checks are sampled at its end only.
+
+The report is that of :mod:`.record`.  The walk fails when θ leaves its bounds, a knee or hip
+reaches the floor, no foot touches the floor for `flight_time`, or a phase lasts longer than
+`max_phase_time`.
 """
 
 from __future__ import annotations
@@ -45,11 +48,14 @@ from .contact import Debounced, foot_forces
 from .law import CompiledLaw
 from .mapping import mujoco_state, mujoco_torque, stance_of_phase, toolkit_state
 from .mjcf import LEGS, ContactSettings, FloorStep, build_model
+from .record import Stance, WalkResult, step_record
 
-__all__ = ["WalkSettings", "WalkResult", "walk", "nominal_cycle"]
+__all__ = ["WalkSettings", "WalkResult", "walk", "nominal_cycle", "floor_patch"]
 
 _OTHER = {"hind": "front", "front": "hind"}
+_RATES = {"hind": (3, 4), "front": (5, 6)}  # qpos/qvel indices of each leg's hip and knee
 LAW_SWITCHES = ("contact", "confirmed")  # WalkSettings.law_switch
+PATCH_HALF_WIDTH = 0.02  # [m] the floor patch of `floor_height` around the first front landing
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +64,10 @@ class WalkSettings:
 
     Arguments:
         steps: gait cycles to walk, ≥ 1.
-        control_period: physics steps per law evaluation (zero-order hold), ≥ 1.
+        control_period: physics steps per law evaluation (zero-order hold), ≥ 1.  The default,
+            5 (0.25 ms at the default 5e-5 s time step): with 20 (1 ms) the constraint PD reaches
+            the realisable gait's first impact 9 ms late and 51 away in ‖Δx‖ (0.08 ms early and
+            0.23 with 5).
         contact_force: a foot touches the floor when its normal force exceeds this [N], > 0.
         debounce: hold time [s] of a contact change before it counts, ≥ 0.
         max_phase_time: a phase longer than this [s] fails the walk, > 0.
@@ -80,6 +89,8 @@ class WalkSettings:
             SDP law of a `--weights 0.1 1600 8 0.01` controller walks 20 either way, at +0.4 %
             speed and 1.5 mm worst step-length error with "contact", −17 % and 9.4 mm with
             "confirmed"; the constraint PD walks 20 steps with "contact" and 9 with "confirmed".
+        every_step: look at the state after every physics step, quiet or not (the reference the
+            default's replay of eventful periods reproduces; slower).
     """
 
     steps: int = 20
@@ -93,6 +104,7 @@ class WalkSettings:
     stop_after_impacts: int | None = None
     initial_sink: float = 2e-5
     law_switch: str = "contact"
+    every_step: bool = False
 
     def __post_init__(self):
         if int(self.steps) < 1:
@@ -113,61 +125,6 @@ class WalkSettings:
             raise ValueError(f"`record_every` must be >= 1, got {self.record_every}")
 
 
-@dataclasses.dataclass
-class WalkResult:
-    """What a walk did (see the module docstring); `trace` holds t, qpos, phase samples."""
-
-    survived: bool
-    steps_walked: int
-    failure: str | None
-    steps: list
-    stances: list
-    impacts: list
-    peak_torque: float
-    mean_speed: float | None
-    nominal_speed: float
-    nominal_period: float
-    nominal_step_length: float
-    max_friction_ratio: float
-    min_normal_force: float
-    wall_time: float
-    sim_time: float
-    trace: dict
-    mj_model: object = None
-
-    def summary(self) -> dict:
-        """The JSON-able report (without the trace)."""
-        steps = self.steps
-        errors = [abs(s["step_length"] - self.nominal_step_length) for s in steps]
-        slips = [s["slip_mm"] for s in self.stances if s["slip_mm"] is not None]
-        return {
-            "survived": self.survived,
-            "steps_walked": self.steps_walked,
-            "failure": self.failure,
-            "mean_speed": self.mean_speed,
-            "nominal_speed": self.nominal_speed,
-            "speed_error": None if self.mean_speed is None else self.mean_speed / self.nominal_speed - 1.0,
-            "nominal_period": self.nominal_period,
-            "nominal_step_length": self.nominal_step_length,
-            "step_length_error_mm": 1000.0 * max(errors) if errors else None,
-            "max_slip_mm": max(slips) if slips else None,
-            "max_friction_ratio": _finite(self.max_friction_ratio),
-            "min_normal_force": _finite(self.min_normal_force),
-            "peak_torque": self.peak_torque,
-            "max_impact_state_error": max((i["state_error"] for i in self.impacts), default=None),
-            "wall_time_s": self.wall_time,
-            "wall_time_per_step_s": self.wall_time / max(self.steps_walked, 1),
-            "sim_time_s": self.sim_time,
-            "steps": steps,
-            "stances": self.stances,
-            "impacts": self.impacts,
-        }
-
-
-def _finite(v):
-    return float(v) if np.isfinite(v) else None
-
-
 def nominal_cycle(sol: HybridSolution, params: RobotParams):
     """(x0, pre-impact states (2, 10), landing x of the front and hind feet, period) of the nominal
     cycle, the hind foot at x = 0."""
@@ -183,35 +140,329 @@ def nominal_cycle(sol: HybridSolution, params: RobotParams):
     return np.asarray(nominal_start(sol)), np.stack(pre), (x_front, x_hind), float(np.sum(ph.duration))
 
 
-class _Stance:
-    """One stance of one foot: touchdown to lift-off.
+def floor_patch(x_front_landing: float, height: float | None) -> FloorStep | None:
+    """The floor patch of :func:`walk`'s `floor_height`: ± PATCH_HALF_WIDTH around the first
+    front-foot landing point, the floor of ``full.bump_floor(height, cycles)`` (the front foot
+    lands on it and lifts off it in the next cycle; the hind foot stays on the level floor)."""
+    if height is None or height == 0.0:
+        return None
+    return FloorStep(x_front_landing - PATCH_HALF_WIDTH, x_front_landing + PATCH_HALF_WIDTH, float(height))
 
-    The spherical foot (radius r) turns with its shank, by the shank's absolute angle a; rolling
-    moves its centre by −r Δa without any sliding.  The slip is the sliding of the contact point,
-    Δx + r Δa; the travel of the centre (the toolkit's foot point), Δx, is kept beside it."""
 
-    def __init__(self, leg, t_on, x_on, angle_on, radius):
-        self.leg, self.t_on, self.x_on, self.angle_on, self.radius = leg, t_on, x_on, angle_on, radius
-        self.t_off = None
-        self.max_slip = 0.0
-        self.max_travel = 0.0
-        self.max_ratio = 0.0
-        self.min_normal = math.inf
+class _Walker:
+    """One walk's MuJoCo model, law and bookkeeping between physics steps (driven by :func:`walk`)."""
 
-    def update(self, x, angle):
-        self.max_travel = max(self.max_travel, abs(x - self.x_on))
-        self.max_slip = max(self.max_slip, abs(x - self.x_on + self.radius * (angle - self.angle_on)))
+    def __init__(self, sol, law, params, contact, settings, x0, friction, floor_height, support_law):
+        import mujoco
 
-    def as_dict(self):
-        return {
-            "leg": self.leg,
-            "t_on": self.t_on,
-            "t_off": self.t_off,
-            "slip_mm": 1000.0 * self.max_slip,
-            "foot_travel_mm": 1000.0 * self.max_travel,
-            "max_friction_ratio": self.max_ratio if self.max_ratio > 0 else None,
-            "min_normal_force": None if math.isinf(self.min_normal) else self.min_normal,
-        }
+        self.mujoco, self.settings = mujoco, settings
+        x_nom, self.pre_nom, (x_front_land, self.d_nom), self.period_nom = nominal_cycle(sol, params)
+        x0 = x_nom if x0 is None else np.asarray(x0, dtype=float)
+        self.model = m = build_model(params, contact, friction, floor_patch(x_front_land, floor_height))
+        self.data = d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = mujoco_state(params, x0[:5], x0[5:], "hind", 0.0)
+        d.qpos[1] -= settings.initial_sink  # both feet pressed into the floor: contact from step one
+        mujoco.mj_forward(m, d)
+        self.dt = float(m.opt.timestep)
+        hold_time = settings.control_period * self.dt
+        self.law = CompiledLaw(law, sol, params, hold_time)
+        self.support = None if support_law is None else CompiledLaw(support_law, sol, params, hold_time)
+        self.feet = {leg: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
+        self.foot_site = {leg: d.site(f"{leg}_foot_site").id for leg in LEGS}
+        self.joint_sites = [d.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")]
+        self.radius = contact.foot_radius
+        self.buffer = np.zeros(6)
+        self.state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self.saved = np.zeros(mujoco.mj_stateSize(m, self.state_spec))
+
+        self.forces = foot_forces(mujoco, m, d, self.feet, self.buffer)
+        self.raw = dict.fromkeys(LEGS, True)  # the feet's raw contacts after the last physics step
+        self.touching = {leg: Debounced(True, settings.debounce) for leg in LEGS}  # double support
+        self.stance_of = {leg: self._new_stance(leg, 0.0) for leg in LEGS}
+        self.airborne = dict.fromkeys(LEGS, False)  # a foot lands only after it has left the floor
+        self.trailing = {"hind": None, "front": {"impact": None, "t_impact": 0.0}}  # must lift off
+        self.stances, self.impacts, self.cycles = [], [], []
+        self.k, self.phase_start = 0, 0.0
+        self.z, self.z_phase = self.law.nominal_start(0), 0
+        self.pending = None  # the swing foot's first contact, not yet confirmed
+        self.cycle_start_t, self.cycle_start_x, self.cycle_peak = 0.0, self._foot_x("hind"), 0.0
+        self.peak, self.failure, self.failed_phase, self.flight_since = 0.0, None, None, None
+        self.trace_t, self.trace_qpos, self.trace_phase = [], [], []
+        self.n_impacts, self.i, self.t = 0, 0, 0.0
+        self.qpos_before, self.qvel_before = d.qpos.copy(), d.qvel.copy()
+        self.max_steps = int(round((settings.steps * self.period_nom * 3.0 + 1.0) / self.dt))
+
+    # --- MuJoCo's state, read -------------------------------------------------------------
+    def _foot_x(self, leg):
+        return float(self.data.site_xpos[self.foot_site[leg]][0])
+
+    def _shank_angle(self, leg):  # absolute angle of the shank up to a constant
+        a, b = _RATES[leg]
+        qpos = self.data.qpos
+        return float(qpos[2] + qpos[a] + qpos[b])
+
+    def _theta(self, stance):
+        """θ of stance leg `stance` in (−π/2, 3π/2]."""
+        offset = 0.0 if stance == "hind" else math.pi
+        return (self._shank_angle(stance) + offset + 0.5 * math.pi) % (2 * math.pi) - 0.5 * math.pi
+
+    def _thetadot(self, stance):
+        a, b = _RATES[stance]
+        qvel = self.data.qvel
+        return float(qvel[2] + qvel[a] + qvel[b])
+
+    def _new_stance(self, leg, t_on):
+        return Stance(leg, t_on, self._foot_x(leg), self._shank_angle(leg), self.radius)
+
+    def _fall(self, stance) -> str | None:
+        """Why the robot has fallen (None: it has not)."""
+        lo, hi = self.settings.theta_bounds
+        theta = self._theta(stance)
+        if not lo < theta < hi:
+            return f"fell: θ = {theta:.3f} rad left ({lo:g}, {hi:g}) in phase {self.k + 1}"
+        if min(float(self.data.site_xpos[s][2]) for s in self.joint_sites) < 0.0:
+            return f"fell: a knee or hip reached the floor in phase {self.k + 1}"
+        if not np.all(np.isfinite(self.data.qpos)):
+            return f"MuJoCo state not finite in phase {self.k + 1}"
+        return None
+
+    def _fail(self, why: str, phase: int) -> None:
+        self.failure, self.failed_phase = why, phase + 1
+
+    # --- the law --------------------------------------------------------------------------
+    def control(self) -> bool:
+        """Evaluate the law and set MuJoCo's motors; False when it gave a non-finite torque.
+
+        From the swing foot's first contact on, the law is the next phase's, in the landed foot's
+        coordinates, as in the toolkit's hybrid model (the report still waits for the debounced
+        confirmation; a graze that is not confirmed hands back the phase)."""
+        kc, tc = self.k, self.t - self.phase_start
+        if self.pending is not None and self.settings.law_switch == "contact":
+            kc, tc = (self.k + 1) % 4, self.t - self.pending["t"]
+        if kc != self.z_phase:
+            self.z, self.z_phase = self.law.nominal_start(kc), kc
+        sc = stance_of_phase(kc)
+        q, qd = toolkit_state(self.data.qpos, self.data.qvel, sc)
+        single = self.raw[sc] and not self.raw[_OTHER[sc]]
+        fn = self.law if self.support is None or single else self.support
+        u, self.z = fn(kc, tc, q, qd, self.z)
+        if not np.all(np.isfinite(u)):  # MuJoCo would warn and reset its state
+            self._fail(f"the law gave a non-finite torque in phase {kc + 1} at t = {self.t:.4f} s", kc)
+            return False
+        self.data.ctrl[:] = mujoco_torque(u, sc)
+        u_max = float(np.max(np.abs(u)))
+        self.peak, self.cycle_peak = max(self.peak, u_max), max(self.cycle_peak, u_max)
+        return True
+
+    # --- one period of physics --------------------------------------------------------------
+    def advance(self, n: int) -> bool:
+        """Step the physics `n` steps with the motors held; True when the walk has ended."""
+        mujoco, m, d = self.mujoco, self.model, self.data
+        every = self.settings.record_every
+        if not self.settings.every_step and self._settled():
+            if (-self.i) % every < n:  # a trace sample falls in the period: its start's state
+                self._record()
+            mujoco.mj_getState(m, d, self.saved, self.state_spec)
+            mujoco.mj_step(m, d, nstep=n)
+            forces = foot_forces(mujoco, m, d, self.feet, self.buffer)
+            if self._quiet(forces):
+                self.i += n
+                return self._after_step(forces)
+            mujoco.mj_setState(m, d, self.saved, self.state_spec)
+        for _ in range(n):
+            if self.settings.every_step and self.i % every == 0:
+                self._record()
+            if self.k % 2 == 1:  # swing phase: keep the state before the step, the pre-impact state
+                self.qpos_before[:], self.qvel_before[:] = d.qpos, d.qvel
+            mujoco.mj_step(m, d)
+            self.i += 1
+            if self._after_step():
+                return True
+        return False
+
+    def _record(self):
+        self.trace_t.append(self.t)
+        self.trace_qpos.append(self.data.qpos.copy())
+        self.trace_phase.append(self.k)
+
+    def _settled(self) -> bool:
+        """Whether a period may be stepped at once: no contact change is being debounced and a
+        foot is on the floor.  A raw contact that flips and flips back inside the period then
+        changes nothing in the step-by-step loop either (it starts no debounce that could come
+        due, cancels none, and resets no flight timer), so the period's ends tell it all."""
+        return any(self.raw.values()) and all(self.touching[leg].pending_since is None for leg in LEGS)
+
+    def _quiet(self, forces) -> bool:
+        """Whether the period just stepped from a settled start changed nothing discrete (module
+        docstring), its end's contact `forces` given: then its end stands for all its steps."""
+        s, t = self.settings, float(self.data.time)
+        raw = {leg: forces.normal[leg] > s.contact_force for leg in LEGS}
+        if raw != self.raw:
+            return False
+        stance = stance_of_phase(self.k)
+        if self.k % 2 == 0 and PHASE_DIRECTION[self.k] * self._thetadot(stance) <= 0.0:
+            return False
+        return not (t - self.phase_start > s.max_phase_time or self._fall(stance) is not None)
+
+    # --- bookkeeping after a physics step ---------------------------------------------------
+    def _after_step(self, forces=None) -> bool:
+        """Contacts, stances, falls and phase switches after a physics step (its contact `forces`
+        when already read); True when the walk has ended (failed, or walked its steps)."""
+        s, d = self.settings, self.data
+        self.t = t = float(d.time)
+        if forces is None:
+            forces = foot_forces(self.mujoco, self.model, d, self.feet, self.buffer)
+        self.forces = forces
+        self.raw = {leg: self.forces.normal[leg] > s.contact_force for leg in LEGS}
+        changed = {leg: self.touching[leg].update(self.raw[leg], t) for leg in LEGS}
+        stance = stance_of_phase(self.k)
+        self._update_stances(changed, stance)
+        why = self._fall(stance)
+        if why is None and t - self.phase_start > s.max_phase_time:
+            swing = _OTHER[stance]
+            why = f"phase {self.k + 1} did not end within {s.max_phase_time:g} s" + (
+                "" if self.airborne[swing] else f": the {swing} foot never left the floor (stuck in double support)"
+            )
+        if not (self.raw["hind"] or self.raw["front"]):
+            self.flight_since = t if self.flight_since is None else self.flight_since
+            if t - self.flight_since > s.flight_time:
+                why = (
+                    f"both feet off the floor for {s.flight_time * 1000:g} ms in phase {self.k + 1} "
+                    "(lost the stance foot)"
+                )
+        else:
+            self.flight_since = None
+        if why is not None:
+            self._fail(why, self.k)
+            return True
+        if self.k % 2 == 0:
+            if PHASE_DIRECTION[self.k] * self._thetadot(stance) <= 0.0:
+                self.k, self.phase_start = self.k + 1, t
+                self.z, self.z_phase = self.law.nominal_start(self.k), self.k
+            return False
+        return self._landing(stance)
+
+    def _update_stances(self, changed, stance):
+        """Slip of every foot on the floor; single-support forces of the stance foot."""
+        t, hold = self.t, self.settings.debounce
+        for leg in LEGS:
+            touching, st = self.touching[leg], self.stance_of.get(leg)
+            if changed[leg] and touching.on:
+                st = self.stance_of[leg] = self._new_stance(leg, touching.onset)
+                self.airborne[leg] = False
+            if st is None:
+                continue
+            st.update(self._foot_x(leg), self._shank_angle(leg))
+            if changed[leg] and not touching.on:
+                self.airborne[leg] = True
+                st.t_off = touching.onset
+                self.stances.append(st.as_dict())
+                self.stance_of[leg] = None
+                tr = self.trailing.get(leg)
+                if tr is not None and tr.get("impact") is not None:
+                    tr["impact"]["trailing_lift_off"] = True
+                    tr["impact"]["double_support_s"] = st.t_off - tr["t_impact"]
+                self.trailing[leg] = None
+        swing = _OTHER[stance]
+        st = self.stance_of.get(stance)
+        single = self.touching[stance].on and not self.raw[swing] and not self.touching[swing].on
+        if st is not None and single and t - self.touching[stance].onset > hold:
+            normal = self.forces.normal[stance]
+            st.min_normal = min(st.min_normal, normal)
+            if normal > self.settings.contact_force:
+                st.max_ratio = max(st.max_ratio, self.forces.tangential[stance] / normal)
+
+    def _landing(self, stance) -> bool:
+        """A swing phase's landing: the first contact (pending), its confirmation (the impact,
+        the phase switch, a completed cycle after phase 4); True when the walk has its steps."""
+        s, t, swing = self.settings, self.t, _OTHER[stance]
+        if self.raw[swing] and self.pending is None and self.airborne[swing]:
+            q, qd = toolkit_state(self.qpos_before, self.qvel_before, stance)
+            x_mj = np.concatenate([q, qd])
+            self.pending = {
+                "foot": swing,
+                "t": t,
+                "x": self._foot_x(swing),
+                "state": x_mj.tolist(),
+                "state_error": float(np.linalg.norm(x_mj - self.pre_nom[self.k // 2])),
+                "trailing_lift_off": False,
+                "double_support_s": None,
+            }
+        elif not self.raw[swing] and not self.touching[swing].on:
+            self.pending = None  # a graze or a bounce before confirmation: not an impact yet
+        if self.pending is None or not self.touching[swing].on:
+            return False
+        impact, self.pending = self.pending, None
+        self.impacts.append(impact)
+        if self.touching[stance].on:  # the old stance foot is now the trailing foot: watch it lift
+            self.trailing[stance] = {"impact": impact, "t_impact": impact["t"]}
+        else:  # it left the floor while the landing was being confirmed
+            impact["trailing_lift_off"] = True
+            impact["double_support_s"] = self.touching[stance].onset - impact["t"]
+        self.n_impacts += 1
+        if self.k == 3:
+            x_h = impact["x"]
+            self.cycles.append(
+                dict(
+                    t_start=self.cycle_start_t,
+                    t_end=impact["t"],
+                    advance=x_h - self.cycle_start_x,
+                    peak=self.cycle_peak,
+                    impacts=self.impacts[-2:],
+                )
+            )
+            self.cycle_start_t, self.cycle_start_x, self.cycle_peak = impact["t"], x_h, 0.0
+        self.k = (self.k + 1) % 4
+        self.phase_start = impact["t"] if s.law_switch == "contact" else t
+        if self.z_phase != self.k:
+            self.z, self.z_phase = self.law.nominal_start(self.k), self.k
+        return self.done()
+
+    def done(self) -> bool:
+        s = self.settings
+        return len(self.cycles) >= s.steps or (
+            s.stop_after_impacts is not None and self.n_impacts >= s.stop_after_impacts
+        )
+
+    # --- the report -----------------------------------------------------------------------
+    def result(self, wall: float, cpu: float) -> WalkResult:
+        stances = list(self.stances)
+        for leg in LEGS:
+            if self.stance_of.get(leg) is not None:
+                stances.append(self.stance_of[leg].as_dict())
+        stances.sort(key=lambda s: s["t_on"])
+        steps = [
+            step_record(n + 1, stances=stances, period_nom=self.period_nom, d_nom=self.d_nom, **raw)
+            for n, raw in enumerate(self.cycles)
+        ]
+        mean_speed = abs(sum(s["step_length"] for s in steps)) / steps[-1]["t_end"] if steps else None
+        ratios = [s["max_friction_ratio"] for s in stances if s["max_friction_ratio"] is not None]
+        normals = [s["min_normal_force"] for s in stances if s["min_normal_force"] is not None]
+        return WalkResult(
+            survived=self.failure is None and self.done(),
+            steps_walked=len(steps),
+            failure=self.failure,
+            steps=steps,
+            stances=stances,
+            impacts=self.impacts,
+            peak_torque=self.peak,
+            mean_speed=mean_speed,
+            nominal_speed=abs(self.d_nom) / self.period_nom,
+            nominal_period=self.period_nom,
+            nominal_step_length=abs(self.d_nom),
+            max_friction_ratio=max(ratios) if ratios else float("nan"),
+            min_normal_force=min(normals) if normals else float("nan"),
+            wall_time=wall,
+            sim_time=self.t,
+            trace={
+                "t": np.asarray(self.trace_t),
+                "qpos": np.asarray(self.trace_qpos),
+                "phase": np.asarray(self.trace_phase),
+            },
+            mj_model=self.model,
+            cpu_time=cpu,
+            failed_phase=self.failed_phase,
+        )
 
 
 def walk(
@@ -234,281 +485,29 @@ def walk(
         x0: initial toolkit state (10,) in hind-stance coordinates (default the nominal start).
         friction: μ of the feet (default params.friction).
         floor_height: a floor patch of this height [m] (±) around the first front-foot landing
-            point (±2 cm): the front foot lands on it, the hind foot and the next landings do not.
+            point (:func:`floor_patch`): the front foot lands on it, the hind foot and the next
+            landings do not.
         support_law: the law outside single support, when the stance foot is off the floor or the
             other foot is on it (None: `law` throughout).  The transverse laws assume a pinned
             stance foot and a free swing foot; outside that their integral-of-motion feedback
             acts on a θ̇ that the torques move directly, and it chatters at the torque limit.
     """
-    import mujoco
-
     params = RobotParams() if params is None else params
     contact = ContactSettings() if contact is None else contact
     settings = WalkSettings() if settings is None else settings
-    x_nom, pre_nom, (x_front_land, x_hind_land), period_nom = nominal_cycle(sol, params)
-    x0 = x_nom if x0 is None else np.asarray(x0, dtype=float)
-    step_patch = None
-    if floor_height is not None and floor_height != 0.0:
-        step_patch = FloorStep(x_front_land - 0.02, x_front_land + 0.02, float(floor_height))
-    mj_model = build_model(params, contact, friction, step_patch)
-    data = mujoco.MjData(mj_model)
-    data.qpos[:], data.qvel[:] = mujoco_state(params, x0[:5], x0[5:], "hind", 0.0)
-    data.qpos[1] -= settings.initial_sink  # both feet pressed into the floor: contact from step one
-    mujoco.mj_forward(mj_model, data)
+    walker = _Walker(sol, law, params, contact, settings, x0, friction, floor_height, support_law)
+    return run_walker(walker)
 
-    dt = float(mj_model.opt.timestep)
-    law_fn = CompiledLaw(law, sol, params, settings.control_period * dt)
-    support_fn = (
-        None if support_law is None else CompiledLaw(support_law, sol, params, settings.control_period * dt)
-    )
-    feet = {leg: mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
-    foot_site = {leg: data.site(f"{leg}_foot_site").id for leg in LEGS}
-    joint_sites = [data.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")]
-    rate_index = {leg: (3, 4) if leg == "hind" else (5, 6) for leg in LEGS}
-    buffer = np.zeros(6)
-    lo, hi = settings.theta_bounds
-    hold = settings.debounce
 
-    forces = foot_forces(mujoco, mj_model, data, feet, buffer)
-    raw = dict.fromkeys(LEGS, True)  # the feet's raw contacts after the last physics step
-    touching = {leg: Debounced(True, hold) for leg in LEGS}  # double support at the nominal start
-    radius = contact.foot_radius
-
-    def shank_angle(leg):  # absolute angle of the shank up to a constant
-        a, b = rate_index[leg]
-        return float(data.qpos[2] + data.qpos[a] + data.qpos[b])
-
-    def new_stance(leg, t_on):
-        return _Stance(leg, t_on, float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg), radius)
-
-    stance_of = {leg: new_stance(leg, 0.0) for leg in LEGS}
-    airborne = dict.fromkeys(LEGS, False)  # a foot lands only after it has left the floor
-    stances, impacts, steps = [], [], []
-    k, phase_t, z = 0, 0.0, law_fn.nominal_start(0)
-    z_phase = 0
-    pending_impact = None  # the swing foot's first contact, not yet confirmed
-    cycle_start_t, cycle_start_x, cycle_peak = 0.0, float(data.site_xpos[foot_site["hind"]][0]), 0.0
-    trailing = {"hind": None, "front": {"impact": None, "t_impact": 0.0}}  # a foot that must lift off
-    peak, u, failure, flight_since = 0.0, np.zeros(4), None, None
-    trace_t, trace_qpos, trace_phase = [], [], []
-    n_impacts, t, i = 0, 0.0, 0
-    qpos_before, qvel_before = data.qpos.copy(), data.qvel.copy()
-    wall0 = time.perf_counter()
-    max_steps = int(round((settings.steps * period_nom * 3.0 + 1.0) / dt))
-
-    while i < max_steps:
-        stance = stance_of_phase(k)
-        swing = "front" if stance == "hind" else "hind"
-        if i % settings.control_period == 0:
-            # From the swing foot's first contact on, the law is the next phase's, in the landed
-            # foot's coordinates, as in the toolkit's hybrid model (the report still waits for
-            # the debounced confirmation; a graze that is not confirmed hands back the phase).
-            kc, tc = k, phase_t
-            if pending_impact is not None and settings.law_switch == "contact":
-                kc, tc = (k + 1) % 4, t - pending_impact["t"]
-            if kc != z_phase:
-                z, z_phase = law_fn.nominal_start(kc), kc
-            sc = stance_of_phase(kc)
-            q, qd = toolkit_state(data.qpos, data.qvel, sc)
-            single = raw[sc] and not raw[_OTHER[sc]]
-            fn = law_fn if support_fn is None or single else support_fn
-            u, z = fn(kc, tc, q, qd, z)
-            if not np.all(np.isfinite(u)):  # MuJoCo would warn and reset its state
-                failure = f"the law gave a non-finite torque in phase {kc + 1} at t = {t:.4f} s"
-                break
-            data.ctrl[:] = mujoco_torque(u, sc)
-            peak = max(peak, float(np.max(np.abs(u))))
-            cycle_peak = max(cycle_peak, float(np.max(np.abs(u))))
-        if i % settings.record_every == 0:
-            trace_t.append(t)
-            trace_qpos.append(data.qpos.copy())
-            trace_phase.append(k)
-        if k % 2 == 1:  # swing phase: keep the state before the step, the pre-impact state
-            qpos_before, qvel_before = data.qpos.copy(), data.qvel.copy()
-        mujoco.mj_step(mj_model, data)
-        i += 1
-        t += dt
-        phase_t += dt
-        forces = foot_forces(mujoco, mj_model, data, feet, buffer)
-        raw = {leg: forces.normal[leg] > settings.contact_force for leg in LEGS}
-        changed = {leg: touching[leg].update(raw[leg], t) for leg in LEGS}
-
-        # Stances: slip of every foot on the floor; single-support forces of the stance foot.
-        for leg in LEGS:
-            st = stance_of.get(leg)
-            if changed[leg] and touching[leg].on:
-                st = stance_of[leg] = new_stance(leg, touching[leg].onset)
-                airborne[leg] = False
-            if st is None:
-                continue
-            st.update(float(data.site_xpos[foot_site[leg]][0]), shank_angle(leg))
-            if changed[leg] and not touching[leg].on:
-                airborne[leg] = True
-                st.t_off = touching[leg].onset
-                stances.append(st.as_dict())
-                stance_of[leg] = None
-                tr = trailing.get(leg)
-                if tr is not None and tr.get("impact") is not None:
-                    tr["impact"]["trailing_lift_off"] = True
-                    tr["impact"]["double_support_s"] = st.t_off - tr["t_impact"]
-                trailing[leg] = None
-        st = stance_of.get(stance)
-        single = touching[stance].on and not raw[swing] and not touching[swing].on
-        if st is not None and single and t - touching[stance].onset > hold:
-            fn = forces.normal[stance]
-            st.min_normal = min(st.min_normal, fn)
-            if fn > settings.contact_force:
-                st.max_ratio = max(st.max_ratio, forces.tangential[stance] / fn)
-
-        # Falls.
-        theta = float(data.qpos[2] + data.qpos[rate_index[stance][0]] + data.qpos[rate_index[stance][1]])
-        theta = (theta + (0.0 if stance == "hind" else math.pi) + 0.5 * math.pi) % (
-            2 * math.pi
-        ) - 0.5 * math.pi
-        if not lo < theta < hi:
-            failure = f"fell: θ = {theta:.3f} rad left ({lo:g}, {hi:g}) in phase {k + 1}"
-        elif min(float(data.site_xpos[s][2]) for s in joint_sites) < 0.0:
-            failure = f"fell: a knee or hip reached the floor in phase {k + 1}"
-        elif phase_t > settings.max_phase_time:
-            failure = f"phase {k + 1} did not end within {settings.max_phase_time:g} s" + (
-                ""
-                if airborne[swing]
-                else f": the {swing} foot never left the floor (stuck in double support)"
-            )
-        if not (raw["hind"] or raw["front"]):
-            flight_since = t if flight_since is None else flight_since
-            if t - flight_since > settings.flight_time:
-                failure = f"both feet off the floor for {settings.flight_time * 1000:g} ms in phase {k + 1} (lost the stance foot)"
-        else:
-            flight_since = None
-        if not np.all(np.isfinite(data.qpos)):
-            failure = f"MuJoCo state not finite in phase {k + 1}"
-        if failure is not None:
+def run_walker(walker: _Walker) -> WalkResult:
+    """Drive a prepared walker to its end: the law every control period, the physics between."""
+    period = int(walker.settings.control_period)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    ended = False
+    while walker.i < walker.max_steps and not ended:
+        if walker.i % period == 0 and not walker.control():
             break
-
-        # Phase switches.
-        if k % 2 == 0:
-            a, b = rate_index[stance]
-            thetadot = float(data.qvel[2] + data.qvel[a] + data.qvel[b])
-            if PHASE_DIRECTION[k] * thetadot <= 0.0:
-                k, phase_t = k + 1, 0.0
-                z, z_phase = law_fn.nominal_start(k), k
-            continue
-        if raw[swing] and pending_impact is None and airborne[swing]:
-            q, qd = toolkit_state(qpos_before, qvel_before, stance)
-            x_mj = np.concatenate([q, qd])
-            pending_impact = {
-                "foot": swing,
-                "t": t,
-                "x": float(data.site_xpos[foot_site[swing]][0]),
-                "state": x_mj.tolist(),
-                "state_error": float(np.linalg.norm(x_mj - pre_nom[k // 2])),
-                "trailing_lift_off": False,
-                "double_support_s": None,
-            }
-        elif not raw[swing] and not touching[swing].on:
-            pending_impact = None  # a graze or a bounce before confirmation: not an impact yet
-        if pending_impact is not None and touching[swing].on:
-            impacts.append(pending_impact)
-            if touching[stance].on:  # the old stance foot is now the trailing foot: watch it lift
-                trailing[stance] = {"impact": pending_impact, "t_impact": pending_impact["t"]}
-            else:  # it left the floor while the landing was being confirmed
-                pending_impact["trailing_lift_off"] = True
-                pending_impact["double_support_s"] = touching[stance].onset - pending_impact["t"]
-            n_impacts += 1
-            if k == 3:
-                x_h = pending_impact["x"]
-                steps.append(
-                    dict(
-                        t_start=cycle_start_t,
-                        t_end=pending_impact["t"],
-                        advance=x_h - cycle_start_x,
-                        peak=cycle_peak,
-                        impacts=impacts[-2:],
-                    )
-                )
-                cycle_start_t, cycle_start_x, cycle_peak = pending_impact["t"], x_h, 0.0
-            t_touch = pending_impact["t"]
-            pending_impact = None
-            k, phase_t = (k + 1) % 4, (t - t_touch if settings.law_switch == "contact" else 0.0)
-            if z_phase != k:
-                z, z_phase = law_fn.nominal_start(k), k
-            if len(steps) >= settings.steps or (
-                settings.stop_after_impacts is not None and n_impacts >= settings.stop_after_impacts
-            ):
-                break
-    else:
-        failure = failure or "time limit of the run reached"
-
-    for leg in LEGS:
-        if stance_of.get(leg) is not None:
-            stances.append(stance_of[leg].as_dict())
-    stances.sort(key=lambda s: s["t_on"])
-    steps = [
-        _step_record(n + 1, stances=stances, period_nom=period_nom, d_nom=x_hind_land, **raw)
-        for n, raw in enumerate(steps)
-    ]
-    wall = time.perf_counter() - wall0
-    walked = len(steps)
-    done = walked >= settings.steps or (
-        settings.stop_after_impacts is not None and n_impacts >= settings.stop_after_impacts
-    )
-    mean_speed = None
-    if walked:
-        mean_speed = abs(sum(s["step_length"] for s in steps)) / (steps[-1]["t_end"])
-    ratios = [s["max_friction_ratio"] for s in stances if s["max_friction_ratio"] is not None]
-    normals = [s["min_normal_force"] for s in stances if s["min_normal_force"] is not None]
-    return WalkResult(
-        survived=failure is None and done,
-        steps_walked=walked,
-        failure=failure,
-        steps=steps,
-        stances=stances,
-        impacts=impacts,
-        peak_torque=peak,
-        mean_speed=mean_speed,
-        nominal_speed=abs(x_hind_land) / period_nom,
-        nominal_period=period_nom,
-        nominal_step_length=abs(x_hind_land),
-        max_friction_ratio=max(ratios) if ratios else float("nan"),
-        min_normal_force=min(normals) if normals else float("nan"),
-        wall_time=wall,
-        sim_time=t,
-        trace={"t": np.asarray(trace_t), "qpos": np.asarray(trace_qpos), "phase": np.asarray(trace_phase)},
-        mj_model=mj_model,
-    )
-
-
-def _step_record(index, t_start, t_end, advance, peak, impacts, stances, period_nom, d_nom):
-    """One gait cycle's numbers (stances that began in the cycle)."""
-    mine = [s for s in stances if t_start - 1e-9 <= s["t_on"] < t_end]
-    ratios = [s["max_friction_ratio"] for s in mine if s["max_friction_ratio"] is not None]
-    normals = [s["min_normal_force"] for s in mine if s["min_normal_force"] is not None]
-    period = t_end - t_start
-    length = abs(advance)
-    return {
-        "step": index,
-        "survived": True,
-        "t_start": t_start,
-        "t_end": t_end,
-        "period": period,
-        "period_nominal": period_nom,
-        "step_length": length,
-        "step_length_nominal": abs(d_nom),
-        "speed": length / period,
-        "slip_mm": [s["slip_mm"] for s in mine],
-        "stance_legs": [s["leg"] for s in mine],
-        "max_friction_ratio": max(ratios) if ratios else None,
-        "min_normal_force": min(normals) if normals else None,
-        "peak_torque": peak,
-        "impacts": [
-            {
-                "foot": imp["foot"],
-                "t": imp["t"],
-                "state_error": imp["state_error"],
-                "trailing_lift_off": imp["trailing_lift_off"],
-                "double_support_s": imp["double_support_s"],
-            }
-            for imp in impacts
-        ],
-    }
+        ended = walker.advance(min(period - walker.i % period, walker.max_steps - walker.i))
+    if not ended and walker.failure is None:
+        walker._fail("time limit of the run reached", walker.k)
+    return walker.result(time.perf_counter() - wall0, time.process_time() - cpu0)
