@@ -2,7 +2,7 @@
 
 This module deliberately does **not** import `semiquad_jax`: it is the plain implementation a user
 would otherwise write, used as an independent reference by `tests/test_scipy_reference.py` and as
-the baseline of `benchmarks/speed.py`.  It follows the conventions of DESIGN.md §2–6 and of
+the baseline of `benchmarks/speed.py`.  It follows the conventions of docs/model.md §2–6 and of
 `semiquad_jax.hybrid` (same phase intervals, guards, column rules, impact maps and status codes).
 
 Model (closed form, no autodiff).  With absolute angles a = S q (S the lower-triangular matrix of
@@ -24,7 +24,7 @@ Typical use::
 
     import json
     from benchmarks.scipy_baseline import Robot, gait_from_mapping, simulate_cycle
-    entry = json.load(open("shared/reference/thesis_gaits.json"))["gaits"][0]
+    entry = json.load(open("semiquad_jax/data/thesis_gaits.json"))["gaits"][0]
     result = simulate_cycle(gait_from_mapping(entry), impact="thesis", rtol=1e-10, atol=1e-10)
     print(result.status, result.durations, result.total_time)
 """

@@ -4,6 +4,7 @@ The public API (the pipeline from the bottom up):
 
 * :class:`RobotParams` — physical parameters (thesis Table 1).
 * :class:`Gait`, :func:`load_gait`, :func:`save_gait` — four-phase Bezier gaits as data.
+* :func:`thesis_gait`, :func:`thesis_gaits` — the thesis's published gaits (shipped in ``data/``).
 * :func:`simulate_reduced`, :class:`SimConfig`, :class:`Status` — the hybrid zero dynamics.
 * :func:`gait_metrics` — timing, periodicity, torques, energy, realisability.
 * :func:`simulate_full`, :class:`ConstraintPD`, :class:`NominalTorque` — the 10-state model.
@@ -17,7 +18,7 @@ import importlib as _importlib
 
 import jax as _jax
 
-# Float64 is required: event root finding fails in float32 (DESIGN.md §6). This must run
+# Float64 is required: event root finding fails in float32 (docs/model.md §6). This must run
 # before any array is created, hence at import of the package.
 _jax.config.update("jax_enable_x64", True)
 
@@ -33,6 +34,8 @@ _PUBLIC = {
     "load_gait": "gait",
     "load_gaits": "gait",
     "save_gait": "gait",
+    "thesis_gait": "gait",
+    "thesis_gaits": "gait",
     "SimConfig": "hybrid",
     "Status": "hybrid",
     "simulate_reduced": "hybrid",

@@ -18,19 +18,18 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from semiquad_jax import cli, plots  # noqa: E402
-from semiquad_jax.gait import load_gait  # noqa: E402
+from semiquad_jax.gait import thesis_gait  # noqa: E402
 from semiquad_jax.hybrid import SimConfig, simulate_reduced  # noqa: E402
 from semiquad_jax.params import RobotParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-GAITS_FILE = ROOT.parent / "shared" / "reference" / "thesis_gaits.json"
 PNG_MAGIC = b"\x89PNG"
 
 
 @pytest.fixture(scope="module")
 def sol():
     cli._enable_cache()  # shared with the experiment subprocess below
-    s = simulate_reduced(load_gait(GAITS_FILE, "2_velocity_small"), config=SimConfig.thesis())
+    s = simulate_reduced(thesis_gait("2_velocity_small"), config=SimConfig.thesis())
     assert int(s.status) == 0
     return s
 
@@ -135,7 +134,7 @@ def test_ch06_quick_writes_json(sol, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((tmp_path / "ch06_orders.json").read_text())
     thesis = {r["id"]: r for r in data["runs"]["thesis"]}
-    # Thesis-mode reproduction of the published cycle times (DESIGN.md §4: within 2%).
+    # Thesis-mode reproduction of the published cycle times (docs/model.md §4: within 2%).
     assert thesis["2_velocity_small"]["status"] == "ok"
     assert abs(thesis["2_velocity_small"]["T_tot_relative_error"]) < 0.02
     assert (tmp_path / "ch06_phase_portraits_thesis.png").stat().st_size > 1000
