@@ -9,9 +9,11 @@ the change began (the onset), which is the time reported as the touchdown or lif
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["FootForces", "foot_forces", "Debounced"]
+__all__ = ["FootForces", "foot_forces", "FootSensor", "Debounced"]
 
 
 class FootForces:
@@ -30,18 +32,35 @@ def foot_forces(mujoco, model, data, foot_geoms: dict, buffer: np.ndarray) -> Fo
     mj_contactForce gives the force in the contact frame (normal first, then the two tangential
     directions); the foot's normal is the floor's, so the normal component is the push of the floor.
     """
-    normal = dict.fromkeys(foot_geoms, 0.0)
-    tangential = dict.fromkeys(foot_geoms, 0.0)
-    by_id = {gid: name for name, gid in foot_geoms.items()}
-    for i in range(data.ncon):
-        con = data.contact[i]
-        name = by_id.get(con.geom1, by_id.get(con.geom2))
-        if name is None:
-            continue
-        mujoco.mj_contactForce(model, data, i, buffer)
-        normal[name] += buffer[0]
-        tangential[name] = float(np.hypot(tangential[name], np.hypot(buffer[1], buffer[2])))
-    return FootForces(normal, tangential)
+    return FootSensor(mujoco, model, data, foot_geoms, buffer)()
+
+
+class FootSensor:
+    """:func:`foot_forces` for one (model, data), its lookups made once (a walk reads it after
+    every control period)."""
+
+    def __init__(self, mujoco, model, data, foot_geoms: dict, buffer: np.ndarray | None = None):
+        self.contact_force, self.model, self.data = mujoco.mj_contactForce, model, data
+        self.names = tuple(foot_geoms)
+        self.by_id = {gid: name for name, gid in foot_geoms.items()}
+        self.buffer = np.zeros(6) if buffer is None else buffer
+
+    def __call__(self) -> FootForces:
+        normal = dict.fromkeys(self.names, 0.0)
+        tangential = dict.fromkeys(self.names, 0.0)
+        data, buffer, by_id = self.data, self.buffer, self.by_id
+        n = data.ncon
+        if n:
+            contact = data.contact
+            for i, (g1, g2) in enumerate(zip(contact.geom1.tolist(), contact.geom2.tolist(), strict=True)):
+                name = by_id.get(g1, by_id.get(g2))
+                if name is None:
+                    continue
+                self.contact_force(self.model, data, i, buffer)
+                f_n, f_1, f_2 = buffer[:3].tolist()
+                normal[name] += f_n
+                tangential[name] = math.hypot(tangential[name], f_1, f_2)
+        return FootForces(normal, tangential)
 
 
 class Debounced:

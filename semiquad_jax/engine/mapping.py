@@ -14,6 +14,8 @@ kinematics (:func:`semiquad_jax.model.joint_positions`), with the stance foot at
 
 from __future__ import annotations
 
+import math
+
 import jax
 import numpy as np
 
@@ -38,13 +40,20 @@ def _other(stance: str) -> str:
     return "front" if stance == "hind" else "hind"
 
 
-def _angles_to_q(angles: np.ndarray, stance: str) -> np.ndarray:
-    """(φ, h_hind, k_hind, h_front, k_front)-indexed qpos[2:] or qvel[2:] → q (no wrapping)."""
+def _leg_indices(stance: str) -> tuple[int, int, int, int]:
+    """qpos / qvel indices of the stance hip and knee and the swing hip and knee."""
     swing = _other(stance)
-    i = {name: _QPOS[name] - 2 for name in _QPOS if name not in ("x", "z")}
-    h_s, k_s = angles[i[f"{stance}_hip"]], angles[i[f"{stance}_knee"]]
-    h_w, k_w = angles[i[f"{swing}_hip"]], angles[i[f"{swing}_knee"]]
-    return np.array([angles[i["pitch"]] + h_s + k_s, -k_s, -h_s, h_w, k_w])
+    return (_QPOS[f"{stance}_hip"], _QPOS[f"{stance}_knee"], _QPOS[f"{swing}_hip"], _QPOS[f"{swing}_knee"])
+
+
+_LEG_INDICES = {leg: _leg_indices(leg) for leg in STANCE_OFFSET}
+
+
+def _angles_to_q(values: list, stance: str) -> list:
+    """q (or q̇) from MuJoCo's qpos (or qvel) as a list (no wrapping)."""
+    hs, ks, hw, kw = _LEG_INDICES[stance]
+    h_s, k_s = values[hs], values[ks]
+    return [values[_QPOS["pitch"]] + h_s + k_s, -k_s, -h_s, values[hw], values[kw]]
 
 
 def toolkit_state(qpos, qvel, stance: str) -> tuple[np.ndarray, np.ndarray]:
@@ -52,10 +61,11 @@ def toolkit_state(qpos, qvel, stance: str) -> tuple[np.ndarray, np.ndarray]:
 
     The translational root rates are not used: the toolkit's coordinates assume the stance foot
     at rest (a slipping foot shows up as the difference between the two)."""
-    qpos, qvel = np.asarray(qpos, dtype=float), np.asarray(qvel, dtype=float)
-    q = _angles_to_q(qpos[2:], stance)
-    q[0] = (q[0] + STANCE_OFFSET[stance] + 0.5 * np.pi) % (2 * np.pi) - 0.5 * np.pi
-    return q, _angles_to_q(qvel[2:], stance)
+    if stance not in _LEG_INDICES:
+        _other(stance)  # the one-line error
+    q = _angles_to_q(np.asarray(qpos, dtype=float).tolist(), stance)
+    q[0] = (q[0] + STANCE_OFFSET[stance] + 0.5 * math.pi) % (2 * math.pi) - 0.5 * math.pi
+    return np.array(q), np.array(_angles_to_q(np.asarray(qvel, dtype=float).tolist(), stance))
 
 
 def mujoco_state(params: RobotParams, q, qdot, stance: str, foot_x: float = 0.0):
@@ -84,9 +94,22 @@ def mujoco_state(params: RobotParams, q, qdot, stance: str, foot_x: float = 0.0)
     return qpos, qvel
 
 
+def _torque_matrix(stance: str) -> np.ndarray:
+    """The (4, 4) map of the toolkit's torques u on q2..q5 → MuJoCo's motor controls (MOTORS order)."""
+    swing = _other(stance)
+    sign_of = {f"{stance}_knee": (0, -1.0), f"{stance}_hip": (1, -1.0), f"{swing}_hip": (2, 1.0), f"{swing}_knee": (3, 1.0)}
+    t = np.zeros((4, 4))
+    for row, motor in enumerate(MOTORS):
+        column, sign = sign_of[motor]
+        t[row, column] = sign
+    return t
+
+
+_TO_CTRL = {leg: _torque_matrix(leg) for leg in STANCE_OFFSET}
+
+
 def mujoco_torque(u, stance: str) -> np.ndarray:
     """MuJoCo motor controls (order of MOTORS) for the toolkit's torques u on q2..q5 (stance `stance`)."""
-    swing = _other(stance)
-    u = np.asarray(u, dtype=float)
-    value = {f"{stance}_knee": -u[0], f"{stance}_hip": -u[1], f"{swing}_hip": u[2], f"{swing}_knee": u[3]}
-    return np.array([value[m] for m in MOTORS])
+    if stance not in _TO_CTRL:
+        _other(stance)
+    return _TO_CTRL[stance] @ np.asarray(u, dtype=float)

@@ -19,7 +19,7 @@ from ..params import RobotParams
 from .mjcf import ContactSettings
 from .walk import WalkResult, WalkSettings, walk
 
-__all__ = ["LAWS", "prepare", "mujoco_walk", "report_text"]
+__all__ = ["LAWS", "prepare", "PreparedWalk", "prepare_walk", "walk_prepared", "mujoco_walk", "report_text"]
 
 SUPPORT = ("pd", "same")
 
@@ -64,6 +64,84 @@ def prepare(gait, law_name: str, controller=None, impact: str = "rigid", params:
     return sol, feedback_law(tm, gains[law_name])
 
 
+@dataclasses.dataclass
+class PreparedWalk:
+    """Everything a walk of one gait under one law needs but its initial errors and floor
+    (:func:`prepare_walk`); one preparation serves many walks (:func:`.batch.walk_batch`)."""
+
+    gait_id: str
+    law_name: str
+    sol: object
+    law: object
+    support_law: object
+    impact: str
+    params: RobotParams
+    contact: ContactSettings
+    settings: WalkSettings
+    mu: float | None
+
+
+def prepare_walk(
+    gait,
+    law_name: str = "sdp",
+    controller=None,
+    impact: str = "rigid",
+    mu: float | None = None,
+    settings: WalkSettings | None = None,
+    contact: ContactSettings | None = None,
+    params: RobotParams | None = None,
+    support: str = "same",
+) -> PreparedWalk:
+    """The nominal cycle and the laws of :func:`mujoco_walk` (its arguments; raises its errors)."""
+    params = RobotParams() if params is None else params
+    if mu is not None and not (np.isfinite(mu) and mu > 0):
+        raise ValueError(f"`mu` must be > 0, got {mu}")
+    if support not in SUPPORT:
+        raise ValueError(f"`support` must be one of {', '.join(SUPPORT)}, got {support!r}")
+    sol, law = prepare(gait, law_name, controller, impact, params)
+    support_law = full.ConstraintPD() if law_name in GAIN_LAWS and support == "pd" else None
+    return PreparedWalk(
+        gait_id=gait.name,
+        law_name=law_name,
+        sol=sol,
+        law=law,
+        support_law=support_law,
+        impact=controller[0]["impact"] if controller is not None else impact,
+        params=params,
+        contact=ContactSettings() if contact is None else contact,
+        settings=WalkSettings() if settings is None else settings,
+        mu=mu,
+    )
+
+
+def walk_prepared(prep: PreparedWalk, errors: dict | None = None, floor: float | None = None):
+    """(result, summary) of one walk of `prep` from the nominal start plus `errors` ({name: value},
+    names of full.ERROR_NAMES: the nominal post-impact state of phase 1 with those coordinates
+    moved, nothing else; :func:`semiquad_jax.full.perturb_state`, as ``semiquad closedloop``) on a
+    floor patch of height `floor` [m] under the first front-foot landing."""
+    if floor is not None and not (np.isfinite(floor) and abs(floor) < 0.1):
+        raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
+    x0 = full.perturb_state(full.nominal_start(prep.sol), errors or {})
+    result = walk(
+        prep.sol, prep.law, prep.params, prep.contact, prep.settings, np.asarray(x0), prep.mu, floor, prep.support_law
+    )
+    summary = {
+        "id": prep.gait_id,
+        "law": prep.law_name,
+        "support_law": "pd" if prep.support_law is not None else prep.law_name,
+        "impact": prep.impact,
+        "errors": errors or {},
+        "floor": floor,
+        "mu": float(prep.params.friction if prep.mu is None else prep.mu),
+        "steps_requested": prep.settings.steps,
+        "control_period_s": prep.settings.control_period * prep.contact.timestep,
+        "law_switch": prep.settings.law_switch,
+        "timestep_s": prep.contact.timestep,
+        **result.summary(),
+    }
+    return result, summary
+
+
 def mujoco_walk(
     gait,
     law_name: str = "sdp",
@@ -81,38 +159,11 @@ def mujoco_walk(
     `errors` ({name: value}, names of full.ERROR_NAMES); `floor`: a floor patch of that height [m]
     under the first front-foot landing; `mu`: the feet's friction; `support`: the law of a gain
     law outside single support, "same" (the gain law throughout, default) or "pd" (the constraint
-    PD; :func:`.walk.walk`'s `support_law`: with the contact settings of docs/model.md §13 the SDP law
-    needed it, with the current defaults it walks without).  Returns (result, its summary with the run's
-    settings)."""
-    params = RobotParams() if params is None else params
-    if mu is not None and not (np.isfinite(mu) and mu > 0):
-        raise ValueError(f"`mu` must be > 0, got {mu}")
-    if floor is not None and not (np.isfinite(floor) and abs(floor) < 0.1):
-        raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
-    if support not in SUPPORT:
-        raise ValueError(f"`support` must be one of {', '.join(SUPPORT)}, got {support!r}")
-    sol, law = prepare(gait, law_name, controller, impact, params)
-    gain_law = law_name in GAIN_LAWS
-    support_law = full.ConstraintPD() if gain_law and support == "pd" else None
-    x0 = full.perturb_state(full.nominal_start(sol), errors or {})
-    contact = ContactSettings() if contact is None else contact
-    settings = WalkSettings() if settings is None else settings
-    result = walk(sol, law, params, contact, settings, np.asarray(x0), mu, floor, support_law)
-    summary = {
-        "id": gait.name,
-        "law": law_name,
-        "support_law": "pd" if support_law is not None else law_name,
-        "impact": controller[0]["impact"] if controller is not None else impact,
-        "errors": errors or {},
-        "floor": floor,
-        "mu": float(params.friction if mu is None else mu),
-        "steps_requested": settings.steps,
-        "control_period_s": settings.control_period * contact.timestep,
-        "law_switch": settings.law_switch,
-        "timestep_s": contact.timestep,
-        **result.summary(),
-    }
-    return result, summary
+    PD; :func:`.walk.walk`'s `support_law`: with the contact settings of docs/model.md §13 the SDP
+    law needed it, with the current defaults it walks without).  Returns (result, its summary with
+    the run's settings)."""
+    prep = prepare_walk(gait, law_name, controller, impact, mu, settings, contact, params, support)
+    return walk_prepared(prep, errors, floor)
 
 
 def _fmt(v, spec, scale=1.0):

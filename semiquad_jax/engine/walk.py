@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import time
 
 import numpy as np
@@ -44,8 +45,8 @@ from .. import model as toolkit_model
 from ..gait import PHASE_DIRECTION
 from ..hybrid import HybridSolution
 from ..params import RobotParams
-from .contact import Debounced, foot_forces
-from .law import CompiledLaw
+from .contact import Debounced, FootSensor
+from .law import BACKENDS, CompiledLaw
 from .mapping import mujoco_state, mujoco_torque, stance_of_phase, toolkit_state
 from .mjcf import LEGS, ContactSettings, FloorStep, build_model
 from .record import Stance, WalkResult, step_record
@@ -53,6 +54,7 @@ from .record import Stance, WalkResult, step_record
 __all__ = ["WalkSettings", "WalkResult", "walk", "nominal_cycle", "floor_patch"]
 
 _OTHER = {"hind": "front", "front": "hind"}
+_UNCHANGED = dict.fromkeys(LEGS, False)  # no debounced contact changed
 _RATES = {"hind": (3, 4), "front": (5, 6)}  # qpos/qvel indices of each leg's hip and knee
 LAW_SWITCHES = ("contact", "confirmed")  # WalkSettings.law_switch
 PATCH_HALF_WIDTH = 0.02  # [m] the floor patch of `floor_height` around the first front landing
@@ -91,6 +93,8 @@ class WalkSettings:
             "confirmed"; the constraint PD walks 20 steps with "contact" and 9 with "confirmed".
         every_step: look at the state after every physics step, quiet or not (the reference the
             default's replay of eventful periods reproduces; slower).
+        law_backend: how the law is evaluated (:class:`.law.CompiledLaw`): "auto" (numpy for the
+            toolkit's laws, else jitted JAX), "numpy" or "jax".
     """
 
     steps: int = 20
@@ -105,6 +109,7 @@ class WalkSettings:
     initial_sink: float = 2e-5
     law_switch: str = "contact"
     every_step: bool = False
+    law_backend: str = "auto"
 
     def __post_init__(self):
         if int(self.steps) < 1:
@@ -121,6 +126,8 @@ class WalkSettings:
             raise ValueError(f"`initial_sink` must be in [0, 0.01) m, got {self.initial_sink}")
         if self.law_switch not in LAW_SWITCHES:
             raise ValueError(f"`law_switch` must be 'contact' or 'confirmed', got {self.law_switch!r}")
+        if self.law_backend not in BACKENDS:
+            raise ValueError(f"`law_backend` must be one of {', '.join(BACKENDS)}, got {self.law_backend!r}")
         if int(self.record_every) < 1:
             raise ValueError(f"`record_every` must be >= 1, got {self.record_every}")
 
@@ -165,17 +172,20 @@ class _Walker:
         mujoco.mj_forward(m, d)
         self.dt = float(m.opt.timestep)
         hold_time = settings.control_period * self.dt
-        self.law = CompiledLaw(law, sol, params, hold_time)
-        self.support = None if support_law is None else CompiledLaw(support_law, sol, params, hold_time)
+        backend = settings.law_backend
+        self.law = CompiledLaw(law, sol, params, hold_time, backend)
+        self.support = None if support_law is None else CompiledLaw(support_law, sol, params, hold_time, backend)
         self.feet = {leg: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
         self.foot_site = {leg: d.site(f"{leg}_foot_site").id for leg in LEGS}
-        self.joint_sites = [d.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")]
+        self.joint_heights = operator.itemgetter(*(d.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")))
+        self.qpos, self.qvel, self.site_xpos = d.qpos, d.qvel, d.site_xpos  # views, fixed buffers
         self.radius = contact.foot_radius
         self.buffer = np.zeros(6)
         self.state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self.saved = np.zeros(mujoco.mj_stateSize(m, self.state_spec))
 
-        self.forces = foot_forces(mujoco, m, d, self.feet, self.buffer)
+        self.sense = FootSensor(mujoco, m, d, self.feet, self.buffer)
+        self.forces = self.sense()
         self.raw = dict.fromkeys(LEGS, True)  # the feet's raw contacts after the last physics step
         self.touching = {leg: Debounced(True, settings.debounce) for leg in LEGS}  # double support
         self.stance_of = {leg: self._new_stance(leg, 0.0) for leg in LEGS}
@@ -194,11 +204,11 @@ class _Walker:
 
     # --- MuJoCo's state, read -------------------------------------------------------------
     def _foot_x(self, leg):
-        return float(self.data.site_xpos[self.foot_site[leg]][0])
+        return float(self.site_xpos[self.foot_site[leg], 0])
 
     def _shank_angle(self, leg):  # absolute angle of the shank up to a constant
         a, b = _RATES[leg]
-        qpos = self.data.qpos
+        qpos = self.qpos
         return float(qpos[2] + qpos[a] + qpos[b])
 
     def _theta(self, stance):
@@ -208,7 +218,7 @@ class _Walker:
 
     def _thetadot(self, stance):
         a, b = _RATES[stance]
-        qvel = self.data.qvel
+        qvel = self.qvel
         return float(qvel[2] + qvel[a] + qvel[b])
 
     def _new_stance(self, leg, t_on):
@@ -220,9 +230,9 @@ class _Walker:
         theta = self._theta(stance)
         if not lo < theta < hi:
             return f"fell: θ = {theta:.3f} rad left ({lo:g}, {hi:g}) in phase {self.k + 1}"
-        if min(float(self.data.site_xpos[s][2]) for s in self.joint_sites) < 0.0:
+        if min(self.joint_heights(self.site_xpos[:, 2].tolist())) < 0.0:
             return f"fell: a knee or hip reached the floor in phase {self.k + 1}"
-        if not np.all(np.isfinite(self.data.qpos)):
+        if not math.isfinite(sum(self.qpos.tolist())):  # a NaN or an infinity anywhere
             return f"MuJoCo state not finite in phase {self.k + 1}"
         return None
 
@@ -242,15 +252,16 @@ class _Walker:
         if kc != self.z_phase:
             self.z, self.z_phase = self.law.nominal_start(kc), kc
         sc = stance_of_phase(kc)
-        q, qd = toolkit_state(self.data.qpos, self.data.qvel, sc)
+        q, qd = toolkit_state(self.qpos, self.qvel, sc)
         single = self.raw[sc] and not self.raw[_OTHER[sc]]
         fn = self.law if self.support is None or single else self.support
         u, self.z = fn(kc, tc, q, qd, self.z)
-        if not np.all(np.isfinite(u)):  # MuJoCo would warn and reset its state
+        values = u.tolist()
+        if not math.isfinite(sum(values)):  # MuJoCo would warn and reset its state
             self._fail(f"the law gave a non-finite torque in phase {kc + 1} at t = {self.t:.4f} s", kc)
             return False
         self.data.ctrl[:] = mujoco_torque(u, sc)
-        u_max = float(np.max(np.abs(u)))
+        u_max = max(map(abs, values))
         self.peak, self.cycle_peak = max(self.peak, u_max), max(self.cycle_peak, u_max)
         return True
 
@@ -264,10 +275,11 @@ class _Walker:
                 self._record()
             mujoco.mj_getState(m, d, self.saved, self.state_spec)
             mujoco.mj_step(m, d, nstep=n)
-            forces = foot_forces(mujoco, m, d, self.feet, self.buffer)
+            forces = self.sense()
             if self._quiet(forces):
                 self.i += n
-                return self._after_step(forces)
+                self._after_quiet(forces)
+                return False
             mujoco.mj_setState(m, d, self.saved, self.state_spec)
         for _ in range(n):
             if self.settings.every_step and self.i % every == 0:
@@ -290,14 +302,20 @@ class _Walker:
         foot is on the floor.  A raw contact that flips and flips back inside the period then
         changes nothing in the step-by-step loop either (it starts no debounce that could come
         due, cancels none, and resets no flight timer), so the period's ends tell it all."""
-        return any(self.raw.values()) and all(self.touching[leg].pending_since is None for leg in LEGS)
+        raw, touching = self.raw, self.touching
+        return (
+            (raw["hind"] or raw["front"])
+            and touching["hind"].pending_since is None
+            and touching["front"].pending_since is None
+        )
 
     def _quiet(self, forces) -> bool:
         """Whether the period just stepped from a settled start changed nothing discrete (module
         docstring), its end's contact `forces` given: then its end stands for all its steps."""
-        s, t = self.settings, float(self.data.time)
-        raw = {leg: forces.normal[leg] > s.contact_force for leg in LEGS}
-        if raw != self.raw:
+        s, t, normal = self.settings, float(self.data.time), forces.normal
+        if (normal["hind"] > s.contact_force) != self.raw["hind"] or (
+            normal["front"] > s.contact_force
+        ) != self.raw["front"]:
             return False
         stance = stance_of_phase(self.k)
         if self.k % 2 == 0 and PHASE_DIRECTION[self.k] * self._thetadot(stance) <= 0.0:
@@ -305,14 +323,20 @@ class _Walker:
         return not (t - self.phase_start > s.max_phase_time or self._fall(stance) is not None)
 
     # --- bookkeeping after a physics step ---------------------------------------------------
-    def _after_step(self, forces=None) -> bool:
-        """Contacts, stances, falls and phase switches after a physics step (its contact `forces`
-        when already read); True when the walk has ended (failed, or walked its steps)."""
+    def _after_quiet(self, forces) -> None:
+        """The bookkeeping of a quiet period's end (:meth:`_quiet`): no contact, debounce, phase
+        or fall changed, so of :meth:`_after_step` only the time, the forces and the stances'
+        running extremes move."""
+        self.t = float(self.data.time)
+        self.forces = forces
+        self._update_stances(_UNCHANGED, stance_of_phase(self.k))
+
+    def _after_step(self) -> bool:
+        """Contacts, stances, falls and phase switches after a physics step; True when the walk
+        has ended (failed, or walked its steps)."""
         s, d = self.settings, self.data
         self.t = t = float(d.time)
-        if forces is None:
-            forces = foot_forces(self.mujoco, self.model, d, self.feet, self.buffer)
-        self.forces = forces
+        self.forces = self.sense()
         self.raw = {leg: self.forces.normal[leg] > s.contact_force for leg in LEGS}
         changed = {leg: self.touching[leg].update(self.raw[leg], t) for leg in LEGS}
         stance = stance_of_phase(self.k)
@@ -345,6 +369,7 @@ class _Walker:
     def _update_stances(self, changed, stance):
         """Slip of every foot on the floor; single-support forces of the stance foot."""
         t, hold = self.t, self.settings.debounce
+        qpos, foot_x = self.qpos.tolist(), self.site_xpos[:, 0].tolist()
         for leg in LEGS:
             touching, st = self.touching[leg], self.stance_of.get(leg)
             if changed[leg] and touching.on:
@@ -352,7 +377,8 @@ class _Walker:
                 self.airborne[leg] = False
             if st is None:
                 continue
-            st.update(self._foot_x(leg), self._shank_angle(leg))
+            i, j = _RATES[leg]
+            st.update(foot_x[self.foot_site[leg]], qpos[2] + qpos[i] + qpos[j])
             if changed[leg] and not touching.on:
                 self.airborne[leg] = True
                 st.t_off = touching.onset
