@@ -9,6 +9,7 @@
 The package is named ``engine`` so that it does not shadow the ``mujoco`` package.
 """
 
+from .batch import walk_batch as walk_batch
 from .mapping import mujoco_state as mujoco_state
 from .mapping import mujoco_torque as mujoco_torque
 from .mapping import toolkit_state as toolkit_state
@@ -16,7 +17,6 @@ from .mjcf import ContactSettings as ContactSettings
 from .mjcf import FloorStep as FloorStep
 from .mjcf import build_model as build_model
 from .mjcf import mjcf_xml as mjcf_xml
-from .batch import walk_batch as walk_batch
 from .run import mujoco_walk as mujoco_walk
 from .walk import WalkSettings as WalkSettings
 from .walk import walk as walk
