@@ -362,7 +362,7 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
         rec = dict(cost=1.0, metrics=dict(T_tot=0.4), margins=ach, start=0)
         return dict(space=space.describe(), margins=dict(margins.__dict__), counts=dict(starts=kwargs["starts"], realisable=1),
                     timings={}, results=[rec], failures=[dict(start=1, status="stalled", binding="lift_off")],
-                    saved=[], devices=["cpu"], command="x")  # fmt: skip
+                    saved=[], devices=["cpu"], executor="local", command="x")  # fmt: skip
 
     monkeypatch.setattr(search, "constrained_design", fake)
     out = tmp_path / "out"

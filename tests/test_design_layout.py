@@ -69,7 +69,7 @@ def _circle(graph: dict) -> list | None:
 
 # The floors of design/, bottom first: a module imports only modules of its own floor or below.
 _FLOORS = (
-    ("space", "fast", "batch", "checkpoint", "parallel", "progress"),
+    ("space", "fast", "batch", "checkpoint", "parallel", "executor", "progress"),
     ("problem",),
     ("verify", "results"),
     ("penalty", "constrained"),

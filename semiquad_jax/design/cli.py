@@ -131,8 +131,21 @@ def register(sub) -> None:
         "--workers",
         type=int,
         default=None,
-        help="worker processes of the constrained search's per-start solve and verification "
-        "(default: the CPU count)",
+        help="workers of the constrained search's per-start solve and verification "
+        "(default: the CPU count; with --executor ray, the cluster's)",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where the constrained search's workers run: local (this machine's processes, "
+        "default) or ray (actors of a Ray cluster, docs/cluster.md; pip install semiquad_jax[cluster])",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="with --executor ray, the cluster's address (default $RAY_ADDRESS; without either, "
+        "a local Ray instance on this machine's cores)",
     )
     p.add_argument(
         "--objective",
@@ -267,6 +280,7 @@ def _cmd_constrained(args, space, margins) -> int:
         raise CliError("--seed-gait works with --solver penalty only")
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
+    executor = _executor(args)
     starts = min(args.starts, 4) if args.quick else args.starts
     overrides = {} if args.workers is None else dict(workers=args.workers)
     if args.quick:
@@ -280,16 +294,31 @@ def _cmd_constrained(args, space, margins) -> int:
         raise CliError(f"--settings {args.settings}: {err}" if args.settings else str(err)) from None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.jsonl"
     try:
-        summary = constrained_run(
-            space, _OBJECTIVES[args.objective], args.objective, margins, starts=starts, seed=args.seed,
-            settings=settings, out=out, save=args.save, checkpoint=checkpoint, resume=args.resume,
-            command=_command(args),
-        )  # fmt: skip
+        with executor:
+            summary = constrained_run(
+                space, _OBJECTIVES[args.objective], args.objective, margins, starts=starts, seed=args.seed,
+                settings=settings, out=out, save=args.save, checkpoint=checkpoint, resume=args.resume,
+                command=_command(args), executor=executor,
+            )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None
     saved = summary["saved"]
     _print_result(summary, saved[:5] + (["..."] if len(saved) > 5 else []))
     return 0
+
+
+def _executor(args):
+    """The executor of --executor and --address (:mod:`.executor`), or a one-line CliError (an
+    address without --executor ray, Ray not installed)."""
+    from ..cli import CliError
+    from .executor import RayMissing, make_executor
+
+    if args.address is not None and args.executor != "ray":
+        raise CliError("--address needs --executor ray")
+    try:
+        return make_executor(args.executor, args.address, args.workers)
+    except RayMissing as err:
+        raise CliError(f"--executor ray: {err}") from None
 
 
 def _cmd_penalty(args, space, margins, given) -> int:
@@ -301,6 +330,8 @@ def _cmd_penalty(args, space, margins, given) -> int:
     out = _out(args)
     if args.settings is not None:
         raise CliError("--settings works with the constrained search only")
+    if args.executor != "local" or args.address is not None:
+        raise CliError("--executor ray and --address work with the constrained search only")
     starts = min(args.starts, 8) if args.quick else args.starts
     seed_gaits = []
     for path in args.seed_gait:

@@ -69,14 +69,17 @@ def cache_dir() -> str | None:
     return jax.config.jax_compilation_cache_dir
 
 
-def map_in_workers(fn, items, workers: int) -> list:
+def map_in_workers(fn, items, workers: int, executor=None) -> list:
     """``fn(item)`` for every item in `workers` spawned processes set up by :func:`init_process`
     (one BLAS thread each, the compilation cache, ended with this process), the results in the
-    order of `items`.  `fn` must be importable (a module-level function) and `items` picklable.
+    order of `items`; or on `workers` workers of `executor` (:mod:`.executor`, the Ray cluster's
+    actors say).  `fn` must be importable (a module-level function) and `items` picklable.
 
     Raises:
         ValueError: `workers` < 1.
     """
+    if executor is not None:
+        return executor.map(fn, items, workers)
     workers = worker_count(workers)
     items = list(items)
     out = [None] * len(items)

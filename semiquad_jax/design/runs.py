@@ -40,10 +40,11 @@ def _spread(values) -> dict | None:
 
 def constrained_run(
     space, kind, objective_name: str, margins: Margins, *, starts, seed, settings, out: Path, save,
-    checkpoint, resume, command,
+    checkpoint, resume, command, executor=None,
 ) -> dict:  # fmt: skip
-    """:func:`.constrained.search.constrained_design` with these values, its ``summary.json``
-    written to `out`; returns the summary.
+    """:func:`.constrained.search.constrained_design` with these values (the per-start solve and
+    the verification on `executor`'s workers, :mod:`.executor`), its ``summary.json`` written to
+    `out`; returns the summary.
 
     Raises:
         CheckpointError: `resume` with a checkpoint of another run.
@@ -54,7 +55,7 @@ def constrained_run(
     t0 = time.perf_counter()
     res = search.constrained_design(
         space, kind, margins, starts=starts, seed=seed, settings=settings, save_dir=out, save=save,
-        checkpoint=checkpoint, resume=resume, command=command,
+        checkpoint=checkpoint, resume=resume, command=command, executor=executor,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     gaits = res["results"]
@@ -77,6 +78,7 @@ def constrained_run(
         failures=res["failures"],
         saved=res["saved"],
         devices=res["devices"],
+        executor=res["executor"],
         command=res["command"],
     )
     _write_summary(out, summary)

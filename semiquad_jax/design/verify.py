@@ -80,6 +80,7 @@ def verify(
     thetadot0=None,
     chunk: int | None = None,
     workers: int = 1,
+    executor=None,
 ) -> dict:
     """Simulator-of-record metrics of every member (see the module docstring).
 
@@ -94,8 +95,8 @@ def verify(
     is done, so smaller batches waste less on slow members.
 
     `workers` (with `chunk`, and more than one batch; a space that pickles): the batches shared
-    among that many spawned processes (:func:`.parallel.map_in_workers`), each tracing the
-    simulator once; the same outputs bit for bit.
+    among that many spawned processes (:func:`.parallel.map_in_workers`), or workers of
+    `executor` (:mod:`.executor`), each tracing the simulator once; the same outputs bit for bit.
 
     Returns gait_metrics arrays plus ``points``, ``thetadot0``, ``theta_e1``, ``theta_e3`` (the
     verified gait) and ``secant_steps_used``.
@@ -120,7 +121,7 @@ def verify(
         if int(workers) > 1 and len(jobs) > 1 and _picklable(space):
             from .parallel import map_in_workers
 
-            parts = map_in_workers(_verify_job, jobs, int(workers))
+            parts = map_in_workers(_verify_job, jobs, int(workers), executor)
         else:
             parts = [_verify(*job) for job in jobs]
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}

@@ -31,6 +31,7 @@ import numpy as np
 
 from ...params import RobotParams
 from .. import results
+from ..executor import LocalExecutor
 from ..problem.constraints import Margins
 from ..progress import progress
 from ..space import DesignSpace
@@ -158,10 +159,13 @@ def problem_spec(space, kind, imposed: Margins, params, settings: SearchSettings
     return spec
 
 
-def solve_all_starts(space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings):
+def solve_all_starts(
+    space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings, executor=None
+):
     """Stages 1 and 2: the starts (:func:`.starts.search_starts`), while one process compiles
     the per-start solver ahead (:func:`.solve.compiles_ahead`), then every start solved, rows
-    then cost (:func:`.solve.solve_starts`, worker processes).  Returns (one record per start,
+    then cost (:func:`.solve.solve_starts`, the workers of `executor`, default this machine's
+    processes).  Returns (one record per start,
     the failures: start, status, binding row and violation of every start not solved)."""
     from . import solve
     from .starts import search_starts
@@ -183,7 +187,7 @@ def solve_all_starts(space, kind, margins, params, settings, keys, t0, checkpoin
         t1 = time.perf_counter()
     timings["compiles_wait_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    solved = solve.solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, log)
+    solved = solve.solve_starts(spec, xs, settings.workers, checkpoint, resume, identity, log, executor)
     timings["solve_s"] = time.perf_counter() - t1
     failures = [
         dict(start=i, status=f"failed in the {r['phase']} phase ({r['message']})", binding=r["binding"],
@@ -203,15 +207,16 @@ def warm_verification(space, xs, params, nodes: int) -> None:
     verify(space, z, params, nodes=nodes, chunk=VERIFY_CHUNK)
 
 
-def verified_records(space, solved, margins, params, nodes, workers=1) -> list[dict]:
-    """The simulator of record on every start that satisfies its rows (in `workers` processes),
+def verified_records(space, solved, margins, params, nodes, workers=1, executor=None) -> list[dict]:
+    """The simulator of record on every start that satisfies its rows (on `workers` workers of
+    `executor`, default this machine's processes),
     and the margins it measures: one record per such start (cost, flags, achieved margins,
     whether they meet `margins`, metrics, the verified gait)."""
     ok = [j for j, r in enumerate(solved) if r["success"]]
     if not ok:
         return []
     z_ok = jax.vmap(space.from_physical)(jnp.asarray(np.stack([solved[j]["x"] for j in ok])))
-    met = verify(space, z_ok, params, nodes=nodes, chunk=VERIFY_CHUNK, workers=workers)
+    met = verify(space, z_ok, params, nodes=nodes, chunk=VERIFY_CHUNK, workers=workers, executor=executor)
     records = []
     for jj, j in enumerate(ok):
         mj, gait = results.verified_fields(met, jj)
@@ -235,11 +240,13 @@ def verified_records(space, solved, margins, params, nodes, workers=1) -> list[d
     return records
 
 
-def verify_and_rank(space, solved, margins, params, nodes, workers=1) -> tuple[list[dict], list[dict]]:
+def verify_and_rank(
+    space, solved, margins, params, nodes, workers=1, executor=None
+) -> tuple[list[dict], list[dict]]:
     """Stage 3: the verified records of the solved starts (:func:`verified_records`) and the
     distinct confirmed ones by cost (:func:`..results.ranked`): (every record, the ranking).  A
     later ranking stage takes the ranking from here."""
-    records = verified_records(space, solved, margins, params, nodes, workers)
+    records = verified_records(space, solved, margins, params, nodes, workers, executor)
     return records, results.ranked((r for r in records if r["confirmed"]), key=lambda r: r["cost"])
 
 
@@ -269,8 +276,11 @@ def constrained_design(
     checkpoint=None,
     resume: bool = False,
     command: str | None = None,
+    executor=None,
 ) -> dict:
-    """The constrained search (module docstring), all stages; returns a JSON-able dict with
+    """The constrained search (module docstring), all stages, the per-start solve and the
+    verification on the workers of `executor` (:mod:`..executor`; default this machine's
+    processes; the checkpoint, here, is the same whichever runs them); returns a JSON-able dict with
     ``counts`` (starts, solver_converged, polished, polish_converged, feasible, realisable — the
     simulator-confirmed gaits with the requested margins, distinct —), ``timings``, ``results``
     (the distinct confirmed gaits by cost, each with metrics and ``margins``), ``failures``
@@ -287,6 +297,7 @@ def constrained_design(
     settings = SearchSettings() if settings is None else settings
     margins = Margins() if margins is None else margins
     params = RobotParams() if params is None else params
+    executor = LocalExecutor() if executor is None else executor
     t0 = time.perf_counter()
     log = progress(t0=t0)
     timings = {}
@@ -296,16 +307,14 @@ def constrained_design(
              settings=dataclasses.asdict(settings)), sort_keys=True, default=str,
     )  # fmt: skip
     solved, failures = solve_all_starts(
-        space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings
+        space, kind, margins, params, settings, keys, t0, checkpoint, resume, identity, timings, executor
     )
     n_ok = sum(r["success"] for r in solved)
     log(f"solved: {n_ok} of {len(solved)} satisfy every row to {settings.polish_tol:g}")
 
     t3 = time.perf_counter()
-    from ..parallel import worker_count
-
     records, ranking = verify_and_rank(
-        space, solved, margins, params, settings.polish_nodes, worker_count(settings.workers)
+        space, solved, margins, params, settings.polish_nodes, executor.count(settings.workers), executor
     )
     timings["verify_s"] = time.perf_counter() - t3
     solver = f"IPOPT from screened random starts ({settings.draws} draws a start)"
@@ -342,6 +351,7 @@ def constrained_design(
         settings=dataclasses.asdict(settings),
         solver=solver,
         devices=[str(d) for d in jax.devices()],
+        executor=executor.name,
         counts=counts,
         timings=timings,
         results=ranking,

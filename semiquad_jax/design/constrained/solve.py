@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import parallel
 from ..checkpoint import append_start, begin_starts, start_records
+from ..executor import LocalExecutor
 from ..progress import progress
 from .start_solver import ProblemSpec
 
@@ -99,9 +100,12 @@ def solve_starts(
     resume: bool = False,
     identity: str = "",
     log=None,
+    executor=None,
 ) -> list[dict]:
     """The per-start solver of `spec` (:class:`.start_solver.StartSolver`) on every row of `xs` (physical parameters), `workers` processes
-    (default: the CPU count, at most the number of starts; 1 runs in this process).
+    (default: the CPU count, at most the number of starts; 1 runs in this process) of
+    `executor` (:mod:`..executor`; default this machine's worker processes).  The checkpoint is
+    written here, whichever executor solves the starts.
 
     Raises:
         ValueError: `workers` < 1.
@@ -109,7 +113,8 @@ def solve_starts(
     """
     xs = np.atleast_2d(np.asarray(xs, dtype=float))
     k = xs.shape[0]
-    workers = max(1, min(parallel.worker_count(workers), k))
+    executor = LocalExecutor() if executor is None else executor
+    workers = max(1, min(executor.count(workers), k))
     log = log or progress()
     results: dict[int, dict] = {}
     path = Path(checkpoint) if checkpoint is not None else None
@@ -132,13 +137,11 @@ def solve_starts(
             log(f"solved {n}/{k} starts: {ok} satisfy every row; {rate:.1f} s a start, about "
                 f"{rate * (k - n) / 60:.1f} min left")  # fmt: skip
 
-    if spec.space_object is not None:
-        workers = 1
-    if workers == 1:
+    if spec.space_object is not None or executor.inline(workers):
         solver = spec.solver_class()(spec)
         for i in todo:
             finish(i, solver(xs[i]))
     elif todo:
         jobs = [(_solve_one, (i, xs[i])) for i in todo]
-        parallel.run_in_pool(workers, _init_worker, (spec,), jobs, lambda _, out: finish(*out))
+        executor.run(_init_worker, (spec,), jobs, lambda _, out: finish(*out), workers)
     return [results[i] for i in range(k)]
