@@ -152,7 +152,7 @@ class _KillOnce(RayExecutor):
         def hook(j, out):
             if not _KillOnce.killed and self.busy:
                 a = next(iter(self.busy))
-                pid = self.worker_pids()[a]
+                pid = self.pids[a]
                 os.kill(pid, signal.SIGKILL)
                 _KillOnce.killed.append(pid)
             on_result(j, out)
@@ -180,6 +180,24 @@ def test_a_killed_ray_worker_loses_no_job(ray_cpus):
         # result comes from the other actor and, with restarts, from the killed one restarted.
         assert _KillOnce.killed[0] not in pids and not _alive(_KillOnce.killed[0])
         assert len(pids) == (2 if retries else 1)
+
+
+def _broken_set_up(cache, parent):
+    raise RuntimeError("no solver here")
+
+
+def test_ray_workers_beyond_the_cpus_hold_no_job_and_a_failed_set_up_is_an_error(ray_cpus):
+    """Three actors on 2 CPUs: the third never starts and the run ends without it; actors whose
+    set-up fails every time end the run with an error that says so."""
+    got = {}
+    RayExecutor().run(
+        _set_up, ("spec D",), [(_tagged, (v,)) for v in range(4)], got.__setitem__, ray_cpus + 1
+    )
+    assert sorted(got) == list(range(4))
+    with pytest.raises(RuntimeError, match="every Ray worker died .* 3 of 3 jobs not run: .*no solver here"):
+        RayExecutor(retries=0).run(
+            _broken_set_up, (), [(_tagged, (v,)) for v in range(3)], got.__setitem__, 2
+        )
 
 
 # ---------------------------------------------------------------------- the search on Ray

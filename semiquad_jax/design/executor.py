@@ -161,7 +161,7 @@ class RayExecutor:
         self.retries = int(retries)
         self._started = False
         self._actor_class = None
-        self._pid_refs: list = []  # the actors' process ids, of the run in progress
+        self.pids: dict[int, int] = {}  # actor index -> process id (as set up), of the run in progress
         self.busy: dict[int, int] = {}  # actor index -> the job it runs now
 
     def _ray(self):
@@ -199,10 +199,14 @@ class RayExecutor:
         options = dict(runtime_env={"env_vars": worker_env()})
         cache = parallel.cache_dir()
         actors = [self._actor_class.options(**options).remote(initializer, initargs, cache) for _ in range(n)]
-        self._pid_refs = [a.pid.remote() for a in actors]  # ahead of their first jobs
+        # An actor gets jobs once it is set up (its pid has come): one that waits for a CPU
+        # (more workers than the cluster has, until the autoscaler adds a node) holds none.
+        starting = {a.pid.remote(): i for i, a in enumerate(actors)}
         queue = collections.deque(range(len(jobs)))
         running = {}  # the job's result (an ObjectRef) -> (actor index, job index)
         idle = []
+        self.pids, self.busy = {}, {}
+        died = None
 
         def send(a: int) -> None:
             j = queue.popleft()
@@ -211,38 +215,40 @@ class RayExecutor:
             self.busy[a] = j
 
         try:
-            for a in range(n):
-                send(a)
-            while running:
-                [ref], _ = ray.wait(list(running), num_returns=1)
-                a, j = running.pop(ref)
-                self.busy.pop(a, None)
-                try:
-                    out = ray.get(ref)
-                except ray.exceptions.RayActorError:  # beyond its restarts: its job to another
-                    actors[a] = None
-                    queue.appendleft(j)
-                    if not any(actor is not None for actor in actors):
-                        raise RuntimeError(f"every Ray worker died ({self.retries} restarts each)") from None
-                    while idle and queue:
-                        send(idle.pop())
-                    continue
-                on_result(j, out)
-                if queue:
-                    send(a)
-                else:
+            while running or (queue and starting):
+                [ref], _ = ray.wait([*running, *starting], num_returns=1)
+                if ref in starting:
+                    a = starting.pop(ref)
+                    try:
+                        self.pids[a] = ray.get(ref)
+                    except ray.exceptions.RayActorError as err:  # its set-up failed every time
+                        actors[a], died = None, err
+                        continue
                     idle.append(a)
+                else:
+                    a, j = running.pop(ref)
+                    del self.busy[a]
+                    try:
+                        out = ray.get(ref)
+                    except ray.exceptions.RayActorError as err:  # beyond its restarts
+                        actors[a], died = None, err
+                        queue.appendleft(j)  # its job to another
+                    else:
+                        on_result(j, out)
+                        idle.append(a)
+                while idle and queue:
+                    send(idle.pop())
+            if queue:
+                why = str(died).strip().splitlines()[-1] if died is not None else ""  # the cause
+                raise RuntimeError(
+                    f"every Ray worker died ({self.retries} restarts each), {len(queue)} of "
+                    f"{len(jobs)} jobs not run: {why}"
+                )
         finally:
             for actor in actors:
                 if actor is not None:
                     ray.kill(actor)
             self.busy = {}
-
-    def worker_pids(self) -> dict[int, int]:
-        """Actor index -> process id of the run in progress (as first started; a restarted
-        actor has another)."""
-        ray = import_ray()
-        return dict(enumerate(ray.get(self._pid_refs)))
 
     def map(self, fn, items, workers: int | None = None) -> list:
         items = list(items)
