@@ -68,6 +68,11 @@ def test_without_ray_the_ray_executor_is_a_one_line_error(tmp_path, monkeypatch,
         RayExecutor()
     assert cli.main(argv + ["--address", "10.0.0.1:6379"]) == 2
     assert capsys.readouterr().err.strip() == "semiquad design: error: --address needs --executor ray"
+    penalty = ["design", "--step", "medium", "--executor", "ray", "--out", str(tmp_path / "out")]
+    assert cli.main(penalty) == 2
+    assert capsys.readouterr().err.strip() == (
+        "semiquad design: error: --executor ray and --address work with the constrained search only"
+    )
     assert not (tmp_path / "out" / "checkpoint.jsonl").exists()  # refused before any work
 
 
@@ -237,7 +242,7 @@ def local_search(tmp_path_factory):
 
 @pytest.mark.slow  # three 8-start searches (a minute or more each on 2 shared cores)
 def test_ray_search_gives_the_records_of_the_local_one_even_with_a_worker_killed(
-    local_search, ray_cpus, tmp_path, monkeypatch
+    ray_cpus, local_search, tmp_path, monkeypatch
 ):
     records, summary, _ = local_search
     ray_records, ray_summary = _search(tmp_path / "ray", "--executor", "ray")
@@ -254,7 +259,7 @@ def test_ray_search_gives_the_records_of_the_local_one_even_with_a_worker_killed
 
 
 @pytest.mark.slow  # two half searches and a whole one
-def test_resume_from_a_checkpoint_of_the_other_executor(local_search, ray_cpus, tmp_path):
+def test_resume_from_a_checkpoint_of_the_other_executor(ray_cpus, local_search, tmp_path):
     """A local checkpoint cut after 3 starts, resumed on Ray, and a Ray checkpoint cut after 5,
     resumed locally: both give the records of the uninterrupted run."""
     records, summary, local_out = local_search
