@@ -60,13 +60,13 @@ def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None =
 
 def constrained_run(
     space, kind, objective_name: str, margins: Margins, *, starts, seed, settings, out: Path, save,
-    checkpoint, resume, command, rank_top: int | None = None,
+    checkpoint, resume, command, rank_top: int | None = None, executor=None,
 ) -> dict:  # fmt: skip
-    """:func:`.constrained.search.constrained_design` with these values, its ``summary.json``
-    written to `out`; with `rank_top` the confirmed gaits ranked by robustness
-    (:func:`robustness_reranker`, controllers in OUT/controllers/) and the summary's
-    ``robustness`` the distribution of their blocks and ``ranked`` their table; returns the
-    summary.
+    """:func:`.constrained.search.constrained_design` with these values (the per-start solve and
+    the verification on `executor`'s workers, :mod:`.executor`), its ``summary.json`` written to
+    `out`; with `rank_top` the confirmed gaits ranked by robustness (:func:`robustness_reranker`,
+    controllers in OUT/controllers/) and the summary's ``robustness`` the distribution of their
+    blocks and ``ranked`` their table; returns the summary.
 
     Raises:
         CheckpointError: `resume` with a checkpoint of another run.
@@ -83,7 +83,7 @@ def constrained_run(
         )
     res = search.constrained_design(
         space, kind, margins, starts=starts, seed=seed, settings=settings, save_dir=out, save=save,
-        checkpoint=checkpoint, resume=resume, command=command, rerank=rerank,
+        checkpoint=checkpoint, resume=resume, command=command, rerank=rerank, executor=executor,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     gaits = res["results"]
@@ -106,6 +106,7 @@ def constrained_run(
         failures=res["failures"],
         saved=res["saved"],
         devices=res["devices"],
+        executor=res["executor"],
         command=res["command"],
     )
     if rank_top is not None:
