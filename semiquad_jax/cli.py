@@ -67,6 +67,10 @@ def _print_summary(out: dict) -> None:
         v = out.get(key)
         return "—" if v is None else ", ".join(f"{t:.4f}" for t in v)
 
+    def joint_speeds():
+        v = out.get("max_joint_speed")
+        return "—" if v is None else ", ".join(f"{k} {s:.2f}" for k, s in v.items()) + " rad/s"
+
     per = out.get("periodicity_residual") or {}
     rows = [
         ("cycle time T_tot", f"{num('T_tot', '.4f')} s  (phases {seq('phase_times')})"),
@@ -76,6 +80,7 @@ def _print_summary(out: dict) -> None:
             f"Δθ̇ = {per.get('thetadot', float('nan')):.3e} rad/s",
         ),
         ("max |torque|", f"{num('max_abs_torque', '.2f')} N m"),
+        ("max joint speed", joint_speeds()),
         ("min swing-foot clearance", f"{num('min_clearance', '.2f', 1000.0)} mm"),
         ("step length", f"{num('step_length', '.4f')} m"),
         ("speed / Froude", f"{num('speed', '.4f')} m/s / {num('froude', '.4f')}"),

@@ -28,6 +28,9 @@ __all__ = [
     "MARGIN_UNITS",
     "FEASIBILITY_TOL",
     "SWING_CONTACT_FRACTION",
+    "JOINT_COORDINATES",
+    "ACTUATED_JOINTS",
+    "joint_speed_margin",
 ]
 
 # Periodicity tolerance of a *feasible* gait (issue: periodic to 1e-9).
@@ -35,6 +38,10 @@ FEASIBILITY_TOL = 1e-9
 # Share of each phase's time next to a floor contact (lift-off, impact) that `swing_clearance`
 # and the `clearance` margin leave out.
 SWING_CONTACT_FRACTION = 0.1
+# The coordinates of q, in order (``max_joint_speed`` has one entry each), and the actuated ones,
+# whose speeds a joint-speed limit bounds (θ is the passive stance ankle: no motor).
+JOINT_COORDINATES = ("theta", "q2", "q3", "q4", "q5")
+ACTUATED_JOINTS = JOINT_COORDINATES[1:]
 
 
 def phase_samples(params: RobotParams, curve: PhaseCurve, theta, thetadot):
@@ -86,8 +93,9 @@ def gait_metrics(sol: HybridSolution, params: RobotParams | None = None) -> dict
     min_clearance (swing foot between lift-off and impact, end points excluded; negative: the
     deepest dip below the floor, allowed within SimConfig.floor_tolerance), swing_clearance (the
     same away from the floor contacts, see SWING_CONTACT_FRACTION), min_joint_height
-    (knees and hips), max_joint_speed (max |q̇_i| per coordinate θ, q2..q5 [rad/s]), step_length d, speed v = d/T_tot, froude = v/√(g(l1+l2)), cost_of_transport
-    = Σ∫max(τq̇, 0)dt/(m g d), cost_of_transport_abs (|τq̇|), torque_squared_per_distance
+    (knees and hips), max_joint_speed (max |q̇_i| per coordinate θ, q2..q5 [rad/s] over the
+    grid, whose phase ends include the instants before the impacts), step_length d, speed
+    v = d/T_tot, froude = v/√(g(l1+l2)), cost_of_transport = Σ∫max(τq̇, 0)dt/(m g d), cost_of_transport_abs (|τq̇|), torque_squared_per_distance
     = ∫‖τ‖²dt/d, thetadot_after_impacts, invariance_residual (max abs), min_normal_force,
     max_friction_ratio (stance), impact_normal_impulse, impact_friction_ratio,
     trailing_foot_vy, and the flags feasible / realisable.
@@ -190,11 +198,14 @@ _KEEP_ON_FAILURE = (
 
 
 def metrics_to_json(metrics: dict) -> dict:
-    """Plain-Python version of :func:`gait_metrics` for JSON output (status as text)."""
+    """Plain-Python version of :func:`gait_metrics` for JSON output (status as text,
+    ``max_joint_speed`` a dict by coordinate name, :data:`JOINT_COORDINATES`)."""
     out = {}
     for key, value in metrics.items():
         arr = np.asarray(value)
         out[key] = arr.tolist() if arr.ndim else arr.item()
+    if "max_joint_speed" in out:
+        out["max_joint_speed"] = dict(zip(JOINT_COORDINATES, out["max_joint_speed"], strict=True))
     status = int(out["status"])
     if status != Status.OK:
         # After a failed phase the cycle metrics describe no gait: report them as null
@@ -265,6 +276,17 @@ def margins_from_metrics(metrics: dict, params: RobotParams | None = None) -> di
         clearance=m["swing_clearance"],
         joint_height=m["min_joint_height"],
     )
+
+
+def joint_speed_margin(max_joint_speed, limit: float) -> float:
+    """`limit` − the largest actuated joint speed [rad/s] (positive = inside the limit) of a
+    ``max_joint_speed`` of :func:`gait_metrics` (an array over :data:`JOINT_COORDINATES`) or of
+    :func:`metrics_to_json` (a dict by name): the margin of a joint-speed limit on q2..q5."""
+    if isinstance(max_joint_speed, dict):
+        speeds = [max_joint_speed[name] for name in ACTUATED_JOINTS]
+    else:
+        speeds = np.asarray(max_joint_speed)[1:]
+    return float(limit) - float(np.max(speeds))
 
 
 def gait_margins(sol: HybridSolution, params: RobotParams | None = None) -> dict:

@@ -37,6 +37,22 @@ def test_simulate_json_thesis_mode(thesis_gaits_file, capsys):
     assert out["speed"] == pytest.approx(out["step_length"] / out["T_tot"])
 
 
+def test_simulate_json_reports_max_joint_speed_per_joint(thesis_gaits_file, capsys):
+    """`max_joint_speed` is a dict by coordinate (θ, q2..q5) of positive speeds [rad/s], θ's at
+    least the |θ̇| right after the impacts (grid samples, the phases' first); the text summary
+    prints them."""
+    argv = ["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis"]
+    assert cli.main(argv + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    speeds = out["max_joint_speed"]
+    assert list(speeds) == ["theta", "q2", "q3", "q4", "q5"]
+    assert all(v > 0 for v in speeds.values())
+    assert speeds["theta"] >= max(abs(v) for v in out["thetadot_after_impacts"]) - 1e-12
+    assert cli.main(argv) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if "max joint speed" in ln)
+    assert f"q5 {speeds['q5']:.2f}" in line and line.endswith("rad/s")
+
+
 def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
     rc = cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--json"])
     assert rc == 0
@@ -45,6 +61,7 @@ def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
     assert out["failed_phase"] in (1, 2, 3, 4)
     assert "phase" in out["message"]
     assert out["cost_of_transport"] is None  # no gait, no cost: null, never NaN
+    assert out["max_joint_speed"] is None
 
 
 def test_simulate_readable_summary(thesis_gaits_file, capsys):

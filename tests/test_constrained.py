@@ -348,14 +348,11 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
         assert abs(fast_margins[key] - sim[key]) <= bound, key
 
 
-def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
-    """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
-    gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
-    one-line error naming the flag."""
+def _fake_search(monkeypatch, ach: dict) -> list:
+    """The constrained search replaced by a fake that records its (space, margins, kwargs) and
+    returns one result with the achieved margins `ach`; returns the list of calls."""
     monkeypatch.setattr(cli, "_enable_cache", lambda: None)
     calls = []
-    ach = dict(lift_off=0.02, friction_stance=0.5, friction_impact=0.4, normal_force=40.0, torque=0.1,
-               clearance=0.01, joint_height=0.05)  # fmt: skip
 
     def fake(space, kind, margins, **kwargs):
         calls.append((space, margins, kwargs))
@@ -365,10 +362,27 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
                     saved=[], devices=["cpu"], command="x")  # fmt: skip
 
     monkeypatch.setattr(search, "constrained_design", fake)
-    out = tmp_path / "out"
-    argv = ["design", "--step-length", "0.0636", "--free-configuration", "--realisable", "--starts", "4",
+    return calls
+
+
+_ACHIEVED = dict(lift_off=0.02, friction_stance=0.5, friction_impact=0.4, normal_force=40.0, torque=0.1,
+                 clearance=0.01, joint_height=0.05)  # fmt: skip
+
+
+def _design_argv(out) -> list:
+    return ["design", "--step-length", "0.0636", "--free-configuration", "--realisable", "--starts", "4",
             "--lift-off-margin", "0.01", "--friction-margin", "0.1", "--torque-margin", "0.05",
             "--normal-force-margin", "30", "--save", "7", "--out", str(out)]  # fmt: skip
+
+
+def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
+    """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
+    gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
+    one-line error naming the flag."""
+    ach = _ACHIEVED
+    calls = _fake_search(monkeypatch, ach)
+    out = tmp_path / "out"
+    argv = _design_argv(out)
     assert cli.main(argv) == 0
     space, margins, kwargs = calls[-1]
     assert space.free_configuration and kwargs["save"] == 7
@@ -407,6 +421,35 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert calls[-1][1].torque == DEFAULT_TORQUE_MARGIN == 0.15
 
 
+def test_cli_joint_speed_limit_and_torque_headroom(tmp_path, monkeypatch, capsys):
+    """--joint-speed-limit reaches the search as Margins.joint_speed (none without it) and
+    summary.json then gives the spread of the achieved joint_speed margin; a limit ≤ 0 or not
+    finite is a one-line error naming the flag; --torque-headroom is --torque-margin."""
+    calls = _fake_search(monkeypatch, dict(_ACHIEVED, joint_speed=2.5))
+    out = tmp_path / "out"
+    argv = _design_argv(out)
+    assert cli.main(argv) == 0
+    assert calls[-1][1].joint_speed is None
+    assert "joint_speed" not in json.loads((out / "summary.json").read_text())["margins_achieved"]
+    assert cli.main(argv + ["--joint-speed-limit", "30"]) == 0
+    assert calls[-1][1].joint_speed == 30.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["margins_achieved"]["joint_speed"]["min"] == 2.5
+    capsys.readouterr()
+    for bad in ("0", "-3", "nan", "inf"):
+        assert cli.main(argv + ["--joint-speed-limit", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert (
+            err.startswith("semiquad design: error: --joint-speed-limit: ") and len(err.splitlines()) == 1
+        ), err
+    headroom = [a if a != "--torque-margin" else "--torque-headroom" for a in argv]
+    assert cli.main(headroom) == 0
+    assert calls[-1][1].torque == 0.05
+    assert cli.main(headroom[:-2] + ["--torque-headroom", "0.95", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--torque-headroom" in err and len(err.splitlines()) == 1
+
+
 def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypatch):
     """The thesis-configuration search without margin flags (the default path: design, control,
     closed loop at ±0.1 rad/s) imposes the 15 % torque margin and 5 mm of swing-foot clearance;
@@ -428,6 +471,30 @@ def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypat
     assert seen[-1].clearance_margin == design_cli.DEFAULT_PENALTY_CLEARANCE == 0.005
     assert cli.main(["design", "--step", "medium", "--clearance-margin", "0.001", "--out", out]) == 2
     assert seen[-1].clearance_margin == 0.001 and seen[-1].torque_margin == 0.15
+    assert seen[-1].joint_speed_limit is None
+    assert cli.main(["design", "--step", "medium", "--joint-speed-limit", "25", "--out", out]) == 2
+    assert seen[-1].joint_speed_limit == 25.0
+
+
+def test_penalty_joint_speed_term_is_the_rows_hinge(joint_speed_case):
+    """The penalty search's soft joint-speed margin: `joint_speed` × Σ max(row, 0)² of the same
+    rows (before the constrained path's asinh), positive on a gait over the limit, zero under a
+    limit above every speed, absent without one."""
+    from semiquad_jax.design.problem.objective import ObjectiveWeights, make_objective
+
+    space, x, _, d, limit, speeds = joint_speed_case
+    z = space.from_physical(x)
+    rows = SOFT_SCALE * np.sinh(np.asarray(d["g"]["joint_speed"]) / SOFT_SCALE)
+    w = ObjectiveWeights(joint_speed_limit=limit)
+    _, terms = make_objective(space, "energy", True, weights=w, nodes=JOINT_SPEED_NODES)
+    pen = float(jax.jit(terms)(z)["penalty_joint_speed"])
+    assert pen > 0
+    assert pen == pytest.approx(w.joint_speed * float(np.sum(np.maximum(rows, 0.0) ** 2)), rel=1e-9)
+    _, high = make_objective(space, "energy", True, weights=ObjectiveWeights(joint_speed_limit=1.01 * float(np.max(speeds))),
+                             nodes=JOINT_SPEED_NODES)  # fmt: skip
+    assert float(jax.jit(high)(z)["penalty_joint_speed"]) == 0.0
+    _, plain = make_objective(space, "energy", True, nodes=JOINT_SPEED_NODES)
+    assert "penalty_joint_speed" not in jax.eval_shape(plain, z)
 
 
 def test_a_diverging_slsqp_solve_stops_after_n_iterates_above_the_violation():
@@ -447,3 +514,112 @@ def test_a_diverging_slsqp_solve_stops_after_n_iterates_above_the_violation():
     for bad in ((0, 1.0), (2, 0.0), (2,)):
         with pytest.raises(ValueError, match="`diverged` must be None or"):
             SlsqpPolisher(problem, diverged=bad)
+
+
+# ---------------------------------------------------------------------------- joint-speed limit
+JOINT_SPEED_NODES = 9  # few nodes: a cheap compile; w = 0 and w = 1 are nodes at any count
+
+
+@pytest.fixture(scope="module")
+def joint_speed_case(realisable_gait, realisable_metrics):
+    """The bundled gait's rows with a joint-speed limit 10 % below its fastest actuated joint
+    (q5 before an impact): (space, x, problem, evaluation, limit, the simulator's speeds)."""
+    space = DesignSpace(3, 0.0636, "rigid")
+    speeds = np.asarray(realisable_metrics["max_joint_speed"][0])
+    limit = 0.9 * float(np.max(speeds[1:]))
+    prob = make_constraints(space, "energy", True, Margins(joint_speed=limit), nodes=JOINT_SPEED_NODES)
+    x = jnp.asarray(space.gait_to_physical(realisable_gait))
+    return space, x, prob, jax.jit(prob.evaluate)(x), limit, speeds
+
+
+def test_joint_speed_rows_bound_the_actuated_speeds(joint_speed_case, realisable_gait):
+    """The joint-speed rows are (q̇_i²/L² − 1)/2 of q2..q5 at every node, q̇ by the simulator's
+    own functions (metrics.phase_samples at the nodes' θ, ±√Y): positive exactly where a joint is
+    faster than the limit, so a gait whose q5 runs 11 % over it violates them, at the node of the
+    simulator's largest speed (a phase end: before an impact); without a limit there are no
+    such rows."""
+    space, x, prob, d, limit, speeds = joint_speed_case
+    params = RobotParams()
+    rows = np.asarray(d["g"]["joint_speed"])
+    n = JOINT_SPEED_NODES
+    assert prob.g_names.count("joint_speed") == rows.size == 4 * n * 4
+    s = d["fast"]["samples"]
+    sol = simulate_reduced(realisable_gait, params, verify_config("rigid"))
+    ph = sol.phases
+    direction = np.array([-1.0, -1.0, 1.0, 1.0])  # θ̇ sign per phase (PHASE_DIRECTION)
+    qdot = []
+    for k in range(4):
+        curve = PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k])
+        thetadot = direction[k] * jnp.sqrt(jnp.maximum(s["y"][k], 0.0))
+        ref = jax.vmap(lambda th, td, c=curve: metrics.phase_samples(params, c, th, td))(
+            s["theta"][k], thetadot
+        )
+        qdot.append(np.asarray(ref["qdot"])[:, 1:])
+    qdot = np.stack(qdot)  # (4 phases, nodes, q2..q5)
+    soft = lambda v: SOFT_SCALE * np.arcsinh(np.asarray(v) / SOFT_SCALE)  # noqa: E731
+    np.testing.assert_allclose(rows, soft(0.5 * (qdot**2 / limit**2 - 1.0)).ravel(), atol=1e-9)
+    assert np.array_equal(rows > 0, (np.abs(qdot) > limit).ravel())
+    # The fastest node is the simulator's fastest instant (a phase end), to the fast path's
+    # accuracy on 9 nodes (2e-4 here), and its row is clearly violated.
+    assert float(np.max(np.abs(qdot))) == pytest.approx(float(np.max(speeds[1:])), rel=1e-3)
+    assert float(np.max(rows)) > 0.1
+    # The flat rows the solvers see carry them under their name.
+    g = np.asarray(prob.g(x))
+    at = np.array([name == "joint_speed" for name in prob.g_names])
+    np.testing.assert_allclose(g[at], rows, rtol=0, atol=1e-12)
+    none = make_constraints(space, "energy", True, Margins(), nodes=JOINT_SPEED_NODES)
+    assert "joint_speed" not in none.g_names and len(none.g_names) == len(prob.g_names) - rows.size
+
+
+def test_joint_speed_rows_jacobian_matches_finite_differences(joint_speed_case):
+    """The joint-speed rows' forward-mode Jacobian (the solvers' exact Jacobians, through the
+    fast path's per-phase local Jacobians) against central differences with Richardson
+    extrapolation, along a random direction in the design parameters."""
+    space, x, prob, _, _, _ = joint_speed_case
+    at = np.array([name == "joint_speed" for name in prob.g_names])
+    rows = jax.jit(lambda x: prob.g(x)[at])
+    jac = np.asarray(jax.jit(jax.jacfwd(lambda x: prob.g(x)[at]))(x))
+    direction = np.array(jax.random.normal(jax.random.PRNGKey(4), x.shape))
+    direction[0] = 0.0  # x[0] = θ̇0 is derived by the fast path: no row depends on it
+    direction /= np.linalg.norm(direction)
+
+    def central(h):
+        return (np.asarray(rows(x + h * direction)) - np.asarray(rows(x - h * direction))) / (2 * h)
+
+    h = 1e-4
+    fd = (4 * central(h / 2) - central(h)) / 3
+    analytic = jac @ direction
+    scale = np.max(np.abs(analytic))
+    assert scale > 1e-2  # the rows move with the design
+    np.testing.assert_allclose(analytic, fd, atol=1e-6 * scale)
+
+
+def test_joint_speed_limit_confirmed_by_the_simulator(realisable_metrics):
+    """The simulator of record checks the same rule: the joint_speed margin is the limit minus
+    the largest q2..q5 speed on its grid (θ, the passive ankle, left out), confirmed at ≥ 0,
+    rejected (`rejected_by` joint_speed) below; without a limit no such margin, none asked; the
+    imposed limit is the requested one lowered by the allowance."""
+    speeds = np.asarray(realisable_metrics["max_joint_speed"][0])
+    fastest = float(np.max(speeds[1:]))
+    assert speeds[0] < fastest  # θ̇ is not the largest here, so leaving it out is visible below
+    meta = json.loads(REALISABLE.read_text())["metadata"]
+    required = Margins(**meta["margins_required"])
+    assert "joint_speed" not in margins.simulator_margins(realisable_metrics, 0)
+    for limit, ok in ((fastest, True), (1.5 * fastest, True), (np.nextafter(fastest, 0.0), False)):
+        ach = margins.simulator_margins(realisable_metrics, 0, joint_speed=limit)
+        assert ach["joint_speed"] == pytest.approx(limit - fastest, abs=1e-12)
+        req = Margins(**{**meta["margins_required"], "joint_speed": limit})
+        assert margins.confirmed(ach, req, True) == ((True, "") if ok else (False, "joint_speed"))
+    # A margins dict measured without the limit cannot confirm a request with one.
+    no_limit = margins.simulator_margins(realisable_metrics, 0)
+    assert margins.confirmed(no_limit, required, True) == (True, "")
+    assert margins.confirmed(no_limit, Margins(joint_speed=1e3), True) == (False, "joint_speed")
+    imposed = margins.tightened(Margins(joint_speed=40.0))
+    assert (
+        imposed.joint_speed == pytest.approx(40.0 * (1 - margins.JOINT_SPEED_ALLOWANCE))
+        and imposed.joint_speed < 40.0
+    )
+    assert margins.tightened(Margins()).joint_speed is None
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin `joint_speed` must be a finite number > 0"):
+            Margins(joint_speed=bad)

@@ -89,3 +89,20 @@ def test_grid_margins_within_the_stated_sampling_error(runs):
         # (clearance: also the linear interpolation at the 10 % cut, second order, either sign).
         low = -bound if key == "clearance" else -1e-9
         assert low <= mc[key] - mf[key] <= bound, key
+
+
+def test_max_joint_speed_against_time_differences(runs):
+    """max_joint_speed (q̇ = (1, Φ′(θ)) θ̇ on the grid) against the joint angles differentiated in
+    time (second-order differences of q on the fine grid, one-sided at the phase ends, where the
+    largest speeds sit: before an impact, after one), coordinate by coordinate, to 0.2 %; and the
+    coarse grid's, a subset of the fine one's, no larger."""
+    coarse, fine = runs
+    from semiquad_jax.metrics import JOINT_COORDINATES, gait_metrics
+
+    traj = trajectory(fine)
+    q, t = np.asarray(traj["q"]), np.asarray(traj["t"])
+    by_time = np.max([np.abs(np.gradient(q[k], t[k], axis=0, edge_order=2)) for k in range(4)], axis=(0, 1))
+    reported = np.asarray(gait_metrics(fine)["max_joint_speed"])
+    assert reported.shape == (len(JOINT_COORDINATES),)
+    np.testing.assert_allclose(reported, by_time, rtol=2e-3)
+    assert np.all(np.asarray(gait_metrics(coarse)["max_joint_speed"]) <= reported + 1e-12)

@@ -2,14 +2,14 @@
 are :mod:`.runs`).
 
     semiquad design --order 3 --step-length 0.0636 --free-configuration --realisable \
-        --lift-off-margin 0.01 --friction-margin 0.1 --torque-margin 0.05 \
+        --lift-off-margin 0.01 --friction-margin 0.1 --torque-headroom 0.05 \
         --normal-force-margin 30 --starts 256 --out runs/realisable
 
 With --realisable and a free configuration (--step-length, or --free-configuration) the
 constrained search runs (:mod:`.constrained.search`: screened random starts, each solved on the
 exact rows in worker processes, the simulator of record) with the margins of --lift-off-margin,
---friction-margin, --normal-force-margin, --torque-margin, --clearance-margin,
---joint-height-margin; --save K saves the K best distinct gaits that the simulator confirms
+--friction-margin, --normal-force-margin, --torque-headroom (also --torque-margin),
+--clearance-margin, --joint-height-margin and the limit of --joint-speed-limit; --save K saves the K best distinct gaits that the simulator confirms
 realisable with those margins (each with the ``margins`` it achieves), ``summary.json`` counts
 them under ``counts.realisable``, and --settings FILE.json tunes the search (docs/search.md,
 "Settings of the constrained search").  --solver penalty runs the Adam search on the penalty
@@ -31,7 +31,7 @@ from pathlib import Path
 
 __all__ = ["register", "cmd_design"]
 
-# The torque margin when --torque-margin is not given (34 N m of the 40): the default path
+# The torque headroom when --torque-headroom (--torque-margin) is not given (34 N m of the 40): the default path
 # (design, control, closed loop at +-0.1 rad/s) needs room for the feedback.
 DEFAULT_TORQUE_MARGIN = 0.15
 # The swing-foot clearance of the thesis-configuration (penalty) search when --clearance-margin is
@@ -71,12 +71,16 @@ def register(sub) -> None:
         "penalty search with realisability penalties",
     )
     p.add_argument(
+        "--torque-headroom",
         "--torque-margin",
+        dest="torque_margin",
         type=float,
         default=None,
-        help="fraction of the 40 N m limit kept free for a controller, in [0, 0.9] (default "
+        metavar="FRACTION",
+        help="the nominal torque stays this fraction of the 40 N m limit below it along the whole "
+        "orbit, room for a controller, in [0, 0.9] (default "
         f"{DEFAULT_TORQUE_MARGIN}: a gait at the limit leaves the controller nothing, and its "
-        "closed loop falls at a 0.1 rad/s error)",
+        "closed loop falls at a 0.1 rad/s error); --torque-margin is the same flag",
     )
     p.add_argument(
         "--lift-off-margin",
@@ -109,6 +113,15 @@ def register(sub) -> None:
         default=None,
         metavar="M",
         help="knees and hips above the floor by this [m] (default 0.02)",
+    )
+    p.add_argument(
+        "--joint-speed-limit",
+        type=float,
+        default=None,
+        metavar="RAD_S",
+        help="|dq_i/dt| <= this [rad/s] for the four actuated joints q2..q5 at every node of every "
+        "phase, the instants before the impacts included (default: no limit); checked by the "
+        "simulator of record on the constrained path, a soft margin on the penalty path",
     )
     p.add_argument(
         "--solver",
@@ -221,9 +234,10 @@ def _margins(args):
         lift_off=("--lift-off-margin", args.lift_off_margin),
         friction=("--friction-margin", args.friction_margin),
         normal_force=("--normal-force-margin", args.normal_force_margin),
-        torque=("--torque-margin", args.torque_margin),
+        torque=("--torque-headroom", args.torque_margin),
         clearance=("--clearance-margin", args.clearance_margin),
         joint_height=("--joint-height-margin", args.joint_height_margin),
+        joint_speed=("--joint-speed-limit", args.joint_speed_limit),
     )
     given = {k: v for k, (_, v) in flags.items() if v is not None}
     given.setdefault("torque", DEFAULT_TORQUE_MARGIN)

@@ -319,6 +319,8 @@ def _phase_block(params, points, rest_end, other_end, lift: bool, direction, ops
             friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
             theta=ph["theta"],
             y=ph["y"],
+            # Φ′ = dq2..5/dθ (N, 4): q̇_i = Φ′_i θ̇, so the joint speeds are |Φ′_i| √Y.
+            joint_slope=dphi,
         ),
     )
 
@@ -460,7 +462,8 @@ def fast_cycle(
         A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
         phase_times, T_tot, y_min_interior (per phase, min of θ̇² inside the phase), samples
         per phase and node (torque (4, N, 4), foot_height, joint_height, normal_force,
-        tangential_force, friction ratio, theta, y = θ̇²; node w = 0 is the phase's rest end),
+        tangential_force, friction ratio, theta, y = θ̇², joint_slope Φ′ = dq2..5/dθ (4, N, 4);
+        node w = 0 is the phase's rest end),
         nodes_w (N,), theta0, work_positive, torque_squared, step_length, impulse (2, 2),
         trailing_vy (2,), invariance_residual (closing impact, 4), points (effective, (4, 4, n+1)),
         theta_plus (after the front impact), thetadot_plus (2,: the rates after the two impacts;

@@ -23,6 +23,7 @@ _WEIGHT_OF_MARGIN = dict(
     normal_force="normal_margin",
     friction="friction_margin",
     lift_off="trailing_margin",
+    joint_speed="joint_speed_limit",
 )
 
 
@@ -59,6 +60,7 @@ def constrained_run(
     wall = time.perf_counter() - t0
     gaits = res["results"]
     best = gaits[0] if gaits else None
+    keys = MARGIN_KEYS + (() if margins.joint_speed is None else ("joint_speed",))
     summary = dict(
         space=res["space"],
         objective=objective_name,
@@ -70,7 +72,7 @@ def constrained_run(
         realisable_rate=res["counts"]["realisable"] / res["counts"]["starts"],
         wall_s=wall,
         timings=res["timings"],
-        margins_achieved={k: _spread([r["margins"][k] for r in gaits]) for k in MARGIN_KEYS},
+        margins_achieved={k: _spread([r["margins"][k] for r in gaits]) for k in keys},
         best=None
         if best is None
         else dict(cost=best["cost"], metrics=best["metrics"], margins=best["margins"], start=best["start"]),

@@ -215,7 +215,7 @@ def verified_records(space, solved, margins, params, nodes, workers=1) -> list[d
     records = []
     for jj, j in enumerate(ok):
         mj, gait = results.verified_fields(met, jj)
-        ach = simulator_margins(met, jj, params)
+        ach = simulator_margins(met, jj, params, margins.joint_speed)
         good, why = confirmed(ach, margins, bool(met["realisable"][jj]))
         records.append(
             dict(

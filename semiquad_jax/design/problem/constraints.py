@@ -19,7 +19,9 @@ inequalities (each ≤ 0)
       ``friction_stance`` (±F_t − μ′F_n)/(m g) ≤ 0 at every node (μ′ = μ − friction margin);
       ``impulse_normal`` 1e-3 − I_n [N s] and ``friction_impact`` ±I_t − μ′I_n [N s] at both
       impacts (rigid impact only); ``lift_off`` (lift-off margin − v_y) [cm/s] ≤ 0 of the
-      trailing foot after both impacts.
+      trailing foot after both impacts;
+    * with a joint-speed limit L (``Margins.joint_speed``): ``joint_speed`` (q̇_i²/L² − 1)/2 ≤ 0
+      for q2..q5 at every node (:func:`joint_speed_rows`).
 
 :func:`make_constraints` returns a :class:`ConstrainedProblem` of pure, jit-, vmap- and
 differentiable functions.  Every row and the cost pass through c·asinh(·/c) (c = `SOFT_SCALE`):
@@ -42,7 +44,7 @@ from ... import metrics
 from ...hybrid import SimConfig
 from ...params import RobotParams
 from ..space import DesignSpace
-from .objective import COST_KINDS, ObjectiveWeights
+from .objective import COST_KINDS, ObjectiveWeights, joint_speed_rows
 
 __all__ = [
     "MARGIN_FIELDS",
@@ -54,6 +56,7 @@ __all__ = [
     "achieved_margins",
     "largest_violation",
     "penalty_weights",
+    "joint_speed_rows",
     "ROW_SCALES",
 ]
 
@@ -70,7 +73,8 @@ class Margins:
     lift_off: trailing-foot v_y after both impacts ≥ this [m/s]; friction: μ used = μ − this;
     normal_force: stance F_n ≥ this [N]; torque: |τ| ≤ (1 − this)·τ_max (a fraction);
     clearance: swing-foot height/(1 − w²) ≥ this [m]; joint_height: knees and hips ≥ this [m];
-    speed: Y/w² ≥ this [rad²/s²] (no early stop).
+    speed: Y/w² ≥ this [rad²/s²] (no early stop); joint_speed: |q̇_i| ≤ this [rad/s] for the
+    four actuated joints q2..q5 at every node (None, the default: no limit and no rows).
     """
 
     lift_off: float = 0.0
@@ -81,8 +85,12 @@ class Margins:
     joint_height: float = 0.02
     speed: float = 0.02
     theta: float = 0.05
+    joint_speed: float | None = None
 
     def __post_init__(self):
+        v = self.joint_speed
+        if v is not None and not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+            raise ValueError(f"margin `joint_speed` must be a finite number > 0 [rad/s], got {v!r}")
         checks = dict(
             lift_off=(0.0, 1.0),
             friction=(0.0, 0.55),
@@ -303,6 +311,8 @@ def make_constraints(
         ineq = _motion_rows(f, gait, mm, theta_bounds, tau_max)
         if realisable:
             ineq.update(_contact_rows(f, mm, float(params.friction) - mm["friction"], mg, rigid))
+        if margins.joint_speed is not None:
+            ineq["joint_speed"] = joint_speed_rows(f, float(margins.joint_speed)).ravel()
         terms = dict(
             cost=cost,
             T_tot=f["T_tot"],
@@ -389,4 +399,5 @@ def penalty_weights(margins: Margins) -> ObjectiveWeights:
         friction_margin=margins.friction / mu,
         trailing_margin=max(margins.lift_off, 1e-4),
         trailing_velocity=1e6,
+        joint_speed_limit=margins.joint_speed,
     )

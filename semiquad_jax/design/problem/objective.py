@@ -28,6 +28,7 @@ Every cost is added to w_per·‖(θ_T − θ0, θ̇_T − θ̇0)‖² and to sq
 * |τ_i| ≤ (1 − margin)·τ_max, swing-foot height > 0 between lift-off and impact, knees and hips
   at least `joint_margin` above the floor, θ within `theta_bounds` with a margin, a free
   configuration's step length d = `space.step_length`;
+* with a joint-speed limit (``joint_speed_limit``): |q̇_i| ≤ the limit for q2..q5 at every node;
 * with ``realisable=True`` also: stance normal force > 0 and |f_t| ≤ μ f_n in single support,
   impact impulse with I_n > 0 and |I_t| ≤ μ I_n, trailing-foot lift-off v_y ≥ 0 after both
   impacts.
@@ -53,6 +54,7 @@ __all__ = [
     "COST_KINDS",
     "make_objective",
     "fast_gait",
+    "joint_speed_rows",
 ]
 
 COST_KINDS = ("periodicity", "energy", "torque", "speed")
@@ -91,11 +93,23 @@ class ObjectiveWeights:
     ordering: float = 100.0  # fast path: θ*₁ > θ0, θ*₃ < θ⁺ (free configuration)
     max_cycle_time: float | None = None  # fast path: T_tot ≤ this [s] (e.g. "no slower than a reference")
     cycle_time: float = 1e3  # per s² of T_tot above `max_cycle_time`
+    # Fast path: |q̇_i| ≤ this [rad/s] for q2..q5 at every node (None = off), weighted by
+    # `joint_speed` per unit² of the joint-speed rows (joint_speed_rows).
+    joint_speed_limit: float | None = None
+    joint_speed: float = 100.0
 
 
 def _hinge2(x):
     """max(x, 0)²: zero when satisfied, C¹."""
     return jnp.square(jnp.maximum(x, 0.0))
+
+
+def joint_speed_rows(f: dict, limit: float):
+    """(q̇_i²/L² − 1)/2 ≤ 0 for the actuated joints q2..q5 at every node of every phase
+    (4, N, 4), L = `limit` [rad/s]: |q̇_i| ≤ L, in squares (q̇_i² = Φ′_i² Y, smooth where √Y is
+    not, at the rest nodes), ≈ (|q̇_i| − L)/L near the edge (a unit violation: a speed of √3 L).  The nodes include each swing phase's w = 1, the instant before its impact."""
+    s = f["samples"]
+    return 0.5 * (s["joint_slope"] ** 2 * jnp.maximum(s["y"], 0.0)[..., None] / limit**2 - 1.0)
 
 
 def _realisability_penalties(
@@ -231,6 +245,8 @@ def make_objective(
             )
         if w.lift_off_margin is not None:
             pen["lift_off"] = w.trailing_velocity * jnp.sum(_hinge2(w.lift_off_margin - f["trailing_vy"]))
+        if w.joint_speed_limit is not None:
+            pen["joint_speed"] = w.joint_speed * jnp.sum(_hinge2(joint_speed_rows(f, w.joint_speed_limit)))
         total = cost + sum(pen.values())
         finite = jnp.isfinite(total)
         # log(1 + ·): monotone, so the minimiser is unchanged, but far-off members (penalties up
