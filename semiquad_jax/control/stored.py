@@ -70,7 +70,13 @@ def stored_jit(name: str, static_key=None):
             dynamic, static = eqx.partition(args, eqx.is_array)
             leaves, treedef = jax.tree_util.tree_flatten(dynamic)
             leaves = tuple(leaves)
-            key = (str(treedef), repr(static), None if static_key is None else static_key())
+            static_leaves, static_def = jax.tree_util.tree_flatten(static)
+            key = (
+                str(treedef),
+                str(static_def),
+                repr(static_leaves),
+                None if static_key is None else static_key(),
+            )
             memo = (cache, name, aot._slot(name, key, leaves))
             if memo in _LOADED:
                 return _LOADED[memo](*leaves)
