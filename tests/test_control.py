@@ -212,6 +212,22 @@ def test_periodic_riccati_reference(setup, reference):
     assert tr.spectral_radius(tr.monodromy(tm.jumps, tm.transitions)) > 1.0
 
 
+def test_closed_loops_integrated_together_match_one_at_a_time(setup, reference):
+    """Several gains' closed loops in one integration (closed_loop_monodromies, the controller's
+    path) give each gain's monodromy as its own integration does, and the zero gain's is the
+    open-loop monodromy of the linearisation (an independent integration: no gain, no clipping)."""
+    params, _, _, tm = setup
+    zero = np.zeros_like(reference.gain)
+    gains = {"reference": reference.gain, "constant": ric.constant_gain(tm), "zero": zero}
+    together = tr.closed_loop_monodromies(params, tm, gains)
+    assert list(together) == list(gains)
+    for name, gain in gains.items():
+        alone = tr.closed_loop_monodromy(params, tm, gain)
+        assert np.linalg.norm(together[name] - alone) <= 1e-9 * np.linalg.norm(alone), name
+    open_loop = tr.monodromy(tm.jumps, tm.transitions)
+    assert np.linalg.norm(together["zero"] - open_loop) <= 1e-8 * np.linalg.norm(open_loop)
+
+
 def test_sdp_gain_stabilises_and_polishes_to_reference(setup, reference):
     params, _, sol, tm = setup
     res = sdp.solve_sdp(tm, degree=4, samples=21)

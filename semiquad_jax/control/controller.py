@@ -393,7 +393,7 @@ def build_controller(
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
     )  # fmt: skip
     try:  # once a gain
-        closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
+        closed = tr.closed_loop_monodromies(params, tm, gains)
     except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     clock.lap("closed_loop")

@@ -60,6 +60,7 @@ __all__ = [
     "interpolate_gain",
     "closed_loop_transitions",
     "closed_loop_monodromy",
+    "closed_loop_monodromies",
     "spectral_radius",
     "monodromy",
     "multipliers",
@@ -392,9 +393,43 @@ def _all_jumps(params, config, sol):
 
 
 @stored_jit("control_closed_loop_phase", static_key=_max_steps)
-def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gain):
-    _, _, phi = phase_transition(params, curve, theta_start, thetadot_start, duration, ts, gain, throw=False)
-    return phi[-1]
+def _closed_loop_phase(params, curve, theta_start, thetadot_start, duration, ts, gains, rtol: float = 1e-12):
+    """Φ(T, 0) of ẋ⊥ = (A + B K_g(t)) x⊥ for each gain K_g of `gains` (G, N, 4, 9) sampled at
+    `ts`: one integration of the nominal motion with the G transition matrices, A and B evaluated
+    once a stage for all of them.  A step is accepted where every gain's error, measured as a
+    single gain's integration measures it (the RMS over θ, θ̇ and its Φ), is within tolerance; the
+    steps end just before each sample time (the kinks of the interpolated gains, as in
+    :func:`phase_transition`).  Returns (G, 9, 9), non-finite where the step limit stopped it."""
+    n = gains.shape[0]
+
+    def field(t, y, args):
+        (theta, thetadot), phi = y
+        a, b = linearisation(params, curve, theta, thetadot)
+        k = jax.vmap(lambda g: interpolate_gain(t, ts, g))(gains)
+        acc = reduced.theta_acceleration(params, curve, theta, thetadot)
+        return jnp.stack([thetadot, acc]), (a[None] + b[None] @ k) @ phi
+
+    def norm(error):
+        (reduced_error, phi_error) = error
+        per_gain = jnp.sum(reduced_error**2) + jnp.sum(phi_error**2, axis=(1, 2))
+        return jnp.max(jnp.sqrt(per_gain / (2 + N_PERP * N_PERP)))
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=duration,
+        dt0=None,
+        y0=(jnp.stack([theta_start, thetadot_start]), jnp.broadcast_to(jnp.eye(N_PERP), (n, N_PERP, N_PERP))),
+        saveat=diffrax.SaveAt(t1=True),
+        stepsize_controller=diffrax.ClipStepSizeController(
+            diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16, norm=norm), jump_ts=ts
+        ),
+        max_steps=TRANSITION_MAX_STEPS,
+        throw=False,
+    )
+    ok = sol.result == diffrax.RESULTS.successful
+    return jnp.where(ok, sol.ys[1][0], jnp.nan)
 
 
 def host(tree):
@@ -420,11 +455,16 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
     Raises:
         ValueError: a phase's integration stopped at its step limit (names the phase).
     """
+    return _closed_loop_batch(params, tm, np.asarray(gains)[None])[0]
+
+
+def _closed_loop_batch(params, tm: TransverseModel, gains):
+    """Φ_k (G, 4, 9, 9) for G gains (G, 4, N, 4, 9) at once (:func:`_closed_loop_phase`)."""
     gains, tm = np.asarray(gains), host(tm)
     phis = []
     for k in range(4):
         phi = _closed_loop_phase(
-            params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k], gains[k]
+            params, tm.curve(k), tm.theta_start[k], tm.thetadot_start[k], tm.duration[k], tm.t[k], gains[:, k]
         )
         _check_reached_end(
             k,
@@ -433,7 +473,7 @@ def closed_loop_transitions(params, tm: TransverseModel, gains):
             "the gain makes the linear closed loop too stiff to integrate",
         )
         phis.append(np.asarray(phi))
-    return jnp.asarray(np.stack(phis))
+    return jnp.asarray(np.stack(phis, axis=1))
 
 
 def linearise_orbit(
@@ -496,6 +536,24 @@ def linearise_orbit(
 def closed_loop_monodromy(params, tm: TransverseModel, gains):
     """Monodromy of the linear hybrid closed loop with gain samples `gains` (4, N, 4, 9)."""
     return monodromy(tm.jumps, closed_loop_transitions(params, tm, gains))
+
+
+def closed_loop_monodromies(params, tm: TransverseModel, gains: dict) -> dict:
+    """{name: monodromy} of several gains {name: (4, N, 4, 9)}, integrated together (one solve a
+    phase for all of them, :func:`_closed_loop_phase`).
+
+    Raises:
+        ValueError: a phase's integration stopped at its step limit: the error of the first gain
+            (in `gains`' order) whose own integration stops, naming the phase.
+    """
+    names = list(gains)
+    try:
+        phis = _closed_loop_batch(params, tm, np.stack([np.asarray(gains[n]) for n in names]))
+    except ValueError:
+        for name in names:  # the gain that stops: its own error
+            closed_loop_transitions(params, tm, gains[name])
+        raise
+    return {name: monodromy(tm.jumps, phis[i]) for i, name in enumerate(names)}
 
 
 def spectral_radius(matrix) -> float:
