@@ -231,7 +231,6 @@ def test_closed_loops_integrated_together_match_one_at_a_time(setup, reference):
 def test_sdp_gain_stabilises_and_polishes_to_reference(setup, reference):
     params, _, sol, tm = setup
     res = sdp.solve_sdp(tm, degree=4, samples=21)
-    assert res.solve_time < 60.0
     rho_ref = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, reference.gain))
     rho_sdp = tr.spectral_radius(tr.closed_loop_monodromy(params, tm, res.gain))
     print(

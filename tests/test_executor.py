@@ -170,14 +170,19 @@ def test_a_killed_ray_worker_loses_no_job(ray_cpus):
     with no restarts left, its job goes to the other actor.  Every job's result comes once."""
     jobs = [(_tagged, (v,)) for v in range(8)]
     for retries in (3, 0):
-        _KillOnce.killed = []
-        got = {}
+        # The kill needs an actor busy at a result; on a loaded machine the second actor may still
+        # be setting up through a whole run, so a run without a kill is run again (at most 5).
+        for _ in range(5):
+            _KillOnce.killed = []
+            got = {}
 
-        def keep(j, out, got=got):
-            assert j not in got
-            got[j] = out
+            def keep(j, out, got=got):
+                assert j not in got
+                got[j] = out
 
-        _KillOnce(retries=retries).run(_set_up, ("spec C",), jobs, keep, 2)
+            _KillOnce(retries=retries).run(_set_up, ("spec C",), jobs, keep, 2)
+            if _KillOnce.killed:
+                break
         assert len(_KillOnce.killed) == 1
         assert sorted(got) == list(range(8)) and all(got[j][1:] == ("spec C", j) for j in range(8))
         pids = {pid for pid, _, _ in got.values()}

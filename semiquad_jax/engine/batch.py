@@ -62,7 +62,7 @@ def _prepare(gait, controller, law, impact, mu, settings, contact, support):
 
 def _init_batch_worker(prep_args: tuple, cache: str | None, parent: int) -> None:
     global _PREPARED
-    from ..design.pool import _init_process
+    from ..design.parallel import init_process as _init_process
 
     _init_process(cache, parent)
     _PREPARED = _prepare(*prep_args)
@@ -156,7 +156,8 @@ def walk_batch(
             gait and the law raises (an unknown law, a gain law without a controller, a gait that
             does not match the controller); all before any walk starts.
     """
-    from ..design.pool import _run_in_pool, worker_count
+    from ..design.parallel import run_in_pool as _run_in_pool
+    from ..design.parallel import worker_count
 
     cases = [dict(c) if isinstance(c, dict) else c for c in cases]
     for case in cases:
