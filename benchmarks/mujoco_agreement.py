@@ -40,7 +40,11 @@ def table(rows, cycles, steps) -> str:
         "|---:|---|---:|---|:---:|",
     ]
     for r in rows:
-        full = "survived" if r["full_survived"] else f"{r['full_verdict']} (phase {r['full_failed_phase']}, cycle {r['full_cycles'] + 1})"
+        full = (
+            "survived"
+            if r["full_survived"]
+            else f"{r['full_verdict']} (phase {r['full_failed_phase']}, cycle {r['full_cycles'] + 1})"
+        )
         lines.append(
             f"| {r['thetadot']:+.2f} | {full} | {r['mujoco_steps']} | {r['mujoco_failure'] or '—'} | "
             f"{'yes' if r['agree'] else '**no**'} |"
@@ -68,9 +72,11 @@ def main(argv=None) -> int:
     if args.points < 1:
         ap.error(f"--points must be >= 1, got {args.points}")
     values = np.linspace(args.lo, args.hi, args.points)
-    ctrl_data = json.loads((Path(args.controller) / "controller.json").read_text()) if Path(
-        args.controller
-    ).is_dir() else json.loads(Path(args.controller).read_text())
+    ctrl_data = (
+        json.loads((Path(args.controller) / "controller.json").read_text())
+        if Path(args.controller).is_dir()
+        else json.loads(Path(args.controller).read_text())
+    )
     gait = _load(args.gait, ctrl_data["id"])
     info = machine_info()
     t0 = time.perf_counter()
@@ -78,7 +84,12 @@ def main(argv=None) -> int:
     t_full = time.perf_counter() - t0
     t0 = time.perf_counter()
     walks = walk_batch(
-        gait, args.controller, [{"thetadot": float(v)} for v in values], args.steps, args.workers, law=args.law
+        gait,
+        args.controller,
+        [{"thetadot": float(v)} for v in values],
+        args.steps,
+        args.workers,
+        law=args.law,
     )
     t_mujoco = time.perf_counter() - t0
     rows = []

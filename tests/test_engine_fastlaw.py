@@ -33,7 +33,9 @@ def _random_feedback(sol, rng, samples=17):
         thetadot.append(1.0 + rng.random(samples))
         slope.append(rng.normal(size=samples))
     gain = rng.normal(scale=50.0, size=(4, samples, 4, 9))
-    return TransverseFeedback(*(jnp.asarray(np.stack(v)) for v in (t, theta, thetadot, slope)), jnp.asarray(gain))
+    return TransverseFeedback(
+        *(jnp.asarray(np.stack(v)) for v in (t, theta, thetadot, slope)), jnp.asarray(gain)
+    )
 
 
 @pytest.mark.parametrize(
@@ -81,7 +83,9 @@ def test_numpy_laws_match_the_jax_laws(realisable, kind):
         curve = ph.curve(k)
         for _ in range(12):
             theta = float(ph.theta_start[k]) + rng.uniform(-0.3, 0.3)
-            q = np.concatenate([[theta], np.asarray(curve(jnp.asarray(theta))[0]) + rng.normal(scale=0.05, size=4)])
+            q = np.concatenate(
+                [[theta], np.asarray(curve(jnp.asarray(theta))[0]) + rng.normal(scale=0.05, size=4)]
+            )
             qd = rng.normal(scale=2.0, size=5)
             z = np.array([theta + rng.normal(scale=0.05), float(ph.thetadot_start[k])])
             t = rng.uniform(-0.05, 1.2 * float(ph.duration[k]))
@@ -101,7 +105,10 @@ def test_compiled_law_backends_agree_including_the_clock(realisable):
     for k in range(4):
         z = fast.nominal_start(k)
         for _ in range(3):
-            (u1, z1), (u2, z2) = fast(k, 0.0, np.zeros(5), np.zeros(5), z), slow(k, 0.0, np.zeros(5), np.zeros(5), z)
+            (u1, z1), (u2, z2) = (
+                fast(k, 0.0, np.zeros(5), np.zeros(5), z),
+                slow(k, 0.0, np.zeros(5), np.zeros(5), z),
+            )
             np.testing.assert_allclose(u1, u2, rtol=1e-10, atol=1e-10)
             np.testing.assert_allclose(z1, z2, rtol=1e-12, atol=1e-12)
             assert np.all(np.abs(u1) <= params.torque_limit)
