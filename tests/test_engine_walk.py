@@ -135,7 +135,12 @@ def test_initial_sink_gives_contact_from_the_first_physics_step():
 
 @pytest.mark.parametrize(
     "kwargs, message",
-    [({"initial_sink": -1e-3}, "initial_sink"), ({"law_switch": "late"}, "law_switch")],
+    [
+        ({"initial_sink": -1e-3}, "initial_sink"),
+        ({"law_switch": "late"}, "law_switch"),
+        ({"max_slip": 0.0}, "max_slip"),
+        ({"law_backend": "c"}, "law_backend"),
+    ],
 )
 def test_walk_settings_reject_bad_values(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -217,3 +222,17 @@ def test_quiet_periods_and_their_replay_reproduce_the_step_by_step_loop():
     assert [(s["leg"], s["t_on"], s["t_off"]) for s in fast.stances] == [
         (s["leg"], s["t_on"], s["t_off"]) for s in slow.stances
     ]
+
+
+def test_a_stance_foot_sliding_past_the_limit_fails_the_walk_as_slipped():
+    """On a floor of μ = 0.1 the constraint PD's stance foot slides away (the realisable gait needs
+    friction ratios up to 0.7): the walk ends as slipped, past the limit, in the first stance; at
+    μ = 0.7 the same walk slides below a millimetre and walks its cycle."""
+    sol, law = prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")
+    settings = WalkSettings(steps=1, max_slip=0.005)
+    res = walk(sol, law, settings=settings, friction=0.1)
+    assert not res.survived and res.failure.startswith("slipped: the hind foot slid"), res.failure
+    assert res.failed_phase in (1, 2)
+    assert max(s["slip_mm"] for s in res.stances if s["leg"] == "hind") > 5.0
+    grip = walk(sol, law, settings=settings, friction=0.7)
+    assert grip.survived and grip.summary()["max_slip_mm"] < 1.0

@@ -96,9 +96,13 @@ class Stance:
         self.max_ratio = 0.0
         self.min_normal = math.inf
 
+    def slip(self, x, angle) -> float:
+        """The slide of the contact point since touchdown for the foot centre at x, shank angle."""
+        return abs(x - self.x_on + self.radius * (angle - self.angle_on))
+
     def update(self, x, angle):
         self.max_travel = max(self.max_travel, abs(x - self.x_on))
-        self.max_slip = max(self.max_slip, abs(x - self.x_on + self.radius * (angle - self.angle_on)))
+        self.max_slip = max(self.max_slip, self.slip(x, angle))
 
     def as_dict(self):
         return {

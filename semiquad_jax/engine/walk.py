@@ -28,8 +28,8 @@ quiet period the running extremes of the stances (slip, friction ratio, normal f
 fall checks are sampled at its end only.
 
 The report is that of :mod:`.record`.  The walk fails when θ leaves its bounds, a knee or hip
-reaches the floor, no foot touches the floor for `flight_time`, or a phase lasts longer than
-`max_phase_time`.
+reaches the floor, the stance foot slides farther than `max_slip`, no foot touches the floor for
+`flight_time`, or a phase lasts longer than `max_phase_time`.
 """
 
 from __future__ import annotations
@@ -75,6 +75,10 @@ class WalkSettings:
         max_phase_time: a phase longer than this [s] fails the walk, > 0.
         flight_time: both feet off the floor for this long [s] fails the walk, > 0.
         theta_bounds: (θmin, θmax) [rad] of the stance ankle; outside, the robot fell.
+        max_slip: the stance foot sliding farther than this [m] within its stance (the slide of
+            the contact point, :class:`.record.Stance`) fails the walk as slipped, > 0: the
+            counterpart of the full model's friction-cone verdict, measured as what sliding does
+            (10 mm, a sixth of the realisable gait's 63.6 mm step; its walks slide < 1 mm).
         record_every: physics steps between stored trace samples (for plots and video), ≥ 1.
         stop_after_impacts: end the walk after this many confirmed impacts (None: `steps` cycles).
         initial_sink: the robot starts this much [m] lower than the nominal start, both feet pressed
@@ -104,6 +108,7 @@ class WalkSettings:
     max_phase_time: float = 2.0
     flight_time: float = 0.02
     theta_bounds: tuple[float, float] = (0.0, math.pi)
+    max_slip: float = 0.01
     record_every: int = 20
     stop_after_impacts: int | None = None
     initial_sink: float = 2e-5
@@ -122,6 +127,8 @@ class WalkSettings:
             )
         if not self.max_phase_time > 0 or not self.flight_time > 0:
             raise ValueError("`max_phase_time` and `flight_time` must be > 0 s")
+        if not self.max_slip > 0:
+            raise ValueError(f"`max_slip` must be > 0 m, got {self.max_slip}")
         if not 0.0 <= self.initial_sink < 0.01:
             raise ValueError(f"`initial_sink` must be in [0, 0.01) m, got {self.initial_sink}")
         if self.law_switch not in LAW_SWITCHES:
@@ -234,6 +241,14 @@ class _Walker:
             return f"fell: a knee or hip reached the floor in phase {self.k + 1}"
         if not math.isfinite(sum(self.qpos.tolist())):  # a NaN or an infinity anywhere
             return f"MuJoCo state not finite in phase {self.k + 1}"
+        st = self.stance_of.get(stance)
+        if st is not None and self.touching[stance].on:
+            slide = st.slip(self._foot_x(stance), self._shank_angle(stance))
+            if slide > self.settings.max_slip:
+                return (
+                    f"slipped: the {stance} foot slid {1000 * slide:.1f} mm in its stance "
+                    f"(limit {1000 * self.settings.max_slip:g} mm) in phase {self.k + 1}"
+                )
         return None
 
     def _fail(self, why: str, phase: int) -> None:
@@ -270,9 +285,9 @@ class _Walker:
         """Step the physics `n` steps with the motors held; True when the walk has ended."""
         mujoco, m, d = self.mujoco, self.model, self.data
         every = self.settings.record_every
+        if not self.settings.every_step and (-self.i) % every < n:
+            self._record()  # a trace sample falls in the period: its start's state
         if not self.settings.every_step and self._settled():
-            if (-self.i) % every < n:  # a trace sample falls in the period: its start's state
-                self._record()
             mujoco.mj_getState(m, d, self.saved, self.state_spec)
             mujoco.mj_step(m, d, nstep=n)
             forces = self.sense()
