@@ -1,4 +1,4 @@
-"""Command line: ``semiquad simulate | design | control | closedloop | demo``.
+"""Command line: ``semiquad simulate | design | control | closedloop | demo | library``.
 
 The library modules have no side effects; this thin entry point parses arguments, turns on
 JAX's persistent compilation cache (compiles of 10–40 s are then paid once per machine) and
@@ -67,6 +67,10 @@ def _print_summary(out: dict) -> None:
         v = out.get(key)
         return "—" if v is None else ", ".join(f"{t:.4f}" for t in v)
 
+    def joint_speeds():
+        v = out.get("max_joint_speed")
+        return "—" if v is None else ", ".join(f"{k} {s:.2f}" for k, s in v.items()) + " rad/s"
+
     per = out.get("periodicity_residual") or {}
     rows = [
         ("cycle time T_tot", f"{num('T_tot', '.4f')} s  (phases {seq('phase_times')})"),
@@ -76,6 +80,7 @@ def _print_summary(out: dict) -> None:
             f"Δθ̇ = {per.get('thetadot', float('nan')):.3e} rad/s",
         ),
         ("max |torque|", f"{num('max_abs_torque', '.2f')} N m"),
+        ("max joint speed", joint_speeds()),
         ("min swing-foot clearance", f"{num('min_clearance', '.2f', 1000.0)} mm"),
         ("step length", f"{num('step_length', '.4f')} m"),
         ("speed / Froude", f"{num('speed', '.4f')} m/s / {num('froude', '.4f')}"),
@@ -226,6 +231,7 @@ def _extra_commands():
         ("semiquad_jax.control.cli", "register"),
         ("semiquad_jax.demo", "register"),
         ("semiquad_jax.engine.cli", "register"),
+        ("semiquad_jax.library.cli", "register"),
     ):
         try:
             mod = __import__(module, fromlist=[name])

@@ -37,6 +37,22 @@ def test_simulate_json_thesis_mode(thesis_gaits_file, capsys):
     assert out["speed"] == pytest.approx(out["step_length"] / out["T_tot"])
 
 
+def test_simulate_json_reports_max_joint_speed_per_joint(thesis_gaits_file, capsys):
+    """`max_joint_speed` is a dict by coordinate (θ, q2..q5) of positive speeds [rad/s], θ's at
+    least the |θ̇| right after the impacts (grid samples, the phases' first); the text summary
+    prints them."""
+    argv = ["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--impact", "thesis"]
+    assert cli.main(argv + ["--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    speeds = out["max_joint_speed"]
+    assert list(speeds) == ["theta", "q2", "q3", "q4", "q5"]
+    assert all(v > 0 for v in speeds.values())
+    assert speeds["theta"] >= max(abs(v) for v in out["thetadot_after_impacts"]) - 1e-12
+    assert cli.main(argv) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if "max joint speed" in ln)
+    assert f"q5 {speeds['q5']:.2f}" in line and line.endswith("rad/s")
+
+
 def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
     rc = cli.main(["simulate", str(thesis_gaits_file), "--id", "2_velocity_small", "--json"])
     assert rc == 0
@@ -45,6 +61,7 @@ def test_simulate_json_rigid_mode_reports_failure(thesis_gaits_file, capsys):
     assert out["failed_phase"] in (1, 2, 3, 4)
     assert "phase" in out["message"]
     assert out["cost_of_transport"] is None  # no gait, no cost: null, never NaN
+    assert out["max_joint_speed"] is None
 
 
 def test_simulate_readable_summary(thesis_gaits_file, capsys):
@@ -121,17 +138,22 @@ def test_simulate_invalid_json_file(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "flag, value, needle",
+    "settings, needle",
     [
-        ("--cost-iterations", "-1", "--cost-iterations must be >= 0, got -1"),
-        ("--feasibility-steps", "-2", "--feasibility-steps must be >= 0, got -2"),
-        ("--draws", "0", "--draws must be >= 1, got 0"),
+        (dict(cost_iterations=-1), "`cost_iterations` must be >= 0, got -1"),
+        (dict(feasibility_iterations=-2), "`feasibility_iterations` must be >= 0, got -2"),
+        (dict(draws=0), "`draws` must be >= 1, got 0"),
+        (dict(rows_solvers=["elastic", "newton"]), "`rows_solvers` must be distinct names among"),
+        (dict(drawz=3), "unknown field 'drawz'; the fields are draws, "),
     ],
 )
-def test_design_search_flags_out_of_range_exit_code_2(tmp_path, capsys, flag, value, needle):
-    """The constrained search's own flags are checked before anything is built or compiled."""
+def test_design_search_settings_out_of_range_exit_code_2(tmp_path, capsys, settings, needle):
+    """The constrained search's settings (--settings FILE.json) are checked before anything is
+    built or compiled; the one-line error names the field."""
+    path = tmp_path / "settings.json"
+    path.write_text(json.dumps(settings))
     argv = ["design", "--order", "3", "--step-length", "0.0636", "--free-configuration", "--realisable",
-            "--starts", "2", "--out", str(tmp_path / "out"), flag, value]  # fmt: skip
+            "--starts", "2", "--out", str(tmp_path / "out"), "--settings", str(path)]  # fmt: skip
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1

@@ -16,88 +16,23 @@ import pytest
 
 import semiquad_jax
 from semiquad_jax import cli, metrics
-from semiquad_jax.design import search
-from semiquad_jax.design.alsolver import ALSettings, ALSolver, ALStatus, phr_update
-from semiquad_jax.design.constraints import (
+from semiquad_jax.design.constrained import margins, search
+from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+from semiquad_jax.design.problem.constraints import (
     SOFT_SCALE,
     ConstrainedProblem,
     Margins,
     achieved_margins,
     make_constraints,
 )
-from semiquad_jax.design.multistart import verify_config
-from semiquad_jax.design.polish import SlsqpPolisher
 from semiquad_jax.design.space import DesignSpace
+from semiquad_jax.design.verify import verify_config
 from semiquad_jax.gait import PhaseCurve, load_gait
 from semiquad_jax.hybrid import simulate_reduced
 from semiquad_jax.params import RobotParams
 from semiquad_jax.summary import refresh_gait_metadata
 
 REALISABLE = Path(semiquad_jax.__file__).parent / "data" / "realisable_medium_deg3.json"
-
-
-# ---------------------------------------------------------------------------- a small KKT problem
-def _kkt_problem(z):
-    """min (z0 − 2)² + (z1 − 1)² + 0.1 z2²  s.t.  z0 + z1 = 2,  z0 − z1 ≤ 0.5,  1 − z2 ≤ 0.
-    KKT point z* = (1.25, 0.75, 1), λ* = 1, μ* = (0.5, 0.2) (both inequalities active)."""
-    f = (z[0] - 2.0) ** 2 + (z[1] - 1.0) ** 2 + 0.1 * z[2] ** 2
-    return f, jnp.array([z[0] + z[1] - 2.0]), jnp.array([z[0] - z[1] - 0.5, 1.0 - z[2]])
-
-
-def test_phr_update_rules():
-    """λ ← λ + ρh, μ ← max(0, μ + ρg), ρ ← 10ρ unless the measure halved, capped; safeguards."""
-    h, g = jnp.array([0.1]), jnp.array([0.2, -0.3])
-    lam, mu, rho, measure = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 1.0, 1e8, 1e6)
-    np.testing.assert_allclose(lam, [2.0])
-    np.testing.assert_allclose(mu, [2.5, 0.0])  # 1 + 10·(−0.3) < 0 → 0
-    # max(‖h‖∞ 0.1, g₊ 0.2, |min(−g, μ/ρ)| = |min(−0.2, 0.05)|, |min(0.3, 0.1)| → 0.2)
-    assert float(measure) == pytest.approx(0.2)
-    assert float(rho) == 10.0  # 0.3 ≤ 0.5·1: halved, no increase
-    _, _, rho2, _ = phr_update(h, g, jnp.array([1.0]), jnp.array([0.5, 1.0]), 10.0, 0.3, 1e8, 1e6)
-    assert float(rho2) == 100.0
-    _, _, rho3, _ = phr_update(h, g, jnp.zeros(1), jnp.zeros(2), 5e7, 0.1, 1e8, 1e6)
-    assert float(rho3) == 1e8
-    lam4, mu4, _, _ = phr_update(
-        jnp.array([jnp.nan]), jnp.array([1e9, 0.0]), jnp.zeros(1), jnp.zeros(2), 1.0, 1.0, 1e8, 1e6
-    )
-    assert float(lam4[0]) == 0.0 and float(mu4[0]) == 1e6
-
-
-def test_al_solver_reaches_the_kkt_point_from_several_starts():
-    solver = ALSolver(_kkt_problem, ALSettings(outer_iterations=30, tol=1e-10))
-    init, step = solver.batched()
-    state = init(jnp.array([[0.0, 0.0, 0.0], [5.0, -3.0, 2.0], [-4.0, 7.0, -1.0]]))
-    for _ in range(30):
-        state = step(state)
-    assert np.all(np.asarray(state.status) == ALStatus.CONVERGED)
-    np.testing.assert_allclose(state.z, np.tile([1.25, 0.75, 1.0], (3, 1)), atol=1e-8)
-    np.testing.assert_allclose(state.lam, np.ones((3, 1)), atol=1e-5)
-    np.testing.assert_allclose(state.mu, np.tile([0.5, 0.2], (3, 1)), atol=1e-5)
-    # A converged member no longer changes.
-    again = step(state)
-    np.testing.assert_array_equal(again.z, state.z)
-    # The state keeps its types from step to step (a weakly typed field in the initial state
-    # compiled the step twice: minutes on the design rows).
-    assert step._cache_size() == 1
-    kinds = lambda st: [(v.dtype, v.weak_type) for v in st]  # noqa: E731
-    assert kinds(init(jnp.zeros((3, 3)))) == kinds(again)
-
-
-def test_al_solver_reports_an_infeasible_start_and_its_binding_row():
-    """h: z0 = 1 and z0 = 2 at once cannot hold; the member stops with a status other than
-    converged and names an equality row (index 0 or 1) as binding; no NaN."""
-
-    def bad(z):
-        return z[0] ** 2 + z[1] ** 2, jnp.array([z[0] - 1.0, z[0] - 2.0]), jnp.array([-1.0 - z[1]])
-
-    init, step = ALSolver(bad, ALSettings(outer_iterations=6, rho_max=1e4)).batched()
-    state = init(jnp.zeros((2, 2)))
-    for _ in range(6):
-        state = step(state)
-    status = np.asarray(state.status)
-    assert np.all((status == ALStatus.MAX_ITERATIONS) | (status == ALStatus.STALLED))
-    assert set(np.asarray(state.binding).tolist()) <= {0, 1}
-    assert np.all(np.isfinite(np.asarray(state.z)))
 
 
 def _tiny_constrained_problem():
@@ -152,7 +87,7 @@ def test_polisher_values_and_jacobians_from_the_stacked_rows():
     bf, bh, bg = pol._split(out)
     np.testing.assert_array_equal(bh, [[2.0], [np.nan]])
     np.testing.assert_array_equal(bg, [[3.0], [-4.0]])
-    from semiquad_jax.design.polish import _clean
+    from semiquad_jax.design.constrained.solvers.slsqp import _clean
 
     finite = np.array([1.0, -2.0])
     assert _clean(finite, 0.0) is finite  # nothing to replace: no copy
@@ -164,7 +99,7 @@ def test_working_set_adds_the_rows_a_solve_violated(cls):
     """With `working_set` = 0.5 the start's inequality (−a = −1 there) is left out: the first
     round ends at a = b = −1, which violates it; the second round has it and ends where the
     solve on every row does (a = 0, b = −√2)."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     seen = []
 
@@ -194,7 +129,7 @@ def test_working_set_adds_the_rows_a_solve_violated(cls):
 def test_nearest_feasible_point_on_a_tiny_problem(cls):
     """`nearest`: the feasible point nearest to the start (the box widths are equal here, so the
     Euclidean projection onto the circle's arc a ≥ 0), reported with the design cost a + b."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     pol = SlsqpPolisher(problem, tol=1e-9) if cls == "slsqp" else IpoptPolisher(problem, tol=1e-9)
@@ -210,7 +145,7 @@ def test_nearest_feasible_point_on_a_tiny_problem(cls):
 
 def test_ipopt_gives_up_a_start_by_its_schedule():
     """A start still violating its rows by more than v at iteration k stops there, named so."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     pol = IpoptPolisher(problem, tol=1e-9, give_up=((2, 1e-3),))
@@ -228,7 +163,7 @@ def test_ipopt_gives_up_a_start_by_its_schedule():
 def test_ipopt_stops_a_rows_only_solve_at_its_first_feasible_point():
     """Without a cost (a feasibility problem) IPOPT stops at the first iterate within `tol`,
     named so; with the cost it goes on to the optimum (a = 0, b = −√2)."""
-    from semiquad_jax.design.polish import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     pol = IpoptPolisher(_tiny_constrained_problem(), tol=1e-6)
     rows = pol.solve([0.5, 3.0, 3.0], cost=False)
@@ -244,8 +179,8 @@ def test_ipopt_hands_a_rows_only_solve_on_within_accept():
     """With `accept`, a rows-only solve is done, and a success, at its first iterate within it
     (named a hand-off where it is above `tol`); a solve with the cost still needs `tol`; an
     `accept` below `tol` and a hand-off outside [0, 1] are refused by name."""
-    from semiquad_jax.design.polish import IpoptPolisher
-    from semiquad_jax.design.search import SearchSettings
+    from semiquad_jax.design.constrained.search import SearchSettings
+    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
 
     problem = _tiny_constrained_problem()
     exact = IpoptPolisher(problem, tol=1e-9)
@@ -300,17 +235,17 @@ def test_bundled_realisable_gait_has_its_margins(realisable_metrics):
     met = realisable_metrics
     meta = json.loads(REALISABLE.read_text())["metadata"]
     assert bool(met["realisable"][0]) and bool(met["feasible"][0])
-    sim = search.simulator_margins(met, 0)
+    sim = margins.simulator_margins(met, 0)
     assert tuple(meta["margins"]) == metrics.MARGIN_KEYS
     for key, value in meta["margins"].items():
         assert sim[key] == pytest.approx(value, abs=1e-9), key
-    ok, why = search.confirmed(sim, Margins(**meta["margins_required"]), True)
+    ok, why = margins.confirmed(sim, Margins(**meta["margins_required"]), True)
     assert ok, why
 
 
 def test_saved_margins_are_those_of_simulate_json(realisable_gait, realisable_metrics, tmp_path, capsys):
     """One convention: the margins of the bundled file, of a gait saved by the search
-    (rank_and_save with search.simulator_margins) and of ``semiquad simulate --json`` agree with
+    (search.save_best with margins.simulator_margins) and of ``semiquad simulate --json`` agree with
     the margins written out by hand from the simulator's metrics (to 1e-9)."""
     params = RobotParams()
     met = realisable_metrics
@@ -324,8 +259,8 @@ def test_saved_margins_are_those_of_simulate_json(realisable_gait, realisable_me
     gait = dict(points=np.asarray(realisable_gait.points).tolist(), thetadot0=float(realisable_gait.thetadot0),
                 theta_e1=float(realisable_gait.theta_e1), theta_e3=float(realisable_gait.theta_e3))  # fmt: skip
     record = dict(confirmed=True, cost=1.0, start=0, metrics=dict(T_tot=float(met["T_tot"][0])),
-                  margins=search.simulator_margins(met, 0, params), gait=gait)  # fmt: skip
-    _, saved = search.rank_and_save(space, [record], tmp_path, 1, {})
+                  margins=margins.simulator_margins(met, 0, params), gait=gait)  # fmt: skip
+    saved = search.save_best(space, [record], tmp_path, 1, {})
     saved_file = json.loads(Path(saved[0]).read_text())
     np.testing.assert_array_equal(load_gait(saved[0]).points, realisable_gait.points)
 
@@ -349,16 +284,16 @@ def test_confirmed_accepts_at_the_edge_and_rejects_below():
     req = Margins(lift_off=0.006, friction=0.05, normal_force=30.0, torque=0.04, joint_height=0.02)
     edge = dict(lift_off=0.006, friction_stance=0.05, friction_impact=0.05, normal_force=30.0, torque=0.04,
                 clearance=-1.0, joint_height=0.02)  # fmt: skip
-    assert search.confirmed(edge, req, True) == (True, "")
-    for key in search.CONFIRMED_BY:
+    assert margins.confirmed(edge, req, True) == (True, "")
+    for key in margins.CONFIRMED_BY:
         below = dict(edge, **{key: np.nextafter(edge[key], -np.inf)})
         if key == "joint_height":
-            assert search.confirmed(below, req, True)[0]
-            below[key] = edge[key] - 2 * search.JOINT_HEIGHT_SLACK
-        assert search.confirmed(below, req, True) == (False, key), key
-        assert search.confirmed(dict(edge, **{key: None}), req, True) == (False, key), key
-    assert not search.confirmed(edge, req, False)[0]
-    assert not search.confirmed(None, req, True)[0]
+            assert margins.confirmed(below, req, True)[0]
+            below[key] = edge[key] - 2 * margins.JOINT_HEIGHT_SLACK
+        assert margins.confirmed(below, req, True) == (False, key), key
+        assert margins.confirmed(dict(edge, **{key: None}), req, True) == (False, key), key
+    assert not margins.confirmed(edge, req, False)[0]
+    assert not margins.confirmed(None, req, True)[0]
 
 
 @pytest.mark.slow  # compiles the fast path on 33 nodes and the simulator (minutes on 2 shared cores)
@@ -402,7 +337,7 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
     # The margins the simulator reports on its dense grid agree with the nodes' within the
     # sampling error (the grid and the nodes differ; 1 N and 0.01 in the ratios).
     met = {k: np.asarray(v)[None] for k, v in metrics.gait_metrics(sol, params).items()}
-    sim = search.simulator_margins(met, 0, params)
+    sim = margins.simulator_margins(met, 0, params)
     assert abs(sim["normal_force"] - float(jnp.min(s["normal_force"]))) <= 1.0
     assert abs(sim["lift_off"] - float(jnp.min(fast["trailing_vy"]))) <= 1e-6
     # The fast path's achieved margins follow the same convention (μ − ratio, 1 − |τ|/τ_max, …).
@@ -413,45 +348,41 @@ def test_constraint_rows_agree_with_the_simulator_of_record(realisable_gait):
         assert abs(fast_margins[key] - sim[key]) <= bound, key
 
 
-@pytest.mark.slow  # compiles the batched AL step on the design rows
-def test_no_nan_under_vmap_from_random_starts():
-    """Random starts (far from feasible) give finite rows or are caught by the solver's guards:
-    the AL state after one outer step is finite for every member."""
-    space = DesignSpace(3, 0.0636, "rigid")
-    prob = make_constraints(space, "energy", True, Margins(lift_off=0.01), nodes=9)
-    fun = search._solver_fun(prob)
-    init, step = ALSolver(fun, ALSettings(outer_iterations=1, inner_iterations=1)).batched()
-    z = jax.vmap(space.random_start)(jax.random.split(jax.random.PRNGKey(3), 3))
-    state = step(init(z))
-    for name in ("z", "lam", "mu", "rho", "feasibility"):
-        assert np.all(np.isfinite(np.asarray(getattr(state, name)))), name
-    assert np.all(np.asarray(state.status) != ALStatus.RUNNING)  # one outer iteration allowed
-    names = prob.h_names + prob.g_names
-    assert all(0 <= int(b) < len(names) for b in np.asarray(state.binding))
-
-
-# ---------------------------------------------------------------------------- the command line
-def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
-    """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
-    gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
-    one-line error naming the flag."""
+def _fake_search(monkeypatch, ach: dict) -> list:
+    """The constrained search replaced by a fake that records its (space, margins, kwargs) and
+    returns one result with the achieved margins `ach`; returns the list of calls."""
     monkeypatch.setattr(cli, "_enable_cache", lambda: None)
     calls = []
-    ach = dict(lift_off=0.02, friction_stance=0.5, friction_impact=0.4, normal_force=40.0, torque=0.1,
-               clearance=0.01, joint_height=0.05)  # fmt: skip
 
     def fake(space, kind, margins, **kwargs):
         calls.append((space, margins, kwargs))
         rec = dict(cost=1.0, metrics=dict(T_tot=0.4), margins=ach, start=0)
         return dict(space=space.describe(), margins=dict(margins.__dict__), counts=dict(starts=kwargs["starts"], realisable=1),
                     timings={}, results=[rec], failures=[dict(start=1, status="stalled", binding="lift_off")],
-                    saved=[], devices=["cpu"], command="x")  # fmt: skip
+                    saved=[], devices=["cpu"], executor="local", command="x")  # fmt: skip
 
     monkeypatch.setattr(search, "constrained_design", fake)
-    out = tmp_path / "out"
-    argv = ["design", "--step-length", "0.0636", "--free-configuration", "--realisable", "--starts", "4",
+    return calls
+
+
+_ACHIEVED = dict(lift_off=0.02, friction_stance=0.5, friction_impact=0.4, normal_force=40.0, torque=0.1,
+                 clearance=0.01, joint_height=0.05)  # fmt: skip
+
+
+def _design_argv(out) -> list:
+    return ["design", "--step-length", "0.0636", "--free-configuration", "--realisable", "--starts", "4",
             "--lift-off-margin", "0.01", "--friction-margin", "0.1", "--torque-margin", "0.05",
             "--normal-force-margin", "30", "--save", "7", "--out", str(out)]  # fmt: skip
+
+
+def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
+    """The margin flags reach the constrained search as Margins; summary.json counts the confirmed
+    gaits under counts.realisable and gives the spread of every achieved margin; a bad margin is a
+    one-line error naming the flag."""
+    ach = _ACHIEVED
+    calls = _fake_search(monkeypatch, ach)
+    out = tmp_path / "out"
+    argv = _design_argv(out)
     assert cli.main(argv) == 0
     space, margins, kwargs = calls[-1]
     assert space.free_configuration and kwargs["save"] == 7
@@ -470,13 +401,17 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert cli.main(argv[:-2] + ["--friction-margin", "0.9", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "--friction-margin" in err and len(err.splitlines()) == 1
-    # The rows phase's hand-off reaches the search's settings; outside [0, 1] it is refused.
-    assert cli.main(argv + ["--rows-handoff", "0.1"]) == 0
+    # The rows phase's hand-off reaches the search's settings from --settings; outside [0, 1] it
+    # is refused, naming the field.
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps(dict(rows_handoff=0.1)))
+    assert cli.main(argv + ["--settings", str(settings)]) == 0
     assert calls[-1][2]["settings"].rows_handoff == 0.1
     capsys.readouterr()
-    assert cli.main(argv + ["--rows-handoff", "1.5"]) == 2
-    assert (
-        capsys.readouterr().err.strip() == "semiquad design: error: --rows-handoff must be in [0, 1], got 1.5"
+    settings.write_text(json.dumps(dict(rows_handoff=1.5)))
+    assert cli.main(argv + ["--settings", str(settings)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"semiquad design: error: --settings {settings}: `rows_handoff` must be in [0, 1], got 1.5"
     )
     # Without --torque-margin the design keeps the default path's room for a controller.
     from semiquad_jax.design.cli import DEFAULT_TORQUE_MARGIN
@@ -486,12 +421,41 @@ def test_cli_margin_flags(tmp_path, monkeypatch, capsys):
     assert calls[-1][1].torque == DEFAULT_TORQUE_MARGIN == 0.15
 
 
+def test_cli_joint_speed_limit_and_torque_headroom(tmp_path, monkeypatch, capsys):
+    """--joint-speed-limit reaches the search as Margins.joint_speed (none without it) and
+    summary.json then gives the spread of the achieved joint_speed margin; a limit ≤ 0 or not
+    finite is a one-line error naming the flag; --torque-headroom is --torque-margin."""
+    calls = _fake_search(monkeypatch, dict(_ACHIEVED, joint_speed=2.5))
+    out = tmp_path / "out"
+    argv = _design_argv(out)
+    assert cli.main(argv) == 0
+    assert calls[-1][1].joint_speed is None
+    assert "joint_speed" not in json.loads((out / "summary.json").read_text())["margins_achieved"]
+    assert cli.main(argv + ["--joint-speed-limit", "30"]) == 0
+    assert calls[-1][1].joint_speed == 30.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["margins_achieved"]["joint_speed"]["min"] == 2.5
+    capsys.readouterr()
+    for bad in ("0", "-3", "nan", "inf"):
+        assert cli.main(argv + ["--joint-speed-limit", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert (
+            err.startswith("semiquad design: error: --joint-speed-limit: ") and len(err.splitlines()) == 1
+        ), err
+    headroom = [a if a != "--torque-margin" else "--torque-headroom" for a in argv]
+    assert cli.main(headroom) == 0
+    assert calls[-1][1].torque == 0.05
+    assert cli.main(headroom[:-2] + ["--torque-headroom", "0.95", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--torque-headroom" in err and len(err.splitlines()) == 1
+
+
 def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypatch):
     """The thesis-configuration search without margin flags (the default path: design, control,
     closed loop at ±0.1 rad/s) imposes the 15 % torque margin and 5 mm of swing-foot clearance;
     a flag given overrides its default."""
     from semiquad_jax.design import cli as design_cli
-    from semiquad_jax.design import multistart
+    from semiquad_jax.design.penalty import multistart
 
     monkeypatch.setattr(cli, "_enable_cache", lambda: None)
     seen = []
@@ -507,6 +471,30 @@ def test_penalty_search_defaults_leave_room_for_a_controller(tmp_path, monkeypat
     assert seen[-1].clearance_margin == design_cli.DEFAULT_PENALTY_CLEARANCE == 0.005
     assert cli.main(["design", "--step", "medium", "--clearance-margin", "0.001", "--out", out]) == 2
     assert seen[-1].clearance_margin == 0.001 and seen[-1].torque_margin == 0.15
+    assert seen[-1].joint_speed_limit is None
+    assert cli.main(["design", "--step", "medium", "--joint-speed-limit", "25", "--out", out]) == 2
+    assert seen[-1].joint_speed_limit == 25.0
+
+
+def test_penalty_joint_speed_term_is_the_rows_hinge(joint_speed_case):
+    """The penalty search's soft joint-speed margin: `joint_speed` × Σ max(row, 0)² of the same
+    rows (before the constrained path's asinh), positive on a gait over the limit, zero under a
+    limit above every speed, absent without one."""
+    from semiquad_jax.design.problem.objective import ObjectiveWeights, make_objective
+
+    space, x, _, d, limit, speeds = joint_speed_case
+    z = space.from_physical(x)
+    rows = SOFT_SCALE * np.sinh(np.asarray(d["g"]["joint_speed"]) / SOFT_SCALE)
+    w = ObjectiveWeights(joint_speed_limit=limit)
+    _, terms = make_objective(space, "energy", True, weights=w, nodes=JOINT_SPEED_NODES)
+    pen = float(jax.jit(terms)(z)["penalty_joint_speed"])
+    assert pen > 0
+    assert pen == pytest.approx(w.joint_speed * float(np.sum(np.maximum(rows, 0.0) ** 2)), rel=1e-9)
+    _, high = make_objective(space, "energy", True, weights=ObjectiveWeights(joint_speed_limit=1.01 * float(np.max(speeds))),
+                             nodes=JOINT_SPEED_NODES)  # fmt: skip
+    assert float(jax.jit(high)(z)["penalty_joint_speed"]) == 0.0
+    _, plain = make_objective(space, "energy", True, nodes=JOINT_SPEED_NODES)
+    assert "penalty_joint_speed" not in jax.eval_shape(plain, z)
 
 
 def test_a_diverging_slsqp_solve_stops_after_n_iterates_above_the_violation():
@@ -526,3 +514,112 @@ def test_a_diverging_slsqp_solve_stops_after_n_iterates_above_the_violation():
     for bad in ((0, 1.0), (2, 0.0), (2,)):
         with pytest.raises(ValueError, match="`diverged` must be None or"):
             SlsqpPolisher(problem, diverged=bad)
+
+
+# ---------------------------------------------------------------------------- joint-speed limit
+JOINT_SPEED_NODES = 9  # few nodes: a cheap compile; w = 0 and w = 1 are nodes at any count
+
+
+@pytest.fixture(scope="module")
+def joint_speed_case(realisable_gait, realisable_metrics):
+    """The bundled gait's rows with a joint-speed limit 10 % below its fastest actuated joint
+    (q5 before an impact): (space, x, problem, evaluation, limit, the simulator's speeds)."""
+    space = DesignSpace(3, 0.0636, "rigid")
+    speeds = np.asarray(realisable_metrics["max_joint_speed"][0])
+    limit = 0.9 * float(np.max(speeds[1:]))
+    prob = make_constraints(space, "energy", True, Margins(joint_speed=limit), nodes=JOINT_SPEED_NODES)
+    x = jnp.asarray(space.gait_to_physical(realisable_gait))
+    return space, x, prob, jax.jit(prob.evaluate)(x), limit, speeds
+
+
+def test_joint_speed_rows_bound_the_actuated_speeds(joint_speed_case, realisable_gait):
+    """The joint-speed rows are (q̇_i²/L² − 1)/2 of q2..q5 at every node, q̇ by the simulator's
+    own functions (metrics.phase_samples at the nodes' θ, ±√Y): positive exactly where a joint is
+    faster than the limit, so a gait whose q5 runs 11 % over it violates them, at the node of the
+    simulator's largest speed (a phase end: before an impact); without a limit there are no
+    such rows."""
+    space, x, prob, d, limit, speeds = joint_speed_case
+    params = RobotParams()
+    rows = np.asarray(d["g"]["joint_speed"])
+    n = JOINT_SPEED_NODES
+    assert prob.g_names.count("joint_speed") == rows.size == 4 * n * 4
+    s = d["fast"]["samples"]
+    sol = simulate_reduced(realisable_gait, params, verify_config("rigid"))
+    ph = sol.phases
+    direction = np.array([-1.0, -1.0, 1.0, 1.0])  # θ̇ sign per phase (PHASE_DIRECTION)
+    qdot = []
+    for k in range(4):
+        curve = PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k])
+        thetadot = direction[k] * jnp.sqrt(jnp.maximum(s["y"][k], 0.0))
+        ref = jax.vmap(lambda th, td, c=curve: metrics.phase_samples(params, c, th, td))(
+            s["theta"][k], thetadot
+        )
+        qdot.append(np.asarray(ref["qdot"])[:, 1:])
+    qdot = np.stack(qdot)  # (4 phases, nodes, q2..q5)
+    soft = lambda v: SOFT_SCALE * np.arcsinh(np.asarray(v) / SOFT_SCALE)  # noqa: E731
+    np.testing.assert_allclose(rows, soft(0.5 * (qdot**2 / limit**2 - 1.0)).ravel(), atol=1e-9)
+    assert np.array_equal(rows > 0, (np.abs(qdot) > limit).ravel())
+    # The fastest node is the simulator's fastest instant (a phase end), to the fast path's
+    # accuracy on 9 nodes (2e-4 here), and its row is clearly violated.
+    assert float(np.max(np.abs(qdot))) == pytest.approx(float(np.max(speeds[1:])), rel=1e-3)
+    assert float(np.max(rows)) > 0.1
+    # The flat rows the solvers see carry them under their name.
+    g = np.asarray(prob.g(x))
+    at = np.array([name == "joint_speed" for name in prob.g_names])
+    np.testing.assert_allclose(g[at], rows, rtol=0, atol=1e-12)
+    none = make_constraints(space, "energy", True, Margins(), nodes=JOINT_SPEED_NODES)
+    assert "joint_speed" not in none.g_names and len(none.g_names) == len(prob.g_names) - rows.size
+
+
+def test_joint_speed_rows_jacobian_matches_finite_differences(joint_speed_case):
+    """The joint-speed rows' forward-mode Jacobian (the solvers' exact Jacobians, through the
+    fast path's per-phase local Jacobians) against central differences with Richardson
+    extrapolation, along a random direction in the design parameters."""
+    space, x, prob, _, _, _ = joint_speed_case
+    at = np.array([name == "joint_speed" for name in prob.g_names])
+    rows = jax.jit(lambda x: prob.g(x)[at])
+    jac = np.asarray(jax.jit(jax.jacfwd(lambda x: prob.g(x)[at]))(x))
+    direction = np.array(jax.random.normal(jax.random.PRNGKey(4), x.shape))
+    direction[0] = 0.0  # x[0] = θ̇0 is derived by the fast path: no row depends on it
+    direction /= np.linalg.norm(direction)
+
+    def central(h):
+        return (np.asarray(rows(x + h * direction)) - np.asarray(rows(x - h * direction))) / (2 * h)
+
+    h = 1e-4
+    fd = (4 * central(h / 2) - central(h)) / 3
+    analytic = jac @ direction
+    scale = np.max(np.abs(analytic))
+    assert scale > 1e-2  # the rows move with the design
+    np.testing.assert_allclose(analytic, fd, atol=1e-6 * scale)
+
+
+def test_joint_speed_limit_confirmed_by_the_simulator(realisable_metrics):
+    """The simulator of record checks the same rule: the joint_speed margin is the limit minus
+    the largest q2..q5 speed on its grid (θ, the passive ankle, left out), confirmed at ≥ 0,
+    rejected (`rejected_by` joint_speed) below; without a limit no such margin, none asked; the
+    imposed limit is the requested one lowered by the allowance."""
+    speeds = np.asarray(realisable_metrics["max_joint_speed"][0])
+    fastest = float(np.max(speeds[1:]))
+    assert speeds[0] < fastest  # θ̇ is not the largest here, so leaving it out is visible below
+    meta = json.loads(REALISABLE.read_text())["metadata"]
+    required = Margins(**meta["margins_required"])
+    assert "joint_speed" not in margins.simulator_margins(realisable_metrics, 0)
+    for limit, ok in ((fastest, True), (1.5 * fastest, True), (np.nextafter(fastest, 0.0), False)):
+        ach = margins.simulator_margins(realisable_metrics, 0, joint_speed=limit)
+        assert ach["joint_speed"] == pytest.approx(limit - fastest, abs=1e-12)
+        req = Margins(**{**meta["margins_required"], "joint_speed": limit})
+        assert margins.confirmed(ach, req, True) == ((True, "") if ok else (False, "joint_speed"))
+    # A margins dict measured without the limit cannot confirm a request with one.
+    no_limit = margins.simulator_margins(realisable_metrics, 0)
+    assert margins.confirmed(no_limit, required, True) == (True, "")
+    assert margins.confirmed(no_limit, Margins(joint_speed=1e3), True) == (False, "joint_speed")
+    imposed = margins.tightened(Margins(joint_speed=40.0))
+    assert (
+        imposed.joint_speed == pytest.approx(40.0 * (1 - margins.JOINT_SPEED_ALLOWANCE))
+        and imposed.joint_speed < 40.0
+    )
+    assert margins.tightened(Margins()).joint_speed is None
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin `joint_speed` must be a finite number > 0"):
+            Margins(joint_speed=bad)

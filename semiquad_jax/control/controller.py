@@ -21,6 +21,7 @@ Errors are :class:`ControllerError` (a ValueError) naming the gait and the stage
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -39,11 +40,25 @@ __all__ = [
     "LAWS",
     "GAIN_LAWS",
     "DEFAULT_GRADING",
+    "DEFAULT_LAW_TOLERANCE",
+    "choose_default_law",
+    "default_stance_limits",
+    "make_law",
+    "resolve_law_name",
 ]
 
 FORMAT = "semiquad_jax.controller/1"
-LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
+LAWS = ("default", "sdp", "sdp_polished", "reference", "lqr", "constant", "pd", "open")
 GAIN_LAWS = ("sdp", "sdp_polished", "reference", "lqr", "constant")
+# The law a controller is used with when none is named (its "default_law"): the raw SDP gain where
+# its closed loop's spectral radius is within this of the periodic Riccati reference's, else the
+# polished SDP gain where that one is, else the reference itself (choose_default_law).
+DEFAULT_LAW_TOLERANCE = 1e-2
+# The contact-aware law's stance-foot limits by default (closed_loop.TransverseFeedback): the
+# feedback keeps the friction ratio this far below the robot's μ and the normal force above
+# STANCE_MIN_FORCE [N], where the nominal torques leave room for it.
+STANCE_FRICTION_MARGIN = 0.1
+STANCE_MIN_FORCE = 5.0
 # B-spline grading of the SDP by impact mode (benchmarks/sdp_basis_sweep.py): raw SDP spectral
 # radius against the reference's with 12 functions, 21 LMI times — thesis gait 2_velocity_small:
 # graded 3 → |Δρ| 6e-4, uniform 9.9e-3; rigid bundled gait: graded 3 → 0.10, uniform 8.2e-3;
@@ -75,6 +90,70 @@ class ControllerError(ValueError):
     """A stage of the controller failed (the message names the gait and the stage)."""
 
 
+class _StageClock:
+    """Wall and process-CPU seconds of consecutive stages: :meth:`lap` ends the stage running
+    since the previous lap (or the clock's start).  The CPU seconds count every thread of the
+    process (the SDP solver's and XLA's), so on a busy machine they say what a stage costs where
+    the wall seconds say how long it waited too."""
+
+    def __init__(self):
+        self.wall, self.cpu = {}, {}
+        self._start = self._last = (time.perf_counter(), time.process_time())
+
+    def lap(self, name: str) -> float:
+        """End stage `name` (seconds added up if it runs more than once); returns its wall seconds."""
+        now = (time.perf_counter(), time.process_time())
+        wall, cpu = now[0] - self._last[0], now[1] - self._last[1]
+        self.wall[name] = self.wall.get(name, 0.0) + wall
+        self.cpu[name] = self.cpu.get(name, 0.0) + cpu
+        self._last = now
+        return wall
+
+    def timings(self) -> dict:
+        """{"wall_seconds": {stage: s, …, "total": s}, "cpu_seconds": {…}} (the controller file's
+        `timings`)."""
+        total = (time.perf_counter() - self._start[0], time.process_time() - self._start[1])
+        return {
+            "wall_seconds": {**self.wall, "total": total[0]},
+            "cpu_seconds": {**self.cpu, "total": total[1]},
+        }
+
+    def text(self) -> str:
+        """One line: each stage's wall (CPU) seconds and the total."""
+        t = self.timings()
+        return "stage timings, wall (CPU) s: " + ", ".join(
+            f"{name} {t['wall_seconds'][name]:.1f} ({t['cpu_seconds'][name]:.1f})"
+            for name in t["wall_seconds"]
+        )
+
+
+def _fields(module) -> dict:
+    return {f.name: getattr(module, f.name) for f in dataclasses.fields(module)}
+
+
+def _cycle_kernel(gait, params, config):
+    from ..hybrid import simulate_reduced
+
+    sol = simulate_reduced(gait, params, config)
+    return {**_fields(sol), "phases": _fields(sol.phases)}
+
+
+@functools.cache
+def _stored_cycle():
+    from .stored import stored_jit
+
+    return stored_jit("control_reduced_cycle")(_cycle_kernel)
+
+
+def reduced_cycle(gait, params, config):
+    """`hybrid.simulate_reduced` as a stored executable (aot.stored_jit: a warm run loads it
+    instead of tracing the simulator); the same HybridSolution."""
+    from ..hybrid import HybridSolution, PhaseLog
+
+    out = _stored_cycle()(dataclasses.replace(gait, name=""), params, config)
+    return HybridSolution(**{**out, "phases": PhaseLog(**out["phases"])})
+
+
 def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-12):
     """θ̇0 moved to the fixed point of the reduced return map θ̇0 ↦ θ̇(end of cycle) by secant
     iteration; returns (gait, |residual|).
@@ -84,10 +163,8 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
             where it completes."""
     import jax.numpy as jnp
 
-    from ..hybrid import simulate_reduced
-
     def residual(v):
-        sol = simulate_reduced(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
+        sol = reduced_cycle(dataclasses.replace(gait, thetadot0=jnp.asarray(v)), params, config)
         if int(sol.status) != 0:
             return np.nan
         return float(sol.thetadot_final) - v
@@ -112,13 +189,11 @@ def polish_periodic(gait, params, config, iterations: int = 10, tol: float = 1e-
 
 def nominal_orbit(gait, params, config, log=None):
     """Stage 1: (gait with θ̇0 polished, |periodicity residual|, its reduced solution)."""
-    from ..hybrid import simulate_reduced
-
     log = log or (lambda msg: None)
     theta_dot_input = float(gait.thetadot0)
     gait, res_abs = polish_periodic(gait, params, config)
     log(f"θ̇0 polished {theta_dot_input:.8f} → {float(gait.thetadot0):.10f} rad/s (|residual| {res_abs:.2e})")
-    sol = simulate_reduced(gait, params, config)
+    sol = reduced_cycle(gait, params, config)
     if int(sol.status) != 0:
         raise ControllerError(
             f"gait {gait.name!r}: the polished reduced cycle fails (status {int(sol.status)})"
@@ -224,6 +299,8 @@ def build_controller(
     dense_factor: int = 10,
     polish_sweeps: int = 2,
     weights=None,
+    contact_aware: bool = True,
+    selection_cycles: int | None = None,
 ):
     """Everything `semiquad control` computes: (JSON-able summary, controller data, model, solution, gains).
 
@@ -243,8 +320,14 @@ def build_controller(
         polish_sweeps: backward Riccati sweeps (with the jump updates) from the SDP's H at the
             cycle end, giving the "sdp_polished" gain.  On the bundled rigid gait one sweep leaves
             the spectral radius 4e-3 above the reference's, two 1e-5.
-        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights; default
-            its defaults: q_I 10, q_y 100, q_ẏ 1, R 0.01 I).  Every gain is computed with them.
+        weights: the quadratic weights Q, R, Q_J of the transverse problem (riccati.Weights), with
+            which every gain is computed.  None: in rigid mode chosen on the gait by the basin they
+            give (:func:`.selection.select_weights` over its CANDIDATES; the comparison is recorded
+            as ``weight_selection``), in thesis mode the thesis's (riccati.Weights()).
+        contact_aware: record the stance-foot limits (:func:`default_stance_limits`) with which the
+            gain laws are built (:func:`make_law`), and select the weights with them; False: the
+            plain linear feedback.
+        selection_cycles: cycles of each closed loop of the weight selection (default its own).
         log: callable for progress lines.
 
     Raises:
@@ -262,14 +345,16 @@ def build_controller(
     if int(polish_sweeps) < 1:
         raise ControllerError(f"--polish-sweeps must be >= 1, got {polish_sweeps}")
     log = log or (lambda msg: None)
-    w = ric.Weights() if weights is None else weights
     params = RobotParams()
     config = SimConfig.for_impact(impact, grid=0)
+    stance_limits = default_stance_limits(params) if contact_aware and impact == "rigid" else None
     theta_dot_input = float(gait.thetadot0)
     seconds = {}
+    clock = _StageClock()
     t0 = time.perf_counter()
     gait, res_abs, sol = nominal_orbit(gait, params, config, log)
     seconds["polish"] = time.perf_counter() - t0
+    clock.lap("polish")
     t0 = time.perf_counter()
     try:
         tm = tr.linearise_orbit(sol, params, config, samples=samples)
@@ -277,14 +362,37 @@ def build_controller(
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     mono = tr.monodromy(tm.jumps, tm.transitions)
     seconds["linearise"] = time.perf_counter() - t0
+    clock.lap("linearise")
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")
     ph = sol.phases
+    selection = None
+    if weights is not None:
+        w = weights
+    elif impact != "rigid":
+        w = ric.Weights()
+    else:
+        from .selection import diagonal_weights, select_weights
+
+        t0 = time.perf_counter()
+        extra = {} if selection_cycles is None else {"cycles": int(selection_cycles)}
+        try:
+            selection = select_weights(
+                params, SimConfig.for_impact(impact, grid=16), sol, tm, log=log,
+                stance_limits=stance_limits, **extra,
+            )  # fmt: skip
+        except ValueError as err:  # a candidate's Riccati sweep that cannot be integrated
+            raise ControllerError(f"gait {gait.name!r}: selecting the weights: {err}") from None
+        w = diagonal_weights(*selection["weights"])
+        seconds["weight_selection"] = time.perf_counter() - t0
+        clock.lap("weight_selection")
+        log(f"weights {selection['chosen']} {tuple(selection['weights'])}: {selection['reason']}")
     t0 = time.perf_counter()
     try:
         reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
     except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     seconds["reference"] = time.perf_counter() - t0
+    clock.lap("reference")
     log(
         f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {seconds['reference']:.1f} s"
     )
@@ -301,6 +409,7 @@ def build_controller(
         dense_factor,
         log,
     )
+    clock.lap("sdp")
     log(f"SDP: {res.unknowns} unknowns, {res.cones} PSD cones, {res.status}, solve {res.solve_time:.1f} s")
     t0 = time.perf_counter()
     check = sdp.dense_check(
@@ -308,10 +417,12 @@ def build_controller(
         linearisation=dense_ab,
     )  # fmt: skip
     seconds["dense_check"] = time.perf_counter() - t0
+    clock.lap("dense_check")
     log(f"dense check ({check.times.shape[1]} points/phase) in {seconds['dense_check']:.1f} s")
     polished, (constant, constant_info), lqr, more = other_gains(
         params, tm, sol, res, w, polish_sweeps, gait.name
     )
+    clock.lap("other_gains")
     gains = {
         "sdp": np.asarray(res.gain),
         "sdp_polished": np.asarray(polished.gain),
@@ -323,11 +434,13 @@ def build_controller(
         polish=seconds["polish"], linearise=seconds["linearise"], reference=seconds["reference"],
         sdp_build=float(res.build_time), sdp_solve=float(res.solve_time), sdp_polish_sweep=more["sdp_polish_sweep"],
         constant=more["constant"], lqr=more["lqr"], dense_check=seconds["dense_check"],
+        weight_selection=seconds.get("weight_selection", 0.0),
     )  # fmt: skip
     try:  # once a gain
-        closed = {name: tr.closed_loop_monodromy(params, tm, g) for name, g in gains.items()}
+        closed = tr.closed_loop_monodromies(params, tm, gains)
     except ValueError as err:  # a gain's closed loop that cannot be integrated (names the phase)
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
+    clock.lap("closed_loop")
     summary = _summary(
         gait=gait, impact=impact, theta_dot_input=theta_dot_input, res_abs=res_abs, samples=samples,
         params=params, tm=tm, mono=mono, gains=gains, closed=closed, reference=reference, polished=polished,
@@ -335,13 +448,30 @@ def build_controller(
         failures=failures, constant_info=constant_info, check=check, dense_factor=dense_factor,
         seconds=seconds,
     )  # fmt: skip
-    return (
-        summary,
-        _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary),
-        tm,
-        sol,
-        gains,
-    )
+    law, reason = choose_default_law(summary)
+    summary["default_law"], summary["default_law_reason"] = law, reason
+    summary["weights_diagonal"] = _diagonal(w)
+    summary["weight_selection"] = selection
+    summary["stance_limits"] = None if stance_limits is None else list(stance_limits)
+    data = _controller_data(gait, impact, w, tm, gains, res, reference, polished, summary)
+    data.update(
+        default_law=law, default_law_reason=reason, weights_diagonal=_diagonal(w),
+        weight_selection=selection, stance_limits=summary["stance_limits"],
+    )  # fmt: skip
+    clock.lap("summary")
+    data["timings"] = clock.timings()
+    log(clock.text())
+    return summary, data, tm, sol, gains
+
+
+def _diagonal(w):
+    """(q_I, q_y, q_ẏ, r) of weights of the diagonal form Q = diag(q_I, q_y I4, q_ẏ I4), R = r I4,
+    Q_J = 0, else None."""
+    q, r, qj = (np.asarray(v, dtype=float) for v in (w.q, w.r, w.q_jump))
+    d = np.diag(q)
+    form = np.allclose(q, np.diag(d)) and np.allclose(r, r[0, 0] * np.eye(4)) and not np.any(qj)
+    form = form and np.allclose(d[1:5], d[1]) and np.allclose(d[5:], d[5])
+    return [float(d[0]), float(d[1]), float(d[5]), float(r[0, 0])] if form else None
 
 
 def _summary(
@@ -454,6 +584,68 @@ def dense_summary(check, factor: int) -> dict:
         "lmi_min_eigenvalue_samples_relative": float(np.min(check.lmi_min_eigenvalue_samples_relative)),
         "jump_lmi_min_eigenvalue": [float(v) for v in check.jump_lmi_min_eigenvalue],
     }
+
+
+def choose_default_law(summary: dict) -> tuple[str, str]:
+    """(law name, reason): the first of sdp, sdp_polished whose closed-loop spectral radius is
+    within DEFAULT_LAW_TOLERANCE of the reference's, else "reference"."""
+    ref = summary["spectral_radius_reference"]
+    for name in ("sdp", "sdp_polished"):
+        rho = summary[f"spectral_radius_{name}"]
+        if abs(rho - ref) <= DEFAULT_LAW_TOLERANCE:
+            return name, (
+                f"{name}: closed-loop spectral radius {rho:.4g} within {DEFAULT_LAW_TOLERANCE:g} of the "
+                f"Riccati reference's {ref:.4g}"
+            )
+    return "reference", (
+        f"reference: neither the SDP gain ({summary['spectral_radius_sdp']:.4g}) nor the polished one "
+        f"({summary['spectral_radius_sdp_polished']:.4g}) is within {DEFAULT_LAW_TOLERANCE:g} of the "
+        f"Riccati reference's spectral radius {ref:.4g}"
+    )
+
+
+def default_stance_limits(params) -> tuple[float, float]:
+    """(μ', N_min) of the contact-aware law for robot `params` (STANCE_FRICTION_MARGIN below μ)."""
+    return (
+        max(float(params.friction) - STANCE_FRICTION_MARGIN, 0.5 * float(params.friction)),
+        STANCE_MIN_FORCE,
+    )
+
+
+def make_law(name: str, tm, gains: dict, data: dict | None = None, contact_aware: bool | None = None):
+    """The torque law `name` of a controller: a name of LAWS, "default" being the controller's
+    ``default_law`` (sdp for files written before it was recorded).
+
+    The gain laws are contact-aware (closed_loop.TransverseFeedback with the controller's
+    ``stance_limits``) unless `contact_aware` is False or the file records none; "pd" and "open"
+    need no controller.
+
+    Raises:
+        ControllerError: an unknown law, or a gain law the controller does not have.
+    """
+    from .. import full
+    from .closed_loop import feedback_law
+
+    name = resolve_law_name(name, data)
+    data = data or {}
+    if name not in LAWS:
+        raise ControllerError(f"law must be one of {', '.join(LAWS)}, got {name!r}")
+    if name == "pd":
+        return full.ConstraintPD()
+    if name == "open":
+        return full.NominalTorque()
+    if name not in gains:
+        raise ControllerError(f"the controller has no {name!r} gain; it has {', '.join(gains)}")
+    limits = data.get("stance_limits") if contact_aware is not False else None
+    return feedback_law(tm, gains[name], None if limits is None else tuple(limits))
+
+
+def resolve_law_name(name: str, data: dict | None) -> str:
+    """The law `name` stands for: "default" is the controller's default_law (sdp for files that
+    record none), the constraint PD without a controller (`data` None)."""
+    if name != "default":
+        return name
+    return "pd" if data is None else data.get("default_law", "sdp")
 
 
 def load_controller(path):

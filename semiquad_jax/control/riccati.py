@@ -20,11 +20,15 @@ of the differential equation for any (H, Ḣ).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
+import glob
+import os
 import warnings
 from typing import NamedTuple
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +36,17 @@ import scipy.linalg
 import scipy.signal
 
 from .. import reduced
-from .transverse import N_PERP, TransverseModel, linearisation, phase_transition
+from .stored import stored_jit
+from .transverse import (
+    N_PERP,
+    TransverseModel,
+    _check_reached_end,
+    host,
+    linearisation,
+    phase_transition,
+    states_at_steps,
+)
+from .transverse import _max_steps as transverse_max_steps
 
 __all__ = [
     "Weights",
@@ -90,8 +104,8 @@ def place_constant_gain(tm: TransverseModel, poles=None) -> tuple[np.ndarray, di
     radius over the cycle is what says whether it stabilises anything.
     """
     poles = np.linspace(-6.0, -10.0, N_PERP) if poles is None else np.asarray(poles)
-    a0, b0 = np.asarray(tm.a[0, 0]), np.asarray(tm.b[0, 0])
-    with warnings.catch_warnings(record=True) as caught:
+    a0, b0 = np.asarray(tm.a)[0, 0], np.asarray(tm.b)[0, 0]
+    with warnings.catch_warnings(record=True) as caught, _one_blas_thread():
         warnings.simplefilter("always")
         placed = scipy.signal.place_poles(a0, b0, poles)
     gain = -placed.gain_matrix
@@ -115,6 +129,36 @@ def constant_gain(tm: TransverseModel, poles=None) -> np.ndarray:
     return place_constant_gain(tm, poles)[0]
 
 
+@functools.cache
+def _openblas_threads_setter():
+    """`openblas_set_num_threads_local` of scipy's bundled OpenBLAS (the LAPACK of scipy.linalg),
+    or None where scipy has none."""
+    pattern = os.path.join(os.path.dirname(scipy.__file__), os.pardir, "scipy.libs", "libscipy_openblas*")
+    for path in sorted(glob.glob(pattern)):
+        try:
+            setter = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        setter.restype, setter.argtypes = ctypes.c_int, [ctypes.c_int]
+        return setter
+    return None
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """scipy.linalg's OpenBLAS on one thread (for the calling thread) within the block: threaded, a
+    triangular solve of the algebraic Riccati equation's 9×9 blocks took 5 to 15 ms instead of
+    0.02 ms on a busy two-core machine (the pool woken every call).  Results unchanged; a no-op
+    without scipy's bundled OpenBLAS."""
+    setter = _openblas_threads_setter()
+    previous = None if setter is None else setter(1)
+    try:
+        yield
+    finally:
+        if setter is not None:
+            setter(previous)
+
+
 def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarray:
     """K(t) = −R⁻¹BᵀP(t) with P(t) the stabilising solution of the algebraic Riccati equation of
     (A(t), B(t)) frozen at each sample.  Where it has none (at θ̇* = 0 the I-row of A and B vanishes,
@@ -124,7 +168,8 @@ def pointwise_lqr(tm: TransverseModel, weights: Weights = Weights()) -> np.ndarr
     for k in range(4):
         for j in range(tm.samples):
             try:
-                p = scipy.linalg.solve_continuous_are(a[k, j], b[k, j], weights.q, weights.r)
+                with _one_blas_thread():
+                    p = scipy.linalg.solve_continuous_are(a[k, j], b[k, j], weights.q, weights.r)
             except (np.linalg.LinAlgError, ValueError):
                 continue
             if (
@@ -153,7 +198,11 @@ def _symmetrise(h):
     return 0.5 * (h + jnp.swapaxes(h, -1, -2))
 
 
-@eqx.filter_jit
+def _max_steps():
+    return _MAX_STEPS  # read when a kernel is traced: part of its stored key
+
+
+@stored_jit("control_backward_phase", static_key=_max_steps)
 def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative):
     r_inv = jnp.linalg.inv(r)
 
@@ -166,6 +215,11 @@ def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end,
         return jnp.concatenate([jnp.stack([-thetadot, -acc]), dh.ravel()])
 
     y0 = jnp.concatenate([jnp.stack([theta_end, thetadot_end]), _symmetrise(h_end).ravel()])
+    s_saved = (duration - ts)[::-1]  # increasing in s
+    pid = diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16)
+    # Saved times checked by diffrax at run time would put host callbacks into the function (see
+    # transverse._phase_solve): H is read off steps made to end at the sample times, Ḣ (and H with
+    # it) off the dense interpolant, which diffrax evaluates anywhere without checks.
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Dopri8(),
@@ -173,17 +227,21 @@ def _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end,
         t1=duration,
         dt0=None,
         y0=y0,
-        saveat=diffrax.SaveAt(ts=(duration - ts)[::-1], dense=derivative),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=rtol, dtmax=duration / 16),
+        saveat=diffrax.SaveAt(t1=True, dense=True) if derivative else diffrax.SaveAt(t0=True, steps=True),
+        stepsize_controller=pid if derivative else diffrax.ClipStepSizeController(pid, step_ts=s_saved),
         max_steps=_MAX_STEPS,
         throw=False,
     )
-    h = sol.ys[::-1, 2:].reshape(-1, 9, 9)
     ok = sol.result == diffrax.RESULTS.successful
+    if derivative:  # NaN beyond the last step
+        ys = jax.vmap(sol.evaluate)(s_saved)
+    else:
+        ys = states_at_steps(sol.ts, sol.ys, s_saved, duration)
+    h = ys[::-1, 2:].reshape(-1, 9, 9)
     # The step at which the solve stopped, as a fraction of the phase (t = T − s), for the message.
-    reached = 1.0 - jnp.max(jnp.where(jnp.isfinite(sol.ys[:, 0]), (duration - ts)[::-1], 0.0)) / duration
+    reached = 1.0 - jnp.max(jnp.where(jnp.isfinite(ys[:, 0]), s_saved, 0.0)) / duration
     if not derivative:
-        return h, None, ok, reached
+        return h, ok, reached
     # s = T − t, so dH/dt = −dH/ds.
     hdot = -jax.vmap(sol.derivative)(duration - ts)[:, 2:].reshape(-1, 9, 9)
     return h, _symmetrise(hdot), ok, reached
@@ -217,14 +275,13 @@ def backward_phase(
         ValueError: naming `phase` (1-based, when given) if the integration stops (step limit,
             non-finite H), with how far back from the phase end it got.
     """
-    h, hdot, ok, reached = _backward_phase(
-        params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative
-    )
-    if not bool(ok) or not bool(jnp.all(jnp.isfinite(h))):
+    out = _backward_phase(params, curve, theta_end, thetadot_end, duration, ts, h_end, q, r, rtol, derivative)
+    h, hdot, ok, reached = host(out) if derivative else (np.asarray(out[0]), None, *host(out[1:]))
+    if not bool(ok) or not np.all(np.isfinite(h)):
         where = "" if phase is None else f"phase {phase}: "
         raise ValueError(
             f"{where}backward Riccati integration stopped (step limit {_MAX_STEPS} or non-finite H) "
-            f"with |H(T)| = {float(jnp.linalg.norm(h_end)):.3g}; H is saved down to "
+            f"with |H(T)| = {float(np.linalg.norm(np.asarray(h_end))):.3g}; H is saved down to "
             f"t = {float(reached) * float(duration):.4g} s of T = {float(duration):.4g} s"
         )
     return (h, hdot) if derivative else h
@@ -250,15 +307,16 @@ def periodic_riccati(
         weights: Q, R, Q_J.
         h_start: initial guess of H₁(0) (default Q), e.g. an SDP solution to polish.
     """
-    q, r, qj = (jnp.asarray(w) for w in weights)
-    h_next = jnp.asarray(weights.q if h_start is None else h_start)
-    jumps = np.asarray(tm.jumps)
+    q, r, qj = (np.asarray(w, dtype=float) for w in weights)
+    h_next = np.asarray(weights.q if h_start is None else h_start, dtype=float)
+    tm, theta_end, thetadot_end = host(tm), np.asarray(theta_end), np.asarray(thetadot_end)
+    jumps = tm.jumps
     residual = np.inf
     hs = [None] * 4
     for sweep in range(1, max_sweeps + 1):  # noqa: B007 (the count is returned)
         h0_old = h_next
         for k in (3, 2, 1, 0):
-            h_end = jumps[k].T @ np.asarray(h_next) @ jumps[k] + np.asarray(qj)
+            h_end = jumps[k].T @ h_next @ jumps[k] + qj
             try:
                 hs[k] = backward_phase(
                     params,
@@ -267,7 +325,7 @@ def periodic_riccati(
                     thetadot_end[k],
                     tm.duration[k],
                     tm.t[k],
-                    jnp.asarray(h_end),
+                    h_end,
                     q,
                     r,
                     rtol,
@@ -278,7 +336,7 @@ def periodic_riccati(
                     f"periodic Riccati sweep {sweep}, {err}; the orbit may not be stabilisable"
                 ) from None
             h_next = hs[k][0]
-        residual = float(jnp.linalg.norm(h_next - h0_old) / jnp.linalg.norm(h_next))
+        residual = float(np.linalg.norm(h_next - h0_old) / np.linalg.norm(h_next))
         if not np.isfinite(residual):
             raise ValueError(
                 f"periodic Riccati sweep {sweep} diverged (non-finite H at the start of phase 1); "
@@ -286,15 +344,15 @@ def periodic_riccati(
             )
         if residual < tol:
             break
-    h = np.stack([np.asarray(v) for v in hs])
-    return RiccatiSolution(
-        h=h, gain=riccati_gain(np.asarray(tm.b), h, weights.r), sweeps=sweep, residual=residual
-    )
+    h = np.stack(hs)
+    return RiccatiSolution(h=h, gain=riccati_gain(tm.b, h, weights.r), sweeps=sweep, residual=residual)
 
 
-@eqx.filter_jit
+@stored_jit("control_phase_samples", static_key=transverse_max_steps)
 def _phase_samples(params, curve, theta_start, thetadot_start, duration, ts):
-    theta, thetadot, _ = phase_transition(params, curve, theta_start, thetadot_start, duration, ts)
+    theta, thetadot, _ = phase_transition(
+        params, curve, theta_start, thetadot_start, duration, ts, throw=False
+    )
     a, b = jax.vmap(lambda th, thd: linearisation(params, curve, th, thd))(theta, thetadot)
     return theta, thetadot, a, b
 
@@ -312,7 +370,8 @@ def sample_linearisation(params, tm: TransverseModel, times):
         forwards from the phase start (as in transverse.linearise_orbit).
 
     Raises:
-        ValueError: if `times` is not (4, N) with N ≥ 2, increasing and within the phases.
+        ValueError: if `times` is not (4, N) with N ≥ 2, increasing and within the phases, or a
+            phase's integration stops at its step limit (names the phase).
     """
     times = np.asarray(times, dtype=float)
     durations = np.asarray(tm.duration)
@@ -325,6 +384,7 @@ def sample_linearisation(params, tm: TransverseModel, times):
         or np.any(times[:, -1] > durations + tol)
     ):
         raise ValueError("`times` must increase within each phase and lie in [0, T_k]")
+    tm = host(tm)
     out = [
         _phase_samples(
             params,
@@ -332,10 +392,17 @@ def sample_linearisation(params, tm: TransverseModel, times):
             tm.theta_start[k],
             tm.thetadot_start[k],
             tm.duration[k],
-            jnp.asarray(np.clip(times[k], 0.0, durations[k])),
+            np.clip(times[k], 0.0, durations[k]),
         )
         for k in range(4)
     ]
+    for k, o in enumerate(out):
+        _check_reached_end(
+            k,
+            o,
+            "the nominal motion at the sample times",
+            "its linear dynamics too stiff to integrate along this cycle",
+        )
     return np.stack([np.asarray(o[2]) for o in out]), np.stack([np.asarray(o[3]) for o in out])
 
 
@@ -374,7 +441,8 @@ def reference_on_grid(
         (h, hdot), each (4, N, 9, 9); Ḣ is the derivative of the solver's interpolant.
     """
     q, r, qj = (np.asarray(w, dtype=float) for w in weights)
-    jumps = np.asarray(tm.jumps)
+    tm, theta_end, thetadot_end = host(tm), np.asarray(theta_end), np.asarray(thetadot_end)
+    jumps = tm.jumps
     h0 = np.asarray(solution.h)[:, 0]
     hs, hdots = [], []
     for k in range(4):
@@ -385,10 +453,10 @@ def reference_on_grid(
             theta_end[k],
             thetadot_end[k],
             tm.duration[k],
-            jnp.asarray(times[k], dtype=float),
-            jnp.asarray(h_end),
-            jnp.asarray(q),
-            jnp.asarray(r),
+            np.asarray(times[k], dtype=float),
+            h_end,
+            q,
+            r,
             rtol,
             derivative=True,
             phase=k + 1,

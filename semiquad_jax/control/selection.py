@@ -20,18 +20,32 @@ from .closed_loop import feedback_law
 from .riccati import Weights, periodic_riccati
 from .robustness import grid_axes, measure
 
-__all__ = ["CANDIDATES", "SELECTION_ERRORS", "SELECTION_FLOOR", "diagonal_weights", "select_weights"]
+__all__ = [
+    "CANDIDATES",
+    "SELECTION_ERRORS",
+    "SELECTION_FLOOR",
+    "SELECTION_CYCLES",
+    "diagonal_weights",
+    "select_weights",
+]
 
 # (q_I, q_y, q_ẏ, r): from a constraint loop of kp = sqrt(q_y / r) = 100 (the thesis's proportions)
-# to 400 with a damped speed term; "soft" corrects the speed error least per cycle.
+# to 400 with a damped speed term; "soft" corrects the speed error least per cycle.  A tie goes to
+# the earlier candidate: "stiff" first, the weights with which the bundled gait walks in MuJoCo
+# (a small q_I does not answer MuJoCo's compliant landing at the torque limit; docs/mujoco.md),
+# the thesis's last.
 CANDIDATES = {
-    "thesis": (10.0, 100.0, 1.0, 0.01),
     "stiff": (0.1, 1600.0, 8.0, 0.01),
     "medium": (1.0, 400.0, 4.0, 0.01),
     "soft": (0.1, 100.0, 1.0, 0.01),
+    "thesis": (10.0, 100.0, 1.0, 0.01),
 }
-SELECTION_ERRORS = {"thetadot": (-0.4, 0.4, 9)}
-SELECTION_FLOOR = (-0.01, 0.01, 5)
+# The selection's grid: θ̇0 errors of ±0.2 rad/s and floor steps of ±5 mm, each with the others
+# (9 closed loops a candidate), over SELECTION_CYCLES cycles — enough to tell the candidates
+# apart at a fraction of the default robustness grid's cost.
+SELECTION_ERRORS = {"thetadot": (-0.2, 0.2, 3)}
+SELECTION_FLOOR = (-0.005, 0.005, 3)
+SELECTION_CYCLES = 6
 
 
 def diagonal_weights(q_i: float, q_y: float, q_ydot: float, r: float) -> Weights:
@@ -61,8 +75,9 @@ def select_weights(
     candidates: dict | None = None,
     errors: dict | None = None,
     floor=SELECTION_FLOOR,
-    cycles: int = 10,
+    cycles: int = SELECTION_CYCLES,
     log=None,
+    stance_limits: tuple | None = None,
 ) -> dict:
     """The candidate weights whose Riccati closed loop has the widest basin on `sol`'s orbit.
 
@@ -71,7 +86,8 @@ def select_weights(
         sol, tm: the polished nominal orbit and its transverse model.
         candidates: {name: (q_I, q_y, q_ẏ, r)} (default CANDIDATES).
         errors, floor, cycles: the grid of :func:`.robustness.grid_axes` each candidate is measured
-            on (default θ̇0 −0.4…0.4 in 9 points × floor −10…10 mm in 5, 10 cycles).
+            on (default θ̇0 −0.2, 0, +0.2 rad/s × floor −5, 0, +5 mm, 6 cycles).
+        stance_limits: (μ', N_min) of the contact-aware law (closed_loop.feedback_law), or None.
 
     Returns:
         JSON-able: ``chosen`` (name), ``weights`` (its 4 numbers), ``reason``, ``candidates`` (per
@@ -89,7 +105,7 @@ def select_weights(
         t0 = time.perf_counter()
         w = diagonal_weights(*values)
         reference = periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
-        r = measure(sol, tm, feedback_law(tm, reference.gain), axes, cycles, params, config)
+        r = measure(sol, tm, feedback_law(tm, reference.gain, stance_limits), axes, cycles, params, config)
         scores[name] = _score(r)
         table[name] = {
             "weights": [float(v) for v in values],
@@ -105,10 +121,10 @@ def select_weights(
             f"weights {name} {tuple(values)}: {basin}surviving {r['surviving_fraction']:.2f} "
             f"({table[name]['seconds']:.1f} s)"
         )
-    chosen = max(scores, key=lambda n: scores[n])
+    chosen = max(scores, key=lambda n: scores[n])  # the first of equal scores
     reason = (
         f"widest basin of {len(candidates)} candidates on {len(r['points'])} closed loops each (θ̇0 half-width's smaller side {scores[chosen][0]:.3g} rad/s, floor "
-        f"{1000 * scores[chosen][1]:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
+        f"{1000 * scores[chosen][1] + 0.0:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
     )
     return {
         "chosen": chosen,
@@ -117,4 +133,5 @@ def select_weights(
         "candidates": table,
         "grid": {a.name: [float(v) for v in a.values] for a in axes},
         "cycles": int(cycles),
+        "stance_limits": None if stance_limits is None else [float(v) for v in stance_limits],
     }

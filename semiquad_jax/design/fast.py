@@ -319,6 +319,8 @@ def _phase_block(params, points, rest_end, other_end, lift: bool, direction, ops
             friction_ratio=jnp.abs(force[:, 0]) / jnp.maximum(force[:, 1], 1e-9),
             theta=ph["theta"],
             y=ph["y"],
+            # Φ′ = dq2..5/dθ (N, 4): q̇_i = Φ′_i θ̇, so the joint speeds are |Φ′_i| √Y.
+            joint_slope=dphi,
         ),
     )
 
@@ -392,8 +394,8 @@ def closing_impact_direction(params, p4, stop3, impact: str = "rigid"):
 def chunked_vmap(fn, chunk: int = 64, devices=None):
     """`jax.vmap(fn)` over the leading axis, evaluated `chunk` members at a time (`jax.lax.map`
     with `batch_size`): a cycle's temporaries are tens of kB per member, so a plain vmap over
-    1024 members works far outside the caches and its throughput falls with the batch (measured:
-    2.7k → 4.2k gaits/s and value+grad 1.1k → 1.7k /s at batch 1024, one process, load 13).
+    1024 members works far outside the caches and its throughput falls with the batch
+    (docs/performance.md, "The fast path").
     `chunk` ≤ 0 gives the plain vmap.
 
     With `devices` (two or more JAX devices; on CPU e.g. the host devices of
@@ -460,7 +462,8 @@ def fast_cycle(
         A dict: thetadot0 (derived), stop_residual_3 (r₃ / θ̇⁺²), periodicity (θ̇_final − θ̇0),
         phase_times, T_tot, y_min_interior (per phase, min of θ̇² inside the phase), samples
         per phase and node (torque (4, N, 4), foot_height, joint_height, normal_force,
-        tangential_force, friction ratio, theta, y = θ̇²; node w = 0 is the phase's rest end),
+        tangential_force, friction ratio, theta, y = θ̇², joint_slope Φ′ = dq2..5/dθ (4, N, 4);
+        node w = 0 is the phase's rest end),
         nodes_w (N,), theta0, work_positive, torque_squared, step_length, impulse (2, 2),
         trailing_vy (2,), invariance_residual (closing impact, 4), points (effective, (4, 4, n+1)),
         theta_plus (after the front impact), thetadot_plus (2,: the rates after the two impacts;

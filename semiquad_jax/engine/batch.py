@@ -35,7 +35,9 @@ def check_case(case) -> tuple[dict, float | None]:
     errors, floor = {}, None
     for name, value in case.items():
         if name != FLOOR_KEY and name not in ERROR_NAMES:
-            raise ValueError(f"case key {name!r} is not allowed; allowed: {', '.join(ERROR_NAMES)}, {FLOOR_KEY}")
+            raise ValueError(
+                f"case key {name!r} is not allowed; allowed: {', '.join(ERROR_NAMES)}, {FLOOR_KEY}"
+            )
         try:
             v = float(value)
         except (TypeError, ValueError):
@@ -102,7 +104,11 @@ def _progress(done: int, total: int, rec: dict, stream) -> None:
         if rec["error"] is None
         else f"error: {rec['error']}"
     )
-    print(f"mujoco [{done}/{total}] {case}: {what}, {rec.get('wall_time_s', 0.0):.1f} s", file=stream, flush=True)
+    print(
+        f"mujoco [{done}/{total}] {case}: {what}, {rec.get('wall_time_s', 0.0):.1f} s",
+        file=stream,
+        flush=True,
+    )
 
 
 def walk_batch(

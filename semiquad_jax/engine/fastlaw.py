@@ -90,8 +90,13 @@ class NumpyCurves:
         self.width = width.tolist()
         # Bernstein → power basis: b_i(s) = Σ_{j ≥ i} C(n, j) C(j, i) (−1)^(j−i) s^j.
         to_power = np.array(
-            [[math.comb(n, j) * math.comb(j, i) * (-1.0) ** (j - i) if j >= i else 0.0 for j in range(n + 1)]
-             for i in range(n + 1)]
+            [
+                [
+                    math.comb(n, j) * math.comb(j, i) * (-1.0) ** (j - i) if j >= i else 0.0
+                    for j in range(n + 1)
+                ]
+                for i in range(n + 1)
+            ]
         )
         value = points @ to_power  # (4, 4, n + 1): coefficients of s^j
         powers = np.arange(n + 1, dtype=float)
@@ -100,9 +105,9 @@ class NumpyCurves:
         second = np.zeros_like(value)
         second[..., :-1] = first[..., 1:] * powers[1:]
         scale = np.stack([np.ones_like(width), 1.0 / width, 1.0 / width**2], axis=1)  # (4, 3)
-        self.coefficients = (
-            np.stack([value, first, second], axis=1) * scale[:, :, None, None]
-        ).reshape(4, 12, n + 1)
+        self.coefficients = (np.stack([value, first, second], axis=1) * scale[:, :, None, None]).reshape(
+            4, 12, n + 1
+        )
         self.powers = powers
 
     def __call__(self, k: int, theta: float):
@@ -249,12 +254,14 @@ def reduced_field(dyn, curves, k, theta, thetadot):
 
 def numpy_law(law, sol: HybridSolution, params: RobotParams):
     """The numpy form of `law` (a callable (k, t, q, q̇, z) → u, unsaturated, with `uses_z`), or
-    None when `law` is not one of the toolkit's laws named in the module docstring."""
+    None when `law` is not one of the toolkit's laws named in the module docstring, or is the
+    contact-aware transverse law (its scaling needs the stance foot's reaction, which has no numpy
+    form here)."""
     from ..control.closed_loop import TransverseFeedback
     from ..full import ConstraintPD, NominalTorque
 
     kinds = {TransverseFeedback: _Transverse, ConstraintPD: _ConstraintPD, NominalTorque: _Nominal}
     kind = kinds.get(type(law))
-    if kind is None:
-        return None
+    if kind is None or getattr(law, "stance_limits", None) is not None:
+        return None  # the contact-aware transverse law needs the stance reaction: jitted
     return kind(law, NumpyDynamics(params), NumpyCurves(sol))

@@ -97,7 +97,12 @@ def mujoco_state(params: RobotParams, q, qdot, stance: str, foot_x: float = 0.0)
 def _torque_matrix(stance: str) -> np.ndarray:
     """The (4, 4) map of the toolkit's torques u on q2..q5 → MuJoCo's motor controls (MOTORS order)."""
     swing = _other(stance)
-    sign_of = {f"{stance}_knee": (0, -1.0), f"{stance}_hip": (1, -1.0), f"{swing}_hip": (2, 1.0), f"{swing}_knee": (3, 1.0)}
+    sign_of = {
+        f"{stance}_knee": (0, -1.0),
+        f"{stance}_hip": (1, -1.0),
+        f"{swing}_hip": (2, 1.0),
+        f"{swing}_knee": (3, 1.0),
+    }
     t = np.zeros((4, 4))
     for row, motor in enumerate(MOTORS):
         column, sign = sign_of[motor]

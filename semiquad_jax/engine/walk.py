@@ -181,10 +181,14 @@ class _Walker:
         hold_time = settings.control_period * self.dt
         backend = settings.law_backend
         self.law = CompiledLaw(law, sol, params, hold_time, backend)
-        self.support = None if support_law is None else CompiledLaw(support_law, sol, params, hold_time, backend)
+        self.support = (
+            None if support_law is None else CompiledLaw(support_law, sol, params, hold_time, backend)
+        )
         self.feet = {leg: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS}
         self.foot_site = {leg: d.site(f"{leg}_foot_site").id for leg in LEGS}
-        self.joint_heights = operator.itemgetter(*(d.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip")))
+        self.joint_heights = operator.itemgetter(
+            *(d.site(f"{leg}_{j}_site").id for leg in LEGS for j in ("knee", "hip"))
+        )
         self.qpos, self.qvel, self.site_xpos = d.qpos, d.qvel, d.site_xpos  # views, fixed buffers
         self.radius = contact.foot_radius
         self.buffer = np.zeros(6)
@@ -360,7 +364,9 @@ class _Walker:
         if why is None and t - self.phase_start > s.max_phase_time:
             swing = _OTHER[stance]
             why = f"phase {self.k + 1} did not end within {s.max_phase_time:g} s" + (
-                "" if self.airborne[swing] else f": the {swing} foot never left the floor (stuck in double support)"
+                ""
+                if self.airborne[swing]
+                else f": the {swing} foot never left the floor (stuck in double support)"
             )
         if not (self.raw["hind"] or self.raw["front"]):
             self.flight_since = t if self.flight_since is None else self.flight_since

@@ -19,7 +19,9 @@ inequalities (each ≤ 0)
       ``friction_stance`` (±F_t − μ′F_n)/(m g) ≤ 0 at every node (μ′ = μ − friction margin);
       ``impulse_normal`` 1e-3 − I_n [N s] and ``friction_impact`` ±I_t − μ′I_n [N s] at both
       impacts (rigid impact only); ``lift_off`` (lift-off margin − v_y) [cm/s] ≤ 0 of the
-      trailing foot after both impacts.
+      trailing foot after both impacts;
+    * with a joint-speed limit L (``Margins.joint_speed``): ``joint_speed`` (q̇_i²/L² − 1)/2 ≤ 0
+      for q2..q5 at every node (:func:`joint_speed_rows`).
 
 :func:`make_constraints` returns a :class:`ConstrainedProblem` of pure, jit-, vmap- and
 differentiable functions.  Every row and the cost pass through c·asinh(·/c) (c = `SOFT_SCALE`):
@@ -38,11 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import metrics
-from ..hybrid import SimConfig
-from ..params import RobotParams
-from .objective import COST_KINDS, ObjectiveWeights
-from .space import DesignSpace
+from ... import metrics
+from ...hybrid import SimConfig
+from ...params import RobotParams
+from ..space import DesignSpace
+from .objective import COST_KINDS, ObjectiveWeights, joint_speed_rows
 
 __all__ = [
     "MARGIN_FIELDS",
@@ -52,6 +54,9 @@ __all__ = [
     "flat_rows",
     "make_constraints",
     "achieved_margins",
+    "largest_violation",
+    "penalty_weights",
+    "joint_speed_rows",
     "ROW_SCALES",
 ]
 
@@ -68,7 +73,8 @@ class Margins:
     lift_off: trailing-foot v_y after both impacts ≥ this [m/s]; friction: μ used = μ − this;
     normal_force: stance F_n ≥ this [N]; torque: |τ| ≤ (1 − this)·τ_max (a fraction);
     clearance: swing-foot height/(1 − w²) ≥ this [m]; joint_height: knees and hips ≥ this [m];
-    speed: Y/w² ≥ this [rad²/s²] (no early stop).
+    speed: Y/w² ≥ this [rad²/s²] (no early stop); joint_speed: |q̇_i| ≤ this [rad/s] for the
+    four actuated joints q2..q5 at every node (None, the default: no limit and no rows).
     """
 
     lift_off: float = 0.0
@@ -79,8 +85,12 @@ class Margins:
     joint_height: float = 0.02
     speed: float = 0.02
     theta: float = 0.05
+    joint_speed: float | None = None
 
     def __post_init__(self):
+        v = self.joint_speed
+        if v is not None and not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
+            raise ValueError(f"margin `joint_speed` must be a finite number > 0 [rad/s], got {v!r}")
         checks = dict(
             lift_off=(0.0, 1.0),
             friction=(0.0, 0.55),
@@ -160,6 +170,100 @@ def _cost(kind, f, mg, safe_step, torque_scale):
     return total, costs
 
 
+def _equality_rows(f: dict, space: DesignSpace, invariance: bool) -> dict:
+    """The equality rows of a fast-path cycle `f`: periodicity, the phase-3 stop, with
+    `invariance` the closing impact's HZD residual, with a free configuration the step length."""
+    eq = dict(
+        # θ after the closing impact equals θ0 by construction (the hind-impact configuration
+        # is the relabelled start): its row would be identically zero, a singular Jacobian row.
+        periodicity=jnp.reshape(f["periodicity"], (1,)),
+        stop=jnp.reshape(f["stop_residual_3"], (1,)),
+    )
+    if invariance:
+        eq["invariance"] = f["invariance_residual"]
+    if space.free_configuration:
+        eq["step_length"] = jnp.reshape((f["step_length"] - space.step_length) / ROW_SCALES["length"], (1,))
+    return eq
+
+
+def _motion_rows(f: dict, gait, mm: dict, theta_bounds, tau_max: float) -> dict:
+    """The inequality rows every space has, at the nodes of `f` with the margins `mm`: speed (no
+    early stop), torque, clearance, joint height, θ bounds, the ordering of the stops.  Rows that
+    a node cannot violate by construction are set to a satisfied value (−1), so every space has
+    the same row count."""
+    s = f["samples"]
+    wn = f["nodes_w"]
+    not_rest = (wn > 0)[None, :]
+    not_end = (wn < 1)[None, :]
+    length = ROW_SCALES["length"]
+    lo_th, hi_th = theta_bounds
+    y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
+    clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
+    tau = s["torque"] / tau_max
+    return dict(
+        speed=jnp.concatenate(
+            [
+                jnp.where(not_rest, mm["speed"] - y_ratio, -1.0).ravel(),
+                jnp.reshape(mm["speed"] - f["y0"], (1,)),
+            ]
+        ),
+        torque=jnp.concatenate([(tau - (1 - mm["torque"])).ravel(), (-tau - (1 - mm["torque"])).ravel()]),
+        clearance=jnp.where(not_end, (mm["clearance"] - clear) / length, -1.0).ravel(),
+        joint_height=((mm["joint_height"] - s["joint_height"]) / length).ravel(),
+        theta=jnp.concatenate(
+            [
+                (lo_th + mm["theta"] - s["theta"]).ravel(),
+                (s["theta"] - hi_th + mm["theta"]).ravel(),
+            ]
+        ),
+        ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
+    )
+
+
+def _contact_rows(f: dict, mm: dict, mu, mg: float, rigid: bool) -> dict:
+    """The realisability rows of `f` with the margins `mm` and the friction coefficient `mu`
+    used: stance normal force and friction at every node, with the rigid impact the impulses'
+    normal and friction rows at both impacts, the trailing foot's lift-off."""
+    s = f["samples"]
+    imp = ROW_SCALES["impulse"]
+    fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
+    rows = dict(
+        normal_force=(mm["normal_force"] / mg - fn).ravel(),
+        friction_stance=jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()]),
+    )
+    if rigid:
+        i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
+        rows["impulse_normal"] = (1e-3 - i_n) / imp
+        rows["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
+    rows["lift_off"] = (mm["lift_off"] - f["trailing_vy"]) / ROW_SCALES["lift_off"]
+    return rows
+
+
+def _soft(v):
+    """c·asinh(v/c), c = `SOFT_SCALE`: far from feasible (near a singular α) rows reach 1e30 and
+    more; this keeps their sign (the feasible set) and their value and slope near 0, and grows
+    only logarithmically."""
+    return SOFT_SCALE * jnp.arcsinh(v / SOFT_SCALE)
+
+
+def _row_names(evaluate, x) -> tuple[tuple, tuple]:
+    """The names of the flat h and g rows of `evaluate`, one a row, from one abstract evaluation
+    at `x`: the order of the dicts as built (a pytree of a dict would come back with its keys
+    sorted, not in the order `flat_rows` concatenates them)."""
+    order = {}
+
+    def shapes(x):
+        d = evaluate(x)
+        order["h"], order["g"] = list(d["h"]), list(d["g"])
+        return [d["h"][k] for k in order["h"]], [d["g"][k] for k in order["g"]]
+
+    sh = jax.eval_shape(shapes, x)
+    names = lambda keys, shapes: tuple(  # noqa: E731
+        k for k, v in zip(keys, shapes, strict=True) for _ in range(int(np.prod(v.shape)))
+    )
+    return names(order["h"], sh[0]), names(order["g"], sh[1])
+
+
 def make_constraints(
     space: DesignSpace,
     kind="energy",
@@ -185,72 +289,30 @@ def make_constraints(
         raise ValueError("`invariance` rows need a space without the closing rule (hzd_closing=False)")
     params = RobotParams() if params is None else params
     margins = Margins() if margins is None else margins
-    lo_th, hi_th = SimConfig.for_impact(space.impact).theta_bounds
+    theta_bounds = SimConfig.for_impact(space.impact).theta_bounds
     mg = float(np.sum(params.mass)) * params.gravity
     tau_max = float(params.torque_limit)
     torque_scale = ObjectiveWeights().torque_scale
     rigid = space.impact == "rigid"
-    length, lift, imp = ROW_SCALES["length"], ROW_SCALES["lift_off"], ROW_SCALES["impulse"]
 
     def evaluate(x, mv=None):
         """Rows at x; `mv` (optional) the margins as an array in MARGIN_FIELDS order (traced, so
         that one compile serves every margin: a continuation in the margins)."""
         mv = margin_vector(margins) if mv is None else mv
         mm = dict(zip(MARGIN_FIELDS, (mv[i] for i in range(len(MARGIN_FIELDS))), strict=True))
-        mu = float(params.friction) - mm["friction"]
         gait = space.physical_to_gait(x)
         # Each phase differentiated by its own curve and interval (fast_cycle's local_jacobians):
         # the rows' forward-mode Jacobians, which every solver here takes, carry 18 tangents
         # through a phase's nodes instead of one a parameter.
         f = space.cycle(gait, params, nodes, local_jacobians=True)
-        s = f["samples"]
-        wn = f["nodes_w"]
-        not_rest = (wn > 0)[None, :]
-        not_end = (wn < 1)[None, :]
         step = f["step_length"]
         cost, costs = _cost(kind, f, mg, jnp.maximum(step, 1e-3), torque_scale)
-        y_ratio = s["y"] / jnp.where(not_rest, wn, 1.0) ** 2
-        clear = s["foot_height"] / jnp.where(not_end, 1.0 - wn**2, 1.0)
-        tau = s["torque"] / tau_max
-        eq = dict(
-            # θ after the closing impact equals θ0 by construction (the hind-impact configuration
-            # is the relabelled start): its row would be identically zero, a singular Jacobian row.
-            periodicity=jnp.reshape(f["periodicity"], (1,)),
-            stop=jnp.reshape(f["stop_residual_3"], (1,)),
-        )
-        if invariance:
-            eq["invariance"] = f["invariance_residual"]
-        if space.free_configuration:
-            eq["step_length"] = jnp.reshape((step - space.step_length) / length, (1,))
-        # Rows that a node cannot violate by construction are set to a satisfied value (−1),
-        # so every space has the same row count.
-        ineq = dict(
-            speed=jnp.concatenate(
-                [
-                    jnp.where(not_rest, mm["speed"] - y_ratio, -1.0).ravel(),
-                    jnp.reshape(mm["speed"] - f["y0"], (1,)),
-                ]
-            ),
-            torque=jnp.concatenate([(tau - (1 - mm["torque"])).ravel(), (-tau - (1 - mm["torque"])).ravel()]),
-            clearance=jnp.where(not_end, (mm["clearance"] - clear) / length, -1.0).ravel(),
-            joint_height=((mm["joint_height"] - s["joint_height"]) / length).ravel(),
-            theta=jnp.concatenate(
-                [
-                    (lo_th + mm["theta"] - s["theta"]).ravel(),
-                    (s["theta"] - hi_th + mm["theta"]).ravel(),
-                ]
-            ),
-            ordering=jnp.stack([f["theta0"] + 0.02 - gait.theta_e1, gait.theta_e3 - f["theta_plus"] + 0.02]),
-        )
+        eq = _equality_rows(f, space, invariance)
+        ineq = _motion_rows(f, gait, mm, theta_bounds, tau_max)
         if realisable:
-            fn, ft = s["normal_force"] / mg, s["tangential_force"] / mg
-            ineq["normal_force"] = (mm["normal_force"] / mg - fn).ravel()
-            ineq["friction_stance"] = jnp.concatenate([(ft - mu * fn).ravel(), (-ft - mu * fn).ravel()])
-            if rigid:
-                i_t, i_n = f["impulse"][:, 0], f["impulse"][:, 1]
-                ineq["impulse_normal"] = (1e-3 - i_n) / imp
-                ineq["friction_impact"] = jnp.concatenate([(i_t - mu * i_n) / imp, (-i_t - mu * i_n) / imp])
-            ineq["lift_off"] = (mm["lift_off"] - f["trailing_vy"]) / lift
+            ineq.update(_contact_rows(f, mm, float(params.friction) - mm["friction"], mg, rigid))
+        if margins.joint_speed is not None:
+            ineq["joint_speed"] = joint_speed_rows(f, float(margins.joint_speed)).ravel()
         terms = dict(
             cost=cost,
             T_tot=f["T_tot"],
@@ -258,13 +320,10 @@ def make_constraints(
             thetadot0=f["thetadot0"],
             **{f"cost_{k}": v for k, v in costs.items()},
         )
-        # Far from feasible (near a singular α) rows reach 1e30 and more; c·asinh(·/c) keeps their
-        # sign (the feasible set) and their value and slope near 0, and grows only logarithmically.
-        soft = lambda v: SOFT_SCALE * jnp.arcsinh(v / SOFT_SCALE)  # noqa: E731
         return dict(
-            f=soft(cost),
-            h={k: soft(v) for k, v in eq.items()},
-            g={k: soft(v) for k, v in ineq.items()},
+            f=_soft(cost),
+            h={k: _soft(v) for k, v in eq.items()},
+            g={k: _soft(v) for k, v in ineq.items()},
             terms=terms,
             fast=f,
         )
@@ -278,18 +337,7 @@ def make_constraints(
     def g_fn(x):
         return flat_rows(evaluate(x))[2]
 
-    # Row names, from one abstract evaluation: the order of the dicts as built (a pytree of a
-    # dict would come back with its keys sorted, not in the order `flat_rows` concatenates them).
-    order = {}
-
-    def shapes(x):
-        d = evaluate(x)
-        order["h"], order["g"] = list(d["h"]), list(d["g"])
-        return [d["h"][k] for k in order["h"]], [d["g"][k] for k in order["g"]]
-
-    sh = jax.eval_shape(shapes, jnp.asarray(space.lower))
-    h_names = tuple(k for k, v in zip(order["h"], sh[0], strict=True) for _ in range(int(np.prod(v.shape))))
-    g_names = tuple(k for k, v in zip(order["g"], sh[1], strict=True) for _ in range(int(np.prod(v.shape))))
+    h_names, g_names = _row_names(evaluate, jnp.asarray(space.lower))
     return ConstrainedProblem(
         evaluate,
         f_fn,
@@ -331,3 +379,25 @@ def achieved_margins(fast: dict, params: RobotParams | None = None) -> dict:
         min_joint_height=np.min(s["joint_height"]),
     )
     return metrics.margins_to_json(metrics.margins_from_metrics(at_nodes, params))
+
+
+def largest_violation(h, g):
+    """max(‖h‖∞, max g₊) of scaled rows (0 without rows): how far from feasible a point is."""
+    return jnp.maximum(jnp.max(jnp.abs(h), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+
+
+def penalty_weights(margins: Margins) -> ObjectiveWeights:
+    """The penalty objective's weights (:class:`.objective.ObjectiveWeights`) that ask for the
+    margins of `margins`: the same limits as soft terms."""
+    mg = float(np.sum(RobotParams().mass)) * RobotParams().gravity
+    mu = float(RobotParams().friction)
+    return ObjectiveWeights(
+        torque_margin=margins.torque,
+        clearance_margin=margins.clearance,
+        joint_margin=margins.joint_height,
+        normal_margin=margins.normal_force / mg,
+        friction_margin=margins.friction / mu,
+        trailing_margin=max(margins.lift_off, 1e-4),
+        trailing_velocity=1e6,
+        joint_speed_limit=margins.joint_speed,
+    )
