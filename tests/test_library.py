@@ -449,9 +449,13 @@ def test_real_controller_tables_agree_with_the_orbit_table(orbits, tmp_path):
     """The transverse model of `semiquad control` (linearise_orbit) holds the same tables as
     orbit_table of the reduced cycle, and a library built from it gives the same distances."""
     from semiquad_jax.control.controller import build_controller
+    from semiquad_jax.control.riccati import Weights
 
     gait = sq.load_gait(f"bundled:{GAITS[0]}")
-    summary, data, tm, _, _ = build_controller(gait, "rigid", samples=9, sdp_functions=6, polish_sweeps=1)
+    # Given weights: the tables do not depend on them, and the weight selection is not under test.
+    summary, data, tm, _, _ = build_controller(
+        gait, "rigid", samples=9, sdp_functions=6, polish_sweeps=1, weights=Weights()
+    )
     ctrl = tmp_path / "C"
     ctrl.mkdir()
     (ctrl / "controller.json").write_text(json.dumps(data))
