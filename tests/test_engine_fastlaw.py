@@ -22,7 +22,7 @@ def realisable():
     return prepare(sq.load_gait(DATA / "realisable_medium_deg3.json"), "pd")[0]
 
 
-def _random_feedback(sol, rng, samples=17):
+def _random_feedback(sol, rng, samples=17, stance_limits=None):
     """A TransverseFeedback on a made-up grid spanning each phase's θ range (random gains and
     speed table): the numpy form must follow any tables, not only a controller's."""
     ph = sol.phases
@@ -34,7 +34,7 @@ def _random_feedback(sol, rng, samples=17):
         slope.append(rng.normal(size=samples))
     gain = rng.normal(scale=50.0, size=(4, samples, 4, 9))
     return TransverseFeedback(
-        *(jnp.asarray(np.stack(v)) for v in (t, theta, thetadot, slope)), jnp.asarray(gain)
+        *(jnp.asarray(np.stack(v)) for v in (t, theta, thetadot, slope)), jnp.asarray(gain), stance_limits
     )
 
 
@@ -54,6 +54,9 @@ def test_dynamics_terms_match_the_models_autodiff(params):
         mass, h = dyn.mass_and_h(q, qd)
         np.testing.assert_allclose(mass, ref[0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(h, ref[1] + ref[2], rtol=1e-12, atol=1e-12)
+        qdd = rng.normal(scale=20.0, size=5)
+        want = np.asarray(model.stance_foot_force(params, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)))
+        np.testing.assert_allclose(dyn.stance_force(q, qd, qdd), want, rtol=1e-12, atol=1e-10)
 
 
 def test_curves_match_the_bezier_of_every_phase(realisable):
@@ -65,7 +68,7 @@ def test_curves_match_the_bezier_of_every_phase(realisable):
                 np.testing.assert_allclose(got, np.asarray(want), rtol=1e-11, atol=1e-10)
 
 
-@pytest.mark.parametrize("kind", ["transverse", "pd", "open"])
+@pytest.mark.parametrize("kind", ["transverse", "contact_aware", "pd", "open"])
 def test_numpy_laws_match_the_jax_laws(realisable, kind):
     """Random states around the nominal start of each phase, θ also beyond the tables' nodes and
     phase times beyond the phase (the clamps and the Hermite table's linear ends)."""
@@ -73,12 +76,14 @@ def test_numpy_laws_match_the_jax_laws(realisable, kind):
     params = sq.RobotParams()
     law = {
         "transverse": lambda: _random_feedback(realisable, rng),
+        "contact_aware": lambda: _random_feedback(realisable, rng, stance_limits=(0.6, 5.0)),
         "pd": lambda: full.ConstraintPD(kp=300.0, kd=30.0),
         "open": full.NominalTorque,
     }[kind]()
     fast = numpy_law(law, realisable, params)
     assert fast is not None and fast.uses_z == (kind == "open")
     ph = realisable.phases
+    scaled = 0  # contact-aware calls whose feedback the limits scaled (the plain law's torques differ)
     for k in range(4):
         curve = ph.curve(k)
         for _ in range(12):
@@ -92,6 +97,14 @@ def test_numpy_laws_match_the_jax_laws(realisable, kind):
             want = np.asarray(law(params, k, curve, t, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(z)))
             got = fast(k, t, q, qd, z)
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(want).max()))
+            if kind == "contact_aware":
+                plain = TransverseFeedback(law.t, law.theta, law.thetadot, law.y_slope, law.gain)
+                plain_u = np.asarray(
+                    plain(params, k, curve, t, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(z))
+                )
+                scaled += not np.allclose(plain_u, want, rtol=1e-9, atol=1e-9)
+    if kind == "contact_aware":  # the test must exercise the scaling, not only s = 1
+        assert 5 <= scaled < 4 * 12, scaled  # and some calls at s = 1
 
 
 def test_compiled_law_backends_agree_including_the_clock(realisable):

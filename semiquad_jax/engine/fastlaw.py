@@ -6,7 +6,8 @@ kernels (the 5×5 dynamics, three interpolations, two LU solves), which made the
 a walk's time.  The same arithmetic on small numpy arrays costs a few tens of µs.  This module
 evaluates the laws whose form the toolkit defines (:class:`semiquad_jax.full.NominalTorque`,
 :class:`semiquad_jax.full.ConstraintPD`,
-:class:`semiquad_jax.control.closed_loop.TransverseFeedback`) from the same formulas:
+:class:`semiquad_jax.control.closed_loop.TransverseFeedback`, plain and contact-aware) from the same
+formulas:
 
 * the dynamics terms from the link Jacobians in closed form: with a = cumsum(q), S the
   lower-triangular ones (ȧ = S q̇), C[i, j] the lever of link i's centre of mass on angle a_j (l_j
@@ -15,9 +16,11 @@ evaluates the laws whose form the toolkit defines (:class:`semiquad_jax.full.Nom
   C q̇ = Sᵀ (W ∘ sin(a_j − a_j′)) ȧ², G = g Sᵀ (Cᵀm ∘ cos a) — what
   :func:`semiquad_jax.model.dynamics_terms` gets by automatic differentiation;
 * the Bezier constraint, the Hermite table of Y*, the interpolated gain and the computed torque
-  as in :mod:`semiquad_jax.control.transverse`.
+  as in :mod:`semiquad_jax.control.transverse`;
+* for the contact-aware law the stance reaction m_tot (p̈_c + g e_y) in closed form and the same
+  line search for the feedback's scale.
 
-``tests/test_engine_walk.py`` holds them against the JAX laws at random states in every phase.
+``tests/test_engine_fastlaw.py`` holds them against the JAX laws at random states in every phase.
 :func:`numpy_law` returns None for any other law; :class:`.law.CompiledLaw` then jits it.
 """
 
@@ -48,7 +51,10 @@ class NumpyDynamics:
         offset = np.concatenate([length[:3] - com[:3], com[3:]])
         lever = np.tril(np.broadcast_to(length, (5, 5)), -1) + np.diag(offset)  # C[i, j]
         self.w = lever.T @ (mass[:, None] * lever)
-        self.gm = float(params.gravity) * (lever.T @ mass)
+        self.com_lever = lever.T @ mass  # m_tot p_c = Σ_j com_lever_j (cos a_j, sin a_j)
+        self.gravity = float(params.gravity)
+        self.total_mass = float(mass.sum())
+        self.gm = self.gravity * self.com_lever
         self.inertia = np.diag(np.asarray(params.inertia, dtype=float))
         rotor = float(params.gear_ratio) * float(params.rotor_inertia)
         self.rotor = rotor * np.diag([0.0, 1, 1, 1, 1]) if rotor else None
@@ -72,6 +78,18 @@ class NumpyDynamics:
         """(M, h = C q̇ + G), with one product fewer than :meth:`terms`."""
         mass, coriolis, cos_a = self._parts(q, qdot)
         return mass, _ST @ (coriolis + self.gm * cos_a)
+
+    def stance_force(self, q, qdot, qddot):
+        """(F_t, F_n) [N] on the stance foot, m_tot (p̈_c + g e_y)
+        (:func:`semiquad_jax.model.stance_foot_force`): with a = S q, m_tot p_c = Σ_j c_j (cos a_j,
+        sin a_j) for c = Cᵀm, so m_tot p̈_c = Σ_j c_j (−sin a_j ä_j − cos a_j ȧ_j², cos a_j ä_j −
+        sin a_j ȧ_j²)."""
+        a, adot, addot = _S @ q, _S @ qdot, _S @ qddot
+        cos_a, sin_a, sq = np.cos(a), np.sin(a), adot * adot
+        c = self.com_lever
+        f_t = -c @ (sin_a * addot + cos_a * sq)
+        f_n = c @ (cos_a * addot - sin_a * sq) + self.total_mass * self.gravity
+        return f_t, f_n
 
 
 class NumpyCurves:
@@ -116,20 +134,26 @@ class NumpyCurves:
         return out[:4], out[4:8], out[8:]
 
 
-def _computed_torque(dyn, q, qdot, dphi, ddphi, ydd):
+def _computed_torque(dyn, q, qdot, dphi, ddphi, ydd, terms=None):
     """u with ÿ = `ydd` for y = q_{2..5} − Φ(θ)
     (:func:`semiquad_jax.control.transverse.feedback_linearising_torque`).
 
     u = N⁻¹(ÿ + Φ″θ̇² + L M⁻¹ h) with N = L M⁻¹ B is the u of M q̈ + h = B u with L q̈ = w,
     w = ÿ + Φ″θ̇², L = [−Φ′, I4]: then q̈_{2..5} = w + Φ′ q̈1, the passive first row gives
     q̈1 = −(h1 + M_1,2..5 · w) / (M11 + M_1,2..5 · Φ′), and u = M_2..5 q̈ + h_2..5."""
-    mass, h = dyn.mass_and_h(q, qdot)
+    return _computed_torque_and_qddot(dyn, q, qdot, dphi, ddphi, ydd, terms)[0]
+
+
+def _computed_torque_and_qddot(dyn, q, qdot, dphi, ddphi, ydd, terms=None):
+    """(u, q̈) of :func:`_computed_torque`: q̈ is the motion that u causes, M⁻¹(B u − h), exactly
+    (the first row holds by the choice of q̈1, rows 2..5 define u).  `terms`: (M, h) if known."""
+    mass, h = dyn.mass_and_h(q, qdot) if terms is None else terms
     w = ydd + ddphi * (qdot[0] * qdot[0])
     row = mass[0, 1:]
     qdd0 = -(h[0] + row @ w) / (mass[0, 0] + row @ dphi)
     qdd = np.empty(5)
     qdd[0], qdd[1:] = qdd0, w + dphi * qdd0
-    return mass[1:] @ qdd + h[1:]
+    return mass[1:] @ qdd + h[1:], qdd
 
 
 def _segment(xs: list, x: float) -> int:
@@ -195,8 +219,10 @@ class _Transverse:
 
     uses_z = False
 
-    def __init__(self, law, dyn, curves):
+    def __init__(self, law, dyn, curves, torque_limit):
         self.dyn, self.curves = dyn, curves
+        self.stance_limits = law.stance_limits
+        self.torque_limit = float(torque_limit)
         arrays = [np.asarray(v, dtype=float) for v in (law.t, law.theta, law.thetadot, law.y_slope, law.gain)]
         self.tables = [_Table(*(v[k] for v in arrays), float(PHASE_DIRECTION[k])) for k in range(4)]
         self.x_perp = np.empty(9)
@@ -208,7 +234,30 @@ class _Transverse:
         x_perp[1:5] = q[1:] - phi
         x_perp[5:] = qdot[1:] - dphi * qdot[0]
         v = table.gain_times(table.projection(theta), x_perp)
-        return _computed_torque(self.dyn, q, qdot, dphi, ddphi, v)
+        if self.stance_limits is None:
+            return _computed_torque(self.dyn, q, qdot, dphi, ddphi, v)
+        return self._contact_aware(q, qdot, dphi, ddphi, v)
+
+    def _contact_aware(self, q, qdot, dphi, ddphi, v):
+        """TransverseFeedback._contact_aware: v scaled by the largest s ∈ [0, 1] that keeps the
+        stance reaction in the cone |F_t| ≤ μ' F_n, F_n ≥ N_min and the torques within the limit
+        (u and F are affine in s; a constraint violated at s = 0 is left out)."""
+        mu, n_min = self.stance_limits
+        terms = self.dyn.mass_and_h(q, qdot)
+        u0, qdd0 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, np.zeros(4), terms)
+        u1, qdd1 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, v, terms)
+        lim = self.torque_limit
+
+        def margins(u, qdd):
+            f_t, f_n = self.dyn.stance_force(q, qdot, qdd)
+            return np.concatenate([[f_n - n_min, mu * f_n - f_t, mu * f_n + f_t], lim - u, lim + u])
+
+        c0, c1 = margins(u0, qdd0), margins(u1, qdd1)
+        binding = (c0 >= 0) & (c1 < 0)
+        s = 1.0
+        if binding.any():
+            s = float(np.clip(np.min(c0[binding] / (c0[binding] - c1[binding])), 0.0, 1.0))
+        return u0 + s * (u1 - u0)
 
 
 class _ConstraintPD:
@@ -216,7 +265,7 @@ class _ConstraintPD:
 
     uses_z = False
 
-    def __init__(self, law, dyn, curves):
+    def __init__(self, law, dyn, curves, torque_limit):
         self.dyn, self.curves = dyn, curves
         self.kp, self.kd = float(law.kp), float(law.kd)
 
@@ -231,7 +280,7 @@ class _Nominal:
 
     uses_z = True
 
-    def __init__(self, law, dyn, curves):
+    def __init__(self, law, dyn, curves, torque_limit):
         self.dyn, self.curves = dyn, curves
 
     def __call__(self, k, t, q, qdot, z):
@@ -254,14 +303,12 @@ def reduced_field(dyn, curves, k, theta, thetadot):
 
 def numpy_law(law, sol: HybridSolution, params: RobotParams):
     """The numpy form of `law` (a callable (k, t, q, q̇, z) → u, unsaturated, with `uses_z`), or
-    None when `law` is not one of the toolkit's laws named in the module docstring, or is the
-    contact-aware transverse law (its scaling needs the stance foot's reaction, which has no numpy
-    form here)."""
+    None when `law` is not one of the toolkit's laws named in the module docstring."""
     from ..control.closed_loop import TransverseFeedback
     from ..full import ConstraintPD, NominalTorque
 
     kinds = {TransverseFeedback: _Transverse, ConstraintPD: _ConstraintPD, NominalTorque: _Nominal}
     kind = kinds.get(type(law))
-    if kind is None or getattr(law, "stance_limits", None) is not None:
-        return None  # the contact-aware transverse law needs the stance reaction: jitted
-    return kind(law, NumpyDynamics(params), NumpyCurves(sol))
+    if kind is None:
+        return None
+    return kind(law, NumpyDynamics(params), NumpyCurves(sol), params.torque_limit)
