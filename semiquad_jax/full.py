@@ -260,9 +260,12 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
                 return height
             return jnp.where(lift_k, height, d_k * (ph.theta_b[k] - y[0]))
 
+        # θ̇ = 0 ends a lift phase.  A swing starts at θ̇ = 0 (its lift phase's end), and a law
+        # whose first instants turn θ̇ back for a moment would end it at t ≈ 0 on the sign of a
+        # rounding residual; a swing that really falls back ends at θ's bounds or never lands.
         event = diffrax.Event(
             cond_fn=(
-                lambda t, y, args, **kw: d_k * y[5],
+                lambda t, y, args, **kw: jnp.where(lift_k, d_k * y[5], 1.0),
                 guard,
                 lambda t, y, args, **kw: y[0] - theta_lo,
                 lambda t, y, args, **kw: theta_hi - y[0],

@@ -30,6 +30,7 @@ from . import model
 from .params import RobotParams
 
 __all__ = [
+    "extended_mass_matrix",
     "ImpactResult",
     "lift_off_contact",
     "rigid_impact",
@@ -57,7 +58,10 @@ class ImpactResult(NamedTuple):
     impulse: Float[Array, 2]
 
 
-def _extended_mass_matrix(params: RobotParams, q) -> Float[Array, "7 7"]:
+def extended_mass_matrix(params: RobotParams, q) -> Float[Array, "7 7"]:
+    """The 7×7 mass matrix of the robot with its stance foot free: coordinates (q, the stance
+    foot's velocity (x, y)), from the kinetic energy."""
+
     def energy(qe_dot):
         return model.kinetic_energy(params, q, qe_dot[:5], base_velocity=qe_dot[5:])
 
@@ -66,7 +70,7 @@ def _extended_mass_matrix(params: RobotParams, q) -> Float[Array, "7 7"]:
 
 def rigid_impact(params: RobotParams, q, qdot) -> ImpactResult:
     """Rigid inelastic no-slip impact of the swing foot (eq. 27)."""
-    m_e = _extended_mass_matrix(params, q)
+    m_e = extended_mass_matrix(params, q)
     j_swing = jax.jacfwd(lambda q_: model.swing_foot(params, q_))(q)
     jac = jnp.concatenate([j_swing, jnp.eye(2)], axis=1)  # ∂p_swing/∂(q, p_b)
     kkt = jnp.block([[m_e, -jac.T], [jac, jnp.zeros((2, 2))]])

@@ -57,3 +57,31 @@ def test_a_gain_law_without_a_controller_is_refused_before_any_walk():
     gait = sq.load_gait(DATA / "realisable_medium_deg3.json")
     with pytest.raises(ValueError, match="needs a controller"):
         walk_batch(gait, None, [{}], law="sdp")
+
+
+def test_walk_grid_holds_the_full_models_verdicts_against_the_walks():
+    """walk_grid walks the points of a robustness result and counts where the two models agree:
+    a full-model verdict that the walk contradicts is a disagreement, listed with both sides, and
+    `max_points` walks an even subset."""
+    from semiquad_jax.engine.batch import walk_grid
+
+    gait = sq.load_gait(DATA / "realisable_medium_deg3.json")
+    # The points as control.robustness.measure writes them; the nominal start walks one cycle
+    # under the PD and the 2 rad/s one falls (the test above), so the full model's "survived" at
+    # +2 is the one that disagrees.
+    result = {
+        "axes": {"thetadot": [0.0, 2.0]},
+        "points": [
+            {"thetadot": 0.0, "survived": True, "verdict": "survived", "failed_phase": None},
+            {"thetadot": 2.0, "survived": True, "verdict": "survived", "failed_phase": None},
+        ],
+    }
+    out = walk_grid(gait, None, result, steps=1, workers=1, law="pd", progress=None)
+    assert [p["case"] for p in out["points"]] == [{"thetadot": 0.0}, {"thetadot": 2.0}]
+    assert [p["mujoco_survived"] for p in out["points"]] == [True, False]
+    assert out["agreement"] == 0.5 and [p["index"] for p in out["disagreements"]] == [1]
+    assert out["disagreements"][0]["failure"].startswith("fell")
+    one = walk_grid(gait, None, result, steps=1, workers=1, law="pd", max_points=1, progress=None)
+    assert len(one["points"]) == 1
+    with pytest.raises(ValueError, match="max_points"):
+        walk_grid(gait, None, result, law="pd", max_points=0)

@@ -282,10 +282,85 @@ def test_select_weights_keeps_the_widest_basin_and_the_first_of_a_tie(monkeypatc
         "medium": (1.0, 400.0, 4.0, 0.01),
         "soft": (0.1, 100.0, 1.0, 0.01),
     }
-    r = selection.select_weights(None, None, sol, None, candidates=cands)
+    r = selection.select_weights(None, None, sol, None, candidates=cands, mujoco_steps=0)
     assert r["chosen"] == "soft" and r["weights"] == [0.1, 100.0, 1.0, 0.01]
     assert set(r["candidates"]) == set(cands) and r["candidates"]["medium"]["surviving_fraction"] == 0.9
+    # Then each is walked in MuJoCo in the order of its basin (soft, stiff, medium): the first that
+    # walks within 5 % of its speed is kept.
+    walks = {100.0: (True, 0.12), 1600.0: (False, None), 400.0: (True, -0.02)}
+
+    def fake_check(sol, law, params, steps):
+        ok, speed = walks[law]
+        return {
+            "survived": ok,
+            "steps_walked": steps if ok else 3,
+            "speed_error": speed,
+            "failure": None,
+            "seconds": 0.0,
+        }
+
+    monkeypatch.setattr(selection, "mujoco_check", fake_check)
+    r = selection.select_weights(None, None, sol, None, candidates=cands)
+    assert r["chosen"] == "medium" and "the wider basins of soft, stiff do not" in r["reason"]
+    assert [n for n in cands if "mujoco" in r["candidates"][n]] == list(cands)  # all three walked
+    walks[100.0] = (True, 0.04)
+    r = selection.select_weights(None, None, sol, None, candidates=cands)
+    assert r["chosen"] == "soft" and "mujoco" not in r["candidates"]["stiff"]  # the first walks: done
+    walks[100.0] = walks[400.0] = (False, None)
+    r = selection.select_weights(None, None, sol, None, candidates=cands)
+    assert r["chosen"] == "soft" and "no candidate walks" in r["reason"]
+    monkeypatch.setattr(selection, "mujoco_check", lambda *a: None)
+    assert "not installed" in selection.select_weights(None, None, sol, None, candidates=cands)["reason"]
     basins[100.0] = basins[1600.0]  # an exact tie: the earlier candidate
-    assert selection.select_weights(None, None, sol, None, candidates=cands)["chosen"] == "stiff"
+    r = selection.select_weights(None, None, sol, None, candidates=cands, mujoco_steps=0)
+    assert r["chosen"] == "stiff"
     with pytest.raises(ValueError, match="`candidates` is empty"):
         selection.select_weights(None, None, sol, None, candidates={})
+
+
+def test_estimated_slide_follows_the_analytic_slide():
+    """A foot pushed beyond the cone by a constant excess F for T1, then held by spare friction F2:
+    it slides ½ (F/m) T1² while pushed and v1² m / (2 F2) while it stops (v1 = F T1 / m); the
+    samples outside single support add nothing."""
+    m, f, f2, t1 = 2.5, 30.0, 12.0, 0.004
+    t = jnp.linspace(0.0, 0.05, 5001)[None, :]
+    excess = jnp.where(t < t1, f, -f2)
+    v1 = f * t1 / m
+    want = 0.5 * f / m * t1**2 + v1**2 * m / (2 * f2)
+    single = jnp.ones_like(t, dtype=bool)
+    got = float(cl.estimated_slide(t, excess, jnp.full_like(t, m), single)[0])
+    assert abs(got - want) < 1e-3 * want, (got, want)
+    assert float(cl.estimated_slide(t, excess, jnp.full_like(t, m), ~single)[0]) == 0.0
+
+
+def test_a_sustained_friction_demand_slips_and_a_short_one_does_not():
+    """The verdict's slip is a slide of MAX_SLIDE: a torque whose stance reaction leaves the cone
+    for a whole phase slides the foot away (slipped); the same torque at one sample is a blip."""
+    params = RobotParams()
+    upright = jnp.array([jnp.pi / 2, 0.0, 0.0, 0.0, 0.0])
+    candidates = [s * 40.0 * jnp.eye(4)[j] for j in range(4) for s in (1.0, -1.0)]
+    demand = [cl._stance_checks(params, upright, jnp.zeros(5), u) for u in candidates]
+    pushes = [u for u, d in zip(candidates, demand, strict=True) if d[1] > 0 and d[0] > 0]
+    assert pushes  # found, not assumed: a torque whose reaction needs more than μ F_n
+    times = jnp.tile(jnp.linspace(0, 0.25, 48), (4, 1))
+    base = eqx.tree_at(lambda r: r.t_grid, _fake_run(upright, samples=48), times)
+    whole = eqx.tree_at(lambda r: r.u_grid, base, base.u_grid.at[1].set(pushes[0]))
+    code, at, slide = cl.verdict_and_slide(params, SimConfig.for_impact("rigid"), whole)
+    assert cl.VERDICTS[int(code)] == "slipped" and int(at) == 2 and float(slide) > cl.MAX_SLIDE
+    # A moderate demand (20–40 N beyond μ F_n) for one sample (5 ms): a slide of about a millimetre.
+    mild = next(
+        s * pushes[0]
+        for s in np.linspace(0.3, 1.0, 36)
+        if float(_excess(params, upright, s * pushes[0])) > 20
+    )
+    assert float(_excess(params, upright, mild)) < 40
+    blip = eqx.tree_at(lambda r: r.u_grid, base, base.u_grid.at[1, 20].set(mild))
+    code, at, slide = cl.verdict_and_slide(params, SimConfig.for_impact("rigid"), blip)
+    assert cl.VERDICTS[int(code)] == "survived" and 1e-4 < float(slide) < 3e-3, float(slide)
+    longer = eqx.tree_at(lambda r: r.u_grid, base, base.u_grid.at[1, 10:40].set(mild))
+    code, at, slide = cl.verdict_and_slide(params, SimConfig.for_impact("rigid"), longer)
+    assert cl.VERDICTS[int(code)] == "slipped" and int(at) == 2, float(slide)
+
+
+def _excess(params, q, u):
+    return cl._stance_checks(params, q, jnp.zeros(5), u)[1]

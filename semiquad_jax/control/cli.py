@@ -449,6 +449,20 @@ def robustness_text(r: dict) -> str:
         lines.append(
             "  fell: " + ", ".join(f"{k} {v}" for k, v in sorted(fell.items(), key=lambda kv: -kv[1]))
         )
+    m = r.get("mujoco")
+    if m:
+        walked = sum(p["mujoco_survived"] for p in m["points"])
+        lines.append(
+            f"  MuJoCo ({m['steps']} steps): {walked}/{len(m['points'])} walked; the models agree on "
+            f"{m['agreement']:.0%} of the points ({m['wall_time_s']:.0f} s)"
+        )
+        for p in m["disagreements"]:
+            case = ", ".join(f"{k}={v:+g}" for k, v in p["case"].items()) or "nominal"
+            full_side = (
+                "survives" if p["full_survived"] else f"{p['full_verdict']} (phase {p['full_failed_phase']})"
+            )
+            mj_side = "walks" if p["mujoco_survived"] else f"fails: {p['failure']}"
+            lines.append(f"    {case}: full model {full_side}, MuJoCo {mj_side}")
     return "\n".join(lines)
 
 
@@ -500,6 +514,17 @@ def cmd_robustness(args) -> int:
         gait, data, tm, gains, args.law, axes, args.cycles, args.lift_off_contact,
         contact_aware=not args.no_contact_aware,
     )  # fmt: skip
+    if args.mujoco:
+        from ..engine.batch import walk_grid
+
+        if args.mujoco_steps < 1:
+            raise _cli_error()(f"--mujoco-steps must be >= 1, got {args.mujoco_steps}")
+        if args.mujoco_points is not None and args.mujoco_points < 1:
+            raise _cli_error()(f"--mujoco-points must be >= 1, got {args.mujoco_points}")
+        r["mujoco"] = walk_grid(
+            gait, str(args.controller), r, steps=args.mujoco_steps, workers=args.workers, law=args.law,
+            contact_aware=not args.no_contact_aware, max_points=args.mujoco_points,
+        )  # fmt: skip
     if args.plot:
         from .. import plots
 
@@ -641,6 +666,20 @@ def register(sub) -> None:
     )
     p.add_argument("--cycles", type=int, default=10, help="cycles per closed loop (default 10)")
     add_lift_off_flags(p)
+    p.add_argument(
+        "--mujoco",
+        action="store_true",
+        help="also walk the grid's points in MuJoCo (worker processes) and report where the two models agree",
+    )
+    p.add_argument("--mujoco-steps", type=int, default=20, help="gait cycles per MuJoCo walk (default 20)")
+    p.add_argument(
+        "--mujoco-points",
+        type=int,
+        default=None,
+        metavar="N",
+        help="walk only N points, spread evenly over the grid (default all)",
+    )
+    p.add_argument("--workers", type=int, default=2, help="MuJoCo worker processes (default 2)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="draw the survival map there")
     p.add_argument("--save", default=None, metavar="FILE.json", help="write the whole result there")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -17,6 +17,7 @@ import numpy as np
 from .. import full, model
 from ..gait import LIFT_PHASES, PHASE_DIRECTION
 from ..hybrid import HybridSolution, SimConfig, Status
+from ..impact import extended_mass_matrix
 from ..params import RobotParams
 from .transverse import (
     TransverseModel,
@@ -35,6 +36,9 @@ __all__ = [
     "tolerance_sweep",
     "verdict",
     "VERDICTS",
+    "MAX_SLIDE",
+    "estimated_slide",
+    "verdict_and_slide",
 ]
 
 
@@ -124,9 +128,10 @@ def transverse_error(tm: TransverseModel, x, k=0):
 
 
 # Verdicts of a closed-loop run, index = code.  A run is fallen only for a fall: θ out of range,
-# a knee or the hip on the floor, the stance foot lost (normal force below zero) or sliding (the
-# tangential force beyond the friction cone), a phase that never ends (no impact, no stop, the
-# step limit).  The remaining codes are the simulator's own failures, named as such.
+# a knee or the hip on the floor, the stance foot lost (normal force below zero) or sliding away
+# (the tangential force beyond the friction cone long enough for the foot to slide MAX_SLIDE,
+# :func:`estimated_slide`), a phase that never ends (no impact, no stop, the step limit).  The
+# remaining codes are the simulator's own failures, named as such.
 VERDICTS = (
     "survived",
     "fell",
@@ -155,21 +160,67 @@ _FROM_STATUS = {
 _STATUS_VERDICT = jnp.array([VERDICTS.index(_FROM_STATUS[s]) for s in Status])
 
 
+# The slide [m] of the stance foot that fails a run as slipped: the MuJoCo walk's limit
+# (engine.walk.WalkSettings.max_slip), so that the two models' verdicts mean the same.
+MAX_SLIDE = 0.01
+
+
 def _stance_checks(params: RobotParams, q, qdot, u):
-    """(stance normal force [N], friction ratio |F_t|/F_n, lowest knee or hip height [m]) at one
-    sample of a run: the stance-foot reaction of q̈ = M⁻¹(Bu − h)."""
+    """(stance normal force [N], tangential force demand beyond the friction cone
+    |F_t| − μ F_n [N], the robot's tangential inertia at the stance foot [kg], lowest knee or hip
+    height [m]) at one sample of a run: the stance-foot reaction of q̈ = M⁻¹(Bu − h)."""
     qdd = model.forward_dynamics(params, q, qdot, u)
     force = model.stance_foot_force(params, q, qdot, qdd)
-    ratio = jnp.abs(force[0]) / jnp.maximum(force[1], 1e-12)
-    return force[1], ratio, jnp.min(model.joint_positions(params, q)[1:5, 1])
+    excess = jnp.abs(force[0]) - params.friction * force[1]
+    # The foot's tangential acceleration per unit tangential force with the torques held: the
+    # base entry of the inverse of the mass matrix with the stance foot free (impact model).
+    m_eff = 1.0 / jnp.linalg.inv(extended_mass_matrix(params, q))[5, 5]
+    return force[1], excess, m_eff, jnp.min(model.joint_positions(params, q)[1:5, 1])
+
+
+def estimated_slide(t_grid, excess, m_eff, single):
+    """How far [m] the stance foot slides in each phase (phases,), from the sampled reaction.
+
+    Where the law demands a tangential force beyond the cone, friction supplies μ F_n and the rest,
+    |F_t| − μ F_n, accelerates the foot through the robot's tangential inertia m_eff at it; where
+    the demand is inside the cone, the spare friction decelerates a sliding foot.  The slide speed
+    v_{i+1} = max(0, v_i + (|F_t| − μ F_n)_i Δt_i / m_eff,i) and the distance Σ v Δt are
+    integrated over the phase's samples (forward Euler on the grid, single-support samples only;
+    the direction of sliding is taken as constant).  A demand beyond μ for a few milliseconds,
+    such as the reaction to the floor's impulse on a lifting foot, moves the foot a fraction of a
+    millimetre; a sustained one slides it away.
+
+    Arguments:
+        t_grid: sample times (phases, S) [s]; excess, m_eff: (phases, S) from the samples;
+        single: (phases, S) bool, the samples in single support.
+    """
+    dt = jnp.diff(t_grid, axis=1)
+    accel = jnp.where(single[:, :-1], excess[:, :-1] / m_eff[:, :-1], 0.0)
+
+    def phase(acc, dts):
+        def step(v, ad):
+            a, h = ad
+            v_next = jnp.maximum(0.0, v + a * h)
+            return v_next, 0.5 * (v + v_next) * h
+
+        _, dist = jax.lax.scan(step, 0.0, (acc, dts))
+        return jnp.sum(dist)
+
+    return jax.vmap(phase)(accel, dt)
 
 
 def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
+    """(code, phase) of :func:`verdict_and_slide`."""
+    return verdict_and_slide(params, config, res)[:2]
+
+
+def verdict_and_slide(params: RobotParams, config: SimConfig, res: full.FullSolution):
     """The physical verdict of a run (vmap-able): (code into VERDICTS, phase 1.. where it happened,
     0 if the run survived).
 
     The simulator's status gives the failing phase; in rigid mode the samples of every phase up to
-    it are also checked for the stance foot lost or sliding and a knee or the hip on the floor,
+    it are also checked for the stance foot lost or sliding away (more than MAX_SLIDE in a phase,
+    :func:`estimated_slide`) and a knee or the hip on the floor,
     and the earliest phase where one happens is the verdict's (at the same phase the sampled
     violation, which precedes the phase's end, is named).  The two instants of double support
     are left out of the stance-foot checks: a lift phase's first sample (the foot about to lift is
@@ -182,8 +233,8 @@ def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
     sim_code = _STATUS_VERDICT[res.status]
     sim_phase = res.failed_phase
     if config.impact != "rigid":
-        return sim_code, sim_phase
-    n, ratio, low = jax.vmap(jax.vmap(lambda x, u: _stance_checks(params, x[:5], x[5:], u)))(
+        return sim_code, sim_phase, jnp.zeros(())
+    n, excess, m_eff, low = jax.vmap(jax.vmap(lambda x, u: _stance_checks(params, x[:5], x[5:], u)))(
         res.x_grid, res.u_grid
     )
     valid = jnp.arange(phases) < jnp.where(sim_phase > 0, sim_phase, phases)  # samples of the run
@@ -192,11 +243,12 @@ def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
     index = jnp.arange(samples)[None, :]
     double = (lift[:, None] & (index == 0)) | (~lift[:, None] & (index == samples - 1))
     single = ~double  # the samples in single support
+    slide = estimated_slide(res.t_grid, excess, m_eff, single & (n > 0))
     checks = jnp.stack(
         [
             jnp.any(low < 0, axis=1),
             jnp.any((n < 0) & single, axis=1),
-            jnp.any((ratio > params.friction) & single, axis=1),
+            slide > MAX_SLIDE,
         ]
     )
     checks = checks & valid[None, :]
@@ -206,7 +258,10 @@ def verdict(params: RobotParams, config: SimConfig, res: full.FullSolution):
     physical = jnp.any(hit)
     phys_code = codes[jnp.argmax(checks[:, first])]
     use_phys = physical & ((sim_phase == 0) | (first + 1 <= sim_phase))
-    return jnp.where(use_phys, phys_code, sim_code), jnp.where(use_phys, first + 1, sim_phase)
+    phase = jnp.where(use_phys, first + 1, sim_phase)
+    upto = jnp.arange(phases) < jnp.where(phase > 0, phase, phases)
+    max_slide = jnp.max(jnp.where(valid & upto, slide, 0.0))
+    return jnp.where(use_phys, phys_code, sim_code), phase, max_slide
 
 
 def run_summary(tm, params, config, res, x0):
@@ -215,7 +270,7 @@ def run_summary(tm, params, config, res, x0):
     start (negative: the foot starts moving into the floor, and the torque law has to reverse it
     within the first instants — the model has no double-support phase to absorb it)."""
     x_last = switch_map(params, config, 3, tm.curve(0), res.x_end[-1])
-    code, phase = verdict(params, config, res)
+    code, phase, slide = verdict_and_slide(params, config, res)
     ok = code == 0
     final = jnp.where(ok, jnp.linalg.norm(transverse_error(tm, x_last)), jnp.nan)
     return dict(
@@ -231,6 +286,7 @@ def run_summary(tm, params, config, res, x0):
         initial_swing_foot_vy=model.swing_foot_velocity(params, x0[:5], x0[5:])[1],
         max_contact_impulse=jnp.max(jnp.linalg.norm(res.contact_impulses, axis=-1)),
         contact_count=jnp.sum(jnp.linalg.norm(res.contact_impulses, axis=-1) > 0),
+        max_slide=slide,
     )
 
 
@@ -262,7 +318,7 @@ def run_cycles(
             bool(v)
             if key == "survived"
             else float(v)
-            if "error" in key or "torque" in key or "vy" in key or "impulse" in key
+            if "error" in key or "torque" in key or "vy" in key or "impulse" in key or "slide" in key
             else int(v)
         )
         for key, v in out.items()

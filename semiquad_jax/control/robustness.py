@@ -192,6 +192,7 @@ def measure(
                 "cycles_completed": int(runs["verdict_phase"][i] - 1) // 4 if code else int(cycles),
                 "final_error": float(runs["final_error"][i]) if runs["survived"][i] else None,
                 "contacts": int(runs["contact_count"][i]),
+                "max_slide_mm": 1000.0 * float(runs["max_slide"][i]),
             }
         )
     alive = np.array([p["survived"] for p in points]).reshape([len(a.values) for a in axes])

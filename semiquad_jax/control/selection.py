@@ -25,18 +25,21 @@ __all__ = [
     "SELECTION_ERRORS",
     "SELECTION_FLOOR",
     "SELECTION_CYCLES",
+    "MUJOCO_STEPS",
+    "MUJOCO_SPEED_TOLERANCE",
+    "mujoco_check",
     "diagonal_weights",
     "select_weights",
 ]
 
 # (q_I, q_y, q_ẏ, r): from a constraint loop of kp = sqrt(q_y / r) = 100 (the thesis's proportions)
 # to 400 with a damped speed term; "soft" corrects the speed error least per cycle.  A tie goes to
-# the earlier candidate: "stiff" first, the weights with which the bundled gait walks in MuJoCo
-# (a small q_I does not answer MuJoCo's compliant landing at the torque limit; docs/mujoco.md),
-# the thesis's last.
+# the earlier candidate: "medium" first, the weights under which the bundled realisable gait walks
+# MuJoCo's 20 steps at its nominal speed (+1.7 %; "stiff", whose q_I = 0.1 corrects the speed
+# least, walks them 12 % fast: docs/control.md, "Choosing the weights"), the thesis's last.
 CANDIDATES = {
-    "stiff": (0.1, 1600.0, 8.0, 0.01),
     "medium": (1.0, 400.0, 4.0, 0.01),
+    "stiff": (0.1, 1600.0, 8.0, 0.01),
     "soft": (0.1, 100.0, 1.0, 0.01),
     "thesis": (10.0, 100.0, 1.0, 0.01),
 }
@@ -46,6 +49,10 @@ CANDIDATES = {
 SELECTION_ERRORS = {"thetadot": (-0.2, 0.2, 3)}
 SELECTION_FLOOR = (-0.005, 0.005, 3)
 SELECTION_CYCLES = 6
+# The MuJoCo confirmation: steps walked from the nominal start, and the largest mean-speed error
+# (relative to the nominal speed) that counts as walking the gait (README, "Must show").
+MUJOCO_STEPS = 10
+MUJOCO_SPEED_TOLERANCE = 0.05
 
 
 def diagonal_weights(q_i: float, q_y: float, q_ydot: float, r: float) -> Weights:
@@ -78,8 +85,18 @@ def select_weights(
     cycles: int = SELECTION_CYCLES,
     log=None,
     stance_limits: tuple | None = None,
+    mujoco_steps: int = MUJOCO_STEPS,
 ) -> dict:
-    """The candidate weights whose Riccati closed loop has the widest basin on `sol`'s orbit.
+    """The candidate weights whose Riccati closed loop has the widest basin on `sol`'s orbit and
+    walks in MuJoCo.
+
+    The candidates are ranked by their basin in the full model (:func:`_score`); then, in that
+    order, each is walked `mujoco_steps` steps in MuJoCo under its Riccati gain (the law the
+    controller's default is within 1e-2 of in spectral radius), and the first that walks them with
+    its mean speed within MUJOCO_SPEED_TOLERANCE of the nominal one is kept.  The full model's
+    rigid impact and MuJoCo's compliant landing differ, and a weight choice that corrects the speed
+    error weakly (a small q_I) can hold the rigid model's orbit yet drift onto a faster one in
+    MuJoCo.  Where none walks, the widest basin is kept and the reason says so.
 
     Arguments:
         params, config: robot parameters and the run settings (config.impact the gait's).
@@ -88,11 +105,14 @@ def select_weights(
         errors, floor, cycles: the grid of :func:`.robustness.grid_axes` each candidate is measured
             on (default θ̇0 −0.2, 0, +0.2 rad/s × floor −5, 0, +5 mm, 6 cycles).
         stance_limits: (μ', N_min) of the contact-aware law (closed_loop.feedback_law), or None.
+        mujoco_steps: steps of each MuJoCo walk; 0 ranks by the full model's basin alone.
 
     Returns:
         JSON-able: ``chosen`` (name), ``weights`` (its 4 numbers), ``reason``, ``candidates`` (per
         name: weights, the reference's Riccati sweeps, half_widths, surviving_fraction,
-        verdict_counts, seconds) and ``grid`` (the axes measured).
+        verdict_counts, seconds, and ``mujoco`` where it was walked: survived, steps_walked,
+        speed_error, max_slip_mm, failure, seconds), ``grid`` (the axes measured) and
+        ``mujoco_steps``.
     """
     candidates = CANDIDATES if candidates is None else candidates
     if not candidates:
@@ -100,12 +120,13 @@ def select_weights(
     log = log or (lambda msg: None)
     axes = grid_axes(SELECTION_ERRORS if errors is None else errors, floor)
     ph = sol.phases
-    table, scores = {}, {}
+    table, scores, laws = {}, {}, {}
     for name, values in candidates.items():
         t0 = time.perf_counter()
         w = diagonal_weights(*values)
         reference = periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
-        r = measure(sol, tm, feedback_law(tm, reference.gain, stance_limits), axes, cycles, params, config)
+        laws[name] = feedback_law(tm, reference.gain, stance_limits)
+        r = measure(sol, tm, laws[name], axes, cycles, params, config)
         scores[name] = _score(r)
         table[name] = {
             "weights": [float(v) for v in values],
@@ -121,11 +142,22 @@ def select_weights(
             f"weights {name} {tuple(values)}: {basin}surviving {r['surviving_fraction']:.2f} "
             f"({table[name]['seconds']:.1f} s)"
         )
-    chosen = max(scores, key=lambda n: scores[n])  # the first of equal scores
+    order = sorted(candidates, key=lambda n: scores[n], reverse=True)  # stable: ties keep their order
+    chosen, walked = order[0], None
+    if mujoco_steps:
+        chosen, walked = _confirm_in_mujoco(order, laws, sol, params, int(mujoco_steps), table, log)
     reason = (
         f"widest basin of {len(candidates)} candidates on {len(r['points'])} closed loops each (θ̇0 half-width's smaller side {scores[chosen][0]:.3g} rad/s, floor "
         f"{1000 * scores[chosen][1] + 0.0:.3g} mm, surviving fraction {scores[chosen][2]:.3f})"
     )
+    if walked is not None:
+        reason = (f"{reason}; " if walked == "confirmed" and chosen == order[0] else f"{reason}, ") + {
+            "confirmed": f"walks {mujoco_steps} MuJoCo steps within {MUJOCO_SPEED_TOLERANCE:.0%} of its speed",
+            "none": f"no candidate walks {mujoco_steps} MuJoCo steps within {MUJOCO_SPEED_TOLERANCE:.0%} of its speed: the widest basin kept",
+            "unavailable": "MuJoCo not installed: not walked",
+        }[walked]
+        if walked == "confirmed" and chosen != order[0]:
+            reason = f"{reason}; the wider basins of {', '.join(order[: order.index(chosen)])} do not"
     return {
         "chosen": chosen,
         "weights": [float(v) for v in candidates[chosen]],
@@ -134,4 +166,60 @@ def select_weights(
         "grid": {a.name: [float(v) for v in a.values] for a in axes},
         "cycles": int(cycles),
         "stance_limits": None if stance_limits is None else [float(v) for v in stance_limits],
+        "mujoco_steps": int(mujoco_steps),
+        "mujoco_speed_tolerance": MUJOCO_SPEED_TOLERANCE,
     }
+
+
+def mujoco_check(sol, law, params, steps: int = MUJOCO_STEPS) -> dict | None:
+    """Walk `sol`'s orbit `steps` steps in MuJoCo under `law` from the nominal start (the MuJoCo
+    engine's default contact and walk settings); None where MuJoCo is not installed."""
+    try:
+        from ..engine.mjcf import ContactSettings
+        from ..engine.run import PreparedWalk, walk_prepared
+        from ..engine.walk import WalkSettings
+    except ImportError:
+        return None
+    t0 = time.perf_counter()
+    prep = PreparedWalk(
+        gait_id="weight selection", law_name="reference", sol=sol, law=law, support_law=None,
+        impact="rigid", params=params, contact=ContactSettings(), settings=WalkSettings(steps=int(steps)),
+        mu=None,
+    )  # fmt: skip
+    _, s = walk_prepared(prep)
+    return {
+        "survived": bool(s["survived"]),
+        "steps_walked": int(s["steps_walked"]),
+        "speed_error": None if s.get("speed_error") is None else float(s["speed_error"]),
+        "max_slip_mm": None if s.get("max_slip_mm") is None else float(s["max_slip_mm"]),
+        "failure": s.get("failure"),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _walks(check: dict | None) -> bool:
+    return bool(
+        check
+        and check["survived"]
+        and check["speed_error"] is not None
+        and abs(check["speed_error"]) <= MUJOCO_SPEED_TOLERANCE
+    )
+
+
+def _confirm_in_mujoco(order, laws, sol, params, steps, table, log):
+    """(the first of `order` that walks, "confirmed") — or (order[0], "none" / "unavailable");
+    each walk recorded in `table`."""
+    for name in order:
+        check = mujoco_check(sol, laws[name], params, steps)
+        if check is None:
+            return order[0], "unavailable"
+        table[name]["mujoco"] = check
+        speed = "—" if check["speed_error"] is None else f"{check['speed_error']:+.1%}"
+        log(
+            f"weights {name} in MuJoCo: {check['steps_walked']}/{steps} steps, speed {speed}"
+            + ("" if check["failure"] is None else f" ({check['failure']})")
+            + f" ({check['seconds']:.1f} s)"
+        )
+        if _walks(check):
+            return name, "confirmed"
+    return order[0], "none"

@@ -10,6 +10,7 @@ The package is named ``engine`` so that it does not shadow the ``mujoco`` packag
 """
 
 from .batch import walk_batch as walk_batch
+from .batch import walk_grid as walk_grid
 from .mapping import mujoco_state as mujoco_state
 from .mapping import mujoco_torque as mujoco_torque
 from .mapping import toolkit_state as toolkit_state

@@ -17,7 +17,7 @@ from ..full import ERROR_NAMES
 from .run import prepare_walk, walk_prepared
 from .walk import WalkSettings
 
-__all__ = ["walk_batch", "check_case", "FLOOR_KEY"]
+__all__ = ["walk_batch", "walk_grid", "check_case", "FLOOR_KEY"]
 
 FLOOR_KEY = "floor"  # the key of a case's floor step height [m]
 _PREPARED = None  # a worker's PreparedWalk
@@ -53,11 +53,13 @@ def check_case(case) -> tuple[dict, float | None]:
     return errors, floor
 
 
-def _prepare(gait, controller, law, impact, mu, settings, contact, support):
+def _prepare(gait, controller, law, impact, mu, settings, contact, support, contact_aware=None):
     from ..control.controller import load_controller
 
     loaded = load_controller(controller) if isinstance(controller, str | Path) else controller
-    return prepare_walk(gait, law, loaded, impact, mu, settings, contact, support=support)
+    return prepare_walk(
+        gait, law, loaded, impact, mu, settings, contact, support=support, contact_aware=contact_aware
+    )
 
 
 def _init_batch_worker(prep_args: tuple, cache: str | None, parent: int) -> None:
@@ -124,6 +126,7 @@ def walk_batch(
     contact=None,
     support: str = "same",
     progress=True,
+    contact_aware: bool | None = None,
 ) -> list[dict]:
     """Walk `gait` in MuJoCo once per case, `workers` walks at a time, results in the order of
     `cases`.
@@ -139,7 +142,7 @@ def walk_batch(
             landing (the floor step of ``full.bump_floor``); ``{}`` is the nominal walk.
         steps: gait cycles per walk (``settings.steps`` when `settings` is given).
         workers: processes; 1 walks them here, one after another.
-        law, impact, mu, contact, support: as :func:`.run.mujoco_walk`.
+        law, impact, mu, contact, support, contact_aware: as :func:`.run.mujoco_walk`.
         settings: the walks' settings (default ``WalkSettings(steps=steps)``).
         progress: one line per finished walk on stderr (True), on this stream, or none (False
             or None).
@@ -166,7 +169,7 @@ def walk_batch(
     settings = WalkSettings(steps=steps) if settings is None else settings
     if isinstance(controller, Path):
         controller = str(controller)
-    prep_args = (gait, controller, law, impact, mu, settings, contact, support)
+    prep_args = (gait, controller, law, impact, mu, settings, contact, support, contact_aware)
     prepared = _prepare(*prep_args)  # errors of the gait and the law here, once, before any walk
     out: list = [None] * len(cases)
     done = 0
@@ -197,3 +200,79 @@ def walk_batch(
             if out[i] is None:
                 out[i] = _error_record(case, err, "the worker process ended:")
     return out
+
+
+def walk_grid(
+    gait,
+    controller,
+    result: dict,
+    steps: int = 20,
+    workers: int = 2,
+    law: str = "default",
+    contact_aware: bool | None = None,
+    max_points: int | None = None,
+    progress=True,
+) -> dict:
+    """Walk the points of a robustness grid in MuJoCo and hold the two models' verdicts together.
+
+    Arguments:
+        gait, controller: as :func:`walk_batch` (the controller of the robustness run).
+        result: what :func:`semiquad_jax.control.robustness.measure` returned for that gait and
+            controller (its ``points``: the grid's coordinates, the error axes and ``floor``).
+        steps, workers, law, contact_aware, progress: as :func:`walk_batch`.
+        max_points: walk at most this many points, spread evenly over the grid (every k-th point;
+            default all).
+
+    Returns:
+        ``steps``, ``law``, ``points`` (per walked point: its index in ``result["points"]``, the
+        case, the full model's ``survived`` and ``verdict``, MuJoCo's ``survived``,
+        ``steps_walked``, ``failure``, ``speed_error``, ``max_slip_mm``), ``agreement`` (the
+        fraction of walked points with the same survive / fall), ``disagreements`` (those points)
+        and ``wall_time_s``.
+
+    Raises:
+        ValueError: `max_points` < 1, or what :func:`walk_batch` raises.
+    """
+    points = result["points"]
+    if max_points is not None and int(max_points) < 1:
+        raise ValueError(f"`max_points` must be >= 1, got {max_points}")
+    index = list(range(len(points)))
+    if max_points is not None and int(max_points) < len(points):
+        stride = len(points) / int(max_points)
+        index = sorted(
+            {min(len(points) - 1, int(round(i * stride + stride / 2 - 0.5))) for i in range(int(max_points))}
+        )
+    axes = [a for a in result["axes"]]
+    cases = [{a: points[i][a] for a in axes if not (a == FLOOR_KEY and points[i][a] == 0.0)} for i in index]
+    t0 = time.perf_counter()
+    walks = walk_batch(
+        gait, controller, cases, steps=steps, workers=workers, law=law, progress=progress,
+        contact_aware=contact_aware,
+    )  # fmt: skip
+    rows = []
+    for i, case, w in zip(index, cases, walks, strict=True):
+        p = points[i]
+        rows.append(
+            {
+                "index": i,
+                "case": case,
+                "full_survived": bool(p["survived"]),
+                "full_verdict": p["verdict"],
+                "full_failed_phase": p.get("failed_phase"),
+                "mujoco_survived": bool(w["survived"]),
+                "steps_walked": int(w["steps_walked"]),
+                "failure": w.get("failure"),
+                "speed_error": w.get("speed_error"),
+                "max_slip_mm": w.get("max_slip_mm"),
+                "agree": bool(p["survived"]) == bool(w["survived"]),
+            }
+        )
+    agree = [r["agree"] for r in rows]
+    return {
+        "steps": int(steps),
+        "law": law,
+        "points": rows,
+        "agreement": sum(agree) / len(agree) if agree else None,
+        "disagreements": [r for r in rows if not r["agree"]],
+        "wall_time_s": time.perf_counter() - t0,
+    }
