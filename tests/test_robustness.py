@@ -301,7 +301,7 @@ def test_select_weights_keeps_the_widest_basin_and_the_first_of_a_tie(monkeypatc
 
     monkeypatch.setattr(selection, "mujoco_check", fake_check)
     r = selection.select_weights(None, None, sol, None, candidates=cands)
-    assert r["chosen"] == "medium" and "the wider basins of soft, stiff do not" in r["reason"]
+    assert r["chosen"] == "medium" and "soft, stiff, ranked before it by basin, do not" in r["reason"]
     assert [n for n in cands if "mujoco" in r["candidates"][n]] == list(cands)  # all three walked
     walks[100.0] = (True, 0.04)
     r = selection.select_weights(None, None, sol, None, candidates=cands)

@@ -157,7 +157,8 @@ def select_weights(
             "unavailable": "MuJoCo not installed: not walked",
         }[walked]
         if walked == "confirmed" and chosen != order[0]:
-            reason = f"{reason}; the wider basins of {', '.join(order[: order.index(chosen)])} do not"
+            before = order[: order.index(chosen)]
+            reason = f"{reason}; {', '.join(before)}, ranked before it by basin, {'does' if len(before) == 1 else 'do'} not"
     return {
         "chosen": chosen,
         "weights": [float(v) for v in candidates[chosen]],
