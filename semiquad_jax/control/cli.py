@@ -323,6 +323,7 @@ def closedloop_run(
 def cmd_closedloop(args) -> int:
     from ..cli import _load
     from ..hybrid import Status
+    from .closed_loop import MAX_SLIDE
 
     if args.cycles < 1:
         raise _cli_error()(f"--cycles must be >= 1, got {args.cycles}")
@@ -361,6 +362,7 @@ def cmd_closedloop(args) -> int:
         "lift_off_contact": bool(args.lift_off_contact),
         "max_contact_impulse": r["max_contact_impulse"],
         "contacts": r["contacts"],
+        "max_slide_mm": 1000.0 * r["max_slide"],
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
@@ -380,7 +382,8 @@ def cmd_closedloop(args) -> int:
         )
         print(
             f"  ‖x⊥‖ initial {out['initial_transverse_error']:.4g}, final {fin}; "
-            f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m)"
+            f"max |τ| {out['max_abs_torque']:.2f} N m (saturation 40 N m); stance foot's slide "
+            f"{out['max_slide_mm']:.2f} mm (estimated; a fall at {1000 * MAX_SLIDE:g} mm)"
         )
         if out["initial_swing_foot_vy"] < 0 and not args.lift_off_contact:
             print(
