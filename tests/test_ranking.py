@@ -62,6 +62,15 @@ def test_rank_by_robustness_refuses_more_gaits_than_confirmed():
             ["--rank", "robustness", "--solver", "penalty"],
             "--rank robustness works with the constrained search only",
         ),
+        (["--rank-floor", "none"], "--rank-errors and --rank-floor need --rank robustness"),
+        (
+            ["--rank", "robustness", "--top", "2", "--rank-errors", "speed=0:1:3"],
+            "--rank-errors: grid axis 'speed=0:1:3': unknown name 'speed'",
+        ),
+        (
+            ["--rank", "robustness", "--top", "2", "--rank-floor", "0.01:-0.01:3"],
+            "--rank-floor: grid axis floor: need LO <= HI",
+        ),
     ],
 )
 def test_design_rank_flags_bad_input_is_one_line(tmp_path, capsys, extra, needle):

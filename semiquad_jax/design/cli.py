@@ -223,6 +223,19 @@ def register(sub) -> None:
     p.add_argument(
         "--top", type=int, default=8, help="gaits ranked by robustness with --rank robustness (default 8)"
     )
+    p.add_argument(
+        "--rank-errors",
+        nargs="+",
+        default=None,
+        metavar="NAME=LO:HI:N",
+        help="the ranking's grid of initial errors, as `semiquad robustness --errors` (default thetadot=-0.4:0.4:17)",
+    )
+    p.add_argument(
+        "--rank-floor",
+        default=None,
+        metavar="LO:HI:N",
+        help="the ranking's floor steps [m], as `semiquad robustness --floor` (default -0.01:0.01:9; 'none': flat)",
+    )
     p.set_defaults(func=cmd_design)
 
 
@@ -293,6 +306,31 @@ def cmd_design(args) -> int:
     return _cmd_penalty(args, space, margins, given)
 
 
+def _rank_axes(args):
+    """The ranking's grid from --rank-errors / --rank-floor (None: the default grid)."""
+    from ..cli import CliError
+    from ..control.robustness import DEFAULT_ERRORS, DEFAULT_FLOOR, grid_axes, parse_axis
+
+    if args.rank_errors is None and args.rank_floor is None:
+        return None
+    if args.rank != "robustness":
+        raise CliError("--rank-errors and --rank-floor need --rank robustness")
+    try:
+        errors = DEFAULT_ERRORS
+        if args.rank_errors is not None:
+            errors = {}
+            for spec in args.rank_errors:
+                name, lo, hi, n = parse_axis(spec)
+                errors[name] = (lo, hi, n)
+        floor = DEFAULT_FLOOR
+        if args.rank_floor is not None:
+            floor = None if args.rank_floor == "none" else parse_axis(args.rank_floor, "floor")[1:]
+        return grid_axes(errors, floor)
+    except ValueError as err:
+        flag = "--rank-floor" if args.rank_floor is not None and "floor" in str(err) else "--rank-errors"
+        raise CliError(f"{flag}: {err}") from None
+
+
 def _cmd_constrained(args, space, margins) -> int:
     from ..cli import CliError
     from ..ranking import RankingError
@@ -314,6 +352,7 @@ def _cmd_constrained(args, space, margins) -> int:
         if not 1 <= args.top <= starts:
             raise CliError(f"--top must be in [1, --starts = {starts}], got {args.top}")
         rank_top = args.top
+    rank_axes = _rank_axes(args)
     overrides = {} if args.workers is None else dict(workers=args.workers)
     if args.quick:
         overrides.update(polish_iterations=50, ipopt_iterations=50)
@@ -330,7 +369,7 @@ def _cmd_constrained(args, space, margins) -> int:
             summary = constrained_run(
                 space, _OBJECTIVES[args.objective], args.objective, margins, starts=starts, seed=args.seed,
                 settings=settings, out=out, save=args.save, checkpoint=checkpoint, resume=args.resume,
-                command=_command(args), rank_top=rank_top, executor=executor,
+                command=_command(args), rank_top=rank_top, rank_axes=rank_axes, executor=executor,
             )  # fmt: skip
     except CheckpointError as err:
         raise CliError(f"{err} (start afresh without --resume, or give another --checkpoint)") from None

@@ -39,10 +39,13 @@ def _spread(values) -> dict | None:
     return dict(min=q[0], q25=q[1], median=q[2], q75=q[3], max=q[4])
 
 
-def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None = None, controllers=None):
+def robustness_reranker(
+    space, top: int, cycles: int = 10, workers: int | None = None, controllers=None, axes=None
+):
     """The ranking stage of ``--rank robustness``: the `top` cheapest confirmed gaits get a
-    controller (written under `controllers`/NAME/ when given) and a robustness block, one gait a
-    worker process, and are reordered by basin (:func:`semiquad_jax.ranking.rank_by_robustness`)."""
+    controller (written under `controllers`/NAME/ when given) and a robustness block on the grid
+    `axes` (default :func:`semiquad_jax.control.robustness.grid_axes`'s), one gait a worker
+    process, and are reordered by basin (:func:`semiquad_jax.ranking.rank_by_robustness`)."""
     from .constrained.search import record_name
     from .progress import progress
     from .results import gait_of_record
@@ -53,7 +56,7 @@ def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None =
         gaits = [gait_of_record(space, r, record_name(space, r)) for r in ranking]
         return rank_by_robustness(
             ranking, gaits, space.impact, top=top, cycles=cycles, workers=workers,
-            controller_root=controllers, log=progress(),
+            controller_root=controllers, log=progress(), axes=axes,
         )  # fmt: skip
 
     return rerank
@@ -61,11 +64,12 @@ def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None =
 
 def constrained_run(
     space, kind, objective_name: str, margins: Margins, *, starts, seed, settings, out: Path, save,
-    checkpoint, resume, command, rank_top: int | None = None, executor=None,
+    checkpoint, resume, command, rank_top: int | None = None, rank_axes=None, executor=None,
 ) -> dict:  # fmt: skip
     """:func:`.constrained.search.constrained_design` with these values (the per-start solve and
     the verification on `executor`'s workers, :mod:`.executor`), its ``summary.json`` written to
-    `out`; with `rank_top` the confirmed gaits ranked by robustness (:func:`robustness_reranker`,
+    `out`; with `rank_top` the confirmed gaits ranked by robustness on the grid `rank_axes`
+    (default the robustness command's; :func:`robustness_reranker`,
     controllers in OUT/controllers/) and the summary's ``robustness`` the distribution of their
     blocks and ``ranked`` their table; returns the summary.
 
@@ -80,7 +84,7 @@ def constrained_run(
     rerank = None
     if rank_top is not None:
         rerank = robustness_reranker(
-            space, int(rank_top), workers=settings.workers, controllers=out / "controllers"
+            space, int(rank_top), workers=settings.workers, controllers=out / "controllers", axes=rank_axes
         )
     res = search.constrained_design(
         space, kind, margins, starts=starts, seed=seed, settings=settings, save_dir=out, save=save,
