@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -241,8 +242,26 @@ def _extra_commands():
     return registers
 
 
+# A grid range that starts below zero ("-0.01:0.01:9") is not a number to argparse, which would
+# take it for an option: after these flags it is joined to its flag ("--floor=-0.01:0.01:9").
+_RANGE_FLAGS = ("--floor", "--rank-floor")
+_NEGATIVE_RANGE = re.compile(r"^-\d*\.?\d+(e-?\d+)?:")
+
+
+def _join_negative_ranges(argv: list) -> list:
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in _RANGE_FLAGS and i + 1 < len(argv) and _NEGATIVE_RANGE.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = _join_negative_ranges(sys.argv[1:] if argv is None else list(argv))
     # `simulate` is parsed by the core parser alone: building the others' would import their layers.
     parser = build_parser(extra=not argv or argv[0] != "simulate")
     args = parser.parse_args(argv)

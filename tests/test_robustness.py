@@ -364,3 +364,17 @@ def test_a_sustained_friction_demand_slips_and_a_short_one_does_not():
 
 def _excess(params, q, u):
     return cl._stance_checks(params, q, jnp.zeros(5), u)[1]
+
+
+def test_a_floor_range_below_zero_is_a_value_not_an_option():
+    """`--floor -0.01:0.01:9` (argparse would read the range as an unknown option) and the `=`
+    form parse alike; a plain negative bump stays a number."""
+    joined = cli._join_negative_ranges(
+        ["robustness", "G", "--floor", "-0.01:0.01:9", "--rank-floor", "-5e-3:0:2"]
+    )
+    assert joined == ["robustness", "G", "--floor=-0.01:0.01:9", "--rank-floor=-5e-3:0:2"]
+    assert cli._join_negative_ranges(["closedloop", "--floor", "-0.005"]) == [
+        "closedloop",
+        "--floor",
+        "-0.005",
+    ]
