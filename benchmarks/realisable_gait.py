@@ -75,7 +75,7 @@ if a.from_x:
     data = json.loads(Path(a.from_x).read_text())
     found = [np.asarray(x) for x in (data.values() if isinstance(data, dict) else data)]
 else:
-    from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher
+    from semiquad_jax.design.constrained.solvers.ipopt import ipopt_polisher
 
     starts = []
     for name in SOURCES:
@@ -86,7 +86,7 @@ else:
                     jnp.asarray(g["points"]), g["thetadot0"], g["theta_e1"], g["theta_e3"], space.rules
                 )
                 starts.append(space.gait_to_physical(gait))
-    pol = IpoptPolisher(
+    pol = ipopt_polisher(
         make_constraints(space, "energy", True, target, nodes=33), tol=1e-8, max_iter=a.max_iter
     )
     found = []

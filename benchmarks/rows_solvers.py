@@ -40,7 +40,7 @@ from semiquad_jax.design.batch import _pad_batch  # noqa: E402
 from semiquad_jax.design.constrained import search, start_solver, starts  # noqa: E402
 from semiquad_jax.design.constrained.feasibility import FeasibilitySettings, batched_feasibility, stacked_rows  # noqa: E402
 from semiquad_jax.design.constrained.margins import tightened  # noqa: E402
-from semiquad_jax.design.constrained.solvers.ipopt import IpoptPolisher  # noqa: E402
+from semiquad_jax.design.constrained.solvers.ipopt import ipopt_polisher  # noqa: E402
 from semiquad_jax.design.problem.constraints import Margins, largest_violation, make_constraints  # noqa: E402
 from semiquad_jax.design.space import DesignSpace  # noqa: E402
 
@@ -236,7 +236,7 @@ def main(argv=None) -> int:
             res = dict(reached=int(np.sum(v <= TOL)), median_violation=float(np.median(v)),
                        wall_s_with_compile=time.perf_counter() - t0)  # fmt: skip
         elif method == "ipopt":
-            polisher = IpoptPolisher(
+            polisher = ipopt_polisher(
                 problem, search.ROWS_TOL, settings.ipopt_iterations, start_solver.GIVE_UP
             )
             polisher.solve(xs[0], cost=False)  # compile

@@ -9,7 +9,7 @@ from scipy.optimize import minimize_scalar
 from test_constrained import _tiny_constrained_problem
 from test_interior import _infeasible_problem
 
-from semiquad_jax.design.constrained.solvers.elastic import ElasticPolisher, elastic_row
+from semiquad_jax.design.constrained.solvers.elastic import elastic_polisher, elastic_row
 
 
 @pytest.mark.parametrize("mu", [0.1, 0.01])
@@ -42,7 +42,7 @@ def test_elastic_method_reaches_the_rows_of_a_tiny_problem():
     """From a start far outside (a² + b² = 12.5 against 2), a rows-only solve hands on within
     `accept`, the fixed entry untouched; a cost or a projection is refused."""
     problem = _tiny_constrained_problem()
-    pol = ElasticPolisher(problem, tol=1e-9, max_iter=100, accept=1e-3)
+    pol = elastic_polisher(problem, tol=1e-9, max_iter=100, accept=1e-3)
     res = pol.solve([0.5, 2.5, 2.5], cost=False)
     assert res["success"], res
     a, b = res["x"][1:]
@@ -62,7 +62,7 @@ def test_an_infeasible_problem_stops_at_its_least_violation():
     """a² + b² + 1 = 0 has no solution (its least violation is 1, at a = b = 0): the solve goes
     there and stops at that stationary point, before its iteration limit, saying so (three short
     steps there, or no step that lowers the elastic sum, whichever comes first)."""
-    pol = ElasticPolisher(_infeasible_problem(), tol=1e-9, max_iter=200, accept=1e-3)
+    pol = elastic_polisher(_infeasible_problem(), tol=1e-9, max_iter=200, accept=1e-3)
     res = pol.solve([0.5, 2.0, 1.0], cost=False)
     assert not res["success"]
     assert res["message"].startswith(("stationary at iteration ", "no descent at iteration ")), res["message"]

@@ -79,7 +79,7 @@ def test_on_the_design_rows_the_violation_falls_and_agrees_with_the_polisher():
     import jax
 
     from semiquad_jax.design.constrained.margins import tightened
-    from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+    from semiquad_jax.design.constrained.solvers.slsqp import slsqp_polisher
     from semiquad_jax.design.constrained.starts import screened_starts
     from semiquad_jax.design.problem.constraints import Margins, make_constraints
     from semiquad_jax.design.space import DesignSpace
@@ -91,6 +91,6 @@ def test_on_the_design_rows_the_violation_falls_and_agrees_with_the_polisher():
     x, viol, hist = batched_feasibility(problem, xs, FeasibilitySettings(iterations=10))
     assert np.all(viol < score)
     assert np.all(np.diff(hist, axis=1) <= 0.0)
-    pol = SlsqpPolisher(problem)
+    pol = slsqp_polisher(problem)
     for xi, vi in zip(x, viol, strict=True):
         assert pol.violation(xi)[0] == pytest.approx(float(vi), rel=1e-9, abs=1e-12)

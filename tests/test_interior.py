@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_constrained import _tiny_constrained_problem
 
-from semiquad_jax.design.constrained.solvers.interior import InteriorPointPolisher
+from semiquad_jax.design.constrained.solvers.interior import direction, interior_polisher
 
 
 def test_condensed_step_solves_the_full_primal_dual_system():
@@ -23,9 +23,7 @@ def test_condensed_step_solves_the_full_primal_dual_system():
     lam_h, lam_g = rng.normal(size=p), rng.normal(size=m)
     zl, zu, zs = rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, m)
     gf, jh, jg = rng.normal(size=n), rng.normal(size=(p, n)), rng.normal(size=(m, n))
-    step = InteriorPointPolisher._direction(
-        y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, lambda _: (gf, jh, jg)
-    )
+    step = direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, lambda _: (gf, jh, jg))
     dy, ds, dlh, dlg, dzl, dzu, dzs, _ = step
 
     # The full system in (dy, ds, dλ_h, dλ_g, dz_l, dz_u, dz_s).
@@ -58,7 +56,7 @@ def test_interior_point_reaches_the_rows_of_a_tiny_problem():
     with a ≥ 0 to `tol`, named "feasible at iteration k", at its first iterate that close; the
     fixed entry x[0] untouched."""
     problem = _tiny_constrained_problem()
-    pol = InteriorPointPolisher(problem, tol=1e-9, max_iter=100)
+    pol = interior_polisher(problem, tol=1e-9, max_iter=100)
     res = pol.solve([0.5, 2.5, 2.5], cost=False)
     assert res["success"], res
     a, b = res["x"][1:]
@@ -72,25 +70,25 @@ def test_interior_point_reaches_the_rows_of_a_tiny_problem():
 
 def test_interior_point_hands_on_within_accept_and_gives_up_by_its_schedule():
     problem = _tiny_constrained_problem()
-    exact = InteriorPointPolisher(problem, tol=1e-9, max_iter=100)
+    exact = interior_polisher(problem, tol=1e-9, max_iter=100)
     full = exact.solve([0.5, 3.0, 3.0], cost=False)
-    loose = InteriorPointPolisher(problem, tol=1e-9, max_iter=100, accept=0.5, share=exact)
+    loose = interior_polisher(problem, tol=1e-9, max_iter=100, accept=0.5, share=exact)
     rows = loose.solve([0.5, 3.0, 3.0], cost=False)
     assert rows["success"] and 1e-9 < rows["violation"] <= 0.5
     assert rows["message"].startswith("handed on at iteration ")
     assert rows["iterations"] < full["iterations"]
-    stopped = InteriorPointPolisher(problem, tol=1e-9, max_iter=100, give_up=((2, 1e-3),), share=exact)
+    stopped = interior_polisher(problem, tol=1e-9, max_iter=100, give_up=((2, 1e-3),), share=exact)
     res = stopped.solve([0.5, 3.0, 3.0], cost=False)
     assert not res["success"]
     assert res["message"].startswith("given up at iteration 2 (violation ")
     assert len(stopped.history) == 3
     with pytest.raises(ValueError, match="`accept` must be None or >= `tol`"):
-        InteriorPointPolisher(problem, tol=1e-6, accept=1e-7)
+        interior_polisher(problem, tol=1e-6, accept=1e-7)
     with pytest.raises(ValueError, match=r"`proximal` must be >= 0"):
-        InteriorPointPolisher(problem, proximal=-1.0)
+        interior_polisher(problem, proximal=-1.0)
     flat = problem._replace(upper=np.array([1.0, -3.0, 3.0]))  # a = −3 fixed by its box
     with pytest.raises(ValueError, match=r"lower < upper in every free parameter; not so at \[1\]"):
-        InteriorPointPolisher(flat)
+        interior_polisher(flat)
 
 
 class _FakeRows:
@@ -133,8 +131,9 @@ def test_start_solver_tries_its_rows_solvers_in_turn_from_the_same_start(oks, so
 
 
 def test_rows_solvers_are_checked_and_built_in_order():
-    from semiquad_jax.design.constrained.solvers.elastic import ElasticPolisher
-    from semiquad_jax.design.constrained.solvers.slsqp import SlsqpPolisher
+    from semiquad_jax.design.constrained.solvers.elastic import Elastic
+    from semiquad_jax.design.constrained.solvers.interior import InteriorPoint
+    from semiquad_jax.design.constrained.solvers.slsqp import slsqp_polisher
     from semiquad_jax.design.constrained.start_solver import ProblemSpec, check_rows_solvers, rows_solvers
 
     assert check_rows_solvers(["Interior", " elastic"]) == ("interior", "elastic")
@@ -143,25 +142,26 @@ def test_rows_solvers_are_checked_and_built_in_order():
             check_rows_solvers(bad)
     problem = _tiny_constrained_problem()
     spec = ProblemSpec(3, 0.1, "rigid", "energy", {}, rows_solvers=("interior", "elastic"))
-    share = SlsqpPolisher(problem)
+    share = slsqp_polisher(problem)
     built = rows_solvers(problem, spec, share)
     assert [name for name, _ in built] == ["interior point", "elastic"]
-    assert isinstance(built[1][1], ElasticPolisher)
-    assert built[1][1]._trials is built[0][1]._trials  # one compiled batch for both
-    assert built[0][1]._rows is share._rows
+    assert isinstance(built[0][1].method, InteriorPoint) and isinstance(built[1][1].method, Elastic)
+    # one set of compiled rows (values, Jacobians, batched trials) for all, each its own cache
+    assert built[1][1].evaluator.compiled is built[0][1].evaluator.compiled is share.evaluator.compiled
+    assert built[1][1].evaluator is not built[0][1].evaluator
 
 
 def test_batched_trial_values_match_the_single_ones():
     """The line search's batched values equal :meth:`_values` at each point: rows only, with the
     cost, and with a projection's anchor."""
-    pol = InteriorPointPolisher(_tiny_constrained_problem(), tol=1e-9)
+    pol = interior_polisher(_tiny_constrained_problem(), tol=1e-9)
     xs = np.array([[0.5, 1.0, 0.5], [0.5, -2.0, 2.5], [0.5, 0.3, -1.2]])
     for weight, anchor in ((0.0, None), (1.0, None), (1.0, np.array([0.5, 1.0, 1.0]))):
-        pol.cost_weight, pol._anchor = weight, anchor
-        pol._reset()
-        batch = pol._batch_values(xs)
+        pol.evaluator.cost_weight, pol.evaluator.anchor = weight, anchor
+        pol.evaluator.reset()
+        batch = pol.evaluator.batch_values(xs)
         for i, x in enumerate(xs):
-            f, h, g = pol._values(x)
+            f, h, g = pol.evaluator.values(x)
             assert batch[0][i] == pytest.approx(f, rel=1e-14, abs=1e-15)
             np.testing.assert_allclose(batch[1][i], h, rtol=1e-14)
             np.testing.assert_allclose(batch[2][i], g, rtol=1e-14)
@@ -171,7 +171,7 @@ def test_an_infeasible_problem_stops_where_no_step_is_accepted():
     """a² + b² + 1 = 0 has no solution (its least violation is 1, at a = b = 0): the solve
     comes near that and stops once the restorations have run out, before its iteration limit,
     saying so."""
-    pol = InteriorPointPolisher(_infeasible_problem(), tol=1e-9, max_iter=200)
+    pol = interior_polisher(_infeasible_problem(), tol=1e-9, max_iter=200)
     res = pol.solve([0.5, 2.0, 1.0], cost=False)
     assert not res["success"]
     assert res["message"].startswith("no acceptable step at iteration "), res["message"]

@@ -67,7 +67,7 @@ GIVE_UP = ((15, 10.0), (30, 3.0), (50, 0.5))
 # Phase 3's iteration limit: a projection that succeeds needs a handful of SLSQP iterations.
 PROJECTION_ITERATIONS = 30
 # … and a projection stops where its last 3 iterates all violate a row by more than 10
-# (:class:`.solvers.slsqp.SlsqpPolisher`'s `diverged`): it is leading away from the rows.
+# (:class:`.solvers.slsqp.Slsqp`'s `diverged`): it is leading away from the rows.
 PROJECTION_DIVERGED = (3, 10.0)
 
 
@@ -98,7 +98,7 @@ class StartSolver:
 
     def __init__(self, spec: ProblemSpec):
         from ..problem.constraints import Margins, make_constraints
-        from .solvers.slsqp import SlsqpPolisher
+        from .solvers.slsqp import slsqp_polisher
 
         self.spec = spec
         space = spec.space()
@@ -107,9 +107,9 @@ class StartSolver:
         coarse = make_constraints(space, **rows, nodes=spec.nodes)
         fine = make_constraints(space, **rows, nodes=spec.polish_nodes)
         ws = spec.working_set
-        self.cost = SlsqpPolisher(coarse, spec.tol, max(1, spec.cost_iterations), working_set=ws)
+        self.cost = slsqp_polisher(coarse, spec.tol, max(1, spec.cost_iterations), working_set=ws)
         self.rows = rows_solvers(coarse, spec, share=self.cost)
-        self.project = SlsqpPolisher(
+        self.project = slsqp_polisher(
             fine, spec.polish_tol, min(spec.polish_iter, PROJECTION_ITERATIONS), working_set=ws,
             diverged=PROJECTION_DIVERGED,
         )  # fmt: skip
@@ -190,27 +190,27 @@ def rows_solvers(problem, spec: ProblemSpec, share) -> list:
     a box of positive width in every free parameter; where it has none, they are left out and
     IPOPT is used (added if it was not asked for)."""
     from .solvers.elastic import HANDOFF as ELASTIC_HANDOFF
-    from .solvers.elastic import ElasticPolisher
+    from .solvers.elastic import elastic_polisher
     from .solvers.interior import GIVE_UP as INTERIOR_GIVE_UP
     from .solvers.interior import ITERATIONS as INTERIOR_ITERATIONS
-    from .solvers.interior import InteriorPointPolisher
-    from .solvers.ipopt import IpoptPolisher
+    from .solvers.interior import interior_polisher
+    from .solvers.ipopt import ipopt_polisher
 
     names = check_rows_solvers(spec.rows_solvers)
     accept = max(spec.tol, spec.handoff)
     if not np.all(problem.upper[1:] > problem.lower[1:]):
         names = ("ipopt",)
-    out, trials = [], share
+    out = []
     for name in names:
         if name == "elastic":
             handoff = max(spec.tol, min(spec.handoff, ELASTIC_HANDOFF))
-            polisher = trials = ElasticPolisher(problem, spec.tol, share=trials, accept=handoff)
+            polisher = elastic_polisher(problem, spec.tol, share=share, accept=handoff)
         elif name == "interior":
-            polisher = trials = InteriorPointPolisher(
-                problem, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=trials, accept=accept
+            polisher = interior_polisher(
+                problem, spec.tol, INTERIOR_ITERATIONS, INTERIOR_GIVE_UP, share=share, accept=accept
             )
         else:
-            polisher = IpoptPolisher(problem, spec.tol, spec.max_iter, GIVE_UP, share=share, accept=accept)
+            polisher = ipopt_polisher(problem, spec.tol, spec.max_iter, GIVE_UP, share=share, accept=accept)
         out.append((_ROWS_SOLVER_NAMES[name], polisher))
     return out
 

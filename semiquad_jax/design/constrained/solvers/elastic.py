@@ -37,10 +37,11 @@ import time
 
 import numpy as np
 
-from .interior import InteriorPointPolisher
-from .slsqp import _largest_violation
+from ...problem.constraints import ConstrainedProblem
+from .common import Evaluator, Polisher, StopRules, largest_violation
+from .interior import check_open_box, scaled_start
 
-__all__ = ["ElasticPolisher", "elastic_row", "ITERATIONS", "GIVE_UP", "HANDOFF"]
+__all__ = ["Elastic", "elastic_polisher", "elastic_row", "ITERATIONS", "GIVE_UP", "HANDOFF"]
 
 MU_START = 0.03  # the elastic barrier's first weight
 MU_FLOOR = 0.003  # … and its smallest (module docstring)
@@ -70,23 +71,42 @@ def elastic_row(c, mu: float):
     return value, mu / s, 0.5 * mu / s**2 * (1.0 - c / r)
 
 
-class ElasticPolisher(InteriorPointPolisher):
-    """The rows solved by the elastic barrier method of this module, with the values, Jacobians and
-    batched trial values of :class:`.interior.InteriorPointPolisher` (share one's compiled
-    functions with `share`).  Rows only: a solve with a cost or a projection's anchor is refused.
+def elastic_polisher(
+    problem: ConstrainedProblem,
+    tol: float = 1e-9,
+    max_iter: int = ITERATIONS,
+    give_up=GIVE_UP,
+    share: Polisher | None = None,
+    accept: float | None = None,
+) -> Polisher:
+    """The elastic method (:class:`Elastic`) on `problem`, at most `max_iter` iterations a solve,
+    the compiled functions of `share` where given."""
+    check_open_box(problem, "the elastic method")
+    return Polisher(problem, Elastic(tol, give_up, accept), max_iter, share)
 
-    Arguments as :class:`.polish.IpoptPolisher`'s: `give_up` ((iteration, violation) pairs) and
-    `accept` (a solve stops, and succeeds, at its first iterate within it)."""
 
-    def __init__(self, problem, tol: float = 1e-9, max_iter: int = ITERATIONS, give_up=GIVE_UP, share=None,
-                 accept=None):  # fmt: skip
-        super().__init__(problem, tol, max_iter, give_up, share, accept)
+class Elastic:
+    """The elastic barrier method of this module as a :class:`.common.RowsMethod`.  Rows only: a
+    solve with a cost or a projection's anchor is refused.
 
-    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
-        if not self._rows_only():
+    Arguments: `tol`, `give_up` ((iteration, violation) pairs) and `accept` (a solve stops, and
+    succeeds, at its first iterate within it) as :class:`.common.StopRules`'."""
+
+    def __init__(self, tol: float = 1e-9, give_up=GIVE_UP, accept: float | None = None):
+        self.stops = StopRules(tol, give_up, accept)
+        self.history: list[float] = []  # the largest scaled violation of each iterate, last solve
+
+    def warm_up(self, ev: Evaluator) -> None:
+        """Compile the values, Jacobians and the line search's batched trial values."""
+        ev.warm_up(trials=BACKTRACKS - 1)
+
+    def solve_rows(self, ev: Evaluator, x0, max_iter: int, rows) -> dict:
+        """The elastic method from x0 on the equalities and the inequality rows `rows` (indices;
+        None: all)."""
+        if not ev.rows_only():
             raise ValueError("the elastic method solves the rows alone (cost=False, nearest=False)")
         t0 = time.perf_counter()
-        y, lo, hi, sel, full = self._scaled_start(x0, rows)
+        y, lo, hi, sel, full = scaled_start(ev, x0, rows)
 
         def stacked(h, g):  # every row as an inequality c ≤ 0 (last axis)
             return np.concatenate([h, -h, g[..., sel]], axis=-1)
@@ -95,14 +115,14 @@ class ElasticPolisher(InteriorPointPolisher):
             box = np.log(y - lo).sum(axis=-1) + np.log(hi - y).sum(axis=-1)
             return elastic_row(c, mu)[0].sum(axis=-1) - BOX_MU * box
 
-        _, h, g = self._values(full(y))
+        _, h, g = ev.values(full(y))
         mu, damping, short = MU_START, DAMPING, 0
         self.history = []
         message, k = "iteration limit", 0
         for k in range(max_iter + 1):
-            viol = _largest_violation(h, g[sel])[0]
+            viol = largest_violation(h, g[sel])[0]
             self.history.append(viol)
-            reason = self._stop_reason(k, viol)
+            reason = self.stops.reason(k, viol, ev.rows_only())
             if reason is not None:
                 message = reason
                 break
@@ -111,7 +131,7 @@ class ElasticPolisher(InteriorPointPolisher):
                 break
             if k == max_iter:
                 break
-            step = self._step(y, lo, hi, stacked(h, g), mu, damping, full, stacked, merit, sel)
+            step = self._step(ev, y, lo, hi, stacked(h, g), mu, damping, full, stacked, merit, sel)
             if step is None:
                 message = f"no descent at iteration {k} (violation {viol:.3g})"
                 break
@@ -119,14 +139,14 @@ class ElasticPolisher(InteriorPointPolisher):
             short = short + 1 if (mu <= MU_FLOOR and length < SHORT) else 0
             if length < SHORT or -slope < 10.0 * mu:
                 mu = max(mu * MU_FACTOR, MU_FLOOR)
-        x = np.clip(full(y), self.problem.lower, self.problem.upper)
-        return self._result(x, k, message, t0)
+        x = np.clip(full(y), ev.problem.lower, ev.problem.upper)
+        return ev.result(x, k, message, t0, self.stops)
 
-    def _step(self, y, lo, hi, c, mu, damping, full, stacked, merit, sel):
+    def _step(self, ev, y, lo, hi, c, mu, damping, full, stacked, merit, sel):
         """One damped Gauss–Newton step with its line search: (y, h, g, step length, predicted
         decrease ∇ψ·dy, the next damping), or None where no damping gives a decrease."""
-        _, jh, jg = self._jacobians(full(y))
-        w = self._width[1:]
+        _, jh, jg = ev.jacobians(full(y))
+        w = ev.width[1:]
         jac = np.vstack([jh[:, 1:], -jh[:, 1:], jg[sel, 1:]]) * w
         _, d1, d2 = elastic_row(c, mu)
         dl, du = y - lo, hi - y
@@ -151,7 +171,7 @@ class ElasticPolisher(InteriorPointPolisher):
             a_max = min(1.0, np.min(-TAU * dl[neg] / dy[neg], initial=np.inf),
                         np.min(TAU * du[~neg] / dy[~neg], initial=np.inf))  # fmt: skip
             alphas = a_max * 0.5 ** np.arange(BACKTRACKS)
-            trial = self._trial(y, dy, alphas, full, stacked, merit, mu, phi0, slope)
+            trial = self._trial(ev, y, dy, alphas, full, stacked, merit, mu, phi0, slope)
             if trial is not None:
                 j, h, g = trial
                 if j == 0 and a_max >= 1.0:
@@ -162,14 +182,14 @@ class ElasticPolisher(InteriorPointPolisher):
             damping *= 10.0
         return None
 
-    def _trial(self, y, dy, alphas, full, stacked, merit, mu, phi0, slope):
+    def _trial(self, ev, y, dy, alphas, full, stacked, merit, mu, phi0, slope):
         """The first step length of `alphas` with sufficient decrease: (its index, h, g), or None.
         The full step alone first, the shorter ones in one batched call."""
-        _, h, g = self._values(full(y + alphas[0] * dy))
+        _, h, g = ev.values(full(y + alphas[0] * dy))
         if merit(stacked(h, g), y + alphas[0] * dy, mu) <= phi0 + ARMIJO * alphas[0] * slope:
             return 0, h, g
         points = y + alphas[1:, None] * dy
-        _, hs, gs = self._batch_values(np.stack([full(p) for p in points]))
+        _, hs, gs = ev.batch_values(np.stack([full(p) for p in points]))
         values = merit(stacked(hs, gs), points, mu)
         ok = np.flatnonzero(np.isfinite(values) & (values <= phi0 + ARMIJO * alphas[1:] * slope))
         if ok.size == 0:

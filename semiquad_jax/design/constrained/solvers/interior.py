@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import time
 
-import jax
 import numpy as np
 
-from .slsqp import SlsqpPolisher, _largest_violation, _StopRules, stacked
+from ...problem.constraints import ConstrainedProblem
+from .common import Evaluator, Polisher, StopRules, largest_violation
 
-__all__ = ["InteriorPointPolisher", "GIVE_UP", "ITERATIONS"]
+__all__ = ["InteriorPoint", "interior_polisher", "scaled_start", "GIVE_UP", "ITERATIONS"]
 
 MU = 0.1  # the barrier parameter (IPOPT's initial one)
 TAU = 0.99  # fraction to the boundary
@@ -58,64 +58,82 @@ ITERATIONS = 60
 GIVE_UP = ((15, 12.0), (20, 6.0), (30, 1.6), (40, 1.1))
 
 
-class InteriorPointPolisher(_StopRules, SlsqpPolisher):
-    """The rows solved by the dense interior point of this module, with the values and
-    Jacobians of :class:`SlsqpPolisher`.  Meant for rows-only solves (``cost=False``): a cost is
-    taken into the barrier function, but its curvature only as δ·I, and such a solve has no
-    test of optimality (it runs to `max_iter` or its give-up schedule).
+def interior_polisher(
+    problem: ConstrainedProblem,
+    tol: float = 1e-9,
+    max_iter: int = ITERATIONS,
+    give_up=(),
+    share: Polisher | None = None,
+    accept: float | None = None,
+    proximal: float = PROXIMAL,
+) -> Polisher:
+    """The interior point (:class:`InteriorPoint`) on `problem`, at most `max_iter` iterations a
+    solve, the compiled functions of `share` where given."""
+    check_open_box(problem, "the interior point")
+    return Polisher(problem, InteriorPoint(tol, give_up, accept, proximal), max_iter, share)
 
-    Arguments as :class:`.polish.IpoptPolisher`'s: `give_up` ((iteration, violation) pairs: a
-    solve stops at the first iteration ≥ k whose largest scaled violation still exceeds v) and
-    `accept` (a rows-only solve stops, and succeeds, at its first iterate within it)."""
+
+def check_open_box(problem: ConstrainedProblem, what: str) -> None:
+    """Refuse a box of zero width in a free parameter (the log barriers need lower < upper)."""
+    flat = np.flatnonzero(~(problem.upper[1:] > problem.lower[1:])) + 1
+    if flat.size:
+        raise ValueError(f"{what} needs lower < upper in every free parameter; not so at {flat.tolist()}")
+
+
+def scaled_start(ev: Evaluator, x0, rows):
+    """The set-up of a solve in y = x[1:] / width: (y0 moved :data:`BOUND_PUSH` inside the box,
+    its bounds lo and hi, the inequality rows `sel`, ``full(y)`` the physical x)."""
+    lower, upper = ev.problem.lower, ev.problem.upper
+    x0 = np.clip(np.asarray(x0, dtype=float), lower, upper)
+    fixed, w = x0[0], ev.width[1:]
+    sel = slice(None) if rows is None else np.asarray(rows)
+    lo, hi = lower[1:] / w, upper[1:] / w
+
+    def full(y):
+        return np.concatenate([[fixed], y * w])
+
+    push = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_PUSH * (hi - lo))
+    return np.clip(x0[1:] / w, lo + push, hi - push), lo, hi, sel, full
+
+
+class InteriorPoint:
+    """The dense interior point of this module as a :class:`.common.RowsMethod`.  Meant for
+    rows-only solves (``cost=False``): a cost is taken into the barrier function, but its
+    curvature only as δ·I, and such a solve has no test of optimality (it runs to `max_iter` or
+    its give-up schedule).
+
+    Arguments: `tol`, `give_up` ((iteration, violation) pairs: a solve stops at the first
+    iteration ≥ k whose largest scaled violation still exceeds v) and `accept` (a rows-only solve
+    stops, and succeeds, at its first iterate within it) as :class:`.common.StopRules`';
+    `proximal`, δ's floor."""
 
     def __init__(
-        self, problem, tol: float = 1e-9, max_iter: int = ITERATIONS, give_up=(), share=None, accept=None,
-        proximal: float = PROXIMAL,
-    ):  # fmt: skip
-        super().__init__(problem, tol, max_iter, share)
+        self, tol: float = 1e-9, give_up=(), accept: float | None = None, proximal: float = PROXIMAL
+    ):
+        self.stops = StopRules(tol, give_up, accept)
         if not proximal >= 0:
             raise ValueError(f"`proximal` must be >= 0, got {proximal}")
         self.proximal = float(proximal)
-        flat = np.flatnonzero(~(problem.upper[1:] > problem.lower[1:])) + 1
-        if flat.size:
-            raise ValueError(
-                f"the interior point needs lower < upper in every free parameter; not so at {flat.tolist()}"
-            )
-        # the rows batched over trial points (:meth:`_batch_values`; compiled on first use, shared
-        # with another such polisher given as `share`)
-        if isinstance(share, InteriorPointPolisher):
-            self._trials = share._trials
-        else:
-            self._trials = jax.jit(jax.vmap(stacked(problem.rows), in_axes=(0, None)))
-        self._set_stop_rules(give_up, accept)
+        self.history: list[float] = []  # the largest scaled violation of each iterate, last solve
 
-    def _scaled_start(self, x0, rows):
-        """The set-up of a solve in y = x[1:] / width: (y0 moved :data:`BOUND_PUSH` inside the box,
-        its bounds lo and hi, the inequality rows `sel`, ``full(y)`` the physical x)."""
-        lower, upper = self.problem.lower, self.problem.upper
-        x0 = np.clip(np.asarray(x0, dtype=float), lower, upper)
-        fixed, w = x0[0], self._width[1:]
-        sel = slice(None) if rows is None else np.asarray(rows)
-        lo, hi = lower[1:] / w, upper[1:] / w
+    def warm_up(self, ev: Evaluator) -> None:
+        """Compile the values, Jacobians and the line search's batched trial values."""
+        ev.warm_up(trials=BACKTRACKS - 1)
 
-        def full(y):
-            return np.concatenate([[fixed], y * w])
-
-        push = np.minimum(BOUND_PUSH * np.maximum(1.0, np.abs(lo)), BOUND_PUSH * (hi - lo))
-        return np.clip(x0[1:] / w, lo + push, hi - push), lo, hi, sel, full
-
-    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
+    def solve_rows(self, ev: Evaluator, x0, max_iter: int, rows) -> dict:
+        """The interior point from x0 on the equalities and the inequality rows `rows` (indices;
+        None: all)."""
         t0 = time.perf_counter()
-        lower, upper = self.problem.lower, self.problem.upper
-        w = self._width[1:]
-        y, lo, hi, sel, full = self._scaled_start(x0, rows)
+        lower, upper = ev.problem.lower, ev.problem.upper
+        w = ev.width[1:]
+        y, lo, hi, sel, full = scaled_start(ev, x0, rows)
 
         def values(y):
-            f, h, g = self._values(full(y))
+            f, h, g = ev.values(full(y))
             return f, h, g[sel]
 
         def jacobians(y):
-            gf, jh, jg = self._jacobians(full(y))
+            gf, jh, jg = ev.jacobians(full(y))
             return gf[1:] * w, jh[:, 1:] * w, jg[sel, 1:] * w
 
         f, h, g = values(y)
@@ -137,15 +155,15 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
         self.history = []
         message, k = "iteration limit", 0
         for k in range(max_iter + 1):
-            viol = _largest_violation(h, g)[0]
+            viol = largest_violation(h, g)[0]
             self.history.append(viol)
-            reason = self._stop_reason(k, viol)
+            reason = self.stops.reason(k, viol, ev.rows_only())
             if reason is not None:
                 message = reason
                 break
             if k == max_iter:
                 break
-            step = self._direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians)
+            step = direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians)
             if step is None:  # a singular system: a longer proximal term
                 prox = min(max(10.0 * prox, 1e-4), PROX_MAX)
                 continue
@@ -165,7 +183,7 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
                     ft, ht, gt = values(yt)
                 else:
                     if later is None:
-                        later = self._batch_values(np.stack([full(y + b * dy) for b in alphas[1:]]))
+                        later = ev.batch_values(np.stack([full(y + b * dy) for b in alphas[1:]]))
                     ft, ht, gt = later[0][j - 1], later[1][j - 1], later[2][j - 1][sel]
                 tht, pht = theta(ht, gt, st), barrier(ft, yt, st)
                 blocked = tht > th_max or any(tht >= tj and pht >= pj for tj, pj in filt)
@@ -195,49 +213,39 @@ class InteriorPointPolisher(_StopRules, SlsqpPolisher):
             zs = np.clip(zs + a_z * dzs, mu / (KAPPA_SIGMA * s), KAPPA_SIGMA * mu / s)
             prox = max(prox / 10.0, self.proximal)
         x = np.clip(full(y), lower, upper)
-        return self._result(x, k, message, t0)
+        return ev.result(x, k, message, t0, self.stops)
 
-    def warm_up(self) -> None:
-        super().warm_up()
-        self._batch_values(np.stack([0.5 * (self.problem.lower + self.problem.upper)] * (BACKTRACKS - 1)))
 
-    def _batch_values(self, xs):
-        """(w·f, h, g) at each row of `xs` as :meth:`_values` gives them at one x, from one
-        batched call: a line search's shorter steps together (a single call is nearly all dispatch;
-        compiled once per polisher)."""
-        return self._finish_values(xs, *self._split(self._trials(np.asarray(xs, dtype=float), self._mv)))
-
-    @staticmethod
-    def _direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians):
-        """The primal-dual Newton step (dy, ds, dλ_h, dλ_g, dz_l, dz_u, dz_s, ∇f) with the
-        Hessian δ·I, from the condensed system [K J_hᵀ; J_h 0], K = Σ_y + δI + J_gᵀ Σ_s J_g;
-        None where that system is singular."""
-        gf, jh, jg = jacobians(y)
-        dl, du = y - lo, hi - y
-        sig_l, sig_u, sig_s = zl / dl, zu / du, zs / s
-        r_y = gf + jh.T @ lam_h + jg.T @ lam_g - mu / dl + mu / du
-        r_s = lam_g - mu / s
-        r_g = g + s
-        n, p = y.size, h.size
-        kkt = np.zeros((n + p, n + p))
-        kkt[:n, :n] = (jg.T * sig_s) @ jg
-        kkt[np.diag_indices(n)] += sig_l + sig_u + prox + 1e-8
-        kkt[:n, n:], kkt[n:, :n] = jh.T, jh
-        kkt[n:, n:] = -1e-9 * np.eye(p)
-        rhs = np.concatenate([-r_y - jg.T @ (sig_s * r_g - r_s), -h])
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(sol)):
-            return None
-        dy, dlh = sol[:n], sol[n:]
-        dlg = sig_s * (jg @ dy + r_g) - r_s
-        ds = -(r_s + dlg) / sig_s
-        dzl = mu / dl - zl - sig_l * dy
-        dzu = mu / du - zu + sig_u * dy
-        dzs = mu / s - zs - sig_s * ds
-        return dy, ds, dlh, dlg, dzl, dzu, dzs, gf
+def direction(y, s, lo, hi, h, g, lam_h, lam_g, zl, zu, zs, mu, prox, jacobians):
+    """The primal-dual Newton step (dy, ds, dλ_h, dλ_g, dz_l, dz_u, dz_s, ∇f) with the
+    Hessian δ·I, from the condensed system [K J_hᵀ; J_h 0], K = Σ_y + δI + J_gᵀ Σ_s J_g;
+    None where that system is singular."""
+    gf, jh, jg = jacobians(y)
+    dl, du = y - lo, hi - y
+    sig_l, sig_u, sig_s = zl / dl, zu / du, zs / s
+    r_y = gf + jh.T @ lam_h + jg.T @ lam_g - mu / dl + mu / du
+    r_s = lam_g - mu / s
+    r_g = g + s
+    n, p = y.size, h.size
+    kkt = np.zeros((n + p, n + p))
+    kkt[:n, :n] = (jg.T * sig_s) @ jg
+    kkt[np.diag_indices(n)] += sig_l + sig_u + prox + 1e-8
+    kkt[:n, n:], kkt[n:, :n] = jh.T, jh
+    kkt[n:, n:] = -1e-9 * np.eye(p)
+    rhs = np.concatenate([-r_y - jg.T @ (sig_s * r_g - r_s), -h])
+    try:
+        sol = np.linalg.solve(kkt, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(sol)):
+        return None
+    dy, dlh = sol[:n], sol[n:]
+    dlg = sig_s * (jg @ dy + r_g) - r_s
+    ds = -(r_s + dlg) / sig_s
+    dzl = mu / dl - zl - sig_l * dy
+    dzu = mu / du - zu + sig_u * dy
+    dzs = mu / s - zs - sig_s * ds
+    return dy, ds, dlh, dlg, dzl, dzu, dzs, gf
 
 
 def _to_boundary(v, dv) -> float:

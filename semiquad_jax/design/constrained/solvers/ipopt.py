@@ -9,49 +9,62 @@ import time
 import numpy as np
 
 from ...problem.constraints import ConstrainedProblem
-from .slsqp import SlsqpPolisher, _largest_violation, _StopRules
+from .common import Evaluator, Polisher, StopRules, largest_violation
 
-__all__ = ["IpoptPolisher"]
+__all__ = ["Ipopt", "ipopt_polisher"]
 
 
-class IpoptPolisher(_StopRules, SlsqpPolisher):
-    """The same rows solved by IPOPT (casadi's wheel, MUMPS; limited-memory Hessian) with the
-    exact JAX Jacobians through casadi callbacks: a filter line search that, unlike SLSQP's merit
+def ipopt_polisher(
+    problem: ConstrainedProblem,
+    tol: float = 1e-9,
+    max_iter: int = 300,
+    give_up=(),
+    share: Polisher | None = None,
+    working_set: float | None = None,
+    options: dict | None = None,
+    accept: float | None = None,
+) -> Polisher:
+    """IPOPT (:class:`Ipopt`) on `problem`, at most `max_iter` iterations a solve, the compiled
+    functions of `share` where given, on a working set (`working_set`, :class:`.common.Polisher`)."""
+    return Polisher(problem, Ipopt(tol, give_up, options, accept), max_iter, share, working_set)
+
+
+class Ipopt:
+    """IPOPT as a :class:`.common.RowsMethod`: a filter line search that, unlike SLSQP's merit
     function, copes with starts whose rows are far from satisfied.
 
-    Arguments as :class:`SlsqpPolisher`'s, and give_up (the schedule of ``(iteration,
-    violation)`` pairs at which a solve stops), options (more IPOPT options by IPOPT's names,
-    e.g. ``{"mu_strategy": "adaptive"}``) and accept (≥ tol; default tol): a rows-only solve
-    stops at its first iterate whose largest scaled violation is within `accept` and counts as a
-    success there — a hand-off to a solver that goes on from it (:class:`..start_solver.StartSolver`)."""
+    Arguments:
+        tol: feasibility tolerance on the scaled rows (also IPOPT's own constraint tolerances).
+        give_up: the schedule of ``(iteration, violation)`` pairs at which a solve stops
+            (:class:`.common.StopRules`).
+        options: more IPOPT options by IPOPT's names, e.g. ``{"mu_strategy": "adaptive"}``.
+        accept: ≥ tol (default tol): a rows-only solve stops at its first iterate whose largest
+            scaled violation is within `accept` and counts as a success there — a hand-off to a
+            solver that goes on from it (:class:`..start_solver.StartSolver`).
+    """
 
     def __init__(
-        self,
-        problem: ConstrainedProblem,
-        tol: float = 1e-9,
-        max_iter: int = 300,
-        give_up=(),
-        share=None,
-        working_set: float | None = None,
-        options: dict | None = None,
-        accept: float | None = None,
+        self, tol: float = 1e-9, give_up=(), options: dict | None = None, accept: float | None = None
     ):
-        super().__init__(problem, tol, max_iter, share, working_set)
         import casadi as ca
 
-        # `accept` and `give_up` as _StopRules; IPOPT's own tolerances stay at `tol`.
-        self._set_stop_rules(give_up, accept)
+        self.stops = StopRules(tol, give_up, accept)
         self.options = {f"ipopt.{k}": v for k, v in (options or {}).items()}  # IPOPT's own names
+        self.history: list[float] = []  # the largest scaled violation of each iterate, last solve
         self._ca = ca
+        self._ev = None  # the evaluator of the solve under way (the callbacks read it)
         self._solvers = {}  # (inequality rows, max_iter) → the casadi solver and its bounds
+
+    def warm_up(self, ev: Evaluator) -> None:
+        ev.warm_up()
 
     def _casadi(self, rows):
         """The casadi NLP on the equalities and the inequality rows `rows` (indices): (nlp, lbg,
         ubg, the iteration callback, the other callbacks to keep alive), the callbacks evaluating
         the cached JAX values and Jacobians."""
         ca = self._ca
-        n = len(self.problem.lower)
-        nh, ng = len(self.problem.h_names), len(rows)
+        n = len(self._ev.problem.lower)
+        nh, ng = len(self._ev.problem.h_names), len(rows)
         owner = self
 
         class _Fn(ca.Callback):
@@ -78,11 +91,11 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
 
             def _output(self, x):
                 if self.which == "f":
-                    return np.atleast_1d(owner._values(x)[0])
+                    return np.atleast_1d(owner._ev.values(x)[0])
                 if self.which == "g":
-                    v = owner._values(x)
+                    v = owner._ev.values(x)
                     return np.concatenate([v[1], v[2][rows]])
-                c = owner._jacobians(x)
+                c = owner._ev.jacobians(x)
                 return np.atleast_2d(c[0]) if self.of == "f" else np.vstack([c[1], c[2][rows]])
 
             def eval(self, arg):
@@ -137,13 +150,13 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
 
             def eval(self, arg):
                 values = np.asarray(arg[ca.nlpsol_out().index("g")], dtype=float).ravel()
-                viol = _largest_violation(values[:nh], values[nh:])[0]
+                viol = largest_violation(values[:nh], values[nh:])[0]
                 owner.history.append(viol)
                 k = len(owner.history) - 1
                 # A rows-only solve (no cost, no anchor) is done at its first feasible point:
                 # IPOPT would go on to tighten the barrier of a problem without a cost (4.7 % of
                 # the rows phase's iterations on the starts that reach the rows).
-                return [0 if owner._stop_reason(k, viol) is None else 1]
+                return [0 if owner.stops.reason(k, viol, owner._ev.rows_only()) is None else 1]
 
         jf = _Fn("jf", "jac", 1, of="f")
         jg = _Fn("jg", "jac", nh + ng, of="g")
@@ -171,9 +184,9 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
                     # Feasibility to `tol`; optimality only loosely (the rows decide realisability,
                     # the cost ranks): stop at an acceptable point after 3 such iterations.
                     "ipopt.tol": 1e-6,
-                    "ipopt.constr_viol_tol": self.tol,
+                    "ipopt.constr_viol_tol": self.stops.tol,
                     "ipopt.acceptable_tol": 1e-3,
-                    "ipopt.acceptable_constr_viol_tol": self.tol,
+                    "ipopt.acceptable_constr_viol_tol": self.stops.tol,
                     "ipopt.acceptable_iter": 3,
                     "ipopt.max_iter": max_iter,
                     "ipopt.print_level": 0,
@@ -189,18 +202,21 @@ class IpoptPolisher(_StopRules, SlsqpPolisher):
             self._solvers[key] = (solver, lbg, ubg, (progress, keep))
         return self._solvers[key]
 
-    def _solve_rows(self, x0, max_iter: int, rows) -> dict:
-        x0 = np.clip(np.asarray(x0, dtype=float), self.problem.lower, self.problem.upper)
-        rows = np.arange(len(self.problem.g_names)) if rows is None else np.asarray(rows, dtype=np.int64)
-        lbx, ubx = self.problem.lower.copy(), self.problem.upper.copy()
+    def solve_rows(self, ev: Evaluator, x0, max_iter: int, rows) -> dict:
+        """IPOPT from x0 on the equalities and the inequality rows `rows` (indices; None: all)."""
+        problem = ev.problem
+        self._ev = ev
+        x0 = np.clip(np.asarray(x0, dtype=float), problem.lower, problem.upper)
+        rows = np.arange(len(problem.g_names)) if rows is None else np.asarray(rows, dtype=np.int64)
+        lbx, ubx = problem.lower.copy(), problem.upper.copy()
         lbx[0] = ubx[0] = x0[0]
         t0 = time.perf_counter()
         self.history = []
         solver, lbg, ubg, _ = self._nlpsol(rows, max_iter)
         sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         stats = solver.stats()
-        x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), self.problem.lower, self.problem.upper)
+        x = np.clip(np.asarray(sol["x"], dtype=float).ravel(), problem.lower, problem.upper)
         status = str(stats.get("return_status", ""))
         if status == "User_Requested_Stop" and self.history:
-            status = self._stop_reason(len(self.history) - 1, self.history[-1]) or status
-        return self._result(x, int(stats.get("iter_count", -1)), status, t0)
+            status = self.stops.reason(len(self.history) - 1, self.history[-1], ev.rows_only()) or status
+        return ev.result(x, int(stats.get("iter_count", -1)), status, t0, self.stops)
