@@ -10,8 +10,11 @@
    its survival map) and walk the gait in MuJoCo (``semiquad mujoco``, 10 steps);
 5. write the gait, a summary and the figures to the output folder.
 
-Every stage is the corresponding CLI command run in-process, so the demo shows exactly what a
-user would type; progress lines go to stderr, the last lines say where the files are.
+Each stage is a function of this module (:func:`design_stage`, :func:`verify_stage`,
+:func:`control_stage`, :func:`closed_loop_stages`, :func:`write_out`; :func:`run_demo` calls them
+in order), and each runs the corresponding CLI command in-process, so the demo shows exactly what
+a user would type; progress lines go to stderr, and the command's last lines say where the files
+are.
 """
 
 from __future__ import annotations
@@ -24,7 +27,9 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["run_demo", "register"]
+__all__ = [
+    "run_demo", "design_stage", "verify_stage", "control_stage", "closed_loop_stages", "write_out", "register",
+]  # fmt: skip
 
 BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "realisable_medium_deg3.json"
 # Cycles of the 10-state model under constraint control, in the verification and the figures
@@ -57,21 +62,27 @@ def _run_json(argv) -> tuple[int, dict | None, str]:
 
 
 def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -> dict:
-    """Run the demo; returns the summary dict (also written to OUT/summary.json)."""
-    import numpy as np
-
-    from . import plots
-    from .cli import simulate_summary
-    from .full import ConstraintPD, nominal_start, simulate_full
-    from .gait import load_gait
-    from .summary import verification_config, verified_solution
-
+    """Run the demo's stages in order; returns the summary dict (also written to OUT/summary.json,
+    beside the gait, the controller and the figures)."""
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict = {"stages": {}}
+    summary["stages"]["design"], gait_path, summary["gait_source"] = design_stage(
+        t0, out, starts, steps, quick
+    )
+    gait, summary["stages"]["verify"] = verify_stage(t0, gait_path)
+    summary["stages"]["control"], ctrl_dir = control_stage(t0, gait_path, out / "controller")
+    figures = {"survival_map": out / "survival_map.png"}
+    summary["stages"].update(closed_loop_stages(t0, gait_path, ctrl_dir, figures["survival_map"]))
+    write_out(t0, out, gait, figures, summary)
+    return summary
 
-    # 1. Design.
+
+def design_stage(t0, out: Path, starts: int, steps: int, quick: bool) -> tuple[dict, Path, str]:
+    """Stage 1: ``semiquad design`` of a realisable gait with :data:`DEMO_MARGINS` into OUT/design,
+    the best one saved copied to OUT/gait.json (the bundled gait where it saved none).  Returns
+    (the stage's record, the gait's path, where the gait came from)."""
     m = DEMO_MARGINS
     _say(
         t0,
@@ -79,42 +90,17 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
         f"margins: lift-off {m['lift_off']} m/s, friction {m['friction']}, torque {m['torque']:.0%}, "
         f"normal force {m['normal_force']:g} N) from {starts} random starts …",
     )
-    design_dir = out / "design"
     argv = [
-        "design",
-        "--order",
-        "3",
-        "--step-length",
-        "0.0636",
-        "--free-configuration",
-        "--realisable",
-        "--objective",
-        "energy",
-        "--lift-off-margin",
-        str(m["lift_off"]),
-        "--friction-margin",
-        str(m["friction"]),
-        "--torque-margin",
-        str(m["torque"]),
-        "--normal-force-margin",
-        str(m["normal_force"]),
-        "--starts",
-        str(starts),
-        "--seed",
-        "0",
-        "--impact",
-        "rigid",
-        "--save",
-        "1",
-        "--out",
-        str(design_dir),
-        "--steps",
-        str(steps),
-    ]
+        "design", "--order", "3", "--step-length", "0.0636", "--free-configuration", "--realisable",
+        "--objective", "energy", "--lift-off-margin", str(m["lift_off"]), "--friction-margin", str(m["friction"]),
+        "--torque-margin", str(m["torque"]), "--normal-force-margin", str(m["normal_force"]),
+        "--starts", str(starts), "--seed", "0", "--impact", "rigid", "--save", "1",
+        "--out", str(out / "design"), "--steps", str(steps),
+    ]  # fmt: skip
     if quick:
         argv.append("--quick")
     rc, design, err = _run_json(argv)
-    summary["stages"]["design"] = {"exit_code": rc, "result": design}
+    stage = {"exit_code": rc, "result": design}
     saved = (design or {}).get("saved") or []
     found = Path(saved[0]) if rc == 0 and saved else None
     if found is None:
@@ -124,36 +110,41 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
             )
         _say(t0, "   no realisable gait with these margins from these starts; using the bundled one instead")
         found = BUNDLED_GAIT
-        summary["gait_source"] = f"bundled ({BUNDLED_GAIT.name}); the search found none"
+        source = f"bundled ({BUNDLED_GAIT.name}); the search found none"
     else:
-        summary["gait_source"] = f"designed in this run ({found.name})"
+        source = f"designed in this run ({found.name})"
         _say(t0, f"   found {found.name}")
     gait_path = out / "gait.json"
     shutil.copyfile(found, gait_path)
+    return stage, gait_path, source
 
-    # 2. Verification.
+
+def verify_stage(t0, gait_path: Path):
+    """Stage 2: the gait under the event-based simulator and in the 10-state model
+    (:func:`..cli.simulate_summary`, :data:`FULL_CYCLES` cycles).  Returns (the gait, its record)."""
+    from .cli import simulate_summary
+    from .gait import load_gait
+
     _say(t0, "2/5 verifying with the event-based simulator and the 10-state model …")
     gait = load_gait(gait_path)
     verification = simulate_summary(gait, "rigid", full=True, cycles=FULL_CYCLES)
-    summary["stages"]["verify"] = verification
     _say(
         t0,
         f"   reduced: {verification['message']}, T_tot {verification['T_tot']:.4f} s, "
         f"periodicity {verification['periodicity_residual']['thetadot']:.1e}; "
         f"full model: {verification['full'].get('status')}",
     )
+    return gait, verification
 
-    # 3. Controller.
+
+def control_stage(t0, gait_path: Path, ctrl_dir: Path) -> tuple[dict, Path | None]:
+    """Stage 3: ``semiquad control`` of the gait into `ctrl_dir`.  Returns (the stage's record, the
+    controller's folder, or None where the command failed)."""
     _say(t0, "3/5 synthesising the controller (periodic Riccati reference and SDP) …")
-    ctrl_dir = out / "controller"
     rc, control, err = _run_json(
         ["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"]
     )
-    summary["stages"]["control"] = {
-        "exit_code": rc,
-        "result": control,
-        **({"error": err.strip()} if rc else {}),
-    }
+    stage = {"exit_code": rc, "result": control, **({"error": err.strip()} if rc else {})}
     if control:
         _say(
             t0,
@@ -162,26 +153,42 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
             f"({control.get('spectral_radius_sdp_polished'):.4g} after {control.get('sdp_polish_sweeps', 1)} polishing "
             "sweeps)",
         )
+    return stage, (ctrl_dir if rc == 0 else None)
 
-    # 4. Perturbed closed loops: θ̇0 errors of ±0.1 and ±0.2 rad/s, one batched robustness run
-    # under the controller's default law, with its survival map.
-    cycles = 10
+
+# Gait cycles of the demo's closed loops.
+CLOSED_LOOP_CYCLES = 10
+
+
+def closed_loop_stages(t0, gait_path: Path, ctrl_dir: Path | None, plot: Path) -> dict:
+    """Stage 4: perturbed closed loops (θ̇0 errors of ±0.1 and ±0.2 rad/s, one batched robustness
+    run under the controller's default law, its survival map drawn at `plot`) and the MuJoCo
+    walk; both skipped without a controller.  Returns their records, as ``closedloop`` and
+    ``mujoco``."""
+    cycles = CLOSED_LOOP_CYCLES
     _say(
         t0,
         f"4/5 closed loops (the controller's default law) with θ̇0 errors −0.2 … +0.2 rad/s, 40 N m "
         f"saturation, lift-off contact, {cycles} cycles, one batch …",
     )
-    figures = {"survival_map": out / "survival_map.png"}
-    if rc != 0:
-        summary["stages"]["closedloop"] = {"skipped": "no controller"}
-        summary["stages"]["mujoco"] = {"skipped": "no controller"}
-    else:
-        summary["stages"]["closedloop"] = _closed_loops(
-            t0, gait_path, ctrl_dir, cycles, figures["survival_map"]
-        )
-        summary["stages"]["mujoco"] = _mujoco_walk(t0, gait_path, ctrl_dir, MUJOCO_STEPS)
+    if ctrl_dir is None:
+        return {"closedloop": {"skipped": "no controller"}, "mujoco": {"skipped": "no controller"}}
+    return {
+        "closedloop": _closed_loops(t0, gait_path, ctrl_dir, cycles, plot),
+        "mujoco": _mujoco_walk(t0, gait_path, ctrl_dir, MUJOCO_STEPS),
+    }
 
-    # 5. Figures.
+
+def write_out(t0, out: Path, gait, figures: dict, summary: dict) -> None:
+    """Stage 5: the figures of the gait (the reduced solution and the full model under
+    constraint control) added to `figures`, their paths, the wall time and the full model's
+    largest torque added to `summary`, and `summary` written to OUT/summary.json."""
+    import numpy as np
+
+    from . import plots
+    from .full import ConstraintPD, nominal_start, simulate_full
+    from .summary import verification_config, verified_solution
+
     _say(t0, "5/5 figures …")
     # The verification's simulator of record and full-model run again: the compiled functions
     # of stage 2 (another configuration would compile both simulators anew).
@@ -205,10 +212,6 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
     summary["full_model_max_abs_torque"] = float(np.asarray(full.max_abs_torque))
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     _say(t0, "done")
-    print(f"gait:     {gait_path}")
-    print(f"summary:  {out / 'summary.json'}")
-    print(f"figures:  {', '.join(str(v) for v in figures.values())}")
-    return summary
 
 
 def _closed_loops(t0, gait_path, ctrl_dir, cycles, plot) -> dict:
@@ -270,7 +273,11 @@ def _cmd_demo(args) -> int:
         from .cli import CliError
 
         raise CliError(f"--starts and --steps must be >= 1, got {args.starts}, {args.steps}")
-    run_demo(args.out, starts=args.starts, steps=args.steps, quick=args.quick)
+    summary = run_demo(args.out, starts=args.starts, steps=args.steps, quick=args.quick)
+    out = Path(args.out)
+    print(f"gait:     {out / 'gait.json'}")
+    print(f"summary:  {out / 'summary.json'}")
+    print(f"figures:  {', '.join(summary['figures'].values())}")
     return 0
 
 

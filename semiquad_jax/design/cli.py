@@ -276,16 +276,12 @@ def _margins(args):
     return Margins(**given), given
 
 
-def _solver(args, space) -> str:
-    if args.solver != "auto":
-        return args.solver
-    return "constrained" if args.realisable and space.free_configuration else "penalty"
-
-
 def cmd_design(args) -> int:
+    from .runs import search_of
+
     space = _space(args)
     margins, given = _margins(args)
-    if _solver(args, space) == "constrained":
+    if (search_of(space, args.realisable) if args.solver == "auto" else args.solver) == "constrained":
         return _cmd_constrained(args, space, margins)
     if "clearance" not in given:
         given["clearance"] = DEFAULT_PENALTY_CLEARANCE
@@ -297,8 +293,7 @@ def _cmd_constrained(args, space, margins) -> int:
     from ..cli import CliError
     from ..ranking import RankingError
     from .checkpoint import CheckpointError
-    from .constrained.search import SearchSettings, load_settings
-    from .runs import constrained_run
+    from .runs import constrained_run, constrained_settings
 
     out = _out(args)
     if args.save < 0:
@@ -314,14 +309,8 @@ def _cmd_constrained(args, space, margins) -> int:
         if not 1 <= args.top <= starts:
             raise CliError(f"--top must be in [1, --starts = {starts}], got {args.top}")
         rank_top = args.top
-    overrides = {} if args.workers is None else dict(workers=args.workers)
-    if args.quick:
-        overrides.update(polish_iterations=50, ipopt_iterations=50)
     try:
-        if args.settings is not None:
-            settings = load_settings(args.settings, **overrides)
-        else:
-            settings = SearchSettings(**overrides)
+        settings = constrained_settings(args.settings, args.quick, args.workers)
     except ValueError as err:
         raise CliError(f"--settings {args.settings}: {err}" if args.settings else str(err)) from None
     checkpoint = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.jsonl"

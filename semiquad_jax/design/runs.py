@@ -13,7 +13,9 @@ import numpy as np
 from .problem.constraints import Margins, penalty_weights
 from .problem.objective import ObjectiveWeights
 
-__all__ = ["constrained_run", "penalty_run", "penalty_settings", "margin_weights"]
+__all__ = [
+    "search_of", "constrained_settings", "constrained_run", "penalty_run", "penalty_settings", "margin_weights",
+]  # fmt: skip
 
 # The ObjectiveWeights field of each Margins field (the penalty search's soft margins).
 _WEIGHT_OF_MARGIN = dict(
@@ -57,6 +59,28 @@ def robustness_reranker(space, top: int, cycles: int = 10, workers: int | None =
         )  # fmt: skip
 
     return rerank
+
+
+def search_of(space, realisable: bool) -> str:
+    """The search that ``--solver auto`` runs: "constrained" for realisable gaits of a free
+    configuration (the exact rows need the configuration free), "penalty" otherwise."""
+    return "constrained" if realisable and space.free_configuration else "penalty"
+
+
+def constrained_settings(path=None, quick: bool = False, workers: int | None = None):
+    """The constrained search's settings of the command: those of the JSON file `path` (its
+    fields over the defaults, :func:`.constrained.search.load_settings`) or the defaults, with
+    `workers` where given, and with `quick` the projection's and IPOPT's limits at 50.
+
+    Raises:
+        ValueError: as :func:`.constrained.search.load_settings`, or a field out of its range.
+    """
+    from .constrained.search import SearchSettings, load_settings
+
+    overrides = {} if workers is None else dict(workers=workers)
+    if quick:
+        overrides.update(polish_iterations=50, ipopt_iterations=50)
+    return load_settings(path, **overrides) if path is not None else SearchSettings(**overrides)
 
 
 def constrained_run(
