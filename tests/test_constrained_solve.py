@@ -1,6 +1,8 @@
-"""The IPOPT method of the constrained search: screened random starts keep the best of their
-draws (checked against an independent evaluation of every draw), the per-start pool writes and
-resumes its checkpoint, and two worker processes give the same records as one."""
+"""The per-start stage of the constrained search (design/constrained/starts.py, solve.py, and the
+worker processes of design/parallel.py): screened random starts keep the best of their draws
+(checked against an independent evaluation of every draw), the per-start solve writes and resumes
+its checkpoint, two worker processes give the same records as one, workers end with an
+interrupted search, the compiles ahead run in another process, and bad settings are named."""
 
 from __future__ import annotations
 
@@ -65,7 +67,7 @@ class _FakeSolver:
                     phase="rows", iterations=3, message="fake", wall_s=0.0)  # fmt: skip
 
 
-def test_pool_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
+def test_solve_checkpoint_resumes_without_solving_again(tmp_path, monkeypatch):
     monkeypatch.setattr(start_solver, "StartSolver", _FakeSolver)
     _FakeSolver.calls = []
     spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {})
@@ -127,7 +129,9 @@ def test_a_fully_resumed_search_compiles_no_solver(monkeypatch):
 def test_two_worker_processes_return_every_record_in_order():
     """The pool's processes (spawned, each building its solver once from the spec) give the
     records that one process does, in the order of the starts."""
-    spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_FakeSolver")
+    spec = start_solver.ProblemSpec(
+        3, 0.0636, "rigid", "energy", {}, solver="test_constrained_solve:_FakeSolver"
+    )
     xs = np.stack([np.array([0.0, v, 1.0]) for v in (1.0, -2.0, 3.0, 0.5, -1.0)])
     one = solve.solve_starts(spec, xs, workers=1, log=lambda m: None)
     two = solve.solve_starts(spec, xs, workers=2, log=lambda m: None)
@@ -178,7 +182,7 @@ faulthandler.register(signal.SIGUSR1, file=open(os.environ["SEMIQUAD_TEST_STACKS
 signal.signal(signal.SIGINT, signal.default_int_handler)
 import numpy as np
 from semiquad_jax.design.constrained import solve, start_solver
-spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_pool:_SleepySolver")
+spec = start_solver.ProblemSpec(3, 0.0636, "rigid", "energy", {}, solver="test_constrained_solve:_SleepySolver")
 try:
     solve.solve_starts(spec, np.zeros((6, 3)), workers=2, log=lambda m: None)
 except KeyboardInterrupt:
@@ -271,7 +275,9 @@ def test_compiles_ahead_warms_up_in_another_process(tmp_path, monkeypatch, cache
     process calls the solver's warm_up, and leaving the block waits for it; otherwise nothing
     starts."""
     marker = tmp_path / "warmed"
-    spec = start_solver.ProblemSpec(3, 0.0636, "rigid", str(marker), {}, solver="test_pool:_WarmRecorder")
+    spec = start_solver.ProblemSpec(
+        3, 0.0636, "rigid", str(marker), {}, solver="test_constrained_solve:_WarmRecorder"
+    )
     monkeypatch.setattr(parallel, "cache_dir", lambda: str(tmp_path / "xla") if cache else None)
     with solve.compiles_ahead(spec, workers) as ahead:
         assert ahead == runs  # the block is told (the search compiles its verification then)
@@ -289,7 +295,7 @@ def test_compiles_ahead_says_when_its_process_failed(tmp_path, monkeypatch):
     """A warm-up that fails ends its process with a non-zero code; the block still completes and
     the log says that each worker compiles its own."""
     spec = start_solver.ProblemSpec(
-        3, 0.0636, "rigid", str(tmp_path / "w"), {}, solver="test_pool:_BrokenWarm"
+        3, 0.0636, "rigid", str(tmp_path / "w"), {}, solver="test_constrained_solve:_BrokenWarm"
     )
     monkeypatch.setattr(parallel, "cache_dir", lambda: str(tmp_path / "xla"))
     said = []

@@ -1,13 +1,13 @@
-"""The elastic (smoothed ℓ1) rows solver of design/elastic.py: its closed-form row function against
-a direct minimisation and finite differences, and solves of tiny problems."""
+"""The elastic (smoothed ℓ1) rows solver of design/constrained/solvers/elastic.py: its closed-form
+row function against a direct minimisation and finite differences, and solves of tiny problems."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
-from test_constrained import _tiny_constrained_problem
 from test_interior import _infeasible_problem
+from test_solvers import _tiny_constrained_problem
 
 from semiquad_jax.design.constrained.solvers.elastic import elastic_polisher, elastic_row
 

@@ -1,4 +1,4 @@
-"""The batched feasibility phase (design/feasibility.py): Levenberg–Marquardt on the rows."""
+"""The batched feasibility phase (design/constrained/feasibility.py): Levenberg–Marquardt on the rows."""
 
 import jax.numpy as jnp
 import numpy as np

@@ -1,12 +1,12 @@
-"""The dense interior point of the rows phase (design/interior.py): its condensed Newton step
-against the full primal-dual system solved directly, and its solves on a tiny problem with a
-known feasible set (to `tol`, handed on within `accept`, given up by its schedule)."""
+"""The dense interior point of the rows phase (design/constrained/solvers/interior.py): its
+condensed Newton step against the full primal-dual system solved directly, and its solves on a
+tiny problem with a known feasible set (to `tol`, handed on within `accept`, given up by its schedule)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_constrained import _tiny_constrained_problem
+from test_solvers import _tiny_constrained_problem
 
 from semiquad_jax.design.constrained.solvers.interior import direction, interior_polisher
 
