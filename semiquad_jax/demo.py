@@ -2,9 +2,11 @@
 
 1. design a realisable rigid-impact gait with margins from random starts (``semiquad design
    --free-configuration --realisable`` with lift-off, friction, torque and normal-force margins:
-   the constrained solver), falling back to the bundled realisable gait;
+   the constrained solver), the cheapest confirmed gaits ranked by their controller's basin
+   (``--rank robustness``), falling back to the bundled realisable gait;
 2. verify it with the event-based simulator and in the 10-state model under constraint control;
-3. synthesise the orbitally stabilising controller (``semiquad control``: Riccati reference, SDP);
+3. its orbitally stabilising controller (the one the ranking built, else ``semiquad control``:
+   weights chosen by basin and a MuJoCo walk, Riccati reference, SDP);
 4. run perturbed closed loops in one batch (``semiquad robustness``, θ̇0 errors of ±0.1 and
    ±0.2 rad/s for 10 cycles, 40 N m saturation, lift-off contact, the controller's default law;
    its survival map) and walk the gait in MuJoCo (``semiquad mujoco``, 10 steps);
@@ -37,6 +39,9 @@ BUNDLED_GAIT = Path(__file__).resolve().parent / "data" / "realisable_medium_deg
 FULL_CYCLES = 2
 # Margins of the demo's design: those of the bundled gait's search (README, "Realisable gaits").
 DEMO_MARGINS = dict(lift_off=0.01, friction=0.1, torque=0.05, normal_force=60.0)
+# The confirmed gaits of the demo's search ranked by their controller's basin (θ̇0 −0.2 … +0.2
+# rad/s, 10 cycles): each costs a controller, so a few.
+DEMO_RANK_TOP = 2
 
 
 def _say(t0, message):
@@ -72,7 +77,11 @@ def run_demo(out="out", starts: int = 8, steps: int = 50, quick: bool = False) -
         t0, out, starts, steps, quick
     )
     gait, summary["stages"]["verify"] = verify_stage(t0, gait_path)
-    summary["stages"]["control"], ctrl_dir = control_stage(t0, gait_path, out / "controller")
+    ranked = None
+    if summary["gait_source"].startswith("designed"):  # its controller, if the ranking built one
+        name = Path(summary["stages"]["design"]["result"]["saved"][0]).stem
+        ranked = out / "design" / "controllers" / name
+    summary["stages"]["control"], ctrl_dir = control_stage(t0, gait_path, out / "controller", ranked)
     figures = {"survival_map": out / "survival_map.png"}
     summary["stages"].update(closed_loop_stages(t0, gait_path, ctrl_dir, figures["survival_map"]))
     write_out(t0, out, gait, figures, summary)
@@ -99,8 +108,18 @@ def design_stage(t0, out: Path, starts: int, steps: int, quick: bool) -> tuple[d
     ]  # fmt: skip
     if quick:
         argv.append("--quick")
-    rc, design, err = _run_json(argv)
-    stage = {"exit_code": rc, "result": design}
+    rank = ["--rank", "robustness", "--rank-errors", "thetadot=-0.2:0.2:5", "--rank-floor", "none"]
+    # The cheapest DEMO_RANK_TOP confirmed gaits ranked by their controller's basin; a search that
+    # confirms fewer is ranked again from its checkpoint with one, then by cost.
+    for attempt, extra in enumerate(
+        ([*rank, "--top", str(DEMO_RANK_TOP)], [*rank, "--top", "1", "--resume"], ["--resume"])
+    ):
+        if attempt:
+            _say(t0, f"   ranking again from the checkpoint: {' '.join(extra)}")
+        rc, design, err = _run_json([*argv, *extra])
+        if rc == 0:
+            break
+    stage = {"exit_code": rc, "result": design, "ranked_by": "cost" if attempt == 2 else "robustness"}
     saved = (design or {}).get("saved") or []
     found = Path(saved[0]) if rc == 0 and saved else None
     if found is None:
@@ -137,14 +156,25 @@ def verify_stage(t0, gait_path: Path):
     return gait, verification
 
 
-def control_stage(t0, gait_path: Path, ctrl_dir: Path) -> tuple[dict, Path | None]:
-    """Stage 3: ``semiquad control`` of the gait into `ctrl_dir`.  Returns (the stage's record, the
-    controller's folder, or None where the command failed)."""
-    _say(t0, "3/5 synthesising the controller (periodic Riccati reference and SDP) …")
-    rc, control, err = _run_json(
-        ["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"]
-    )
-    stage = {"exit_code": rc, "result": control, **({"error": err.strip()} if rc else {})}
+def control_stage(
+    t0, gait_path: Path, ctrl_dir: Path, ranked: Path | None = None
+) -> tuple[dict, Path | None]:
+    """Stage 3: the gait's controller in `ctrl_dir`: the one the ranking built (`ranked`, a
+    folder of ``semiquad design --rank robustness``), or ``semiquad control`` of the gait.
+    Returns (the stage's record, the controller's folder, or None where the command failed)."""
+    if ranked is not None and (ranked / "controller.json").is_file():
+        _say(t0, f"3/5 the controller the ranking built ({ranked}) …")
+        shutil.copytree(ranked, ctrl_dir, dirs_exist_ok=True)
+        rc, err = 0, ""
+        control = json.loads((ctrl_dir / "controller.json").read_text())["summary"]
+        source = "the ranking's"
+    else:
+        _say(t0, "3/5 synthesising the controller (periodic Riccati reference and SDP) …")
+        rc, control, err = _run_json(
+            ["control", str(gait_path), "--out", str(ctrl_dir), "--impact", "rigid", "--json"]
+        )
+        source = "semiquad control"
+    stage = {"exit_code": rc, "result": control, "source": source, **({"error": err.strip()} if rc else {})}
     if control:
         _say(
             t0,

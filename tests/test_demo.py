@@ -15,7 +15,11 @@ def test_reduced_demo_writes_its_files(tmp_path):
         assert path.exists() and path.stat().st_size > 0, name
     written = json.loads((tmp_path / "summary.json").read_text())
     assert written["stages"]["verify"]["status"] == "ok"  # designed or bundled: a rigid cycle that completes
+    design = written["stages"]["design"]
+    assert design["ranked_by"] in ("robustness", "cost")
     control = written["stages"]["control"]
+    if design["exit_code"] == 0 and design["ranked_by"] == "robustness" and design["result"]["saved"]:
+        assert control["source"] == "the ranking's"  # the ranked gait's own controller, not built twice
     # A tiny search may hand a poorly conditioned gait to the controller stage: it must then fail
     # with a one-line CLI error (exit 2) and the demo must go on; when it succeeds, the reference
     # gain must be verified stabilising.
