@@ -84,12 +84,21 @@ class NumpyDynamics:
         (:func:`semiquad_jax.model.stance_foot_force`): with a = S q, m_tot p_c = Σ_j c_j (cos a_j,
         sin a_j) for c = Cᵀm, so m_tot p̈_c = Σ_j c_j (−sin a_j ä_j − cos a_j ȧ_j², cos a_j ä_j −
         sin a_j ȧ_j²)."""
-        a, adot, addot = _S @ q, _S @ qdot, _S @ qddot
+        jac, bias = self.stance_force_map(q, qdot)
+        return tuple(jac @ qddot + bias)
+
+    def stance_force_map(self, q, qdot):
+        """(J (2, 5), b (2,)) with (F_t, F_n) = J q̈ + b: the reaction is affine in q̈ at a state
+        (:meth:`stance_force`), so a law that weighs several q̈ at one state pays the
+        trigonometry once."""
+        a, adot = _S @ q, _S @ qdot
         cos_a, sin_a, sq = np.cos(a), np.sin(a), adot * adot
         c = self.com_lever
-        f_t = -c @ (sin_a * addot + cos_a * sq)
-        f_n = c @ (cos_a * addot - sin_a * sq) + self.total_mass * self.gravity
-        return f_t, f_n
+        rows = np.empty((2, 5))
+        rows[0], rows[1] = -c * sin_a, c * cos_a
+        jac = rows @ _S
+        bias = np.array([-c @ (cos_a * sq), self.total_mass * self.gravity - c @ (sin_a * sq)])
+        return jac, bias
 
 
 class NumpyCurves:
@@ -222,6 +231,9 @@ class _Transverse:
     def __init__(self, law, dyn, curves, torque_limit):
         self.dyn, self.curves = dyn, curves
         self.stance_limits = law.stance_limits
+        if law.stance_limits is not None:  # rows of (F_t, F_n) → F_n, μ'F_n − F_t, μ'F_n + F_t
+            mu = float(law.stance_limits[0])
+            self.cone = np.array([[0.0, 1.0], [-1.0, mu], [1.0, mu]])
         self.torque_limit = float(torque_limit)
         arrays = [np.asarray(v, dtype=float) for v in (law.t, law.theta, law.thetadot, law.y_slope, law.gain)]
         self.tables = [_Table(*(v[k] for v in arrays), float(PHASE_DIRECTION[k])) for k in range(4)]
@@ -247,10 +259,12 @@ class _Transverse:
         u0, qdd0 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, np.zeros(4), terms)
         u1, qdd1 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, v, terms)
         lim = self.torque_limit
+        jac, bias = self.dyn.stance_force_map(q, qdot)
+        cone = self.cone @ jac
+        cone_b = self.cone @ bias - np.array([n_min, 0.0, 0.0])
 
         def margins(u, qdd):
-            f_t, f_n = self.dyn.stance_force(q, qdot, qdd)
-            return np.concatenate([[f_n - n_min, mu * f_n - f_t, mu * f_n + f_t], lim - u, lim + u])
+            return np.concatenate([cone @ qdd + cone_b, lim - u, lim + u])
 
         c0, c1 = margins(u0, qdd0), margins(u1, qdd1)
         binding = (c0 >= 0) & (c1 < 0)
