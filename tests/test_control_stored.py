@@ -56,6 +56,34 @@ def test_stored_kernel_matches_filter_jit_and_keys_static_values(cache_dir):
     assert len(list((cache_dir / "semiquad_export").glob("test_stored_kernel-*.export"))) == 4
 
 
+def test_threads_calling_a_new_kernel_at_once_trace_and_load_it_once(cache_dir, monkeypatch):
+    """Threads that call a kernel first at the same time (control.robustness.measure_gains runs
+    its chunks so) wait for one export, compile or load: in a fresh process (the loaded
+    executables forgotten) the stored executable is read once, not traced, and runs for all."""
+    import concurrent.futures
+
+    call = stored.stored_jit("test_threaded_kernel")(_kernel)
+    module = Scaled(jnp.array([0.5, 1.0, 4.0]), 2.0)
+    xs = [np.array([1.0, -2.0, 0.5]) + i for i in range(6)]
+    want = [float(eqx.filter_jit(_kernel)(module, x, 2)["y"]) for x in xs]
+    made = []
+    real = stored._executable
+    monkeypatch.setattr(stored, "_executable", lambda *a: made.append(1) or real(*a))
+
+    def run_all():
+        with concurrent.futures.ThreadPoolExecutor(6) as pool:
+            return [float(o["y"]) for o in pool.map(lambda x: call(module, x, 2), xs)]
+
+    TRACES.clear()
+    assert run_all() == want
+    assert len(made) == 1 and len(TRACES) == 1  # one export traced, one executable compiled
+    for memo in [m for m in stored._LOADED if m[1] == "test_threaded_kernel"]:
+        del stored._LOADED[memo]  # as in a new process
+    TRACES.clear()
+    assert run_all() == want
+    assert len(made) == 2 and TRACES == []  # read from its file, not traced
+
+
 def _callbacks(fn, *args) -> list:
     """Names of the host-callback primitives in the jaxpr of fn(*args), nested ones included."""
     found = []

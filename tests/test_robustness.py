@@ -192,6 +192,82 @@ def test_contact_aware_feedback_keeps_the_stance_foot_planted(rigid_start):
     )
 
 
+def test_contact_aware_feedback_is_the_two_evaluation_form(rigid_start):
+    """The law evaluates M, h, N and ℛ once and scales the affine parts; the same torques as the
+    direct form (both torques by feedback_linearising_torque, both accelerations by
+    forward_dynamics) on states and feedbacks where the scaling binds and where it does not."""
+    from semiquad_jax.control.transverse import feedback_linearising_torque
+
+    params, curve, q, qdot = rigid_start
+    mu, n_min = 0.6, 5.0
+
+    def direct(q, qdot, v):
+        u0 = feedback_linearising_torque(params, curve, q, qdot, jnp.zeros(4))
+        u1 = feedback_linearising_torque(params, curve, q, qdot, v)
+
+        def margins(u):
+            qdd = full.model.forward_dynamics(params, q, qdot, u)
+            f_t, f_n = full.model.stance_foot_force(params, q, qdot, qdd)
+            lim = params.torque_limit
+            return jnp.concatenate(
+                [jnp.stack([f_n - n_min, mu * f_n - f_t, mu * f_n + f_t]), lim - u, lim + u]
+            )
+
+        c0, c1 = margins(u0), margins(u1)
+        binding = (c0 >= 0) & (c1 < 0)
+        s = jnp.clip(jnp.min(jnp.where(binding, c0 / jnp.where(binding, c0 - c1, 1.0), 1.0)), 0.0, 1.0)
+        return u0 + s * (u1 - u0), s
+
+    z = jnp.zeros((4, 3))
+    law = cl.TransverseFeedback(z, z, z, z, jnp.zeros((4, 3, 4, 9)), (mu, n_min))
+    rng = np.random.default_rng(3)
+    scales = []
+    for i in range(12):
+        dq, dqd = rng.normal(scale=0.02, size=5), rng.normal(scale=0.1, size=5)
+        v = jnp.asarray(rng.normal(scale=300.0 if i % 2 else 0.3, size=4))
+        expected, s = direct(q + dq, qdot + dqd, v)
+        got = law._contact_aware(params, curve, q + dq, qdot + dqd, v)
+        np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(expected))))
+        scales.append(float(s))
+    assert min(scales) < 1.0 and max(scales) == 1.0  # both cases occur
+
+
+@pytest.mark.slow
+def test_measure_gains_is_measure_of_each_gain(rigid_start):
+    """The candidates' closed loops batched with the gain as an argument, split over two threads
+    (and padded: 3 gains × 2 points in 2 chunks), give each gain the verdicts, phases and final
+    errors of its own :func:`measure` call."""
+    from pathlib import Path
+
+    from semiquad_jax.control import riccati as ric
+    from semiquad_jax.control.transverse import linearise_orbit
+    from semiquad_jax.gait import load_gait
+    from semiquad_jax.hybrid import simulate_reduced
+
+    params = RobotParams()
+    path = Path(__file__).resolve().parents[1] / "semiquad_jax" / "data" / "realisable_medium_deg3.json"
+    sol = simulate_reduced(load_gait(path), params, SimConfig.for_impact("rigid", grid=0))
+    tm = linearise_orbit(sol, params, SimConfig.for_impact("rigid", grid=0), samples=9)
+    lqr = ric.pointwise_lqr(tm)
+    gains = [lqr, 0.5 * lqr, np.zeros_like(lqr)]
+    axes = _axes(("thetadot", [-0.1, 0.1]))
+    config = SimConfig.for_impact("rigid", grid=16)
+    limits = (0.6, 5.0)
+    batched = rb.measure_gains(sol, tm, gains, axes, 2, params, config, limits, workers=2)
+    assert len(batched) == 3
+    for gain, got in zip(gains, batched, strict=True):
+        want = rb.measure(sol, tm, cl.feedback_law(tm, gain, limits), axes, 2, params, config)
+        for key in ("half_widths", "surviving_fraction", "verdict_counts"):
+            assert got[key] == want[key], key
+        for p, r in zip(got["points"], want["points"], strict=True):
+            assert {k: p[k] for k in p if k != "final_error"} == {k: r[k] for k in r if k != "final_error"}
+            assert (p["final_error"] is None) == (r["final_error"] is None)
+            if p["final_error"] is not None:
+                assert p["final_error"] == pytest.approx(r["final_error"], rel=1e-6, abs=1e-9)
+    verdicts = {p["verdict"] for r in batched for p in r["points"]}
+    assert len(verdicts) > 2  # the lanes end differently: a mix-up of lanes would show
+
+
 def test_verdict_leaves_the_double_support_instants_out_of_the_stance_checks():
     """At a lift phase's first instant and a swing phase's touchdown both feet are on the floor: a
     stance force below zero there alone is no fall; the same force at any other sample is."""
@@ -268,14 +344,18 @@ def test_select_weights_keeps_the_widest_basin_and_the_first_of_a_tie(monkeypatc
         def __init__(self, weights):
             self.gain, self.sweeps = float(weights.q[1, 1]), 1
 
-    def fake_measure(sol, tm, law, axes, cycles, params, config):
-        lo, hi, flo, fhi, frac = basins[law]
-        hw = {"thetadot": {"minus": lo, "plus": hi}, "floor": {"minus": flo, "plus": fhi}}
-        return {"half_widths": hw, "surviving_fraction": frac, "verdict_counts": {}, "points": [0] * 9}
+    def fake_measure_gains(sol, tm, gains, axes, cycles, params, config, stance_limits):
+        out = []
+        for gain in gains:
+            lo, hi, flo, fhi, frac = basins[gain]
+            hw = {"thetadot": {"minus": lo, "plus": hi}, "floor": {"minus": flo, "plus": fhi}}
+            out.append(
+                {"half_widths": hw, "surviving_fraction": frac, "verdict_counts": {}, "points": [0] * 9}
+            )
+        return out
 
     monkeypatch.setattr(selection, "periodic_riccati", lambda p, tm, a, b, weights: Reference(weights))
-    monkeypatch.setattr(selection, "feedback_law", lambda tm, gain, limits=None: gain)
-    monkeypatch.setattr(selection, "measure", fake_measure)
+    monkeypatch.setattr(selection, "measure_gains", fake_measure_gains)
     sol = type("Sol", (), {"phases": type("Ph", (), {"theta_end": 0, "thetadot_end": 0})()})()
     cands = {
         "stiff": (0.1, 1600.0, 8.0, 0.01),
@@ -284,6 +364,11 @@ def test_select_weights_keeps_the_widest_basin_and_the_first_of_a_tie(monkeypatc
     }
     r = selection.select_weights(None, None, sol, None, candidates=cands)
     assert r["chosen"] == "soft" and r["weights"] == [0.1, 100.0, 1.0, 0.01]
+    assert {n: ref.gain for n, ref in r["references"].items()} == {
+        "stiff": 1600.0,
+        "medium": 400.0,
+        "soft": 100.0,
+    }
     assert set(r["candidates"]) == set(cands) and r["candidates"]["medium"]["surviving_fraction"] == 0.9
     basins[100.0] = basins[1600.0]  # an exact tie: the earlier candidate
     assert selection.select_weights(None, None, sol, None, candidates=cands)["chosen"] == "stiff"

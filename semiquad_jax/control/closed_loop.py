@@ -81,24 +81,40 @@ class TransverseFeedback(eqx.Module):
 
     def _contact_aware(self, params, curve, q, qdot, v):
         mu, n_min = self.stance_limits
-        u0 = feedback_linearising_torque(params, curve, q, qdot, jnp.zeros_like(v))
-        u1 = feedback_linearising_torque(params, curve, q, qdot, v)
+        # The torques, the accelerations and the stance-foot reaction are affine in the scale s of
+        # v, so M, h, N and ℛ are evaluated once: u(s) = u0 + s du with u0 = −N⁻¹ℛ, du = N⁻¹v, and
+        # q̈(s) = q̈0 + s M⁻¹B du (the same numbers as two calls of feedback_linearising_torque and
+        # forward_dynamics, to rounding, at about half the cost of an integration step).
+        _, dphi, ddphi = curve(q[0])
+        mass, bias, grav = model.dynamics_terms(params, q, qdot)
+        ell = jnp.concatenate([-dphi[:, None], jnp.eye(4)], axis=1)
+        minv_b, minv_h = jnp.split(
+            jnp.linalg.solve(mass, jnp.concatenate([model.input_matrix(), (bias + grav)[:, None]], axis=1)),
+            [4],
+            axis=1,
+        )
+        n_mat = ell @ minv_b
+        r_vec = -ell @ minv_h[:, 0] - ddphi * qdot[0] ** 2
+        u0, du = jnp.split(jnp.linalg.solve(n_mat, jnp.stack([-r_vec, v], axis=1)), 2, axis=1)
+        u0, du = u0[:, 0], du[:, 0]
+        u1 = u0 + du
+        qdd0 = minv_b @ u0 - minv_h[:, 0]
+        qdd1 = qdd0 + minv_b @ du
 
-        def margins(u):
-            qdd = model.forward_dynamics(params, q, qdot, u)
+        def margins(u, qdd):
             f_t, f_n = model.stance_foot_force(params, q, qdot, qdd)
             limit = params.torque_limit
             return jnp.concatenate(
                 [jnp.stack([f_n - n_min, mu * f_n - f_t, mu * f_n + f_t]), limit - u, limit + u]
             )
 
-        c0, c1 = margins(u0), margins(u1)
+        c0, c1 = margins(u0, qdd0), margins(u1, qdd1)
         slope = c1 - c0
         # s ≤ c0 / (c0 − c1) for each constraint that holds at 0 and fails at 1.
         binding = (c0 >= 0) & (c1 < 0)
         ratio = jnp.where(binding, c0 / jnp.where(binding, -slope, 1.0), 1.0)
         s = jnp.clip(jnp.min(ratio), 0.0, 1.0)
-        return u0 + s * (u1 - u0)
+        return u0 + s * du
 
 
 def feedback_law(tm: TransverseModel, gain, stance_limits: tuple | None = None) -> TransverseFeedback:

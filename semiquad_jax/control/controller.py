@@ -365,7 +365,7 @@ def build_controller(
     clock.lap("linearise")
     log(f"linearised ({samples} samples/phase) in {seconds['linearise']:.1f} s")
     ph = sol.phases
-    selection = None
+    selection = selected_reference = None
     if weights is not None:
         w = weights
     elif impact != "rigid":
@@ -383,12 +383,18 @@ def build_controller(
         except ValueError as err:  # a candidate's Riccati sweep that cannot be integrated
             raise ControllerError(f"gait {gait.name!r}: selecting the weights: {err}") from None
         w = diagonal_weights(*selection["weights"])
+        # The chosen candidate's Riccati reference is the reference stage's (the same sweeps).
+        selected_reference = selection.pop("references")[selection["chosen"]]
         seconds["weight_selection"] = time.perf_counter() - t0
         clock.lap("weight_selection")
         log(f"weights {selection['chosen']} {tuple(selection['weights'])}: {selection['reason']}")
     t0 = time.perf_counter()
     try:
-        reference = ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
+        reference = (
+            selected_reference
+            if selected_reference is not None
+            else ric.periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
+        )
     except ValueError as err:  # names the sweep and phase, e.g. the solver's step limit
         raise ControllerError(f"gait {gait.name!r}: {err}") from None
     seconds["reference"] = time.perf_counter() - t0

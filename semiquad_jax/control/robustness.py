@@ -4,7 +4,8 @@ and floor steps (thesis ch. 10, measured rather than sampled by hand).
 Every grid point is a full-order run (10-state model, saturated torques, the lift-off contact on)
 from the nominal start plus that point's errors (:func:`semiquad_jax.full.perturb_state`) over a
 floor step at the first front-foot landing (:func:`semiquad_jax.full.bump_floor`).  The whole grid
-is **one compiled function vmapped over the points**, not a loop of runs.  Each run gets the
+is **one compiled function vmapped over the points**, not a loop of runs (a stored executable,
+control.stored: a warm run loads it instead of tracing the simulator).  Each run gets the
 physical verdict of :func:`.closed_loop.verdict` (a fall is θ out of range, a knee or the hip on
 the floor, the stance foot lost or sliding, a phase that never ends), and the grid reduces to
 
@@ -16,9 +17,11 @@ the floor, the stance foot lost or sliding, a phase that never ends), and the gr
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import itertools
 import math
+import os
 import time
 
 import equinox as eqx
@@ -29,7 +32,8 @@ import numpy as np
 from .. import full
 from ..hybrid import HybridSolution, SimConfig
 from ..params import RobotParams
-from .closed_loop import VERDICTS, run_summary
+from .closed_loop import VERDICTS, feedback_law, run_summary
+from .stored import stored_jit
 from .transverse import TransverseModel
 
 __all__ = [
@@ -40,6 +44,7 @@ __all__ = [
     "parse_axis",
     "grid_axes",
     "measure",
+    "measure_gains",
     "half_widths",
 ]
 
@@ -133,13 +138,17 @@ def _points(sol: HybridSolution, axes: list[GridAxis], cycles: int):
     return jnp.stack(x0s), jnp.stack(floors), coords
 
 
-@eqx.filter_jit
-def _batched(sol, tm, law, params, config, x0s, floors, cycles, lift_off_contact):
-    def one(x0, floor):
-        res = full.simulate_full(sol, x0, law, params, config, cycles, True, floor, lift_off_contact)
+@stored_jit("control_robustness_lanes")
+def _lanes(sol, tm, law, params, config, x0s, floors, cycles, lift_off_contact, gains=None):
+    """The run summaries of the lanes (start, floor), vmapped; with `gains`, lane i's law is
+    `law` (a TransverseFeedback) with gain gains[i]."""
+
+    def one(x0, floor, gain=None):
+        lane_law = law if gain is None else eqx.tree_at(lambda l: l.gain, law, gain)
+        res = full.simulate_full(sol, x0, lane_law, params, config, cycles, True, floor, lift_off_contact)
         return run_summary(tm, params, config, res, x0)
 
-    return jax.vmap(one)(x0s, floors)
+    return jax.vmap(one)(x0s, floors) if gains is None else jax.vmap(one)(x0s, floors, gains)
 
 
 def measure(
@@ -177,7 +186,12 @@ def measure(
     axes = grid_axes() if axes is None else axes
     t0 = time.perf_counter()
     x0s, floors, coords = _points(sol, axes, int(cycles))
-    runs = _batched(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
+    runs = _lanes(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
+    return _reduce(axes, coords, runs, cycles, lift_off_contact, time.perf_counter() - t0)
+
+
+def _reduce(axes, coords, runs, cycles, lift_off_contact, seconds) -> dict:
+    """The JSON-able result of :func:`measure` from the per-point run summaries `runs`."""
     runs = {k: np.asarray(v) for k, v in runs.items()}
     names = [a.name for a in axes]
     points = []
@@ -206,8 +220,91 @@ def measure(
         "surviving_fraction": float(alive.mean()),
         "half_widths": half_widths(axes, alive),
         "verdict_counts": counts,
-        "seconds": time.perf_counter() - t0,
+        "seconds": seconds,
     }
+
+
+def _workers(lanes: int, groups: int) -> int:
+    """Threads for `lanes` runs of `groups` gains: one a CPU core (an execution of a compiled
+    batch runs on one core), at most one a gain."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, groups, lanes))
+
+
+def measure_gains(
+    sol: HybridSolution,
+    tm: TransverseModel,
+    gains,
+    axes: list[GridAxis] | None = None,
+    cycles: int = 10,
+    params: RobotParams | None = None,
+    config: SimConfig | None = None,
+    stance_limits: tuple | None = None,
+    lift_off_contact: bool = True,
+    workers: int | None = None,
+) -> list[dict]:
+    """:func:`measure` of the TransverseFeedback law (closed_loop.feedback_law with
+    `stance_limits`) of each gain in `gains` (G gain samples (4, N, 4, 9)) on the same grid: the
+    G × P runs are lanes of one compiled, vmapped function whose gain is a batched argument (one
+    executable for every gain, loaded from the stored artifacts on a warm run), split into
+    `workers` equal chunks run in threads (default: one a CPU core, at most G), since an
+    execution runs on one core.  Each lane is the run :func:`measure` makes of that point; the
+    results are those of G calls of :func:`measure`, in `gains`' order, each ``seconds`` the
+    whole batch's.
+    """
+    if int(cycles) < 1:
+        raise ValueError(f"`cycles` must be >= 1, got {cycles}")
+    gains = [np.asarray(g, dtype=float) for g in gains]
+    if not gains:
+        raise ValueError("`gains` is empty: give at least one gain (4, N, 4, 9)")
+    params = RobotParams() if params is None else params
+    config = SimConfig.for_impact("rigid", grid=16) if config is None else config
+    axes = grid_axes() if axes is None else axes
+    t0 = time.perf_counter()
+    law = feedback_law(tm, gains[0], stance_limits)  # checks the shape; the lanes' gains replace it
+    x0s, floors, coords = _points(sol, axes, int(cycles))
+    n_points = x0s.shape[0]
+    lanes = len(gains) * n_points
+    gain_lanes = np.repeat(np.stack(gains), n_points, axis=0)
+    x0_lanes, floor_lanes = (
+        np.tile(np.asarray(x0s), (len(gains), 1)),
+        np.tile(np.asarray(floors), (len(gains), 1, 1)),
+    )
+    n_workers = _workers(lanes, len(gains)) if workers is None else max(1, min(int(workers), lanes))
+    chunk = -(-lanes // n_workers)
+    pad = n_workers * chunk - lanes  # the last lane repeated: every chunk has the same shape
+
+    def padded(a):
+        return np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
+
+    batched = [padded(a) for a in (gain_lanes, x0_lanes, floor_lanes)]
+
+    def run(i):
+        g, x0, floor = (jnp.asarray(a[i * chunk : (i + 1) * chunk]) for a in batched)
+        out = _lanes(sol, tm, law, params, config, x0, floor, int(cycles), bool(lift_off_contact), g)
+        return {k: np.asarray(v) for k, v in out.items()}
+
+    if n_workers == 1:
+        parts = [run(0)]
+    else:
+        with concurrent.futures.ThreadPoolExecutor(n_workers) as pool:
+            parts = list(pool.map(run, range(n_workers)))
+    runs = {k: np.concatenate([p[k] for p in parts])[:lanes] for k in parts[0]}
+    seconds = time.perf_counter() - t0
+    return [
+        _reduce(
+            axes,
+            coords,
+            {k: v[g * n_points : (g + 1) * n_points] for k, v in runs.items()},
+            cycles,
+            lift_off_contact,
+            seconds,
+        )
+        for g in range(len(gains))
+    ]
 
 
 def half_widths(axes: list[GridAxis], alive: np.ndarray) -> dict:

@@ -7,18 +7,20 @@ accelerations (and the stance foot slips), soft ones let the joints drift into t
 :func:`select_weights` tries a small set of candidates on the gait itself: for each, the periodic
 Riccati gain (what the polished SDP gain converges to) and its closed loop's basin on a coarse grid
 (:func:`.robustness.measure`), and keeps the candidate with the widest basin — the θ̇0 half-widths
-first (the smaller side), then the floor's, then the surviving fraction.
+first (the smaller side), then the floor's, then the surviving fraction.  The candidates' closed
+loops are measured together, as lanes of one batch whose gain is an argument
+(:func:`.robustness.measure_gains`), and their Riccati sweeps run in threads.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import time
 
 import numpy as np
 
-from .closed_loop import feedback_law
 from .riccati import Weights, periodic_riccati
-from .robustness import grid_axes, measure
+from .robustness import _workers, grid_axes, measure_gains
 
 __all__ = [
     "CANDIDATES",
@@ -92,7 +94,10 @@ def select_weights(
     Returns:
         JSON-able: ``chosen`` (name), ``weights`` (its 4 numbers), ``reason``, ``candidates`` (per
         name: weights, the reference's Riccati sweeps, half_widths, surviving_fraction,
-        verdict_counts, seconds) and ``grid`` (the axes measured).
+        verdict_counts, the seconds of its Riccati sweeps), ``grid`` (the axes measured),
+        ``measure_seconds`` (the batch of every candidate's closed loops) and ``references``
+        ({name: its riccati.RiccatiSolution}, not JSON-able: the caller reuses the chosen one and
+        drops the key).
     """
     candidates = CANDIDATES if candidates is None else candidates
     if not candidates:
@@ -100,27 +105,45 @@ def select_weights(
     log = log or (lambda msg: None)
     axes = grid_axes(SELECTION_ERRORS if errors is None else errors, floor)
     ph = sol.phases
-    table, scores = {}, {}
-    for name, values in candidates.items():
+    names = list(candidates)
+
+    def reference(name):
         t0 = time.perf_counter()
-        w = diagonal_weights(*values)
-        reference = periodic_riccati(params, tm, ph.theta_end, ph.thetadot_end, weights=w)
-        r = measure(sol, tm, feedback_law(tm, reference.gain, stance_limits), axes, cycles, params, config)
+        w = diagonal_weights(*candidates[name])
+        return periodic_riccati(
+            params, tm, ph.theta_end, ph.thetadot_end, weights=w
+        ), time.perf_counter() - t0
+
+    n_threads = _workers(len(names), len(names))
+    if n_threads > 1:
+        with concurrent.futures.ThreadPoolExecutor(n_threads) as pool:
+            references = list(pool.map(reference, names))
+    else:
+        references = [reference(name) for name in names]
+    t0 = time.perf_counter()
+    results = measure_gains(
+        sol, tm, [r.gain for r, _ in references], axes, cycles, params, config, stance_limits
+    )  # fmt: skip
+    batch_seconds = time.perf_counter() - t0
+    table, scores = {}, {}
+    for name, (ref, seconds), r in zip(names, references, results, strict=True):
+        values = candidates[name]
         scores[name] = _score(r)
         table[name] = {
             "weights": [float(v) for v in values],
-            "riccati_sweeps": int(reference.sweeps),
+            "riccati_sweeps": int(ref.sweeps),
             "half_widths": r["half_widths"],
             "surviving_fraction": r["surviving_fraction"],
             "verdict_counts": r["verdict_counts"],
-            "seconds": time.perf_counter() - t0,
+            "seconds": seconds,
         }
         hw = r["half_widths"]["thetadot"] if "thetadot" in r["half_widths"] else None
         basin = "" if hw is None else f"θ̇0 basin {hw['minus']:+.2f} … {hw['plus']:+.2f} rad/s, "
         log(
             f"weights {name} {tuple(values)}: {basin}surviving {r['surviving_fraction']:.2f} "
-            f"({table[name]['seconds']:.1f} s)"
+            f"(Riccati {seconds:.1f} s)"
         )
+    log(f"closed loops of the {len(names)} candidates measured together in {batch_seconds:.1f} s")
     chosen = max(scores, key=lambda n: scores[n])  # the first of equal scores
     reason = (
         f"widest basin of {len(candidates)} candidates on {len(r['points'])} closed loops each (θ̇0 half-width's smaller side {scores[chosen][0]:.3g} rad/s, floor "
@@ -134,4 +157,6 @@ def select_weights(
         "grid": {a.name: [float(v) for v in a.values] for a in axes},
         "cycles": int(cycles),
         "stance_limits": None if stance_limits is None else [float(v) for v in stance_limits],
+        "measure_seconds": batch_seconds,
+        "references": {name: ref for name, (ref, _) in zip(names, references, strict=True)},
     }

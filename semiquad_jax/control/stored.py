@@ -16,6 +16,7 @@ that cannot be exported runs as `jax.jit` of the same function.
 from __future__ import annotations
 
 import functools
+import threading
 from pathlib import Path
 
 import equinox as eqx
@@ -25,13 +26,19 @@ from .. import aot
 
 __all__ = ["stored_jit"]
 
-# Executables loaded or compiled in this process, by (cache folder, name, slot).
+# Executables loaded or compiled in this process, by (cache folder, name, slot); a lock each
+# while one is being loaded, so that threads calling a kernel at once load it once.
 _LOADED: dict = {}
+_LOADING: dict = {}
+# Those loaded from a file and not yet run once (a stored executable that does not run is
+# compiled afresh): (path, export, input tree) by the same key.
+_UNCHECKED: dict = {}
 
 
 def _executable(name: str, fn, args: tuple, static_key):
-    """(callable, its output at `args`): the stored executable of `fn` at `args` (loaded, else
-    compiled from the stored or a new export and stored), as aot.exported_call finds it."""
+    """(callable, the file it was loaded from or None): the stored executable of `fn` at `args`
+    (loaded, else compiled from the stored or a new export and stored), as aot.exported_call
+    finds it; `jax.jit(fn)` where it cannot be exported."""
     from jax import export
 
     directory = Path(jax.config.jax_compilation_cache_dir) / "semiquad_export"
@@ -42,14 +49,10 @@ def _executable(name: str, fn, args: tuple, static_key):
         path = directory / f"{name}-{aot._executable_key(payload)}.xla"
         compiled = aot._load(exported, in_tree, path)
         if compiled is not None:
-            try:
-                return compiled, jax.block_until_ready(compiled(*args))
-            except jax.errors.JaxRuntimeError:  # a stored executable that does not run: compile
-                path.unlink(missing_ok=True)
-        compiled = aot._compile(exported, args, in_tree, path)
+            return compiled, (path, exported, in_tree)
+        return aot._compile(exported, args, in_tree, path), None
     except Exception:  # noqa: BLE001 - not exportable: plain jit of the same function
-        compiled = jax.jit(fn)
-    return compiled, compiled(*args)
+        return jax.jit(fn), None
 
 
 def stored_jit(name: str, static_key=None):
@@ -78,13 +81,31 @@ def stored_jit(name: str, static_key=None):
                 None if static_key is None else static_key(),
             )
             memo = (cache, name, aot._slot(name, key, leaves))
-            if memo in _LOADED:
-                return _LOADED[memo](*leaves)
+            compiled = _LOADED.get(memo)
+            if compiled is not None and memo not in _UNCHECKED:
+                return compiled(*leaves)
 
             def flat(*xs):
                 return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
 
-            _LOADED[memo], out = _executable(name, flat, leaves, key)
+            with _LOADING.setdefault(memo, threading.Lock()):
+                if memo not in _LOADED:
+                    _LOADED[memo], loaded = _executable(name, flat, leaves, key)
+                    if loaded is not None:
+                        _UNCHECKED[memo] = loaded
+                compiled = _LOADED[memo]
+            if memo not in _UNCHECKED:
+                return compiled(*leaves)
+            try:  # a loaded executable's first calls: it runs, or it is compiled afresh
+                out = jax.block_until_ready(compiled(*leaves))
+            except jax.errors.JaxRuntimeError:
+                with _LOADING[memo]:
+                    if memo in _UNCHECKED:
+                        path, exported, in_tree = _UNCHECKED.pop(memo)
+                        path.unlink(missing_ok=True)
+                        _LOADED[memo] = aot._compile(exported, leaves, in_tree, path)
+                return _LOADED[memo](*leaves)
+            _UNCHECKED.pop(memo, None)
             return out
 
         return call
