@@ -400,7 +400,8 @@ def build_controller(
     seconds["reference"] = time.perf_counter() - t0
     clock.lap("reference")
     log(
-        f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, {seconds['reference']:.1f} s"
+        f"periodic Riccati: {reference.sweeps} sweeps, residual {reference.residual:.2e}, "
+        + ("the weight selection's" if selected_reference is not None else f"{seconds['reference']:.1f} s")
     )
     spline = sdp_basis == "bspline"
     grading = DEFAULT_GRADING[impact] if sdp_grading is None else float(sdp_grading)
