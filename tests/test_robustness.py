@@ -235,8 +235,9 @@ def test_contact_aware_feedback_is_the_two_evaluation_form(rigid_start):
 @pytest.mark.slow
 def test_measure_gains_is_measure_of_each_gain(rigid_start):
     """The candidates' closed loops batched with the gain as an argument, split over two threads
-    (and padded: 3 gains × 2 points in 2 chunks), give each gain the verdicts, phases and final
-    errors of its own :func:`measure` call."""
+    (and padded: 3 gains × 2 points in 2 chunks), give each point the verdict, phase and final
+    error of its closed loop run alone (closed_loop.run_cycles, no batch), and `measure` of one
+    gain law (which splits its grid over the cores the same way) gives that gain's result."""
     from pathlib import Path
 
     from semiquad_jax.control import riccati as ric
@@ -256,14 +257,16 @@ def test_measure_gains_is_measure_of_each_gain(rigid_start):
     batched = rb.measure_gains(sol, tm, gains, axes, 2, params, config, limits, workers=2)
     assert len(batched) == 3
     for gain, got in zip(gains, batched, strict=True):
-        want = rb.measure(sol, tm, cl.feedback_law(tm, gain, limits), axes, 2, params, config)
+        law = cl.feedback_law(tm, gain, limits)
+        for p in got["points"]:
+            alone = cl.run_cycles(sol, tm, law, params, config, {"thetadot": p["thetadot"]}, cycles=2)
+            assert (p["survived"], p["verdict"]) == (alone["survived"], alone["verdict"])
+            assert p["failed_phase"] == (alone["verdict_phase"] or None)
+            if p["survived"]:
+                assert p["final_error"] == pytest.approx(alone["final_error"], rel=1e-6, abs=1e-9)
+        single = rb.measure(sol, tm, law, axes, 2, params, config)
         for key in ("half_widths", "surviving_fraction", "verdict_counts"):
-            assert got[key] == want[key], key
-        for p, r in zip(got["points"], want["points"], strict=True):
-            assert {k: p[k] for k in p if k != "final_error"} == {k: r[k] for k in r if k != "final_error"}
-            assert (p["final_error"] is None) == (r["final_error"] is None)
-            if p["final_error"] is not None:
-                assert p["final_error"] == pytest.approx(r["final_error"], rel=1e-6, abs=1e-9)
+            assert single[key] == got[key], key
     verdicts = {p["verdict"] for r in batched for p in r["points"]}
     assert len(verdicts) > 2  # the lanes end differently: a mix-up of lanes would show
 

@@ -32,7 +32,7 @@ import numpy as np
 from .. import full
 from ..hybrid import HybridSolution, SimConfig
 from ..params import RobotParams
-from .closed_loop import VERDICTS, feedback_law, run_summary
+from .closed_loop import VERDICTS, TransverseFeedback, feedback_law, run_summary
 from .stored import stored_jit
 from .transverse import TransverseModel
 
@@ -184,6 +184,15 @@ def measure(
     params = RobotParams() if params is None else params
     config = SimConfig.for_impact("rigid", grid=16) if config is None else config
     axes = grid_axes() if axes is None else axes
+    if type(law) is TransverseFeedback and all(  # a gain law on tm's tables: split over the cores
+        np.array_equal(np.asarray(getattr(law, k)), np.asarray(getattr(tm, k)))
+        for k in ("t", "theta", "thetadot", "y_slope")
+    ):
+        size = math.prod(len(a.values) for a in axes)
+        return measure_gains(
+            sol, tm, [law.gain], axes, cycles, params, config, law.stance_limits, lift_off_contact,
+            workers=_workers(size, size),
+        )[0]  # fmt: skip
     t0 = time.perf_counter()
     x0s, floors, coords = _points(sol, axes, int(cycles))
     runs = _lanes(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
