@@ -59,20 +59,26 @@ def gait_robustness(job: tuple) -> dict:
     from .hybrid import SimConfig
     from .params import RobotParams
 
-    gait, impact, cycles, controller_dir, axes = job
+    gait, impact, cycles, controller_dir, axes = job[:5]
+    reuse = bool(job[5]) if len(job) > 5 else False
     t0 = time.perf_counter()
+    path = None if controller_dir is None else Path(controller_dir) / "controller.json"
     try:
-        summary, data, tm, sol, gains = build_controller(gait, impact)
+        built = _reused_controller(gait, path) if reuse and path is not None and path.is_file() else None
+        if built is None:
+            summary, data, tm, sol, gains = build_controller(gait, impact)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(data))
+        else:
+            summary, data, tm, sol, gains = built
+        law = data["default_law"]
+        config = SimConfig.for_impact(impact, grid=16)
+        r = measure(sol, tm, make_law(law, tm, gains, data), axes, cycles, RobotParams(), config)
     except ControllerError as err:
         return {"error": str(err), "seconds": time.perf_counter() - t0}
-    path = None
-    if controller_dir is not None:
-        path = Path(controller_dir) / "controller.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(data))
-    law = data["default_law"]
-    config = SimConfig.for_impact(impact, grid=16)
-    r = measure(sol, tm, make_law(law, tm, gains, data), axes, cycles, RobotParams(), config)
+    except Exception as err:  # a gait whose controller or closed loops break blocks no other
+        return {"error": f"{type(err).__name__}: {err}", "seconds": time.perf_counter() - t0}
     selection = data.get("weight_selection") or {}
     return {
         "law": law,
@@ -92,6 +98,22 @@ def gait_robustness(job: tuple) -> dict:
     }
 
 
+def _reused_controller(gait, path: Path):
+    """(summary, data, tm, sol, gains) of the controller file `path` where it is `gait`'s (a
+    ranking resumed: the controller built before is not built again), else None."""
+    from .control.cli import controller_orbit
+    from .control.controller import ControllerError, load_controller
+
+    try:
+        data, tm, gains = load_controller(path)
+        if data.get("id") != gait.name:
+            return None
+        sol = controller_orbit(gait, data, tm)  # raises where the orbit is not the controller's
+    except (ControllerError, ValueError, OSError, RuntimeError):  # unreadable or another's: rebuild
+        return None
+    return data["summary"], data, tm, sol, gains
+
+
 def rank_by_robustness(
     records: list[dict],
     gaits: list,
@@ -102,11 +124,13 @@ def rank_by_robustness(
     controller_root=None,
     log=None,
     axes=None,
+    reuse: bool = False,
 ) -> list[dict]:
     """The `top` cheapest of `records` (with their Gait objects `gaits`, in the same order, cheapest
     first) get a controller and a robustness block and are reordered by :func:`robustness_key`;
     the rest follow by cost without a block.  `axes`: the grid (default
-    :func:`.control.robustness.grid_axes`'s, θ̇0 × floor step, 17 × 9).
+    :func:`.control.robustness.grid_axes`'s, θ̇0 × floor step, 17 × 9).  `reuse`: a gait's
+    controller already in `controller_root` (a ranking resumed) is loaded, not built again.
 
     Raises:
         ValueError: `top` < 1; RankingError: `top` larger than the number of records.
@@ -135,6 +159,7 @@ def rank_by_robustness(
             int(cycles),
             None if controller_root is None else str(Path(controller_root) / g.name),
             axes,
+            bool(reuse),
         )
         for g in gaits[:top]
     ]

@@ -79,3 +79,36 @@ def test_design_rank_flags_bad_input_is_one_line(tmp_path, capsys, extra, needle
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err
+
+
+def test_a_gait_whose_controller_breaks_is_an_error_row_and_a_resumed_ranking_reuses_controllers(
+    monkeypatch, tmp_path
+):
+    """Any failure building one gait's controller or measuring it (here a NaN in numpy's linear
+    algebra) is that gait's error block, not the end of the ranking; with `reuse` a controller
+    file already there is loaded instead of built."""
+    import numpy as np
+
+    from semiquad_jax.control import controller as ctl
+    from semiquad_jax.control import robustness as rb
+
+    gait = type("G", (), {"name": "g"})()
+    axes = rb.grid_axes({"thetadot": (-0.1, 0.1, 3)}, None)
+
+    def broken(gait, impact):
+        raise np.linalg.LinAlgError("Array must not contain infs or NaNs")
+
+    monkeypatch.setattr(ctl, "build_controller", broken)
+    block = ranking.gait_robustness((gait, "rigid", 2, str(tmp_path / "g"), axes))
+    assert block["error"] == "LinAlgError: Array must not contain infs or NaNs"
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "controller.json").write_text("{}")
+    data = {"default_law": "sdp", "weights_diagonal": [1, 2, 3, 4], "summary": {}}
+    summary = {f"spectral_radius_{n}": 0.1 for n in ("sdp", "sdp_polished", "reference")}
+    monkeypatch.setattr(ranking, "_reused_controller", lambda g, p: (summary, data, None, None, None))
+    monkeypatch.setattr(ctl, "make_law", lambda *a: "law")
+    fake = {"half_widths": {}, "surviving_fraction": 1.0, "verdict_counts": {}, "axes": {}, "cycles": 2}
+    monkeypatch.setattr(rb, "measure", lambda *a: fake)
+    block = ranking.gait_robustness((gait, "rigid", 2, str(tmp_path / "g"), axes, True))
+    assert "error" not in block and block["law"] == "sdp"  # built again it would have raised
+    assert "error" in ranking.gait_robustness((gait, "rigid", 2, str(tmp_path / "g"), axes, False))

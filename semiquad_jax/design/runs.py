@@ -42,12 +42,14 @@ def _spread(values) -> dict | None:
 
 
 def robustness_reranker(
-    space, top: int, cycles: int = 10, workers: int | None = None, controllers=None, axes=None
-):
+    space, top: int, cycles: int = 10, workers: int | None = None, controllers=None, axes=None,
+    reuse: bool = False,
+):  # fmt: skip
     """The ranking stage of ``--rank robustness``: the `top` cheapest confirmed gaits get a
     controller (written under `controllers`/NAME/ when given) and a robustness block on the grid
     `axes` (default :func:`semiquad_jax.control.robustness.grid_axes`'s), one gait a worker
-    process, and are reordered by basin (:func:`semiquad_jax.ranking.rank_by_robustness`)."""
+    process, and are reordered by basin (:func:`semiquad_jax.ranking.rank_by_robustness`);
+    `reuse` (``--resume``) loads a controller written there before instead of building it."""
     from .constrained.search import record_name
     from .progress import progress
     from .results import gait_of_record
@@ -58,7 +60,7 @@ def robustness_reranker(
         gaits = [gait_of_record(space, r, record_name(space, r)) for r in ranking]
         return rank_by_robustness(
             ranking, gaits, space.impact, top=top, cycles=cycles, workers=workers,
-            controller_root=controllers, log=progress(), axes=axes,
+            controller_root=controllers, log=progress(), axes=axes, reuse=reuse,
         )  # fmt: skip
 
     return rerank
@@ -108,8 +110,9 @@ def constrained_run(
     rerank = None
     if rank_top is not None:
         rerank = robustness_reranker(
-            space, int(rank_top), workers=settings.workers, controllers=out / "controllers", axes=rank_axes
-        )
+            space, int(rank_top), workers=settings.workers, controllers=out / "controllers", axes=rank_axes,
+            reuse=resume,
+        )  # fmt: skip
     res = search.constrained_design(
         space, kind, margins, starts=starts, seed=seed, settings=settings, save_dir=out, save=save,
         checkpoint=checkpoint, resume=resume, command=command, rerank=rerank, executor=executor,
