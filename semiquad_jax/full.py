@@ -174,13 +174,7 @@ def simulate_full(
             through is physics.  Off gives the bare single-foot impact model, in which such a
             start fails as FOOT_THROUGH_FLOOR.
     """
-    if int(cycles) < 1:
-        raise ValueError(f"`cycles` must be >= 1, got {cycles}")
-    params = RobotParams() if params is None else params
-    config = SimConfig() if config is None else config
-    floor = jnp.zeros((cycles, 4)) if floor is None else jnp.asarray(floor, dtype=float)
-    if floor.shape != (cycles, 4):
-        raise ValueError(f"`floor` must have shape (cycles, 4) = ({cycles}, 4), got {floor.shape}")
+    params, config, floor = _run_settings(params, config, cycles, floor)
     return _simulate_full(
         sol,
         jnp.asarray(x0, dtype=float),
@@ -192,6 +186,19 @@ def simulate_full(
         floor,
         bool(lift_off_contact),
     )
+
+
+def _run_settings(params, config, cycles, floor):
+    """(params, config, floor) of a run: the defaults filled in, `cycles` ≥ 1 and the floor's
+    shape (cycles, 4) checked (ValueError naming the argument)."""
+    if int(cycles) < 1:
+        raise ValueError(f"`cycles` must be >= 1, got {cycles}")
+    params = RobotParams() if params is None else params
+    config = SimConfig() if config is None else config
+    floor = jnp.zeros((cycles, 4)) if floor is None else jnp.asarray(floor, dtype=float)
+    if floor.shape != (cycles, 4):
+        raise ValueError(f"`floor` must have shape (cycles, 4) = ({cycles}, 4), got {floor.shape}")
+    return params, config, floor
 
 
 def contact_report(res: FullSolution) -> dict:
@@ -214,25 +221,79 @@ def contact_report(res: FullSolution) -> dict:
     }
 
 
-@eqx.filter_jit
-def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contact):
-    theta_lo, theta_hi = config.theta_bounds
-    impact_fn = impact_map(config.impact)
-    rigid = config.impact == "rigid"
+def _saturated_torque(law, params, saturate):
+    """torque(k, curve, t, x, z): the law's torques, clipped to ±params.torque_limit if `saturate`."""
     limit = params.torque_limit
-    ph = sol.phases
-    lift_all = jnp.array(LIFT_PHASES)
-    dir_all = jnp.array(PHASE_DIRECTION)
-    sign_all = jnp.array([0.0, 1.0, 0.0, -1.0])
 
     def torque(k, curve, t, x, z):
         u = law(params, k, curve, t, x[:5], x[5:], z)
         return jnp.clip(u, -limit, limit) if saturate else u
 
-    # z, the nominal reduced motion, is integrated only for a law that reads it: it runs on past
-    # the nominal phase end when the robot's phase lasts longer, and the reduced field beyond the
-    # constraint's range can blow up (α → 0) and stall the step size of a run that is fine.
-    track = bool(getattr(law, "uses_nominal_state", True))
+    return torque
+
+
+def _phase_curve(points, theta_a, theta_b, k):
+    return PhaseCurve(points[k], theta_a[k], theta_b[k])
+
+
+def _hold_lifting_foot(params, x, k, failed, contact):
+    """(x, impulse): at the start of a lift phase, a lifting foot moving into the floor stopped
+    by the floor's impulse (:func:`~semiquad_jax.impact.lift_off_contact`), when `contact`."""
+    impulse = jnp.zeros(2)
+    if contact:  # a lifting foot moving into the floor is stopped there (static option)
+        qd_c, imp_c, acts = lift_off_contact(params, x[:5], x[5:])
+        use = jnp.array(LIFT_PHASES)[k] & acts & ~failed
+        x = jnp.where(use, jnp.concatenate([x[:5], qd_c]), x)
+        impulse = jnp.where(use, imp_c, 0.0)
+    return x, impulse
+
+
+def _phase_code(params, res, lift_k, floor_k, failed):
+    """The Status of one integrated phase (OK after an earlier failure: the run stopped there)."""
+    y_end = res.ys[-1]
+    at_rest, touched, low, high = res.event_mask
+    finished = (res.result == diffrax.RESULTS.successful) | (res.result == diffrax.RESULTS.event_occurred)
+    success = finished & jnp.where(lift_k, at_rest, touched) & ~(low | high)
+    # A lifting foot that starts into the floor makes the swing-foot event's root find fail
+    # right after the phase start: that is the foot going through the floor, not the solver.
+    sunk = lift_k & (model.swing_foot_height(params, y_end[:5]) - floor_k < 0)
+    code = jnp.select(
+        [
+            success,
+            res.result == diffrax.RESULTS.max_steps_reached,
+            ~finished & sunk,
+            ~finished,
+            low | high,
+            lift_k & touched,
+            lift_k,
+        ],
+        [
+            Status.OK,
+            Status.STEP_LIMIT,
+            Status.FOOT_THROUGH_FLOOR,
+            Status.SOLVER_FAILURE,
+            Status.FELL,
+            Status.FOOT_THROUGH_FLOOR,
+            Status.NO_STOP,
+        ],
+        Status.NO_IMPACT,
+    )
+    return jnp.where(failed, Status.OK, code)
+
+
+def _run_phase(params, config, torque, track, k, curve, theta_end, z0, x, floor_k, failed):
+    """Integrate phase `k` from the full state `x` under `torque` (:func:`_saturated_torque`) to
+    its event: θ̇ = 0 in a lift phase, the swing foot at `floor_k` in a swing phase (thesis mode: θ
+    at `theta_end`); θ leaving config.theta_bounds ends it as a fall.  `z0` starts the nominal
+    reduced motion the law may read (integrated only when `track`).
+
+    Returns:
+        (x_end (10,), duration, Status code, t_grid, x_grid, u_grid).
+    """
+    theta_lo, theta_hi = config.theta_bounds
+    rigid = config.impact == "rigid"
+    lift_k = jnp.array(LIFT_PHASES)[k]
+    d_k = jnp.array(PHASE_DIRECTION)[k]
 
     def rhs(t, y, args):
         k, curve = args
@@ -241,112 +302,82 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         zdot = jnp.stack([z[1], _reduced_field(params, curve, z[0], z[1])[0]]) if track else jnp.zeros(2)
         return jnp.concatenate([full_dynamics(params, x, u), zdot])
 
-    def step(carry, i):
-        x, failed = carry
-        k = i % 4
-        cycle = i // 4
-        curve = PhaseCurve(ph.points[k], ph.theta_a[k], ph.theta_b[k])
-        lift_k, d_k, floor_k = lift_all[k], dir_all[k], floor[cycle, k]
-        impulse = jnp.zeros(2)
-        if contact:  # a lifting foot moving into the floor is stopped there (static option)
-            qd_c, imp_c, acts = lift_off_contact(params, x[:5], x[5:])
-            use = lift_k & acts & ~failed
-            x = jnp.where(use, jnp.concatenate([x[:5], qd_c]), x)
-            impulse = jnp.where(use, imp_c, 0.0)
+    def guard(t, y, args, **kw):
+        height = model.swing_foot_height(params, y[:5]) - floor_k
+        if rigid:
+            return height
+        return jnp.where(lift_k, height, d_k * (theta_end - y[0]))
 
-        def guard(t, y, args, **kw):
-            height = model.swing_foot_height(params, y[:5]) - floor_k
-            if rigid:
-                return height
-            return jnp.where(lift_k, height, d_k * (ph.theta_b[k] - y[0]))
+    event = diffrax.Event(
+        cond_fn=(
+            lambda t, y, args, **kw: d_k * y[5],
+            guard,
+            lambda t, y, args, **kw: y[0] - theta_lo,
+            lambda t, y, args, **kw: theta_hi - y[0],
+        ),
+        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
+        direction=False,
+    )
+    y0 = jnp.concatenate([x, z0])
+    t1 = jnp.where(failed, 1e-9, 2.0 * config.max_phase_time)
+    res = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs),
+        diffrax.Tsit5(),
+        t0=0.0,
+        t1=t1,
+        dt0=None,
+        y0=y0,
+        args=(k, curve),
+        saveat=diffrax.SaveAt(t1=True, dense=True),
+        stepsize_controller=diffrax.PIDController(rtol=config.rtol, atol=config.atol, dtmax=0.05),
+        event=event,
+        max_steps=config.max_steps,
+        throw=False,
+    )
+    y_end = res.ys[-1]
+    t_end = res.ts[-1]
+    code = _phase_code(params, res, lift_k, floor_k, failed)
+    t_grid = jnp.linspace(0.0, t_end, config.grid)
+    y_grid = jax.vmap(res.evaluate)(t_grid)
+    u_grid = jax.vmap(lambda t, y: torque(k, curve, t, y[:10], y[10:]))(t_grid, y_grid)
+    return y_end[:10], t_end, code, t_grid, y_grid[:, :10], u_grid
 
-        event = diffrax.Event(
-            cond_fn=(
-                lambda t, y, args, **kw: d_k * y[5],
-                guard,
-                lambda t, y, args, **kw: y[0] - theta_lo,
-                lambda t, y, args, **kw: theta_hi - y[0],
-            ),
-            root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
-            direction=False,
-        )
-        z0 = jnp.stack([ph.theta_start[k], ph.thetadot_start[k]])
-        y0 = jnp.concatenate([x, z0])
-        t1 = jnp.where(failed, 1e-9, 2.0 * config.max_phase_time)
-        res = diffrax.diffeqsolve(
-            diffrax.ODETerm(rhs),
-            diffrax.Tsit5(),
-            t0=0.0,
-            t1=t1,
-            dt0=None,
-            y0=y0,
-            args=(k, curve),
-            saveat=diffrax.SaveAt(t1=True, dense=True),
-            stepsize_controller=diffrax.PIDController(rtol=config.rtol, atol=config.atol, dtmax=0.05),
-            event=event,
-            max_steps=config.max_steps,
-            throw=False,
-        )
-        y_end = res.ys[-1]
-        t_end = res.ts[-1]
-        at_rest, touched, low, high = res.event_mask
-        finished = (res.result == diffrax.RESULTS.successful) | (res.result == diffrax.RESULTS.event_occurred)
-        success = finished & jnp.where(lift_k, at_rest, touched) & ~(low | high)
-        # A lifting foot that starts into the floor makes the swing-foot event's root find fail
-        # right after the phase start: that is the foot going through the floor, not the solver.
-        sunk = lift_k & (model.swing_foot_height(params, y_end[:5]) - floor_k < 0)
-        code = jnp.select(
-            [
-                success,
-                res.result == diffrax.RESULTS.max_steps_reached,
-                ~finished & sunk,
-                ~finished,
-                low | high,
-                lift_k & touched,
-                lift_k,
-            ],
-            [
-                Status.OK,
-                Status.STEP_LIMIT,
-                Status.FOOT_THROUGH_FLOOR,
-                Status.SOLVER_FAILURE,
-                Status.FELL,
-                Status.FOOT_THROUGH_FLOOR,
-                Status.NO_STOP,
-            ],
-            Status.NO_IMPACT,
-        )
-        code = jnp.where(failed, Status.OK, code)
-        t_grid = jnp.linspace(0.0, t_end, config.grid)
-        y_grid = jax.vmap(res.evaluate)(t_grid)
-        u_grid = jax.vmap(lambda t, y: torque(k, curve, t, y[:10], y[10:]))(t_grid, y_grid)
 
-        x_end = y_end[:10]
-        q, qd = x_end[:5], x_end[5:]
-        hit = impact_fn(params, q, qd)
-        q_new, qd_new = relabel(q, hit.qdot, sign_all[k])
-        if not rigid:
-            # The thesis's reduced model restarts on the next constraint with θ̇⁺ = Σ q̇⁻; its
-            # full-order runs match it only if the joint rates are put back on that constraint.
-            kn = (k + 1) % 4
-            next_curve = PhaseCurve(ph.points[kn], ph.theta_a[kn], ph.theta_b[kn])
-            qd_new = qd_new.at[1:].set(next_curve(q_new[0])[1] * qd_new[0])
-        x_next = jnp.where(lift_k, x_end, jnp.concatenate([q_new, qd_new]))
-        failed_now = failed | (code != Status.OK) | ~jnp.all(jnp.isfinite(x_next))
-        x_next = jnp.where(failed_now, x0, x_next)
-        log = dict(
-            duration=t_end,
-            x_start=x,
-            x_end=x_end,
-            status=code,
-            t_grid=t_grid,
-            x_grid=y_grid[:, :10],
-            u_grid=u_grid,
-            contact_impulse=impulse,
-        )
-        return (x_next, failed_now), log
+def _onto_constraint(x, curve):
+    """The joint rates put back on `curve` at the state's θ (q̇₂..₅ = Φ′(θ) θ̇): the thesis
+    model's restart after an impact, θ̇⁺ = Σ q̇⁻."""
+    return x.at[6:].set(curve(x[0])[1] * x[5])
 
-    (x_final, _), log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))
+
+def _impact_relabel(params, config, x_end, k, next_curve):
+    """The state after the impact ending swing phase `k` and the relabelling (in thesis mode the
+    joint rates put on `next_curve`, :func:`_onto_constraint`)."""
+    q, qd = x_end[:5], x_end[5:]
+    hit = impact_map(config.impact)(params, q, qd)
+    q_new, qd_new = relabel(q, hit.qdot, jnp.array([0.0, 1.0, 0.0, -1.0])[k])
+    x_new = jnp.concatenate([q_new, qd_new])
+    if config.impact != "rigid":
+        # The thesis's reduced model restarts on the next constraint with θ̇⁺ = Σ q̇⁻; its
+        # full-order runs match it only if the joint rates are put back on that constraint.
+        x_new = _onto_constraint(x_new, next_curve)
+    return x_new
+
+
+def _phase_log(duration, x_start, x_end, code, t_grid, x_grid, u_grid, impulse) -> dict:
+    return dict(
+        duration=duration,
+        x_start=x_start,
+        x_end=x_end,
+        status=code,
+        t_grid=t_grid,
+        x_grid=x_grid,
+        u_grid=u_grid,
+        contact_impulse=impulse,
+    )
+
+
+def _full_solution(log, x_final, cycles) -> FullSolution:
+    """The FullSolution of a scan's per-phase log: the first failure and the counts."""
     codes = log["status"]
     failed_any = codes != Status.OK
     first = jnp.argmax(failed_any)
@@ -366,3 +397,39 @@ def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contac
         x_final=x_final,
         contact_impulses=log["contact_impulse"],
     )
+
+
+def uses_nominal_state(law) -> bool:
+    """Whether a torque law reads z, the nominal reduced motion (a law without the attribute is
+    taken to read it)."""
+    return bool(getattr(law, "uses_nominal_state", True))
+
+
+@eqx.filter_jit
+def _simulate_full(sol, x0, law, params, config, cycles, saturate, floor, contact):
+    ph = sol.phases
+    torque = _saturated_torque(law, params, saturate)
+    # z, the nominal reduced motion, is integrated only for a law that reads it: it runs on past
+    # the nominal phase end when the robot's phase lasts longer, and the reduced field beyond the
+    # constraint's range can blow up (α → 0) and stall the step size of a run that is fine.
+    track = uses_nominal_state(law)
+
+    def step(carry, i):
+        x, failed = carry
+        k = i % 4
+        curve = _phase_curve(ph.points, ph.theta_a, ph.theta_b, k)
+        x, impulse = _hold_lifting_foot(params, x, k, failed, contact)
+        z0 = jnp.stack([ph.theta_start[k], ph.thetadot_start[k]])
+        x_end, t_end, code, t_grid, x_grid, u_grid = _run_phase(
+            params, config, torque, track, k, curve, ph.theta_b[k], z0, x, floor[i // 4, k], failed
+        )
+        next_curve = _phase_curve(ph.points, ph.theta_a, ph.theta_b, (k + 1) % 4)
+        x_next = jnp.where(
+            jnp.array(LIFT_PHASES)[k], x_end, _impact_relabel(params, config, x_end, k, next_curve)
+        )
+        failed_now = failed | (code != Status.OK) | ~jnp.all(jnp.isfinite(x_next))
+        x_next = jnp.where(failed_now, x0, x_next)
+        return (x_next, failed_now), _phase_log(t_end, x, x_end, code, t_grid, x_grid, u_grid, impulse)
+
+    (x_final, _), log = jax.lax.scan(step, (x0, jnp.array(False)), jnp.arange(4 * cycles))
+    return _full_solution(log, x_final, cycles)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 
-__all__ = ["register", "cmd_add", "cmd_show", "show_rows", "table_text"]
+__all__ = ["register", "cmd_add", "cmd_show", "cmd_closedloop_library", "show_rows", "table_text"]
 
 
 def _error(msg: str):
@@ -110,8 +110,149 @@ def cmd_show(args) -> int:
     return 0
 
 
+def cmd_closedloop_library(args) -> int:
+    """``semiquad closedloop --library LIB …``: a switching run (library.switching.run_library)."""
+    import numpy as np
+
+    from ..control.cli import parse_errors
+    from .store import LibraryError, load_library
+    from .switching import run_library
+
+    for flag, value in (("GAIT", args.file), ("--controller", args.controller), ("--id", args.id)):
+        if value is not None:
+            raise _error(
+                f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
+            )
+    if args.cycles < 1:
+        raise _error(f"--cycles must be >= 1, got {args.cycles}")
+    if args.floor is not None and not (np.isfinite(args.floor) and abs(args.floor) < 0.5):
+        raise _error(f"--floor must be a finite height below 0.5 m in magnitude, got {args.floor}")
+    if not 0.0 <= args.hysteresis < 1.0:
+        raise _error(f"--hysteresis must be in [0, 1), got {args.hysteresis}")
+    if not 0.0 <= args.basin_margin < 1.0:
+        raise _error(f"--basin-margin must be in [0, 1), got {args.basin_margin}")
+    errors = parse_errors(args.error)
+    try:
+        lib = load_library(args.library)
+        if args.impact is not None and args.impact != lib.impact:
+            raise LibraryError(f"--impact {args.impact} differs from the library's impact mode {lib.impact}")
+        out = run_library(
+            lib, args.start, errors, args.floor, args.cycles, args.speed_schedule,
+            hysteresis=args.hysteresis, margin=args.basin_margin, decide=args.decide,
+            decide_at_start=not args.no_start_decision, lift_off_contact=args.lift_off_contact,
+            law=args.law, contact_aware=not args.no_contact_aware,
+        )  # fmt: skip
+    except LibraryError as err:
+        raise _error(str(err)) from None
+    out["law"] = args.law
+    out["contact_aware"] = not args.no_contact_aware and args.law not in ("pd", "open")
+    if args.plot:
+        from .plot import speed_figure
+
+        speed_figure(out, path=args.plot)
+        out["plot"] = str(args.plot)
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    err = ", ".join(f"{k}={v:+g}" for k, v in errors.items()) or "none"
+    print(
+        f"library {out['library']} ({out['library_size']} gaits, {out['impact']} impact), start {out['start']}, "
+        f"errors {err}" + (f", floor bump {args.floor:+g} m" if args.floor is not None else "")
+    )
+    print(
+        f"  {'survived' if out['survived'] else 'FELL'}: {out['cycles_completed']}/{args.cycles} cycles"
+        + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})")
+        + f"; {len(out['switches'])} switches; max |τ| {out['max_abs_torque']:.2f} N m"
+    )
+    for s in out["switches"]:
+        print(f"  phase {s['phase']}: {s['from']} → {s['to']} ({s['reason']})")
+    for row in out["per_cycle"]:
+        cmd = f", command {row['commanded_speed']:.4f}" if "commanded_speed" in row else ""
+        print(
+            f"  cycle {row['cycle']:>3}: {'/'.join(dict.fromkeys(row['gaits']))}, speed {row['speed']:.4f} m/s{cmd}, "
+            f"‖x⊥‖ {row['transverse_error']:.4g}"
+        )
+    if args.plot:
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _extend_closedloop(sub) -> None:
+    """`closedloop --library LIB`: the closedloop parser of control/cli.py takes the library's
+    flags, its GAIT and --controller become optional (one or the other is required)."""
+    p = sub.choices.get("closedloop")
+    if p is None:
+        return
+    for action in p._actions:
+        if action.dest == "file":
+            action.nargs, action.required, action.default = "?", False, None
+        elif action.dest == "controller":
+            action.required = False
+    single = p.get_default("func")
+    p.add_argument(
+        "--library",
+        default=None,
+        metavar="LIB",
+        help="run a gait library under its switching supervisor instead of one gait (docs/library.md)",
+    )
+    p.add_argument(
+        "--start",
+        default=None,
+        metavar="GAIT_ID",
+        help="with --library: the gait at the start (default the first)",
+    )
+    p.add_argument(
+        "--speed-schedule",
+        default=None,
+        metavar="0:V1,C:V2,…",
+        help="with --library: commanded speed [m/s] from cycle C on; the gait nearest it whose basin holds the state",
+    )
+    p.add_argument(
+        "--hysteresis",
+        type=float,
+        default=0.2,
+        help="with --library: leave a gait for a nearer orbit only by this fraction (default 0.2)",
+    )
+    p.add_argument(
+        "--basin-margin",
+        type=float,
+        default=0.0,
+        help="with --library: shrink the measured basins by this fraction (default 0)",
+    )
+    p.add_argument(
+        "--decide",
+        choices=("impact", "phase"),
+        default="impact",
+        help="with --library: decide at each impact (default) or each phase end",
+    )
+    p.add_argument(
+        "--no-start-decision", action="store_true", help="with --library: no decision from the initial state"
+    )
+    p.add_argument(
+        "--plot", default=None, metavar="FILE.png", help="with --library: speed per cycle against the command"
+    )
+
+    def dispatch(args) -> int:
+        if args.library is not None:
+            return cmd_closedloop_library(args)
+        for flag, value in (
+            ("--start", args.start),
+            ("--speed-schedule", args.speed_schedule),
+            ("--plot", args.plot),
+        ):
+            if value is not None:
+                raise _error(f"{flag} needs --library LIB")
+        if args.file is None or args.controller is None:
+            raise _error("GAIT and --controller CTRL are required (or --library LIB)")
+        return single(args)
+
+    p.set_defaults(func=dispatch)
+
+
 def register(sub) -> None:
     from ..cli import GAIT_FILE_HELP
+
+    _extend_closedloop(sub)
 
     p = sub.add_parser("library", help="a library of gaits with their controllers (add, show)")
     lsub = p.add_subparsers(dest="library_command", required=True)

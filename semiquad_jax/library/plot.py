@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["library_figure", "basin_width"]
+__all__ = ["library_figure", "basin_width", "speed_figure"]
 
 MIN_SPAN = 0.005  # [m, m/s]: half the shortest axis range drawn
 
@@ -68,5 +68,35 @@ def library_figure(records: list[dict], path=None, title=None):
     else:
         note = "every measured θ̇0 basin half-width is 0"
     ax.set_title(title or f"{len(rows)} gaits; {note}", fontsize=9)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def speed_figure(run: dict, path=None, title=None):
+    """A switching run's speed per cycle (markers coloured by the gait used) against the commanded
+    speed (a step line, where the run had a schedule), from ``run_library``'s result.  Returns the
+    matplotlib Figure (saved to `path` if given)."""
+    from ..plots import _plt, save_figure
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    rows = run.get("per_cycle") or []
+    cycles = np.array([r["cycle"] for r in rows])
+    if any("commanded_speed" in r for r in rows):
+        ax.step(cycles, [r["commanded_speed"] for r in rows], where="mid", color="0.4", label="command")
+    ids = run["ids"]
+    cmap = plt.get_cmap("tab10")
+    for g, gid in enumerate(ids):
+        sel = [i for i, r in enumerate(rows) if r["gaits"][-1] == gid]
+        if sel:
+            ax.plot(cycles[sel], [rows[i]["speed"] for i in sel], "o", color=cmap(g % 10), label=gid)
+    ax.set_xlabel("cycle")
+    ax.set_ylabel("speed [m/s]")
+    verdict = "survived" if run.get("survived") else f"fell ({run.get('status')})"
+    ax.set_title(
+        title or f"{run['library_size']} gaits, {len(run.get('switches', []))} switches, {verdict}",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     return save_figure(fig, path)

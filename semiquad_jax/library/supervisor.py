@@ -53,6 +53,7 @@ REASONS = (
     "no basin holds the state: the nearest orbit, beyond the hysteresis",
     "no basin holds the state: the current orbit is the nearest",
     "no basin holds the state: a nearer orbit, but within the hysteresis",
+    "commanded speed: the gait nearest it among those whose basin holds the state",
 )
 
 

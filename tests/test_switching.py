@@ -1,0 +1,209 @@
+"""The switching simulation (library.switching): a library of one gait is the single-gait closed
+loop bit for bit; a switch hands the run to the other gait's law exactly (the run after a switch at
+the start is that gait's own run); the speed rule; `closedloop --library` and its bad input.
+
+The gaits and their (zero-gain) controller files are test_library's: the two bundled rigid gaits,
+their transverse models on SAMPLES points a phase.  A zero gain makes the law the feedback
+linearising torque that keeps the constraints with v = 0, a real law of the full model.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_library import GAITS, orbits, write_controller  # noqa: F401  (orbits: a fixture)
+
+from semiquad_jax import full
+from semiquad_jax.cli import main
+from semiquad_jax.control.controller import load_controller, make_law
+from semiquad_jax.hybrid import SimConfig
+from semiquad_jax.library import distance as dist
+from semiquad_jax.library import supervisor as sup
+from semiquad_jax.library import switching as swm
+from semiquad_jax.library.store import LibraryError, add_entry, load_library
+
+CONFIG = SimConfig.for_impact("rigid", grid=16)
+CYCLES = 2
+
+
+@pytest.fixture(scope="module")
+def laws(orbits, tmp_path_factory):  # noqa: F811
+    """{name: (controller dir, law)} with the zero-gain controllers of test_library."""
+    root = tmp_path_factory.mktemp("ctrl")
+    out = {}
+    for name in GAITS:
+        ctrl = write_controller(root / name, *orbits[name])
+        data, tm, gains = load_controller(ctrl)
+        out[name] = (ctrl, make_law("default", tm, gains, data))
+    return out
+
+
+def fields_equal(a: full.FullSolution, b: full.FullSolution) -> list[str]:
+    """The FullSolution fields that differ (bitwise, NaN equal to NaN)."""
+    return [
+        k
+        for k in vars(a)
+        if not np.array_equal(np.asarray(vars(a)[k]), np.asarray(vars(b)[k]), equal_nan=True)
+    ]
+
+
+@pytest.mark.parametrize("law_name", ["zero_gain", "pd"])
+def test_one_gait_library_is_the_single_gait_run_bit_for_bit(orbits, laws, law_name):  # noqa: F811
+    gait, sol, table = orbits[GAITS[0]]
+    if law_name == "pd":  # a perturbed start over a floor bump (the zero gain walks only the orbit)
+        law, errors, floor = full.ConstraintPD(), {"thetadot": 0.02}, full.bump_floor(0.001, CYCLES)
+    else:
+        law, errors, floor = laws[GAITS[0]][1], {}, None
+    x0 = full.perturb_state(full.nominal_start(sol), errors)
+    single = full.simulate_full(sol, x0, law, config=CONFIG, cycles=CYCLES, floor=floor)
+    stack = dist.stack_orbits([table])
+    sw = swm.simulate_switching(
+        [sol], [law], stack, x0, config=CONFIG, cycles=CYCLES, floor=floor, decide="phase"
+    )
+    assert fields_equal(single, sw.run) == []
+    assert int(single.status) == 0  # a run that went through every phase, impacts included
+    assert np.all(np.asarray(sw.gait) == 0) and np.all(np.asarray(sw.decided))
+    assert int(sw.start_gait) == 0
+
+
+@pytest.fixture(scope="module")
+def pair(orbits, laws):  # noqa: F811
+    """(sols, laws, stack, basins holding every state for gait 1 only); gait 0 under its zero-gain
+    law, gait 1 under the constraint PD (two different laws)."""
+    sols = [orbits[n][1] for n in GAITS]
+    stack = dist.stack_orbits([orbits[n][2] for n in GAITS])
+    lower = np.full((2, 9), -np.inf)
+    upper = np.full((2, 9), np.inf)
+    known = np.array([False, True])
+    return sols, [laws[GAITS[0]][1], full.ConstraintPD()], stack, (lower, upper, known)
+
+
+def test_switch_at_the_start_runs_the_other_gaits_law(pair):
+    sols, law_list, stack, basins = pair
+    x0 = full.nominal_start(sols[0])
+    sw = swm.simulate_switching(sols, law_list, stack, x0, 0, basins, config=CONFIG, cycles=1)
+    assert int(sw.start_gait) == 1 and sup.REASONS[int(sw.start_reason)].startswith("inside another")
+    assert np.all(np.asarray(sw.gait) == 1)
+    alone = full.simulate_full(sols[1], x0, law_list[1], config=CONFIG, cycles=1)
+    assert fields_equal(alone, sw.run) == []
+
+
+def test_switch_at_the_first_impact(pair):
+    sols, law_list, stack, basins = pair
+    x0 = full.nominal_start(sols[0])
+    sw = swm.simulate_switching(
+        sols, law_list, stack, x0, 0, basins, config=CONFIG, cycles=1, decide_at_start=False
+    )
+    assert np.asarray(sw.gait).tolist() == [0, 0, 1, 1]
+    assert np.asarray(sw.decided).tolist()[:2] == [False, True]
+    assert int(np.asarray(sw.reason)[1]) == 1 and int(np.asarray(sw.choice)[1]) == 1
+    alone = full.simulate_full(sols[0], x0, law_list[0], config=CONFIG, cycles=1)
+    # Up to the switch the run is gait 0's own.
+    for key in ("x_start", "x_end", "duration", "u_grid"):
+        a, b = np.asarray(getattr(alone, key))[:2], np.asarray(getattr(sw.run, key))[:2]
+        assert np.array_equal(a, b), key
+    # The distances logged at the impact are those of the post-impact state in phase 3.
+    x_imp = np.asarray(sw.run.x_start)[2]
+    _, d = dist.distances(stack, x_imp, 2)
+    np.testing.assert_allclose(np.asarray(sw.distance)[1], np.asarray(d), rtol=1e-13)
+
+
+def test_speed_decision():
+    d = jnp.array([1.0, 2.0, 3.0])
+    speeds = jnp.array([0.05, 0.07, 0.09])
+    inside = jnp.array([True, False, True])
+    g, r = swm.speed_decision(d, inside, speeds, 0.075, 0)
+    assert (int(g), int(r)) == (2, 5)  # 0.09 is nearer 0.075 than 0.05 among the held gaits
+    g, r = swm.speed_decision(d, inside, speeds, 0.06, 2)
+    assert (int(g), int(r)) == (0, 5)
+    g, r = swm.speed_decision(d, jnp.zeros(3, bool), speeds, 0.09, 1)
+    assert (int(g), int(r)) == (0, 2)  # none held: the nearest orbit, beyond the hysteresis
+
+
+def test_parse_speed_schedule():
+    np.testing.assert_array_equal(swm.parse_speed_schedule("0:0.05,2:0.07", 4), [0.05, 0.05, 0.07, 0.07])
+    for text, needle in (
+        ("1:0.05", "cycle 0"),
+        ("0:0.05,0:0.06", "increase"),
+        ("0:0.05,9:0.06", "below --cycles"),
+        ("0:fast", "CYCLE:SPEED"),
+        ("0:0.2", "outside the library's range"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            swm.parse_speed_schedule(text, 4, (0.05, 0.08))
+
+
+def test_simulate_switching_bad_input(pair):
+    sols, law_list, stack, basins = pair
+    x0 = full.nominal_start(sols[0])
+    for kw, needle in (
+        ({"start": 2}, "`start`"),
+        ({"decide": "always"}, "`decide`"),
+        ({"hysteresis": 1.0}, "`hysteresis`"),
+        ({"speeds": [0.1, 0.2]}, "go together"),
+        ({"speeds": [0.1], "commands": [0.1]}, "`speeds` must have shape"),
+    ):
+        with pytest.raises(ValueError, match=needle):
+            swm.simulate_switching(sols, law_list, stack, x0, **kw)
+    with pytest.raises(ValueError, match="same gaits"):
+        swm.simulate_switching(sols, law_list[:1], stack, x0)
+
+
+@pytest.fixture(scope="module")
+def one_gait_library(laws, tmp_path_factory):
+    lib = tmp_path_factory.mktemp("lib1") / "LIB"
+    add_entry(lib, f"bundled:{GAITS[0]}", laws[GAITS[0]][0])
+    return lib
+
+
+def test_closedloop_library_of_one_gait_is_the_single_closedloop(one_gait_library, laws, capsys):
+    args = ["--error", "thetadot=0", "--cycles", "2", "--json"]
+    assert main(["closedloop", f"bundled:{GAITS[0]}", "--controller", str(laws[GAITS[0]][0]), *args]) == 0
+    single = json.loads(capsys.readouterr().out)
+    assert main(["closedloop", "--library", str(one_gait_library), *args]) == 0
+    lib = json.loads(capsys.readouterr().out)
+    assert lib["library_size"] == 1 and lib["switches"] == []
+    assert lib["gaits_used"] == [[GAITS[0]], [GAITS[0]]]
+    for key in ("survived", "cycles_completed", "max_abs_torque", "status"):
+        assert lib[key] == single[key], key
+    assert lib["final_transverse_error"] == single["final_transverse_error"]
+    assert len(lib["per_cycle"]) == 2 and lib["per_cycle"][0]["speed"] > 0
+
+
+def _one_line_error(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and needle in err, err
+
+
+def test_closedloop_library_bad_input(one_gait_library, laws, tmp_path, capsys):
+    lib = str(one_gait_library)
+    _one_line_error(capsys, ["closedloop", "--library", lib, "bundled:x", "--cycles", "1"], "replaces GAIT")
+    _one_line_error(
+        capsys, ["closedloop", "--library", lib, "--start", "nope", "--cycles", "1"], "--start 'nope'"
+    )
+    _one_line_error(
+        capsys,
+        ["closedloop", "--library", lib, "--speed-schedule", "0:5", "--cycles", "1"],
+        "outside the library's range",
+    )
+    _one_line_error(
+        capsys, ["closedloop", "--library", lib, "--hysteresis", "1", "--cycles", "1"], "--hysteresis"
+    )
+    _one_line_error(capsys, ["closedloop", "--start", "x", "--cycles", "1"], "--start needs --library")
+    _one_line_error(capsys, ["closedloop", "--cycles", "1"], "GAIT and --controller CTRL are required")
+    _one_line_error(
+        capsys, ["closedloop", "--library", str(tmp_path / "none"), "--cycles", "1"], "no library index"
+    )
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "library.json").write_text(
+        json.dumps({**json.loads((one_gait_library / "library.json").read_text()), "entries": []})
+    )
+    _one_line_error(
+        capsys, ["closedloop", "--library", str(tmp_path / "empty"), "--cycles", "1"], "empty library"
+    )
+    with pytest.raises(LibraryError, match="--start"):
+        swm.run_library(load_library(lib), start="nope", cycles=1)
