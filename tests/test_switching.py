@@ -10,6 +10,8 @@ linearising torque that keeps the constraints with v = 0, a real law of the full
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -207,3 +209,49 @@ def test_closedloop_library_bad_input(one_gait_library, laws, tmp_path, capsys):
     )
     with pytest.raises(LibraryError, match="--start"):
         swm.run_library(load_library(lib), start="nope", cycles=1)
+
+
+# ----------------------------------------------------------------------------- library build
+def test_design_argv_passes_the_margins_through():
+    from semiquad_jax.library.build import design_argv
+
+    argv = design_argv(0.0636, "OUT", 2, 16, margins={"lift_off_margin": 0.01, "torque_headroom": None})
+    joined = " ".join(argv)
+    assert "--step-length 0.0636" in joined and "--rank robustness --top 2 --save 2" in joined
+    assert "--lift-off-margin 0.01" in joined and "--torque-headroom" not in joined
+    with pytest.raises(ValueError, match="unknown margin"):
+        design_argv(0.05, "OUT", 1, 4, margins={"slack": 1.0})
+
+
+def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, monkeypatch, tmp_path):
+    """The search itself is `semiquad design`'s (tested there); here `main` is replaced by one that
+    writes what a ranked search writes (summary.json's saved gaits, OUT/controllers/NAME) for one
+    step length and fails for the other."""
+    import semiquad_jax.cli as cli
+    from semiquad_jax.gait import load_gait, save_gait
+    from semiquad_jax.library.build import build_library
+
+    calls = []
+
+    def fake_main(argv):
+        calls.append(argv)
+        out = Path(argv[argv.index("--out") + 1])
+        if argv[argv.index("--step-length") + 1] == "0.09":
+            return 2
+        out.mkdir(parents=True)
+        name = GAITS[0]
+        save_gait(load_gait(f"bundled:{name}"), out / f"{name}.json")
+        shutil.copytree(laws[name][0], out / "controllers" / name)
+        (out / "summary.json").write_text(json.dumps({"saved": [str(out / f"{name}.json")]}))
+        return 0
+
+    monkeypatch.setattr(cli, "main", fake_main)
+    res = build_library(tmp_path / "LIB", [0.0636, 0.09], per_step=1, starts=4, log=lambda m: None)
+    assert [c[c.index("--step-length") + 1] for c in calls] == ["0.0636", "0.09"]
+    assert res["added"] == [f"d0.0636_{GAITS[0]}"]
+    assert len(res["failed"]) == 1 and res["failed"][0]["step_length"] == 0.09
+    lib = load_library(tmp_path / "LIB")
+    assert lib.ids == res["added"] and lib[0].check()
+    for bad, needle in (([], "at least one"), ([0.5], "not in"), ([0.05, -1], "not in")):
+        with pytest.raises(ValueError, match=needle):
+            build_library(tmp_path / "X", bad, per_step=1, starts=4)

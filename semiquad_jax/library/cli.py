@@ -11,6 +11,7 @@ length (library.plot.library_figure).
 from __future__ import annotations
 
 import json
+import sys
 
 __all__ = ["register", "cmd_add", "cmd_show", "cmd_closedloop_library", "show_rows", "table_text"]
 
@@ -177,6 +178,31 @@ def cmd_closedloop_library(args) -> int:
     return 0
 
 
+def cmd_build(args) -> int:
+    from .build import MARGIN_FLAGS, build_library
+
+    margins = {name: getattr(args, name) for name in MARGIN_FLAGS}
+    try:
+        out = build_library(
+            args.library, args.step_lengths, args.per_step, args.starts, args.seed, args.order,
+            args.objective, margins, args.workers,
+            log=lambda msg: print(msg, file=sys.stderr, flush=True),
+        )  # fmt: skip
+    except ValueError as err:
+        raise _error(str(err)) from None
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"library {out['library']}: {len(out['added'])} gaits added ({', '.join(out['added']) or 'none'})"
+        )
+        for f in out["failed"]:
+            print(
+                f"  step {f['step_length']:g} m{'' if f['gait'] is None else ', ' + f['gait']}: {f['error']}"
+            )
+    return 0 if out["added"] else 2
+
+
 def _extend_closedloop(sub) -> None:
     """`closedloop --library LIB`: the closedloop parser of control/cli.py takes the library's
     flags, its GAIT and --controller become optional (one or the other is required)."""
@@ -254,7 +280,7 @@ def register(sub) -> None:
 
     _extend_closedloop(sub)
 
-    p = sub.add_parser("library", help="a library of gaits with their controllers (add, show)")
+    p = sub.add_parser("library", help="a library of gaits with their controllers (add, build, show)")
     lsub = p.add_subparsers(dest="library_command", required=True)
     a = lsub.add_parser("add", help="copy a gait and its controller into a library (created if absent)")
     a.add_argument("library", metavar="LIB", help="the library directory (LIB/library.json is its index)")
@@ -277,6 +303,31 @@ def register(sub) -> None:
     )
     a.add_argument("--json", action="store_true", help="print the new index entry as JSON")
     a.set_defaults(func=cmd_add)
+    b = lsub.add_parser(
+        "build",
+        help="fill a library: a realisable search per step length, its K most robust gaits with "
+        "their controllers and basins (semiquad design --rank robustness), each added",
+    )
+    b.add_argument("library", metavar="LIB", help="the library directory (created if absent)")
+    b.add_argument(
+        "--step-lengths", type=float, nargs="+", required=True, metavar="D", help="step lengths [m]"
+    )
+    b.add_argument(
+        "--per-step", type=int, default=4, metavar="K", help="gaits kept per step length (default 4)"
+    )
+    b.add_argument("--starts", type=int, default=32, help="random starts per step length (default 32)")
+    b.add_argument("--seed", type=int, default=0, help="random seed of the starts (default 0)")
+    b.add_argument("--order", type=int, default=3, help="Bezier degree (default 3)")
+    b.add_argument("--objective", choices=("energy", "speed", "torque", "mixed"), default="energy")
+    b.add_argument("--workers", type=int, default=None, help="worker processes of the search and ranking")
+    for flag, meta in (
+        ("--lift-off-margin", "M/S"), ("--friction-margin", "F"), ("--torque-headroom", "FRACTION"),
+        ("--normal-force-margin", "N"), ("--clearance-margin", "M"), ("--joint-height-margin", "M"),
+        ("--joint-speed-limit", "RAD_S"),
+    ):  # fmt: skip
+        b.add_argument(flag, type=float, default=None, metavar=meta, help="as for `semiquad design`")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=cmd_build)
     s = lsub.add_parser("show", help="the library's gaits as a table (and a figure)")
     s.add_argument("library", metavar="LIB", help="the library directory")
     s.add_argument("--json", action="store_true", help="print one JSON object")
