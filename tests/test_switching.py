@@ -113,6 +113,21 @@ def test_switch_at_the_first_impact(pair):
     np.testing.assert_allclose(np.asarray(sw.distance)[1], np.asarray(d), rtol=1e-13)
 
 
+def test_speed_command_is_the_next_phases_cycle(pair):
+    """Speeds (gait 0 slow, gait 1 fast) and every basin holding every state: the start and the
+    mid-cycle impact follow cycle 1's command (gait 0), the closing impact cycle 2's (gait 1)."""
+    sols, law_list, stack, (lower, upper, _) = pair
+    x0 = full.nominal_start(sols[0])
+    sw = swm.simulate_switching(
+        sols, law_list, stack, x0, 1, (lower, upper, np.array([True, True])), config=CONFIG,
+        cycles=2, speeds=[0.05, 0.08], commands=[0.05, 0.08],
+    )  # fmt: skip
+    assert (int(sw.start_gait), int(sw.start_reason)) == (0, 5)
+    assert np.asarray(sw.gait).tolist()[:4] == [0, 0, 0, 0]
+    assert np.asarray(sw.choice).tolist()[1] == 0 and np.asarray(sw.choice).tolist()[3] == 1
+    assert np.asarray(sw.reason).tolist()[3] == 5 and sup.REASONS[5].startswith("commanded speed")
+
+
 def test_speed_decision():
     d = jnp.array([1.0, 2.0, 3.0])
     speeds = jnp.array([0.05, 0.07, 0.09])
