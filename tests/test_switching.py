@@ -222,6 +222,11 @@ def test_closedloop_library_bad_input(one_gait_library, laws, tmp_path, capsys):
     _one_line_error(
         capsys, ["closedloop", "--library", str(tmp_path / "empty"), "--cycles", "1"], "empty library"
     )
+    (tmp_path / "corrupt").mkdir()
+    (tmp_path / "corrupt" / "library.json").write_text("{not json")
+    _one_line_error(
+        capsys, ["closedloop", "--library", str(tmp_path / "corrupt"), "--cycles", "1"], "not valid JSON"
+    )
     with pytest.raises(LibraryError, match="--start"):
         swm.run_library(load_library(lib), start="nope", cycles=1)
 
