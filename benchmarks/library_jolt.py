@@ -30,19 +30,21 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
+import numpy as np  # noqa: E402
+
 from benchmarks._machine import load_average, machine_info  # noqa: E402
 from semiquad_jax.library.store import load_library  # noqa: E402
 from semiquad_jax.library.switching import library_runner, run_library  # noqa: E402
 
 
-def outward(lib, runner, gait, sign, step, top, cycles, floor, log):
+def outward(lib, runner, gait, sign, step, top, cycles, floor, log, decide="impact"):
     """Runs at e = sign·step, sign·2·step, … until the first fall or |e| > top; returns (largest
     survived |e|, the runs)."""
     runs, best = [], 0.0
     for i in range(1, int(round(top / step)) + 1):
         e = sign * i * step
         t0 = time.perf_counter()
-        r = run_library(lib, gait, {"thetadot": e}, floor, cycles, runner=runner)
+        r = run_library(lib, gait, {"thetadot": e}, floor, cycles, runner=runner, decide=decide)
         r["seconds"] = time.perf_counter() - t0
         r["thetadot_error"] = e
         runs.append({k: r[k] for k in ("thetadot_error", "survived", "status", "failed_phase", "cycles_completed",
@@ -64,12 +66,22 @@ def main(argv=None) -> int:
     p.add_argument("--max", type=float, default=1.0)
     p.add_argument("--cycles", type=int, default=10)
     p.add_argument("--floor", type=float, default=None)
+    p.add_argument(
+        "--unmeasured",
+        type=float,
+        default=float("inf"),
+        help="basin bound on the axes the robustness grids did not measure (closedloop --basin-unmeasured)",
+    )
+    p.add_argument("--decide", choices=("impact", "phase", "cycle"), default="impact")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     lib = load_library(args.library)
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    runners = {"single": library_runner(lib, ids=[args.gait]), "library": library_runner(lib)}
+    t0, cpu0, load0 = time.perf_counter(), time.process_time(), load_average()
+    runners = {
+        "single": library_runner(lib, ids=[args.gait]),
+        "library": library_runner(lib, unmeasured=args.unmeasured),
+    }
     basin = (lib[args.gait].record.get("basin") or {}).get("half_widths", {}).get("thetadot")
     out = {
         "library": str(lib.root),
@@ -79,6 +91,8 @@ def main(argv=None) -> int:
         "basin_thetadot": basin,
         "cycles": args.cycles,
         "floor": args.floor,
+        "decide": args.decide,
+        "unmeasured": args.unmeasured if np.isfinite(args.unmeasured) else None,
         "step": args.step,
         "largest_survived": {},
         "runs": {},
@@ -88,7 +102,7 @@ def main(argv=None) -> int:
         for sign, side in ((1.0, "plus"), (-1.0, "minus")):
             log(f"{mode}, θ̇0 errors {side}")
             best, runs = outward(
-                lib, runner, args.gait, sign, args.step, args.max, args.cycles, args.floor, log
+                lib, runner, args.gait, sign, args.step, args.max, args.cycles, args.floor, log, args.decide
             )
             out["largest_survived"][mode][side] = sign * best
             out["runs"][mode] += runs
@@ -98,7 +112,7 @@ def main(argv=None) -> int:
     }
     out["seconds"] = time.perf_counter() - t0
     out["cpu_seconds"] = time.process_time() - cpu0
-    out["machine"] = {**machine_info(), "load_average_at_end": load_average()}
+    out["machine"] = {**machine_info(), "load_average_at_start": load0, "load_average_at_end": load_average()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(json.dumps({k: out[k] for k in ("gait", "basin_thetadot", "largest_survived", "ratio", "seconds")}))

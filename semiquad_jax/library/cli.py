@@ -132,6 +132,8 @@ def cmd_closedloop_library(args) -> int:
         raise _error(f"--hysteresis must be in [0, 1), got {args.hysteresis}")
     if not 0.0 <= args.basin_margin < 1.0:
         raise _error(f"--basin-margin must be in [0, 1), got {args.basin_margin}")
+    if not args.basin_unmeasured >= 0.0:
+        raise _error(f"--basin-unmeasured must be >= 0, got {args.basin_unmeasured}")
     errors = parse_errors(args.error)
     try:
         lib = load_library(args.library)
@@ -141,7 +143,7 @@ def cmd_closedloop_library(args) -> int:
             lib, args.start, errors, args.floor, args.cycles, args.speed_schedule,
             hysteresis=args.hysteresis, margin=args.basin_margin, decide=args.decide,
             decide_at_start=not args.no_start_decision, lift_off_contact=args.lift_off_contact,
-            law=args.law, contact_aware=not args.no_contact_aware,
+            law=args.law, contact_aware=not args.no_contact_aware, unmeasured=args.basin_unmeasured,
         )  # fmt: skip
     except LibraryError as err:
         raise _error(str(err)) from None
@@ -246,10 +248,18 @@ def _extend_closedloop(sub) -> None:
         help="with --library: shrink the measured basins by this fraction (default 0)",
     )
     p.add_argument(
+        "--basin-unmeasured",
+        type=float,
+        default=float("inf"),
+        metavar="BOUND",
+        help="with --library: a basin holds a state only if its error on the axes the gait's robustness "
+        "grid did not measure is within ±BOUND (default: unbounded, only the measured axes count)",
+    )
+    p.add_argument(
         "--decide",
-        choices=("impact", "phase"),
+        choices=("impact", "phase", "cycle"),
         default="impact",
-        help="with --library: decide at each impact (default) or each phase end",
+        help="with --library: decide at each impact (default), each phase end, or the closing impact only",
     )
     p.add_argument(
         "--no-start-decision", action="store_true", help="with --library: no decision from the initial state"

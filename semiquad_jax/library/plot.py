@@ -94,7 +94,7 @@ def speed_figure(run: dict, path=None, title=None):
     ax.set_ylabel("speed [m/s]")
     verdict = "survived" if run.get("survived") else f"fell ({run.get('status')})"
     ax.set_title(
-        title or f"{run['library_size']} gaits, {len(run.get('switches', []))} switches, {verdict}",
+        title or f"{run['library_size']} gaits, {len(run.get('switches', []))} switch(es), {verdict}",
         fontsize=9,
     )
     ax.legend(fontsize=7)

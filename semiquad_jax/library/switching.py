@@ -10,8 +10,9 @@ ends are events of the state alone (θ̇ = 0, the swing foot on the floor), so a
 changes only the curves and gains the law tracks from the next phase on.  Decisions:
 
 * at each impact (the end of phases 2 and 4), from the state after the impact and relabelling, in
-  the phase that follows (``decide="impact"``, the default), or at every phase end
-  (``decide="phase"``);
+  the phase that follows (``decide="impact"``, the default), at every phase end
+  (``decide="phase"``), or at the closing impact only (``decide="cycle"``: the next phase starts
+  a cycle, where the basins were measured);
 * at the start (``decide_at_start``), from the initial state: a jolt is seen when it happens.
 
 Each gait's law is one branch of a ``lax.switch`` (gaits may differ in degree and in their
@@ -44,7 +45,13 @@ __all__ = [
     "DECIDE_AT",
 ]
 
-DECIDE_AT = ("impact", "phase")
+# Where decisions are taken, per phase end: the two impacts, every phase end, or the closing
+# impact only (the start of phase 1, where the basins were measured: the basin test is exact there).
+DECIDE_AT = {
+    "impact": (False, True, False, True),
+    "phase": (True, True, True, True),
+    "cycle": (False, False, False, True),
+}
 
 
 class PhaseStack(eqx.Module):
@@ -162,7 +169,9 @@ def simulate_switching(
         params, config, cycles, saturate, floor, lift_off_contact: as
             :func:`~semiquad_jax.full.simulate_full`.
         hysteresis, margin: of :func:`.supervisor.decide` and :func:`.supervisor.inside_basins`.
-        decide: "impact" (decisions at the two impacts of a cycle) or "phase" (at every phase end).
+        decide: "impact" (decisions at the two impacts of a cycle), "phase" (at every phase end) or
+            "cycle" (at the closing impact only, where the next phase starts the cycle at which the
+            basins were measured).
         decide_at_start: also decide from `x0` before the first phase.
         speeds, commands: for a speed command, each gait's speed (G,) and the commanded speed per
             cycle (cycles,); the decision is then :func:`speed_decision` for the command of the
@@ -215,7 +224,7 @@ def simulate_switching(
         *(params, config, int(cycles), bool(saturate), floor, bool(lift_off_contact)),
         float(hysteresis),
         float(margin),
-        decide == "phase",
+        DECIDE_AT[decide],
         bool(decide_at_start),
         speeds,
         commands,
@@ -225,7 +234,7 @@ def simulate_switching(
 @eqx.filter_jit
 def _simulate_switching(
     ph, laws, stack, bounds, x0, start, params, config, cycles, saturate, floor, contact,
-    hysteresis, margin, every_phase, at_start, speeds, commands,
+    hysteresis, margin, decide_at, at_start, speeds, commands,
 ):  # fmt: skip
     torques = [full._saturated_torque(law, params, saturate) for law in laws]
     track = any(full.uses_nominal_state(law) for law in laws)
@@ -263,7 +272,7 @@ def _simulate_switching(
             stack, bounds, jnp.where(failed_now, x0, x_next), kn, g, hysteresis, margin, speeds,
             command((i + 1) // 4),
         )  # fmt: skip
-        decided = (every_phase | ~lift_k) & ~failed_now
+        decided = jnp.array(decide_at)[k] & ~failed_now
         g_next = jnp.where(decided, choice, g)
         if config.impact != "rigid":  # the joint rates onto the chosen gait's next constraint
             x_next = jnp.where(lift_k, x_next, full._onto_constraint(x_next, curve_of(g_next, kn)))
@@ -331,12 +340,13 @@ def parse_speed_schedule(text: str, cycles: int, speed_range=None) -> np.ndarray
     return out
 
 
-def library_runner(lib, ids=None, law: str = "default", contact_aware=None, weights=None):
+def library_runner(lib, ids=None, law: str = "default", contact_aware=None, weights=None, unmeasured=np.inf):
     """What a switching run of library `lib` needs, read once: ``{"ids", "entries", "sols",
     "laws", "models", "stack", "basins", "speeds", "impact"}`` — the usable entries (or `ids`),
     their orbits at the controllers' θ̇0, laws (the controller's `law`, by default its default
     law, :func:`~semiquad_jax.control.controller.make_law`), transverse models, the distance
-    stack (weights: each controller's Q unless `weights`) and the basin bounds.
+    stack (weights: each controller's Q unless `weights`) and the basin bounds (the axes a gait's
+    robustness grid did not measure bounded by ±`unmeasured`, :func:`.supervisor.basin_bounds`).
 
     Raises:
         LibraryError: no usable gait, an entry of `ids` broken or absent, a gait whose cycle fails,
@@ -368,7 +378,7 @@ def library_runner(lib, ids=None, law: str = "default", contact_aware=None, weig
         "laws": laws,
         "models": models,
         "stack": stack,
-        "basins": basin_bounds([e.record.get("basin") for e in entries]),
+        "basins": basin_bounds([e.record.get("basin") for e in entries], unmeasured),
         "speeds": np.array([float(e.record["speed"]) for e in entries]),
         "impact": lib.impact,
     }
