@@ -275,3 +275,16 @@ def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, m
     for bad, needle in (([], "at least one"), ([0.5], "not in"), ([0.05, -1], "not in")):
         with pytest.raises(ValueError, match=needle):
             build_library(tmp_path / "X", bad, per_step=1, starts=4)
+
+
+def test_a_measured_grid_point_is_inside_its_basin():
+    """The half-width 0.4999999999999999 of a grid whose point 0.5 survived holds an error of 0.5
+    (GRID_ROUNDING), not one of 0.5 + 1e-6."""
+    upper = np.zeros((1, 9))
+    upper[0, sup.AXIS_COMPONENT["thetadot"]] = np.linspace(-0.6, 0.6, 25)[22]  # 0.4999999999999999
+    lower = -upper
+    e = np.zeros((2, 1, 9))
+    e[0, 0, sup.AXIS_COMPONENT["thetadot"]] = 0.5
+    e[1, 0, sup.AXIS_COMPONENT["thetadot"]] = 0.5 + 1e-6
+    known = np.array([True])
+    assert [bool(sup.inside_basins(x, lower, upper, known)[0]) for x in e] == [True, False]

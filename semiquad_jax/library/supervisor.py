@@ -47,6 +47,8 @@ __all__ = [
 # Robustness-grid axis -> component of the basin-error vector (basin_errors): full.ERROR_NAMES
 # without θ (zero on the moving section).
 AXIS_COMPONENT = {name: i for i, name in enumerate(ERROR_NAMES[1:])}
+# Absolute slack of the basin test [rad, rad/s]: the rounding of a robustness grid's points.
+GRID_ROUNDING = 1e-9
 REASONS = (
     "inside the current gait's basin",
     "inside another gait's basin (the nearest such)",
@@ -103,9 +105,11 @@ def basin_errors(stack, x, k=0):
 def inside_basins(errors, lower, upper, known, margin: float = 0.0):
     """(G,) bool: gait g's basin holds the state, every component of `errors` (G, 9) within
     [(1 − margin)·lower, (1 − margin)·upper]; `margin` in [0, 1) shrinks the basins (a safety
-    factor for the approximation of the module docstring)."""
+    factor for the approximation of the module docstring).  The bounds are widened by
+    GRID_ROUNDING: a half-width is a grid point written by floating-point arithmetic
+    (0.4999999999999999 for the grid point 0.5), and an error at that grid point was measured."""
     scale = 1.0 - margin
-    ok = (errors >= scale * lower) & (errors <= scale * upper)
+    ok = (errors >= scale * lower - GRID_ROUNDING) & (errors <= scale * upper + GRID_ROUNDING)
     return jnp.all(ok, axis=-1) & known
 
 
