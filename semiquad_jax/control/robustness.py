@@ -236,7 +236,11 @@ def _reduce(axes, coords, runs, cycles, lift_off_contact, seconds) -> dict:
 
 def _workers(lanes: int, groups: int) -> int:
     """Threads for `lanes` runs of `groups` gains: one a CPU core (an execution of a compiled
-    batch runs on one core), at most one a gain."""
+    batch runs on one core), at most one a gain; one in a worker process of the pool, whose
+    sibling processes already use the cores (two such processes each loading a new stored
+    kernel from two threads have hung)."""
+    if os.environ.get("SEMIQUAD_JAX_WORKER_PROCESS"):
+        return 1
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux

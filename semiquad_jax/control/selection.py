@@ -203,19 +203,17 @@ def select_weights(
 def mujoco_check(sol, law, params, steps: int = MUJOCO_STEPS) -> dict | None:
     """Walk `sol`'s orbit `steps` steps in MuJoCo under `law` from the nominal start (the MuJoCo
     engine's default contact and walk settings); None where MuJoCo is not installed."""
-    try:
+    try:  # the walk itself (engine.walk), not engine.run, which builds laws from controllers
         from ..engine.mjcf import ContactSettings
-        from ..engine.run import PreparedWalk, walk_prepared
-        from ..engine.walk import WalkSettings
+        from ..engine.walk import WalkSettings, walk
     except ImportError:
         return None
+    from ..full import nominal_start
+
     t0 = time.perf_counter()
-    prep = PreparedWalk(
-        gait_id="weight selection", law_name="reference", sol=sol, law=law, support_law=None,
-        impact="rigid", params=params, contact=ContactSettings(), settings=WalkSettings(steps=int(steps)),
-        mu=None,
-    )  # fmt: skip
-    _, s = walk_prepared(prep)
+    settings = WalkSettings(steps=int(steps))
+    result = walk(sol, law, params, ContactSettings(), settings, np.asarray(nominal_start(sol)))
+    s = result.summary()
     return {
         "survived": bool(s["survived"]),
         "steps_walked": int(s["steps_walked"]),

@@ -33,10 +33,16 @@ def exit_with_parent(parent: int, interval: float = 0.5) -> threading.Thread:
     return thread
 
 
+# Set in every worker process of the pool (:func:`init_process`): code that would split its work
+# over the cores in threads (control.robustness) runs it in one thread there.
+WORKER_ENV = "SEMIQUAD_JAX_WORKER_PROCESS"
+
+
 def init_process(cache: str | None, parent: int) -> None:
     """A worker's set-up: it ends with its parent, ignores Ctrl-C, and uses the parent's
     compilation cache."""
     exit_with_parent(parent)
+    os.environ[WORKER_ENV] = "1"  # the pool uses the cores: no threads inside a worker
     # Ctrl-C reaches the whole process group: the parent decides (its pool is ended), a worker
     # does not die half-way through a job on its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
