@@ -16,6 +16,7 @@ that cannot be exported runs as `jax.jit` of the same function.
 from __future__ import annotations
 
 import functools
+import os
 import threading
 from pathlib import Path
 
@@ -68,7 +69,10 @@ def stored_jit(name: str, static_key=None):
         @functools.wraps(fn)
         def call(*args):
             cache = jax.config.jax_compilation_cache_dir
-            if not cache:
+            # In a worker process of the pool (design.parallel) a stored executable loaded by two
+            # workers at once has hung, waiting for its result (a ranking's controllers); the
+            # workers jit their own (JAX's persistent cache still serves the compilation).
+            if not cache or os.environ.get("SEMIQUAD_JAX_WORKER_PROCESS"):
                 return jitted(*args)
             dynamic, static = eqx.partition(args, eqx.is_array)
             leaves, treedef = jax.tree_util.tree_flatten(dynamic)
