@@ -131,6 +131,7 @@ def rank_by_robustness(
     the rest follow by cost without a block.  `axes`: the grid (default
     :func:`.control.robustness.grid_axes`'s, θ̇0 × floor step, 17 × 9).  `reuse`: a gait's
     controller already in `controller_root` (a ranking resumed) is loaded, not built again.
+    `workers` None or 1: one gait after another in this process; more: in worker processes.
 
     Raises:
         ValueError: `top` < 1; RankingError: `top` larger than the number of records.
@@ -164,7 +165,14 @@ def rank_by_robustness(
         for g in gaits[:top]
     ]
     log(f"ranking: a controller and {cycles}-cycle robustness grid for each of the {top} cheapest gaits")
-    blocks = map_in_workers(gait_robustness, jobs, workers)
+    if workers is None or int(workers) == 1:
+        blocks = []
+        for i, job in enumerate(jobs):
+            blocks.append(gait_robustness(job))
+            name = getattr(job[0], "name", job[0])
+            log(f"  gait {i + 1}/{len(jobs)} ({name}): {blocks[-1].get('seconds', 0.0):.0f} s")
+    else:
+        blocks = map_in_workers(gait_robustness, jobs, workers)
     head = []
     for rec, block in zip(records[:top], blocks, strict=True):
         head.append(dict(rec, robustness=block))

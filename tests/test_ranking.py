@@ -33,8 +33,12 @@ def test_rank_by_robustness_orders_by_basin_then_floor_then_cost(monkeypatch):
 
     monkeypatch.setattr("semiquad_jax.design.parallel.map_in_workers", fake_map)
     records = [{"start": i, "cost": c} for i, c in enumerate([1.0, 1.1, 1.2, 1.3, 1.4])]
-    out = ranking.rank_by_robustness(records, ["a", "b", "c", "d", "e"], "rigid", top=4, workers=1)
+    out = ranking.rank_by_robustness(records, ["a", "b", "c", "d", "e"], "rigid", top=4, workers=2)
     assert [r["start"] for r in out] == [2, 1, 0, 3, 4]  # c, b, a, d (no controller: last of the top), e
+    # One worker: the gaits one after another in this process, the same ranking.
+    monkeypatch.setattr(ranking, "gait_robustness", lambda job: dict(blocks[job[0]], seconds=0.0))
+    here = ranking.rank_by_robustness(records, ["a", "b", "c", "d", "e"], "rigid", top=4, workers=1)
+    assert [r["start"] for r in here] == [2, 1, 0, 3, 4]
     assert "robustness" not in out[-1] and out[3]["robustness"]["error"]
     assert len(jobs_seen) == 4 and jobs_seen[0][1] == "rigid"
     dist = ranking.robustness_distribution(out)

@@ -110,7 +110,9 @@ def constrained_run(
     rerank = None
     if rank_top is not None:
         rerank = robustness_reranker(
-            space, int(rank_top), workers=settings.workers, controllers=out / "controllers", axes=rank_axes,
+            # In this process, one gait after another: in the pool's worker processes the
+            # ranking's closed-loop kernels have hung waiting for their result (to be found).
+            space, int(rank_top), workers=1, controllers=out / "controllers", axes=rank_axes,
             reuse=resume,
         )  # fmt: skip
     res = search.constrained_design(
