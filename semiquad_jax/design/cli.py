@@ -217,7 +217,7 @@ def register(sub) -> None:
         default="cost",
         help="order of the confirmed gaits: cost (default), or robustness — the --top cheapest each "
         "get a controller (OUT/controllers/NAME/) and a robustness measurement (the default "
-        "grid of `semiquad robustness`, in the worker processes) and are ranked by basin: θ̇0 "
+        "grid of `semiquad robustness` or --rank-errors/--rank-floor, one gait after another) and are ranked by basin: θ̇0 "
         "half-widths, then the floor's, then cost (constrained search only)",
     )
     p.add_argument(
