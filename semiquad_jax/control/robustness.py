@@ -17,14 +17,11 @@ the floor, the stance foot lost or sliding, a phase that never ends), and the gr
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import itertools
 import math
-import os
 import time
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +29,7 @@ import numpy as np
 from .. import full
 from ..hybrid import HybridSolution, SimConfig
 from ..params import RobotParams
-from .closed_loop import VERDICTS, TransverseFeedback, feedback_law, run_summary
+from .closed_loop import VERDICTS, feedback_law, run_summary
 from .stored import stored_jit
 from .transverse import TransverseModel
 
@@ -139,16 +136,14 @@ def _points(sol: HybridSolution, axes: list[GridAxis], cycles: int):
 
 
 @stored_jit("control_robustness_lanes")
-def _lanes(sol, tm, law, params, config, x0s, floors, cycles, lift_off_contact, gains=None):
-    """The run summaries of the lanes (start, floor), vmapped; with `gains`, lane i's law is
-    `law` (a TransverseFeedback) with gain gains[i]."""
+def _lanes(sol, tm, law, params, config, x0s, floors, cycles, lift_off_contact):
+    """The run summaries of the lanes (start, floor), vmapped."""
 
-    def one(x0, floor, gain=None):
-        lane_law = law if gain is None else eqx.tree_at(lambda l: l.gain, law, gain)
-        res = full.simulate_full(sol, x0, lane_law, params, config, cycles, True, floor, lift_off_contact)
+    def one(x0, floor):
+        res = full.simulate_full(sol, x0, law, params, config, cycles, True, floor, lift_off_contact)
         return run_summary(tm, params, config, res, x0)
 
-    return jax.vmap(one)(x0s, floors) if gains is None else jax.vmap(one)(x0s, floors, gains)
+    return jax.vmap(one)(x0s, floors)
 
 
 def measure(
@@ -184,15 +179,6 @@ def measure(
     params = RobotParams() if params is None else params
     config = SimConfig.for_impact("rigid", grid=16) if config is None else config
     axes = grid_axes() if axes is None else axes
-    if type(law) is TransverseFeedback and all(  # a gain law on tm's tables: split over the cores
-        np.array_equal(np.asarray(getattr(law, k)), np.asarray(getattr(tm, k)))
-        for k in ("t", "theta", "thetadot", "y_slope")
-    ):
-        size = math.prod(len(a.values) for a in axes)
-        return measure_gains(
-            sol, tm, [law.gain], axes, cycles, params, config, law.stance_limits, lift_off_contact,
-            workers=_workers(size, size),
-        )[0]  # fmt: skip
     t0 = time.perf_counter()
     x0s, floors, coords = _points(sol, axes, int(cycles))
     runs = _lanes(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
@@ -234,20 +220,6 @@ def _reduce(axes, coords, runs, cycles, lift_off_contact, seconds) -> dict:
     }
 
 
-def _workers(lanes: int, groups: int) -> int:
-    """Threads for `lanes` runs of `groups` gains: one a CPU core (an execution of a compiled
-    batch runs on one core), at most one a gain; one in a worker process of the pool, whose
-    sibling processes already use the cores (two such processes each loading a new stored
-    kernel from two threads have hung)."""
-    if os.environ.get("SEMIQUAD_JAX_WORKER_PROCESS"):
-        return 1
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, groups, lanes))
-
-
 def measure_gains(
     sol: HybridSolution,
     tm: TransverseModel,
@@ -261,13 +233,10 @@ def measure_gains(
     workers: int | None = None,
 ) -> list[dict]:
     """:func:`measure` of the TransverseFeedback law (closed_loop.feedback_law with
-    `stance_limits`) of each gain in `gains` (G gain samples (4, N, 4, 9)) on the same grid: the
-    G × P runs are lanes of one compiled, vmapped function whose gain is a batched argument (one
-    executable for every gain, loaded from the stored artifacts on a warm run), split into
-    `workers` equal chunks run in threads (default: one a CPU core, at most G), since an
-    execution runs on one core.  Each lane is the run :func:`measure` makes of that point; the
-    results are those of G calls of :func:`measure`, in `gains`' order, each ``seconds`` the
-    whole batch's.
+    `stance_limits`) of each gain in `gains` (G gain samples (4, N, 4, 9)) on the same grid, one
+    call of measure's compiled, vmapped kernel a gain (the same executable for every gain); the
+    results in `gains`' order, each ``seconds`` the whole call's.  `workers` is accepted for
+    the callers that pass it and not used (the calls run one after another in this thread).
     """
     if int(cycles) < 1:
         raise ValueError(f"`cycles` must be >= 1, got {cycles}")
@@ -278,47 +247,17 @@ def measure_gains(
     config = SimConfig.for_impact("rigid", grid=16) if config is None else config
     axes = grid_axes() if axes is None else axes
     t0 = time.perf_counter()
-    law = feedback_law(tm, gains[0], stance_limits)  # checks the shape; the lanes' gains replace it
     x0s, floors, coords = _points(sol, axes, int(cycles))
-    n_points = x0s.shape[0]
-    lanes = len(gains) * n_points
-    gain_lanes = np.repeat(np.stack(gains), n_points, axis=0)
-    x0_lanes, floor_lanes = (
-        np.tile(np.asarray(x0s), (len(gains), 1)),
-        np.tile(np.asarray(floors), (len(gains), 1, 1)),
-    )
-    n_workers = _workers(lanes, len(gains)) if workers is None else max(1, min(int(workers), lanes))
-    chunk = -(-lanes // n_workers)
-    pad = n_workers * chunk - lanes  # the last lane repeated: every chunk has the same shape
-
-    def padded(a):
-        return np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
-
-    batched = [padded(a) for a in (gain_lanes, x0_lanes, floor_lanes)]
-
-    def run(i):
-        g, x0, floor = (jnp.asarray(a[i * chunk : (i + 1) * chunk]) for a in batched)
-        out = _lanes(sol, tm, law, params, config, x0, floor, int(cycles), bool(lift_off_contact), g)
-        return {k: np.asarray(v) for k, v in out.items()}
-
-    if n_workers == 1:
-        parts = [run(0)]
-    else:
-        with concurrent.futures.ThreadPoolExecutor(n_workers) as pool:
-            parts = list(pool.map(run, range(n_workers)))
-    runs = {k: np.concatenate([p[k] for p in parts])[:lanes] for k in parts[0]}
+    # One call of measure's kernel a gain, one after another in this thread.  The gains as a
+    # batched argument of one kernel, split over threads, ran faster but has hung (an XLA
+    # execution waiting forever for its result, in threads and in the pool's worker processes).
+    per_gain = []
+    for gain in gains:
+        law = feedback_law(tm, gain, stance_limits)
+        out = _lanes(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
+        per_gain.append({k: np.asarray(v) for k, v in out.items()})
     seconds = time.perf_counter() - t0
-    return [
-        _reduce(
-            axes,
-            coords,
-            {k: v[g * n_points : (g + 1) * n_points] for k, v in runs.items()},
-            cycles,
-            lift_off_contact,
-            seconds,
-        )
-        for g in range(len(gains))
-    ]
+    return [_reduce(axes, coords, runs, cycles, lift_off_contact, seconds) for runs in per_gain]
 
 
 def half_widths(axes: list[GridAxis], alive: np.ndarray) -> dict:

@@ -8,20 +8,19 @@ accelerations (and the stance foot slips), soft ones let the joints drift into t
 Riccati gain (what the polished SDP gain converges to) and its closed loop's basin on a coarse grid
 (:func:`.robustness.measure`), and keeps the candidate with the widest basin — the θ̇0 half-widths
 first (the smaller side), then the floor's, then the surviving fraction.  The candidates' closed
-loops are measured together, as lanes of one batch whose gain is an argument
-(:func:`.robustness.measure_gains`), and their Riccati sweeps run in threads.
+loops are measured by :func:`.robustness.measure_gains`, one call of the same compiled kernel a
+candidate.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import time
 
 import numpy as np
 
 from .closed_loop import feedback_law
 from .riccati import Weights, periodic_riccati
-from .robustness import _workers, grid_axes, measure_gains
+from .robustness import grid_axes, measure_gains
 
 __all__ = [
     "CANDIDATES",
@@ -134,12 +133,8 @@ def select_weights(
             params, tm, ph.theta_end, ph.thetadot_end, weights=w
         ), time.perf_counter() - t0
 
-    n_threads = _workers(len(names), len(names))
-    if n_threads > 1:
-        with concurrent.futures.ThreadPoolExecutor(n_threads) as pool:
-            references = list(pool.map(reference, names))
-    else:
-        references = [reference(name) for name in names]
+    # One after another: JAX executions launched from several threads at once have hung.
+    references = [reference(name) for name in names]
     t0 = time.perf_counter()
     results = measure_gains(
         sol, tm, [r.gain for r, _ in references], axes, cycles, params, config, stance_limits
