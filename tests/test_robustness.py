@@ -234,10 +234,9 @@ def test_contact_aware_feedback_is_the_two_evaluation_form(rigid_start):
 
 @pytest.mark.slow
 def test_measure_gains_is_measure_of_each_gain(rigid_start):
-    """The candidates' closed loops batched with the gain as an argument, split over two threads
-    (and padded: 3 gains × 2 points in 2 chunks), give each point the verdict, phase and final
-    error of its closed loop run alone (closed_loop.run_cycles, no batch), and `measure` of one
-    gain law (which splits its grid over the cores the same way) gives that gain's result."""
+    """Each of 3 gains measured on one grid gives each point the verdict, phase and final error of
+    its closed loop run alone (closed_loop.run_cycles, no batch), and `measure` of that gain's law
+    gives the same basin."""
     from pathlib import Path
 
     from semiquad_jax.control import riccati as ric
@@ -254,7 +253,7 @@ def test_measure_gains_is_measure_of_each_gain(rigid_start):
     axes = _axes(("thetadot", [-0.1, 0.1]))
     config = SimConfig.for_impact("rigid", grid=16)
     limits = (0.6, 5.0)
-    batched = rb.measure_gains(sol, tm, gains, axes, 2, params, config, limits, workers=2)
+    batched = rb.measure_gains(sol, tm, gains, axes, 2, params, config, limits)
     assert len(batched) == 3
     for gain, got in zip(gains, batched, strict=True):
         law = cl.feedback_law(tm, gain, limits)

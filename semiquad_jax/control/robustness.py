@@ -230,34 +230,18 @@ def measure_gains(
     config: SimConfig | None = None,
     stance_limits: tuple | None = None,
     lift_off_contact: bool = True,
-    workers: int | None = None,
 ) -> list[dict]:
     """:func:`measure` of the TransverseFeedback law (closed_loop.feedback_law with
     `stance_limits`) of each gain in `gains` (G gain samples (4, N, 4, 9)) on the same grid, one
-    call of measure's compiled, vmapped kernel a gain (the same executable for every gain); the
-    results in `gains`' order, each ``seconds`` the whole call's.  `workers` is accepted for
-    the callers that pass it and not used (the calls run one after another in this thread).
-    """
-    if int(cycles) < 1:
-        raise ValueError(f"`cycles` must be >= 1, got {cycles}")
+    after another in this thread (the same compiled kernel for every gain; the gains as one
+    batched argument split over threads has hung), the results in `gains`' order."""
     gains = [np.asarray(g, dtype=float) for g in gains]
     if not gains:
         raise ValueError("`gains` is empty: give at least one gain (4, N, 4, 9)")
-    params = RobotParams() if params is None else params
-    config = SimConfig.for_impact("rigid", grid=16) if config is None else config
-    axes = grid_axes() if axes is None else axes
-    t0 = time.perf_counter()
-    x0s, floors, coords = _points(sol, axes, int(cycles))
-    # One call of measure's kernel a gain, one after another in this thread.  The gains as a
-    # batched argument of one kernel, split over threads, ran faster but has hung (an XLA
-    # execution waiting forever for its result, in threads and in the pool's worker processes).
-    per_gain = []
-    for gain in gains:
-        law = feedback_law(tm, gain, stance_limits)
-        out = _lanes(sol, tm, law, params, config, x0s, floors, int(cycles), bool(lift_off_contact))
-        per_gain.append({k: np.asarray(v) for k, v in out.items()})
-    seconds = time.perf_counter() - t0
-    return [_reduce(axes, coords, runs, cycles, lift_off_contact, seconds) for runs in per_gain]
+    return [
+        measure(sol, tm, feedback_law(tm, g, stance_limits), axes, cycles, params, config, lift_off_contact)
+        for g in gains
+    ]
 
 
 def half_widths(axes: list[GridAxis], alive: np.ndarray) -> dict:
