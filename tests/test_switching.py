@@ -243,6 +243,19 @@ def test_design_argv_passes_the_margins_through():
         design_argv(0.05, "OUT", 1, 4, margins={"slack": 1.0})
 
 
+def test_design_argv_passes_the_ranking_grid_to_the_design_parser():
+    """--rank-errors / --rank-floor of `library build` reach `semiquad design`'s parser as given,
+    a negative floor range included (it is read as a range, not as a flag)."""
+    from semiquad_jax.cli import _join_negative_ranges, build_parser
+    from semiquad_jax.library.build import design_argv
+
+    argv = design_argv(0.03, "OUT", 2, 8, rank_errors=["thetadot=-0.8:0.8:17"], rank_floor="-0.005:0.005:3")
+    args = build_parser().parse_args(_join_negative_ranges(argv))
+    assert args.rank_errors == ["thetadot=-0.8:0.8:17"] and args.rank_floor == "-0.005:0.005:3"
+    plain = build_parser().parse_args(design_argv(0.03, "OUT", 2, 8))
+    assert plain.rank_errors is None and plain.rank_floor is None
+
+
 def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, monkeypatch, tmp_path):
     """The search itself is `semiquad design`'s (tested there); here `main` is replaced by one that
     writes what a ranked search writes (summary.json's saved gaits, OUT/controllers/NAME) for one

@@ -4,7 +4,9 @@ search per step length, its K most robust gaits kept with their controllers and 
 For each step length D the search is ``semiquad design --step-length D --free-configuration
 --realisable --rank robustness --top K --save K`` (the margins and the other search flags passed
 through), into ``LIB/runs/dD/``: the ranking stage builds each kept gait's controller
-(``OUT/controllers/NAME``) and measures its basin on ``semiquad robustness``'s default grid, and
+(``OUT/controllers/NAME``) and measures its basin on ``semiquad robustness``'s default grid (or
+the grid of ``rank_errors`` / ``rank_floor``, the design command's ``--rank-errors`` /
+``--rank-floor``), and
 writes the robustness block into the gait file.  Each saved gait is then added to the library
 (:func:`~.store.add_entry`, the basin from that block).  A step length whose search fails, or a
 gait that cannot be added, is reported and blocks no other.
@@ -30,7 +32,8 @@ MARGIN_FLAGS = (
 
 
 def design_argv(step_length: float, out, per_step: int, starts: int, seed: int = 0, order: int = 3,
-                objective: str = "energy", margins: dict | None = None, workers=None) -> list[str]:  # fmt: skip
+                objective: str = "energy", margins: dict | None = None, workers=None,
+                rank_errors=None, rank_floor: str | None = None) -> list[str]:  # fmt: skip
     """The ``semiquad design`` arguments of one step length's search (module docstring)."""
     argv = [
         "design", "--order", str(order), "--step-length", repr(float(step_length)),
@@ -45,12 +48,16 @@ def design_argv(step_length: float, out, per_step: int, starts: int, seed: int =
             argv += ["--" + name.replace("_", "-"), repr(float(value))]
     if workers is not None:
         argv += ["--workers", str(int(workers))]
+    if rank_errors:
+        argv += ["--rank-errors", *rank_errors]
+    if rank_floor is not None:
+        argv += ["--rank-floor", str(rank_floor)]
     return argv
 
 
 def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, seed: int = 0,
                   order: int = 3, objective: str = "energy", margins: dict | None = None,
-                  workers=None, log=print) -> dict:  # fmt: skip
+                  workers=None, log=print, rank_errors=None, rank_floor=None) -> dict:  # fmt: skip
     """Search, rank and add (module docstring).  Returns ``{"library", "added": [entry ids],
     "failed": [{"step_length", "gait", "error"}], "runs": {D: run dir}}``.
 
@@ -75,7 +82,9 @@ def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, se
     for d in step_lengths:
         run = root / "runs" / f"d{d:g}"
         runs[d] = str(run)
-        argv = design_argv(d, run, per_step, starts, seed, order, objective, margins, workers)
+        argv = design_argv(
+            d, run, per_step, starts, seed, order, objective, margins, workers, rank_errors, rank_floor
+        )
         log(f"[library build] step length {d:g} m: semiquad {' '.join(argv)}")
         try:
             rc = main(argv)

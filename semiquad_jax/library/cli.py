@@ -189,6 +189,7 @@ def cmd_build(args) -> int:
             args.library, args.step_lengths, args.per_step, args.starts, args.seed, args.order,
             args.objective, margins, args.workers,
             log=lambda msg: print(msg, file=sys.stderr, flush=True),
+            rank_errors=args.rank_errors, rank_floor=args.rank_floor,
         )  # fmt: skip
     except ValueError as err:
         raise _error(str(err)) from None
@@ -336,6 +337,14 @@ def register(sub) -> None:
         ("--joint-speed-limit", "RAD_S"),
     ):  # fmt: skip
         b.add_argument(flag, type=float, default=None, metavar=meta, help="as for `semiquad design`")
+    b.add_argument(
+        "--rank-errors", nargs="+", default=None, metavar="NAME=LO:HI:N",
+        help="the ranking's error axes, as `semiquad design --rank-errors` (default the robustness grid's)",
+    )  # fmt: skip
+    b.add_argument(
+        "--rank-floor", default=None, metavar="LO:HI:N|none",
+        help="the ranking's floor steps, as `semiquad design --rank-floor`",
+    )
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_build)
     s = lsub.add_parser("show", help="the library's gaits as a table (and a figure)")
