@@ -342,7 +342,9 @@ def register(sub) -> None:
         help="the ranking's error axes, as `semiquad design --rank-errors` (default the robustness grid's)",
     )  # fmt: skip
     b.add_argument(
-        "--rank-floor", default=None, metavar="LO:HI:N|none",
+        "--rank-floor",
+        default=None,
+        metavar="LO:HI:N|none",
         help="the ranking's floor steps, as `semiquad design --rank-floor`",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object")
