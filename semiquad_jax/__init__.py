@@ -17,8 +17,25 @@ and their dependencies (diffrax, cvxpy, scipy, mujoco).
 """
 
 import importlib as _importlib
+import os as _os
 
-import jax as _jax
+# XLA's CPU client runs a compiled function's operations on one intra-op thread pool, by default
+# one thread per core.  jaxlib's batched LAPACK kernels (the LU and triangular solves of a vmapped
+# `jnp.linalg.solve`) split their batch over that same pool from inside a pool thread and block
+# until the pieces are done; when every pool thread is such a kernel, no thread is left to run the
+# pieces, and the execution never returns (every thread waiting on a futex).  On a 2-core machine
+# two batched solves that XLA runs at once suffice: the closed-loop kernel of a robustness grid
+# hung that way.  A pool of at least MIN_XLA_POOL threads leaves threads free to run the pieces.
+# NPROC is the pool size XLA's CPU client reads at its creation; a value set by the user is kept,
+# and a JAX backend created before this import keeps its pool (tests/test_xla_pool.py).
+MIN_XLA_POOL = 8
+try:
+    _cores = len(_os.sched_getaffinity(0))
+except AttributeError:  # not on Linux
+    _cores = _os.cpu_count() or 1
+_os.environ.setdefault("NPROC", str(max(_cores, MIN_XLA_POOL)))
+
+import jax as _jax  # noqa: E402 - after NPROC, which the CPU client reads when it is created
 
 # Float64 is required: event root finding fails in float32 (docs/model.md §6). This must run
 # before any array is created, hence at import of the package.
