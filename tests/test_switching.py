@@ -275,14 +275,23 @@ def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, m
         name = GAITS[0]
         save_gait(load_gait(f"bundled:{name}"), out / f"{name}.json")
         shutil.copytree(laws[name][0], out / "controllers" / name)
-        (out / "summary.json").write_text(json.dumps({"saved": [str(out / f"{name}.json")]}))
+        # a second saved gait whose controller the ranking could not build: its block says why
+        save_gait(
+            load_gait(f"bundled:{GAITS[1]}"),
+            out / "unranked.json",
+            {"robustness": {"error": "LinAlgError: NaN"}},
+        )
+        saved = [str(out / f"{name}.json"), str(out / "unranked.json")]
+        (out / "summary.json").write_text(json.dumps({"saved": saved}))
         return 0
 
     monkeypatch.setattr(cli, "main", fake_main)
     res = build_library(tmp_path / "LIB", [0.0636, 0.09], per_step=1, starts=4, log=lambda m: None)
     assert [c[c.index("--step-length") + 1] for c in calls] == ["0.0636", "0.09"]
     assert res["added"] == [f"d0.0636_{GAITS[0]}"]
-    assert len(res["failed"]) == 1 and res["failed"][0]["step_length"] == 0.09
+    assert len(res["failed"]) == 2 and res["failed"][1]["step_length"] == 0.09
+    assert res["failed"][0]["gait"].endswith("unranked.json")
+    assert res["failed"][0]["error"] == "the ranking built no controller: LinAlgError: NaN"
     lib = load_library(tmp_path / "LIB")
     assert lib.ids == res["added"] and lib[0].check()
     for bad, needle in (([], "at least one"), ([0.5], "not in"), ([0.05, -1], "not in")):

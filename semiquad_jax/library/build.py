@@ -98,6 +98,11 @@ def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, se
             name = Path(gait_file).stem
             ctrl = run / "controllers" / name
             gid = f"d{d:g}_{name}".replace("_rigid_", "_")
+            unranked = _ranking_error(gait_file)
+            if unranked is not None:  # the ranking could not build its controller or measure it
+                failed.append({"step_length": d, "gait": gait_file, "error": unranked})
+                log(f"[library build] {gait_file}: not added ({unranked})")
+                continue
             try:
                 add_entry(root, gait_file, ctrl, entry_id=gid)
                 added.append(gid)
@@ -105,3 +110,20 @@ def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, se
                 failed.append({"step_length": d, "gait": gait_file, "error": str(err)})
                 log(f"[library build] {gait_file}: not added ({err})")
     return {"library": str(root), "added": added, "failed": failed, "runs": runs}
+
+
+def _ranking_error(gait_file) -> str | None:
+    """The ranking's error for a saved gait (its robustness block says why it has no controller
+    or basin), or None: a gait file that cannot be read is left to :func:`~.store.add_entry`."""
+    try:
+        data = json.loads(Path(gait_file).read_text())
+    except (OSError, ValueError):
+        return None
+    gaits = data if isinstance(data, list) else [data]
+    for g in gaits:
+        if not isinstance(g, dict):
+            continue
+        block = g.get("robustness") or (g.get("metadata") or {}).get("robustness")
+        if isinstance(block, dict) and "error" in block:
+            return f"the ranking built no controller: {block['error']}"
+    return None
