@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         default=float("inf"),
         help="basin bound on the axes the robustness grids did not measure (closedloop --basin-unmeasured)",
     )
-    p.add_argument("--decide", choices=("impact", "phase", "cycle"), default="impact")
+    p.add_argument("--decide", choices=("impact", "phase", "cycle", "predict"), default="impact")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     lib = load_library(args.library)

@@ -310,3 +310,99 @@ def test_a_measured_grid_point_is_inside_its_basin():
     e[1, 0, sup.AXIS_COMPONENT["thetadot"]] = 0.5 + 1e-6
     known = np.array([True])
     assert [bool(sup.inside_basins(x, lower, upper, known)[0]) for x in e] == [True, False]
+
+
+# ----------------------------------------------------------------------------- the look-ahead
+class _Shoving:
+    """A law that drives every joint at the torque limit: the robot falls in its first phase."""
+
+    uses_nominal_state = False
+
+    def __call__(self, params, k, curve, t, q, qdot, z):
+        return jnp.full(4, 40.0)
+
+
+@pytest.fixture(scope="module")
+def lookahead_runner(orbits, laws):  # noqa: F811
+    """A runner (library_runner's keys) of gait 0's orbit twice: under a law that falls ("shove")
+    and under its zero-gain law, which keeps the orbit from the nominal start ("keep"); and a
+    runner of "shove" alone."""
+    sol, table = orbits[GAITS[0]][1], orbits[GAITS[0]][2]
+    _, tm, _ = load_controller(laws[GAITS[0]][0])
+    both = {
+        "ids": ["shove", "keep"],
+        "sols": [sol, sol],
+        "laws": [_Shoving(), laws[GAITS[0]][1]],
+        "stack": dist.stack_orbits([table, table]),
+        "models": [tm, tm],
+    }
+    alone = {
+        "ids": ["shove"],
+        "sols": [sol],
+        "laws": [_Shoving()],
+        "stack": dist.stack_orbits([table]),
+        "models": [tm],
+    }
+    return both, alone
+
+
+def test_lookahead_keeps_a_current_gait_that_survives(lookahead_runner):
+    runner = lookahead_runner[0]
+    x0 = full.nominal_start(runner["sols"][0])
+    g, why, records = swm.predict_start(runner, x0, 1, horizon=1, config=CONFIG)
+    assert (g, why) == (1, swm.PREDICT_REASONS[0])
+    assert [r["id"] for r in records] == ["keep"] and records[0]["survived"]
+    assert records[0]["transverse_error"] < 1e-3  # one cycle on the orbit it started on
+
+
+def test_lookahead_hands_a_falling_gait_to_the_survivor(lookahead_runner):
+    """The current gait falls in the look-ahead: every gait is run, the current one first, and the
+    survivor is chosen; where none survives the current gait is kept."""
+    runner, alone = lookahead_runner
+    x0 = full.nominal_start(runner["sols"][0])
+    g, why, records = swm.predict_start(runner, x0, 0, horizon=1, config=CONFIG)
+    assert (g, why) == (1, swm.PREDICT_REASONS[1])
+    assert [r["id"] for r in records] == ["shove", "keep"]
+    assert not records[0]["survived"] and records[0]["failed_phase"] == 1
+    assert records[0]["transverse_error"] is None and records[1]["survived"]
+    g, why, records = swm.predict_start(alone, x0, 0, horizon=1, config=CONFIG)
+    assert (g, why) == (0, swm.PREDICT_REASONS[2]) and len(records) == 1
+    with pytest.raises(ValueError, match="horizon"):
+        swm.predict_start(runner, x0, 0, horizon=0, config=CONFIG)
+
+
+def test_closedloop_and_mujoco_library_predict(one_gait_library, laws, capsys):
+    """`--decide predict` of a one-gait library keeps its gait (the nominal start survives); the
+    MuJoCo walk of the look-ahead's gait is that gait's own walk from the same state."""
+    from semiquad_jax.engine.run import mujoco_walk
+    from semiquad_jax.engine.walk import WalkSettings
+    from semiquad_jax.library.walk import mujoco_library_walk
+
+    lib = str(one_gait_library)
+    argv = ["closedloop", "--library", lib, "--decide", "predict", "--lookahead-cycles", "1", "--cycles", "1"]
+    assert main([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["survived"] and out["switches"] == [] and out["decide"] == "predict"
+    assert out["start_decision"]["reason"] == swm.PREDICT_REASONS[0]
+    assert [r["id"] for r in out["start_decision"]["lookahead"]] == [GAITS[0]]
+    _one_line_error(capsys, [*argv, "--speed-schedule", "0:0.07"], "takes no --speed-schedule")
+
+    settings = WalkSettings(steps=1)
+    errors = {"thetadot": 0.05}
+    result, summary = mujoco_library_walk(lib, None, errors, settings=settings, lookahead=1)
+    assert summary["library"]["gait"] == GAITS[0] and summary["errors"] == errors
+    ctrl = load_controller(laws[GAITS[0]][0])
+    alone, alone_summary = mujoco_walk(
+        load_library(lib)[0].gait, "default", ctrl, errors=errors, settings=settings
+    )
+    assert result.steps_walked == alone.steps_walked and result.sim_time == alone.sim_time
+    assert summary["steps"] == alone_summary["steps"]
+
+
+def test_mujoco_library_bad_input(one_gait_library, capsys):
+    lib = str(one_gait_library)
+    _one_line_error(capsys, ["mujoco", "--start", "x"], "--start needs --library")
+    _one_line_error(capsys, ["mujoco"], "GAIT is required")
+    _one_line_error(capsys, ["mujoco", "bundled:x", "--library", lib], "replaces GAIT")
+    _one_line_error(capsys, ["mujoco", "--library", lib, "--start", "nope"], "--start 'nope'")
+    _one_line_error(capsys, ["mujoco", "--library", lib, "--lookahead-cycles", "0"], "--lookahead-cycles")

@@ -47,6 +47,13 @@ def cmd_mujoco(args) -> int:
     if args.video:  # MuJoCo picks its OpenGL backend at import: headless EGL unless told otherwise
         os.environ.setdefault("MUJOCO_GL", "egl")
     errors = parse_errors(args.error)
+    if args.library is not None:
+        return _mujoco_library(args, errors)
+    for flag, value in (("--start", args.start), ("--lookahead-cycles", args.lookahead_cycles)):
+        if value is not None:
+            raise _cli_error()(f"{flag} needs --library LIB")
+    if args.file is None:
+        raise _cli_error()("GAIT is required (or --library LIB)")
     controller = load_controller(args.controller) if args.controller else None
     gait_id = args.id if args.id is not None else (controller[0]["id"] if controller else None)
     gait = _load(args.file, gait_id)
@@ -86,6 +93,43 @@ def cmd_mujoco(args) -> int:
     return 0
 
 
+def _mujoco_library(args, errors) -> int:
+    """`semiquad mujoco --library LIB`: the look-ahead's gait walked (library/walk.py)."""
+    from ..library.store import LibraryError
+    from ..library.walk import mujoco_library_walk
+    from .mjcf import ContactSettings
+    from .run import report_text
+    from .walk import WalkSettings
+
+    for flag, value in (("GAIT", args.file), ("--controller", args.controller), ("--id", args.id)):
+        if value is not None:
+            raise _cli_error()(
+                f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
+            )
+    try:
+        settings = WalkSettings(
+            steps=args.steps, control_period=args.control_period, law_switch=args.law_switch
+        )
+        contact = ContactSettings() if args.timestep is None else ContactSettings(timestep=args.timestep)
+        result, summary = mujoco_library_walk(
+            args.library, args.start, errors, args.floor, args.law, settings, contact, args.mu,
+            args.support, not args.no_contact_aware,
+            3 if args.lookahead_cycles is None else args.lookahead_cycles,
+        )  # fmt: skip
+    except (LibraryError, ValueError) as err:
+        raise _cli_error()(str(err)) from None
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    lib = summary["library"]
+    print(
+        f"library {lib['library']} ({lib['library_size']} gaits): start {lib['start']}, "
+        f"look-ahead of {lib['horizon']} cycles chose {lib['gait']} ({lib['reason']})"
+    )
+    print(report_text(summary))
+    return 0
+
+
 def register(sub) -> None:
     from ..cli import GAIT_FILE_HELP
     from .run import SUPPORT
@@ -97,7 +141,22 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_mjcf)
 
     p = sub.add_parser("mujoco", help="walk a gait in MuJoCo under one of the toolkit's torque laws")
-    p.add_argument("file", help=GAIT_FILE_HELP)
+    p.add_argument("file", nargs="?", default=None, help=GAIT_FILE_HELP + " (not with --library)")
+    p.add_argument(
+        "--library",
+        default=None,
+        metavar="LIB",
+        help="walk the gait of library LIB that a look-ahead in the full model chooses from the start "
+        "state (docs/library.md): --start's nominal start plus the --error values",
+    )
+    p.add_argument("--start", default=None, metavar="ID", help="with --library: the gait the errors perturb")
+    p.add_argument(
+        "--lookahead-cycles",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --library: cycles of each gait's look-ahead (default 3)",
+    )
     p.add_argument(
         "--controller",
         default=None,

@@ -121,14 +121,18 @@ def prepare_walk(
     )
 
 
-def walk_prepared(prep: PreparedWalk, errors: dict | None = None, floor: float | None = None):
+def walk_prepared(prep: PreparedWalk, errors: dict | None = None, floor: float | None = None, x0=None):
     """(result, summary) of one walk of `prep` from the nominal start plus `errors` ({name: value},
     names of full.ERROR_NAMES: the nominal post-impact state of phase 1 with those coordinates
     moved, nothing else; :func:`semiquad_jax.full.perturb_state`, as ``semiquad closedloop``) on a
-    floor patch of height `floor` [m] under the first front-foot landing."""
+    floor patch of height `floor` [m] under the first front-foot landing; or from the toolkit
+    state `x0` (10,) at the start of phase 1 where given (then `errors` must be empty)."""
     if floor is not None and not (np.isfinite(floor) and abs(floor) < 0.1):
         raise ValueError(f"`floor` must be a height below 0.1 m in magnitude, got {floor}")
-    x0 = full.perturb_state(full.nominal_start(prep.sol), errors or {})
+    if x0 is None:
+        x0 = full.perturb_state(full.nominal_start(prep.sol), errors or {})
+    elif errors:
+        raise ValueError("`errors` and `x0` exclude each other: give the start state or its errors")
     result = walk(
         prep.sol,
         prep.law,

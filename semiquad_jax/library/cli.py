@@ -144,6 +144,7 @@ def cmd_closedloop_library(args) -> int:
             hysteresis=args.hysteresis, margin=args.basin_margin, decide=args.decide,
             decide_at_start=not args.no_start_decision, lift_off_contact=args.lift_off_contact,
             law=args.law, contact_aware=not args.no_contact_aware, unmeasured=args.basin_unmeasured,
+            lookahead=args.lookahead_cycles,
         )  # fmt: skip
     except LibraryError as err:
         raise _error(str(err)) from None
@@ -167,6 +168,11 @@ def cmd_closedloop_library(args) -> int:
         + ("" if out["survived"] else f" (status {out['status']}, phase {out['failed_phase']})")
         + f"; {len(out['switches'])} switches; max |τ| {out['max_abs_torque']:.2f} N m"
     )
+    for rec in (out["start_decision"] or {}).get("lookahead", []):
+        print(
+            f"  look-ahead {rec['id']}: "
+            + (f"survives, ‖x⊥‖ {rec['transverse_error']:.3g}" if rec["survived"] else rec["status"])
+        )
     for s in out["switches"]:
         print(f"  phase {s['phase']}: {s['from']} → {s['to']} ({s['reason']})")
     for row in out["per_cycle"]:
@@ -258,9 +264,18 @@ def _extend_closedloop(sub) -> None:
     )
     p.add_argument(
         "--decide",
-        choices=("impact", "phase", "cycle"),
+        choices=("impact", "phase", "cycle", "predict"),
         default="impact",
-        help="with --library: decide at each impact (default), each phase end, or the closing impact only",
+        help="with --library: decide at each impact (default), each phase end, or the closing impact only "
+        "(by basins and distances); or 'predict': at the start, by running each gait's closed loop "
+        "--lookahead-cycles cycles from the start state, the chosen gait then kept",
+    )
+    p.add_argument(
+        "--lookahead-cycles",
+        type=int,
+        default=3,
+        metavar="N",
+        help="with --library --decide predict: cycles of each gait's look-ahead (default 3)",
     )
     p.add_argument(
         "--no-start-decision", action="store_true", help="with --library: no decision from the initial state"

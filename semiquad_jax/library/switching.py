@@ -15,6 +15,12 @@ changes only the curves and gains the law tracks from the next phase on.  Decisi
   a cycle, where the basins were measured);
 * at the start (``decide_at_start``), from the initial state: a jolt is seen when it happens.
 
+The basin test sees only the axes a gait's robustness grid measured (θ̇0, usually), so it can hand
+a jolted state to a gait whose orbit is far from it in the joints.  :func:`predict_start` decides
+by simulation instead (``run_library(decide="predict")``): from the jolted state, each gait's own
+closed loop is run for a few cycles (the current gait first), and the robot goes to the gait that
+survives them nearest its orbit; the chosen gait then keeps it.
+
 Each gait's law is one branch of a ``lax.switch`` (gaits may differ in degree and in their
 controller's samples); with one gait the switch is that gait's law itself, and a library of one
 gait reproduces :func:`~semiquad_jax.full.simulate_full` bit for bit (tested).  The curves of all
@@ -42,7 +48,9 @@ __all__ = [
     "stack_phases",
     "speed_decision",
     "simulate_switching",
+    "predict_start",
     "DECIDE_AT",
+    "PREDICT_REASONS",
 ]
 
 # Where decisions are taken, per phase end: the two impacts, every phase end, or the closing
@@ -52,6 +60,14 @@ DECIDE_AT = {
     "phase": (True, True, True, True),
     "cycle": (False, False, False, True),
 }
+
+
+# The look-ahead's reasons (predict_start), after supervisor.REASONS in the run's records.
+PREDICT_REASONS = (
+    "the current gait survives the look-ahead",
+    "the current gait falls in the look-ahead; this gait survives it nearest its orbit",
+    "no gait survives the look-ahead: the current gait kept",
+)
 
 
 class PhaseStack(eqx.Module):
@@ -340,6 +356,85 @@ def parse_speed_schedule(text: str, cycles: int, speed_range=None) -> np.ndarray
     return out
 
 
+def _holding(count: int):
+    """Basin bounds under which every gait's basin holds every state: the current gait is kept
+    at every decision (a run of one gait inside a library's compiled switching run)."""
+    return (np.full((count, 9), -np.inf), np.full((count, 9), np.inf), np.ones(count, dtype=bool))
+
+
+def _end_error(params, config, model, run, cycles: int) -> float:
+    """‖x⊥‖ of a run's state after its last impact, against the orbit of `model`'s gait."""
+    from ..control.closed_loop import transverse_error
+    from ..control.transverse import switch_map
+
+    x_end = np.asarray(run.x_end)[4 * cycles - 1]
+    x_after = switch_map(params, config, 3, model.curve(0), jnp.asarray(x_end))
+    return float(np.linalg.norm(transverse_error(model, x_after)))
+
+
+def predict_start(runner, x0, current: int, horizon: int = 3, params=None, config=None,
+                  lift_off_contact: bool = True, log=None) -> tuple[int, str, list[dict]]:  # fmt: skip
+    """The look-ahead decision at a start state: each gait's closed loop alone from `x0`.
+
+    The current gait's closed loop is run for `horizon` cycles from `x0` (the full model, the
+    library's compiled switching run with every gait held); if it survives them (the verdict of
+    control.closed_loop.verdict) it is kept.  Otherwise every other gait's is run the same way, and
+    the robot goes to the survivor whose state after the last of those cycles is nearest its own
+    orbit (‖x⊥‖); where none survives, the current gait is kept.  The floor is taken as flat: the
+    look-ahead knows the state, not the ground ahead.
+
+    Arguments:
+        runner: a :func:`library_runner` result.
+        x0: the full state (10,) at the start of phase 1.
+        current: the index of the gait in use.
+        horizon: cycles each candidate is run, ≥ 1.
+        params, config, lift_off_contact: of :func:`simulate_switching`.
+        log: a function of one line per candidate (default silent).
+
+    Returns:
+        (the chosen gait's index, the reason (:data:`PREDICT_REASONS`), one record per gait run:
+        ``id``, ``survived``, ``status``, ``failed_phase``, ``transverse_error`` (after the
+        horizon, survivors only), ``seconds``).
+    """
+    import time
+
+    from ..control.closed_loop import VERDICTS, verdict
+
+    if int(horizon) < 1:
+        raise ValueError(f"the look-ahead's `horizon` must be >= 1 cycle, got {horizon}")
+    ids, count = runner["ids"], len(runner["ids"])
+    params, config, _ = full._run_settings(params, config, int(horizon), None)
+    hold = _holding(count)
+    records = []
+
+    def run(g):
+        t0 = time.perf_counter()
+        sw = simulate_switching(
+            runner["sols"], runner["laws"], runner["stack"], x0, g, hold, params, config,
+            int(horizon), True, None, lift_off_contact, 0.2, 0.0, "cycle", False,
+        )  # fmt: skip
+        code, phase = (int(v) for v in verdict(params, config, sw.run))
+        rec = {"id": ids[g], "survived": code == 0, "status": VERDICTS[code], "failed_phase": phase or None}
+        rec["transverse_error"] = (
+            _end_error(params, config, runner["models"][g], sw.run, int(horizon)) if code == 0 else None
+        )
+        rec["seconds"] = time.perf_counter() - t0
+        records.append(rec)
+        if log is not None:
+            log(f"  look-ahead {ids[g]}: {'survives' if rec['survived'] else rec['status']}")
+        return rec
+
+    if run(current)["survived"]:
+        return current, PREDICT_REASONS[0], records
+    for g in range(count):
+        if g != current:
+            run(g)
+    survivors = [(r["transverse_error"], ids.index(r["id"])) for r in records if r["survived"]]
+    if not survivors:
+        return current, PREDICT_REASONS[2], records
+    return min(survivors)[1], PREDICT_REASONS[1], records
+
+
 def library_runner(lib, ids=None, law: str = "default", contact_aware=None, weights=None, unmeasured=np.inf):
     """What a switching run of library `lib` needs, read once: ``{"ids", "entries", "sols",
     "laws", "models", "stack", "basins", "speeds", "impact"}`` — the usable entries (or `ids`),
@@ -397,6 +492,7 @@ def run_library(
     decide: str = "impact",
     decide_at_start: bool = True,
     lift_off_contact: bool = True,
+    lookahead: int = 3,
     **runner_kw,
 ) -> dict:
     """A switching closed loop of a library (``semiquad closedloop --library``), JSON-able.
@@ -412,7 +508,9 @@ def run_library(
             nearest the commanded speed among those whose basin holds the state.
         runner: a :func:`library_runner` result to reuse (else built with `runner_kw`).
         hysteresis, margin, decide, decide_at_start, lift_off_contact: of
-            :func:`simulate_switching`.
+            :func:`simulate_switching`; or `decide` "predict": the start decision is
+            :func:`predict_start`'s (each gait's closed loop run `lookahead` cycles from the start
+            state), and the chosen gait keeps the robot for the run.
 
     Returns:
         ``library_size``, ``ids``, ``start``, ``survived``, ``status`` (a verdict of
@@ -443,6 +541,10 @@ def run_library(
         )
     if int(cycles) < 1:
         raise LibraryError(f"--cycles must be >= 1, got {cycles}")
+    if decide == "predict" and speed_schedule is not None:
+        raise LibraryError("--decide predict holds the gait it chose: it takes no --speed-schedule")
+    if decide == "predict" and int(lookahead) < 1:
+        raise LibraryError(f"--lookahead-cycles must be >= 1, got {lookahead}")
     commands = None
     if speed_schedule is not None:
         speed_range = (float(r["speeds"].min()), float(r["speeds"].max()))
@@ -457,11 +559,20 @@ def run_library(
     config = SimConfig.for_impact(r["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
     x0 = full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {})
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), int(cycles))
-    sw = simulate_switching(
-        r["sols"], r["laws"], r["stack"], x0, g0, r["basins"], params, config, int(cycles), True,
-        floor, lift_off_contact, hysteresis, margin, decide, decide_at_start,
-        None if commands is None else r["speeds"], commands,
-    )  # fmt: skip
+    predicted = None
+    if decide == "predict":
+        g_pick, why, looked = predict_start(r, x0, g0, int(lookahead), params, config, lift_off_contact)
+        predicted = {"gait": ids[g_pick], "reason": why, "horizon": int(lookahead), "lookahead": looked}
+        sw = simulate_switching(
+            r["sols"], r["laws"], r["stack"], x0, g_pick, _holding(len(ids)), params, config,
+            int(cycles), True, floor, lift_off_contact, hysteresis, margin, "cycle", False,
+        )  # fmt: skip
+    else:
+        sw = simulate_switching(
+            r["sols"], r["laws"], r["stack"], x0, g0, r["basins"], params, config, int(cycles), True,
+            floor, lift_off_contact, hysteresis, margin, decide, decide_at_start,
+            None if commands is None else r["speeds"], commands,
+        )  # fmt: skip
     res = sw.run
     code, phase = (int(v) for v in verdict(params, config, res))
     survived = code == 0
@@ -476,7 +587,7 @@ def run_library(
                 "phase": 0,
                 "from": ids[g0],
                 "to": ids[int(sw.start_gait)],
-                "reason": REASONS[int(sw.start_reason)],
+                "reason": predicted["reason"] if predicted else REASONS[int(sw.start_reason)],
             }
         )
     for i in range(phases_run):
@@ -516,8 +627,8 @@ def run_library(
         "ids": ids,
         "impact": r["impact"],
         "start": ids[g0],
-        "start_decision": None
-        if not decide_at_start
+        "start_decision": predicted
+        if predicted is not None or not decide_at_start
         else {
             "gait": ids[int(sw.start_gait)],
             "reason": REASONS[int(sw.start_reason)],
