@@ -21,22 +21,6 @@ from _common import Progress, parser, setup, write_json
 THETADOT_ERROR = 0.2  # the must-show's θ̇0 error [rad/s], both signs
 
 
-def _walk(job: tuple) -> dict:
-    """One ranked gait in MuJoCo (a worker process): the walk's summary without its lists."""
-    gait_path, controller, steps = job
-    from semiquad_jax.control.controller import load_controller
-    from semiquad_jax.engine.run import mujoco_walk
-    from semiquad_jax.engine.walk import WalkSettings
-    from semiquad_jax.gait import load_gait
-
-    loaded = load_controller(controller)
-    try:
-        _, s = mujoco_walk(load_gait(gait_path), "default", loaded, settings=WalkSettings(steps=steps))
-    except Exception as err:  # a walk that cannot start is a row of the table, not the end of it
-        return {"error": f"{type(err).__name__}: {err}", "survived": False, "steps_walked": 0}
-    return {k: v for k, v in s.items() if k not in ("stances", "impacts", "steps")}
-
-
 def _holds(block: dict, size: float) -> bool:
     hw = (block or {}).get("half_widths", {}).get("thetadot")
     return bool(hw) and hw["minus"] <= -size + 1e-9 and hw["plus"] >= size - 1e-9
@@ -67,9 +51,10 @@ def main(argv=None) -> int:
         names.append(name)
 
     from semiquad_jax.design.parallel import map_in_workers
+    from semiquad_jax.engine.batch import walk_gait_file
 
     say(f"walking {len(jobs)} ranked gaits {args.steps} steps each in MuJoCo, {args.workers} workers")
-    walks = map_in_workers(_walk, jobs, args.workers)
+    walks = map_in_workers(walk_gait_file, jobs, args.workers)
     rows = []
     for name, row, w in zip(names, ranked, walks, strict=True):
         hw = row["half_widths"]

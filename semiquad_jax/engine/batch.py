@@ -98,6 +98,24 @@ def _light(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in ("stances", "impacts")}
 
 
+def walk_gait_file(job: tuple) -> dict:
+    """One walk of a gait file under its controller's default law from the nominal start, for a
+    worker process (a pool's function must be importable): job = (gait file, controller
+    directory, steps).  Returns the walk's summary without its per-stance, per-impact and
+    per-step lists, or ``{"error", "survived": False, "steps_walked": 0}`` where it cannot start."""
+    from ..control.controller import load_controller
+    from ..gait import load_gait
+    from .run import mujoco_walk
+
+    gait_path, controller, steps = job
+    try:
+        loaded = load_controller(controller)
+        _, s = mujoco_walk(load_gait(gait_path), "default", loaded, settings=WalkSettings(steps=int(steps)))
+    except Exception as err:  # noqa: BLE001 - a walk that cannot start is a row of a table
+        return {"error": f"{type(err).__name__}: {err}", "survived": False, "steps_walked": 0}
+    return {k: v for k, v in s.items() if k not in ("stances", "impacts", "steps")}
+
+
 def _progress(done: int, total: int, rec: dict, stream) -> None:
     case = ", ".join(f"{k}={v:+g}" for k, v in rec["case"].items()) or "nominal"
     what = (
