@@ -288,7 +288,7 @@ def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, m
     monkeypatch.setattr(cli, "main", fake_main)
     res = build_library(tmp_path / "LIB", [0.0636, 0.09], per_step=1, starts=4, log=lambda m: None)
     assert [c[c.index("--step-length") + 1] for c in calls] == ["0.0636", "0.09"]
-    assert res["added"] == [f"d0.0636_{GAITS[0]}"]
+    assert res["added"] == [f"d0.0636_deg3_{GAITS[0].rsplit('_', 1)[-1]}"]
     assert len(res["failed"]) == 2 and res["failed"][1]["step_length"] == 0.09
     assert res["failed"][0]["gait"].endswith("unranked.json")
     assert res["failed"][0]["error"] == "the ranking built no controller: LinAlgError: NaN"

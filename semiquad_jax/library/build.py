@@ -97,7 +97,7 @@ def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, se
         for gait_file in json.loads(summary_path.read_text()).get("saved", []):
             name = Path(gait_file).stem
             ctrl = run / "controllers" / name
-            gid = f"d{d:g}_{name}".replace("_rigid_", "_")
+            gid = f"d{d:g}_deg{int(order)}_{name.rsplit('_', 1)[-1]}"  # step length, degree, start
             unranked = _ranking_error(gait_file)
             if unranked is not None:  # the ranking could not build its controller or measure it
                 failed.append({"step_length": d, "gait": gait_file, "error": unranked})

@@ -52,8 +52,18 @@ def library_figure(records: list[dict], path=None, title=None):
         )  # fmt: skip
     mappable = plt.cm.ScalarMappable(norm=norm, cmap="viridis")
     fig.colorbar(mappable, ax=ax, label="cost of transport (positive work)")
-    for r, x, y in zip(rows, speed, step, strict=True):
-        ax.annotate(str(r["id"]), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7)
+    # Gaits of one step length lie on one line: their ids are staggered above and below it, in
+    # the order of their speeds, so that neighbours' labels do not overlap.
+    line = np.round(step, 4)  # the step lengths of one search agree to the solver's tolerance
+    order = np.lexsort((speed, line))
+    for rank, i in enumerate(order):
+        same = np.flatnonzero(line[order] == line[i])
+        j = int(np.searchsorted(same, rank))
+        dy = (8 + 9 * (j // 2)) * (1 if j % 2 == 0 else -1)
+        ax.annotate(
+            str(rows[i]["id"]), (speed[i], step[i]), xytext=(4, dy), textcoords="offset points",
+            fontsize=7, va="center", arrowprops={"arrowstyle": "-", "lw": 0.4, "color": "0.5"},
+        )  # fmt: skip
     ax.set_xlabel("speed [m/s]")
     ax.set_ylabel("step length [m]")
     ax.margins(x=0.35, y=0.2)  # room for the ids
