@@ -335,6 +335,8 @@ def lookahead_runner(orbits, laws):  # noqa: F811
         "laws": [_Shoving(), laws[GAITS[0]][1]],
         "stack": dist.stack_orbits([table, table]),
         "models": [tm, tm],
+        "speeds": np.array([0.05, 0.07]),
+        "impact": "rigid",
     }
     alone = {
         "ids": ["shove"],
@@ -385,7 +387,6 @@ def test_closedloop_and_mujoco_library_predict(one_gait_library, laws, capsys):
     assert out["survived"] and out["switches"] == [] and out["decide"] == "predict"
     assert out["start_decision"]["reason"] == swm.PREDICT_REASONS[0]
     assert [r["id"] for r in out["start_decision"]["lookahead"]] == [GAITS[0]]
-    _one_line_error(capsys, [*argv, "--speed-schedule", "0:0.07"], "takes no --speed-schedule")
 
     settings = WalkSettings(steps=1)
     errors = {"thetadot": 0.05}
@@ -406,3 +407,27 @@ def test_mujoco_library_bad_input(one_gait_library, capsys):
     _one_line_error(capsys, ["mujoco", "bundled:x", "--library", lib], "replaces GAIT")
     _one_line_error(capsys, ["mujoco", "--library", lib, "--start", "nope"], "--start 'nope'")
     _one_line_error(capsys, ["mujoco", "--library", lib, "--lookahead-cycles", "0"], "--lookahead-cycles")
+
+
+def test_speed_schedule_by_lookahead_skips_a_gait_that_falls(lookahead_runner):
+    """Commands at the falling gait's speed: each cycle tries it first (nearest the command), sees
+    it fall in the look-ahead, and walks the cycle on the survivor; the run is the survivor's."""
+    runner = lookahead_runner[0]
+    x0 = full.nominal_start(runner["sols"][0])
+    out = swm.predict_schedule(runner, x0, 0, [0.05, 0.05], horizon=1, config=CONFIG)
+    assert out["survived"] and out["cycles_completed"] == 2
+    assert out["switches"] == [
+        {
+            "phase": 0,
+            "from": "shove",
+            "to": "keep",
+            "reason": "commanded speed: the nearest gait that survives the look-ahead",
+        }
+    ]
+    assert [r["lookahead"][0]["id"] for r in out["per_cycle"]] == ["shove", "shove"]
+    assert all(not r["lookahead"][0]["survived"] and r["lookahead"][1]["survived"] for r in out["per_cycle"])
+    assert [r["commanded_speed"] for r in out["per_cycle"]] == [0.05, 0.05]
+    keep = full.simulate_full(runner["sols"][1], x0, runner["laws"][1], config=CONFIG, cycles=1)
+    np.testing.assert_allclose(
+        out["per_cycle"][0]["duration"], float(np.asarray(keep.duration).sum()), rtol=1e-12
+    )

@@ -49,6 +49,7 @@ __all__ = [
     "speed_decision",
     "simulate_switching",
     "predict_start",
+    "predict_schedule",
     "DECIDE_AT",
     "PREDICT_REASONS",
 ]
@@ -435,6 +436,96 @@ def predict_start(runner, x0, current: int, horizon: int = 3, params=None, confi
     return min(survivors)[1], PREDICT_REASONS[1], records
 
 
+def predict_schedule(runner, x0, start: int, commands, horizon: int = 2, params=None, config=None,
+                     floor=None, lift_off_contact: bool = True) -> dict:  # fmt: skip
+    """A speed command by look-ahead: the run split at each cycle's start, where the gait for the
+    cycle is decided, the gaits tried in the order of their speed's distance to the cycle's
+    command (the current gait first among equals): the first whose closed loop survives `horizon`
+    cycles from the state (:func:`predict_start`'s runs) walks the cycle; where none survives, the
+    current gait does.  The floor of `floor` (rows per cycle) is walked, not foreseen.
+
+    Returns ``run_library``'s keys for a run (``survived``, ``status``, ``failed_phase``,
+    ``cycles_completed``, ``gaits_used``, ``switches`` (phase 4c, from, to, reason),
+    ``per_cycle`` with ``commanded_speed`` and ``lookahead`` (the gaits tried, their verdicts),
+    ``final_transverse_error``, ``max_abs_torque``, ``contacts``: the counts of every cycle's).
+    """
+    import time
+
+    from .. import model
+    from ..control.closed_loop import VERDICTS, verdict
+
+    ids, count, speeds = runner["ids"], len(runner["ids"]), np.asarray(runner["speeds"], dtype=float)
+    commands = np.asarray(commands, dtype=float)
+    cycles = len(commands)
+    params, config, floor = full._run_settings(params, config, cycles, floor)
+    hold = _holding(count)
+    x, g = jnp.asarray(x0, dtype=float), int(start)
+    per_cycle, switches, gaits_used, torque, contacts = [], [], [], 0.0, 0
+    status, failed_phase, t0 = "survived", None, time.perf_counter()
+
+    def run(gait, x_start, n, rows):
+        return simulate_switching(
+            runner["sols"], runner["laws"], runner["stack"], x_start, gait, hold, params, config,
+            n, True, rows, lift_off_contact, 0.2, 0.0, "cycle", False,
+        )  # fmt: skip
+
+    for c in range(cycles):
+        order = sorted(range(count), key=lambda j: (abs(speeds[j] - commands[c]), j != g))
+        tried, chosen = [], g
+        for cand in order:
+            ahead = run(cand, x, int(horizon), None)
+            code = int(verdict(params, config, ahead.run)[0])
+            tried.append({"id": ids[cand], "survived": code == 0, "status": VERDICTS[code]})
+            if code == 0:
+                chosen = cand
+                break
+        if chosen != g:
+            switches.append({"phase": 4 * c, "from": ids[g], "to": ids[chosen],
+                             "reason": "commanded speed: the nearest gait that survives the look-ahead"})  # fmt: skip
+        g = chosen
+        sw = run(g, x, 1, floor[c : c + 1])
+        res = sw.run
+        code, phase = (int(v) for v in verdict(params, config, res))
+        gaits_used.append([ids[g]])
+        torque = max(torque, float(res.max_abs_torque))
+        contacts += int(full.contact_report(res)["count"])
+        if code != 0:
+            status, failed_phase = VERDICTS[code], 4 * c + phase
+            break
+        x_end = np.asarray(res.x_end)
+        step = sum(float(model.swing_foot(params, jnp.asarray(x_end[j, :5]))[0]) for j in (1, 3))
+        t_cycle = float(np.asarray(res.duration).sum())
+        per_cycle.append({
+            "cycle": c + 1, "gaits": [ids[g]] * 4, "step_length": step, "duration": t_cycle,
+            "speed": step / t_cycle, "next_gait": ids[g], "commanded_speed": float(commands[c]),
+            "transverse_error": _end_error(params, config, runner["models"][g], res, 1), "lookahead": tried,
+        })  # fmt: skip
+        x = jnp.asarray(res.x_final)
+    survived = status == "survived"
+    return {
+        "library_size": count,
+        "ids": ids,
+        "impact": runner["impact"],
+        "start": ids[int(start)],
+        "start_decision": None,
+        "cycles": cycles,
+        "decide": "predict",
+        "horizon": int(horizon),
+        "survived": survived,
+        "status": status,
+        "failed_phase": failed_phase,
+        "cycles_completed": len(per_cycle),
+        "gaits_used": gaits_used,
+        "switches": switches,
+        "per_cycle": per_cycle,
+        "final_transverse_error": per_cycle[-1]["transverse_error"] if survived and per_cycle else None,
+        "max_abs_torque": torque,
+        "lift_off_contact": bool(lift_off_contact),
+        "contacts": {"count": contacts},
+        "seconds": time.perf_counter() - t0,
+    }
+
+
 def library_runner(lib, ids=None, law: str = "default", contact_aware=None, weights=None, unmeasured=np.inf):
     """What a switching run of library `lib` needs, read once: ``{"ids", "entries", "sols",
     "laws", "models", "stack", "basins", "speeds", "impact"}`` — the usable entries (or `ids`),
@@ -510,7 +601,8 @@ def run_library(
         hysteresis, margin, decide, decide_at_start, lift_off_contact: of
             :func:`simulate_switching`; or `decide` "predict": the start decision is
             :func:`predict_start`'s (each gait's closed loop run `lookahead` cycles from the start
-            state), and the chosen gait keeps the robot for the run.
+            state), and the chosen gait keeps the robot for the run; with a `speed_schedule`,
+            :func:`predict_schedule`.
 
     Returns:
         ``library_size``, ``ids``, ``start``, ``survived``, ``status`` (a verdict of
@@ -541,8 +633,6 @@ def run_library(
         )
     if int(cycles) < 1:
         raise LibraryError(f"--cycles must be >= 1, got {cycles}")
-    if decide == "predict" and speed_schedule is not None:
-        raise LibraryError("--decide predict holds the gait it chose: it takes no --speed-schedule")
     if decide == "predict" and int(lookahead) < 1:
         raise LibraryError(f"--lookahead-cycles must be >= 1, got {lookahead}")
     commands = None
@@ -560,6 +650,11 @@ def run_library(
     x0 = full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {})
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), int(cycles))
     predicted = None
+    if decide == "predict" and commands is not None:
+        out = predict_schedule(r, x0, g0, commands, int(lookahead), params, config, floor, lift_off_contact)
+        out.update(library=str(lib.root), errors=dict(errors or {}), floor=floor_dh, hysteresis=hysteresis,
+                   margin=margin)  # fmt: skip
+        return out
     if decide == "predict":
         g_pick, why, looked = predict_start(r, x0, g0, int(lookahead), params, config, lift_off_contact)
         predicted = {"gait": ids[g_pick], "reason": why, "horizon": int(lookahead), "lookahead": looked}
