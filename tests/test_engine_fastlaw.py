@@ -68,15 +68,19 @@ def test_curves_match_the_bezier_of_every_phase(realisable):
                 np.testing.assert_allclose(got, np.asarray(want), rtol=1e-11, atol=1e-10)
 
 
-@pytest.mark.parametrize("kind", ["transverse", "contact_aware", "pd", "open"])
+@pytest.mark.parametrize("kind", ["transverse", "contact_aware", "contact_aware_rotor", "pd", "open"])
 def test_numpy_laws_match_the_jax_laws(realisable, kind):
     """Random states around the nominal start of each phase, θ also beyond the tables' nodes and
-    phase times beyond the phase (the clamps and the Hermite table's linear ends)."""
+    phase times beyond the phase (the clamps and the Hermite table's linear ends); the
+    contact-aware law (in Python floats) also with other masses and rotor inertia."""
     rng = np.random.default_rng(2)
     params = sq.RobotParams()
+    if kind == "contact_aware_rotor":
+        params = sq.RobotParams(mass=(0.5, 3.0, 7.0, 3.3, 0.45), rotor_inertia=2e-4, gear_ratio=50.0)
     law = {
         "transverse": lambda: _random_feedback(realisable, rng),
         "contact_aware": lambda: _random_feedback(realisable, rng, stance_limits=(0.6, 5.0)),
+        "contact_aware_rotor": lambda: _random_feedback(realisable, rng, stance_limits=(0.6, 5.0)),
         "pd": lambda: full.ConstraintPD(kp=300.0, kd=30.0),
         "open": full.NominalTorque,
     }[kind]()
@@ -97,13 +101,13 @@ def test_numpy_laws_match_the_jax_laws(realisable, kind):
             want = np.asarray(law(params, k, curve, t, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(z)))
             got = fast(k, t, q, qd, z)
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(want).max()))
-            if kind == "contact_aware":
+            if kind.startswith("contact_aware"):
                 plain = TransverseFeedback(law.t, law.theta, law.thetadot, law.y_slope, law.gain)
                 plain_u = np.asarray(
                     plain(params, k, curve, t, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(z))
                 )
                 scaled += not np.allclose(plain_u, want, rtol=1e-9, atol=1e-9)
-    if kind == "contact_aware":  # the test must exercise the scaling, not only s = 1
+    if kind.startswith("contact_aware"):  # the test must exercise the scaling, not only s = 1
         assert 5 <= scaled < 4 * 12, scaled  # and some calls at s = 1
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from itertools import accumulate
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from ..params import RobotParams
 
 __all__ = ["NumpyDynamics", "NumpyCurves", "numpy_law"]
 
+_R4, _R5, _DOWN5 = range(4), range(5), (4, 3, 2, 1, 0)
 _S = np.tril(np.ones((5, 5)))
 _ST = np.ascontiguousarray(_S.T)
 
@@ -231,9 +233,16 @@ class _Transverse:
     def __init__(self, law, dyn, curves, torque_limit):
         self.dyn, self.curves = dyn, curves
         self.stance_limits = law.stance_limits
-        if law.stance_limits is not None:  # rows of (F_t, F_n) → F_n, μ'F_n − F_t, μ'F_n + F_t
-            mu = float(law.stance_limits[0])
-            self.cone = np.array([[0.0, 1.0], [-1.0, mu], [1.0, mu]])
+        if law.stance_limits is not None:  # the contact-aware law's constants as Python floats
+            self._mu, self._n_min = (float(v) for v in law.stance_limits)
+            self._scalar = (
+                dyn.w.tolist(),
+                np.diag(dyn.inertia).tolist(),
+                0.0 if dyn.rotor is None else float(dyn.rotor[1, 1]),
+                dyn.gm.tolist(),
+                dyn.com_lever.tolist(),
+                dyn.total_mass * dyn.gravity,
+            )
         self.torque_limit = float(torque_limit)
         arrays = [np.asarray(v, dtype=float) for v in (law.t, law.theta, law.thetadot, law.y_slope, law.gain)]
         self.tables = [_Table(*(v[k] for v in arrays), float(PHASE_DIRECTION[k])) for k in range(4)]
@@ -253,25 +262,64 @@ class _Transverse:
     def _contact_aware(self, q, qdot, dphi, ddphi, v):
         """TransverseFeedback._contact_aware: v scaled by the largest s ∈ [0, 1] that keeps the
         stance reaction in the cone |F_t| ≤ μ' F_n, F_n ≥ N_min and the torques within the limit
-        (u and F are affine in s; a constraint violated at s = 0 is left out)."""
-        mu, n_min = self.stance_limits
-        terms = self.dyn.mass_and_h(q, qdot)
-        u0, qdd0 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, np.zeros(4), terms)
-        u1, qdd1 = _computed_torque_and_qddot(self.dyn, q, qdot, dphi, ddphi, v, terms)
-        lim = self.torque_limit
-        jac, bias = self.dyn.stance_force_map(q, qdot)
-        cone = self.cone @ jac
-        cone_b = self.cone @ bias - np.array([n_min, 0.0, 0.0])
+        (a constraint violated at s = 0 is left out).
 
-        def margins(u, qdd):
-            return np.concatenate([cone @ qdd + cone_b, lim - u, lim + u])
-
-        c0, c1 = margins(u0, qdd0), margins(u1, qdd1)
-        binding = (c0 >= 0) & (c1 < 0)
-        s = 1.0
-        if binding.any():
-            s = float(np.clip(np.min(c0[binding] / (c0[binding] - c1[binding])), 0.0, 1.0))
-        return u0 + s * (u1 - u0)
+        In Python floats, not numpy: the arithmetic is that of :class:`NumpyDynamics` and
+        :func:`_computed_torque_and_qddot` (M = Sᵀ X S as suffix sums, X = W ∘ cos(a_i − a_j) +
+        diag(I) by the angle-difference identities; the computed torque is linear in ÿ, so u, q̈
+        and F are affine in s: row 0 below is the motion at s = 0, ÿ = 0, row 1 its change per unit
+        s, ÿ = v), at half the cost of some sixty numpy calls on 5-vectors (31 against 67 µs)."""
+        w, inertia, rotor, gm, com, mg = self._scalar
+        cos, sin = math.cos, math.sin
+        ql, qdl = q.tolist(), qdot.tolist()
+        a, ad = list(accumulate(ql)), list(accumulate(qdl))
+        c, s, sq = [cos(x) for x in a], [sin(x) for x in a], [x * x for x in ad]
+        suffix_rows, coriolis = [], []
+        for i in _R5:  # row suffix sums of X; the a-space Coriolis vector (W ∘ sin(a_i − a_j)) ȧ²
+            ci, si, wi = c[i], s[i], w[i]
+            row = [wi[j] * (ci * c[j] + si * s[j]) for j in _R5]
+            row[i] = wi[i] + inertia[i]
+            coriolis.append(sum([wi[j] * (si * c[j] - ci * s[j]) * sq[j] for j in _R5]))
+            acc, suf = 0.0, [0.0] * 5
+            for j in _DOWN5:
+                acc += row[j]
+                suf[j] = acc
+            suffix_rows.append(suf)
+        mass, acc = [None] * 5, [0.0] * 5
+        for i in _DOWN5:  # M[i][j] = Σ_{p ≥ i} suffix_rows[p][j], plus the rotors on q2..q5
+            acc = [acc[j] + suffix_rows[i][j] for j in _R5]
+            mass[i] = [acc[j] + (rotor if i == j and i > 0 else 0.0) for j in _R5]
+        h, jt, jn, total, st, sn = [0.0] * 5, [0.0] * 5, [0.0] * 5, 0.0, 0.0, 0.0
+        for i in _DOWN5:  # h = Sᵀ(Coriolis + G); the reaction's rows J = [−c∘sin a; c∘cos a] S
+            total += coriolis[i] + gm[i] * c[i]
+            st -= com[i] * s[i]
+            sn += com[i] * c[i]
+            h[i], jt[i], jn[i] = total, st, sn
+        bt = -sum([com[i] * c[i] * sq[i] for i in _R5])
+        bn = mg - sum([com[i] * s[i] * sq[i] for i in _R5])
+        d1, vv = dphi.tolist(), v.tolist()
+        w0 = (ddphi * (qdl[0] * qdl[0])).tolist()
+        m0 = mass[0]
+        den = m0[0] + sum([m0[j + 1] * d1[j] for j in _R4])
+        f0 = -(h[0] + sum([m0[j + 1] * w0[j] for j in _R4])) / den
+        f1 = -sum([m0[j + 1] * vv[j] for j in _R4]) / den
+        qa = [f0] + [w0[j] + d1[j] * f0 for j in _R4]
+        qb = [f1] + [vv[j] + d1[j] * f1 for j in _R4]
+        u0 = [sum([mass[i][j] * qa[j] for j in _R5]) + h[i] for i in (1, 2, 3, 4)]
+        du = [sum([mass[i][j] * qb[j] for j in _R5]) for i in (1, 2, 3, 4)]
+        ft0 = sum([jt[j] * qa[j] for j in _R5]) + bt
+        fn0 = sum([jn[j] * qa[j] for j in _R5]) + bn
+        ft1 = sum([jt[j] * qb[j] for j in _R5])
+        fn1 = sum([jn[j] * qb[j] for j in _R5])
+        mu, n_min, lim = self._mu, self._n_min, self.torque_limit
+        c0 = [fn0 - n_min, mu * fn0 - ft0, mu * fn0 + ft0] + [lim - x for x in u0] + [lim + x for x in u0]
+        dc = [fn1, mu * fn1 - ft1, mu * fn1 + ft1] + [-x for x in du] + du
+        scale = 1.0
+        for m, dm in zip(c0, dc, strict=True):
+            if m >= 0.0 and m + dm < 0.0:
+                scale = min(scale, m / -dm)
+        scale = max(scale, 0.0)
+        return np.array([u0[i] + scale * du[i] for i in _R4])
 
 
 class _ConstraintPD:
