@@ -82,6 +82,11 @@ def main(argv=None) -> int:
         pt["survived"] == r["survived"] and pt["verdict"] == r["verdict"]
         for pt, r in zip(batched_result["points"], runs, strict=True)
     )
+    differ = [
+        {"point": {a.name: pt[a.name] for a in axes}, "batched": pt["verdict"], "looped": r["verdict"]}
+        for pt, r in zip(batched_result["points"], runs, strict=True)
+        if pt["survived"] != r["survived"] or pt["verdict"] != r["verdict"]
+    ]
     n = len(runs)
     result = {
         "gait": data["id"],
@@ -95,6 +100,7 @@ def main(argv=None) -> int:
         "first_call_batched_s": compile_batched,
         "first_pass_looped_s": compile_looped,
         "verdicts_agree": agree,
+        "verdicts_differ": differ,
         "surviving_fraction": batched_result["surviving_fraction"],
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
