@@ -25,7 +25,8 @@ import os as _os
 # until the pieces are done; when every pool thread is such a kernel, no thread is left to run the
 # pieces, and the execution never returns (every thread waiting on a futex).  On a 2-core machine
 # two batched solves that XLA runs at once suffice: the closed-loop kernel of a robustness grid
-# hung that way.  A pool of at least MIN_XLA_POOL threads leaves threads free to run the pieces.
+# hung that way.  A pool of at least MIN_XLA_POOL threads leaves threads free to run the pieces
+# unless that many such kernels run at once (not ruled out, but far beyond the two seen).
 # NPROC is the pool size XLA's CPU client reads at its creation; a value set by the user is kept,
 # and a JAX backend created before this import keeps its pool (tests/test_xla_pool.py).
 MIN_XLA_POOL = 8

@@ -289,11 +289,15 @@ def _mujoco_walk(t0, gait_path, ctrl_dir, steps) -> dict:
     keys = ("survived", "steps_walked", "failure", "mean_speed", "nominal_speed", "speed_error",
             "step_length_error_mm", "max_slip_mm", "wall_time_s", "law")  # fmt: skip
     stage = {"exit_code": rc, "steps_requested": steps, **{k: w.get(k) for k in keys}}
+
+    def mm(v):
+        return "—" if v is None else f"{v:.2f} mm"
+
     speed = "—" if w.get("speed_error") is None else f"{100 * w['speed_error']:+.1f} %"
     _say(
         t0,
         f"   MuJoCo: {w['steps_walked']}/{steps} steps ({w.get('failure') or 'no failure'}), speed vs nominal {speed}, "
-        f"step-length error {w.get('step_length_error_mm')} mm, slip {w.get('max_slip_mm')} mm",
+        f"step-length error {mm(w.get('step_length_error_mm'))}, slip {mm(w.get('max_slip_mm'))}",
     )
     return stage
 

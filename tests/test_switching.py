@@ -407,6 +407,13 @@ def test_mujoco_library_bad_input(one_gait_library, capsys):
     _one_line_error(capsys, ["mujoco", "bundled:x", "--library", lib], "replaces GAIT")
     _one_line_error(capsys, ["mujoco", "--library", lib, "--start", "nope"], "--start 'nope'")
     _one_line_error(capsys, ["mujoco", "--library", lib, "--lookahead-cycles", "0"], "--lookahead-cycles")
+    _one_line_error(capsys, ["mujoco", "--library", lib, "--video", "w.gif"], "--video")
+    _one_line_error(capsys, ["mujoco", "--library", lib, "--impact", "thesis"], "--impact")
+    _one_line_error(
+        capsys,
+        ["closedloop", "--library", lib, "--lookahead-cycles", "2", "--cycles", "1"],
+        "needs --decide predict",
+    )
 
 
 def test_speed_schedule_by_lookahead_skips_a_gait_that_falls(lookahead_runner):

@@ -43,6 +43,7 @@ _TWO_BATCHED_SOLVES = textwrap.dedent(
 
 def _run(code: str, env_extra: dict | None = None, timeout: float = 240.0):
     env = {k: v for k, v in os.environ.items() if k != "NPROC"}
+    env["JAX_PLATFORMS"] = "cpu"  # the pool is the CPU client's; on a GPU install it may not be made
     env.update(env_extra or {})
     return subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout

@@ -106,6 +106,12 @@ def _mujoco_library(args, errors) -> int:
             raise _cli_error()(
                 f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
             )
+    if args.video:
+        raise _cli_error()(
+            "--video: not available with --library (walk the chosen gait with `semiquad mujoco GAIT`)"
+        )
+    if args.impact != "rigid":
+        raise _cli_error()("--impact: with --library each gait's controller gives its impact mode")
     try:
         settings = WalkSettings(
             steps=args.steps, control_period=args.control_period, law_switch=args.law_switch

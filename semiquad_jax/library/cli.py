@@ -134,6 +134,8 @@ def cmd_closedloop_library(args) -> int:
         raise _error(f"--basin-margin must be in [0, 1), got {args.basin_margin}")
     if not args.basin_unmeasured >= 0.0:
         raise _error(f"--basin-unmeasured must be >= 0, got {args.basin_unmeasured}")
+    if args.lookahead_cycles is not None and args.decide != "predict":
+        raise _error("--lookahead-cycles needs --decide predict")
     errors = parse_errors(args.error)
     try:
         lib = load_library(args.library)
@@ -144,7 +146,7 @@ def cmd_closedloop_library(args) -> int:
             hysteresis=args.hysteresis, margin=args.basin_margin, decide=args.decide,
             decide_at_start=not args.no_start_decision, lift_off_contact=args.lift_off_contact,
             law=args.law, contact_aware=not args.no_contact_aware, unmeasured=args.basin_unmeasured,
-            lookahead=args.lookahead_cycles,
+            lookahead=3 if args.lookahead_cycles is None else args.lookahead_cycles,
         )  # fmt: skip
     except LibraryError as err:
         raise _error(str(err)) from None
@@ -273,7 +275,7 @@ def _extend_closedloop(sub) -> None:
     p.add_argument(
         "--lookahead-cycles",
         type=int,
-        default=3,
+        default=None,
         metavar="N",
         help="with --library --decide predict: cycles of each gait's look-ahead (default 3)",
     )

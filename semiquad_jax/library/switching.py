@@ -430,7 +430,11 @@ def predict_start(runner, x0, current: int, horizon: int = 3, params=None, confi
     for g in range(count):
         if g != current:
             run(g)
-    survivors = [(r["transverse_error"], ids.index(r["id"])) for r in records if r["survived"]]
+    survivors = [
+        (r["transverse_error"], ids.index(r["id"]))
+        for r in records
+        if r["survived"] and np.isfinite(r["transverse_error"])
+    ]
     if not survivors:
         return current, PREDICT_REASONS[2], records
     return min(survivors)[1], PREDICT_REASONS[1], records
@@ -469,11 +473,16 @@ def predict_schedule(runner, x0, start: int, commands, horizon: int = 2, params=
             n, True, rows, lift_off_contact, 0.2, 0.0, "cycle", False,
         )  # fmt: skip
 
+    def onto(gait, x_start):  # thesis mode: the joint rates on the gait's own phase-1 constraint
+        if config.impact == "rigid" or gait == g:
+            return x_start
+        return full._onto_constraint(x_start, runner["sols"][gait].phases.curve(0))
+
     for c in range(cycles):
         order = sorted(range(count), key=lambda j: (abs(speeds[j] - commands[c]), j != g))
         tried, chosen = [], g
         for cand in order:
-            ahead = run(cand, x, int(horizon), None)
+            ahead = run(cand, onto(cand, x), int(horizon), None)
             code = int(verdict(params, config, ahead.run)[0])
             tried.append({"id": ids[cand], "survived": code == 0, "status": VERDICTS[code]})
             if code == 0:
@@ -482,6 +491,7 @@ def predict_schedule(runner, x0, start: int, commands, horizon: int = 2, params=
         if chosen != g:
             switches.append({"phase": 4 * c, "from": ids[g], "to": ids[chosen],
                              "reason": "commanded speed: the nearest gait that survives the look-ahead"})  # fmt: skip
+        x = onto(chosen, x)
         g = chosen
         sw = run(g, x, 1, floor[c : c + 1])
         res = sw.run
@@ -645,6 +655,10 @@ def run_library(
                 raise LibraryError(str(err)) from None
         else:
             commands = np.asarray(speed_schedule, dtype=float)
+            if commands.shape != (int(cycles),):
+                raise LibraryError(
+                    f"a speed schedule needs one speed a cycle ({int(cycles)}), got shape {commands.shape}"
+                )
     params = RobotParams()
     config = SimConfig.for_impact(r["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
     x0 = full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {})

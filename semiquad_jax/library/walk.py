@@ -27,7 +27,8 @@ def mujoco_library_walk(lib, start=None, errors=None, floor=None, law_name: str 
         start: the id of the gait whose nominal start `errors` perturb (default the first usable).
         errors: {name: value} of full.ERROR_NAMES added to that start.
         floor: a floor patch [m] under the first front-foot landing (the look-ahead takes the floor
-            as flat).
+            as flat).  The look-ahead is that of ``closedloop --library --decide predict`` (the
+            library's impact mode, the robot's friction: `mu` sets MuJoCo's floor only).
         law_name, settings, contact, mu, support, contact_aware: of
             :func:`semiquad_jax.engine.run.prepare_walk`.
         lookahead: cycles of each gait's look-ahead, ≥ 1.
@@ -36,7 +37,10 @@ def mujoco_library_walk(lib, start=None, errors=None, floor=None, law_name: str 
     Raises:
         LibraryError: of the library, an unknown `start`, `lookahead` < 1.
     """
+    from ..control.cli import ROBUSTNESS_GRID_SAMPLES
     from ..engine.run import prepare_walk, walk_prepared
+    from ..hybrid import SimConfig
+    from ..params import RobotParams
     from .store import LibraryError, load_library
     from .switching import library_runner, predict_start
 
@@ -52,7 +56,10 @@ def mujoco_library_walk(lib, start=None, errors=None, floor=None, law_name: str 
         )
     g0 = 0 if start is None else ids.index(start)
     x0 = np.asarray(full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {}))
-    g, why, looked = predict_start(r, x0, g0, int(lookahead), log=log)
+    # The look-ahead of `closedloop --library --decide predict`: the library's impact mode, the
+    # robustness grid's samples, the robot's own friction (`mu` is MuJoCo's floor only).
+    config = SimConfig.for_impact(r["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
+    g, why, looked = predict_start(r, x0, g0, int(lookahead), RobotParams(), config, log=log)
     entry = lib[ids[g]]
     prep = prepare_walk(
         entry.gait,
