@@ -256,7 +256,7 @@ def test_design_argv_passes_the_ranking_grid_to_the_design_parser():
     assert plain.rank_errors is None and plain.rank_floor is None
 
 
-def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, monkeypatch, tmp_path):
+def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, monkeypatch, tmp_path, capsys):
     """The search itself is `semiquad design`'s (tested there); here `main` is replaced by one that
     writes what a ranked search writes (summary.json's saved gaits, OUT/controllers/NAME) for one
     step length and fails for the other."""
@@ -268,6 +268,7 @@ def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, m
 
     def fake_main(argv):
         calls.append(argv)
+        print('{"counts": "the design command prints its result line on stdout"}')
         out = Path(argv[argv.index("--out") + 1])
         if argv[argv.index("--step-length") + 1] == "0.09":
             return 2
@@ -287,6 +288,9 @@ def test_build_adds_each_ranked_gait_and_a_failed_search_blocks_no_other(laws, m
 
     monkeypatch.setattr(cli, "main", fake_main)
     res = build_library(tmp_path / "LIB", [0.0636, 0.09], per_step=1, starts=4, log=lambda m: None)
+    assert (
+        capsys.readouterr().out == ""
+    )  # `library build --json` prints one object: the search's lines go to stderr
     assert [c[c.index("--step-length") + 1] for c in calls] == ["0.0636", "0.09"]
     assert res["added"] == [f"d0.0636_deg3_{GAITS[0].rsplit('_', 1)[-1]}"]
     assert len(res["failed"]) == 2 and res["failed"][1]["step_length"] == 0.09

@@ -14,7 +14,9 @@ gait that cannot be added, is reported and blocks no other.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from pathlib import Path
 
 __all__ = ["MARGIN_FLAGS", "design_argv", "build_library"]
@@ -86,8 +88,9 @@ def build_library(library, step_lengths, per_step: int = 4, starts: int = 32, se
             d, run, per_step, starts, seed, order, objective, margins, workers, rank_errors, rank_floor
         )
         log(f"[library build] step length {d:g} m: semiquad {' '.join(argv)}")
-        try:
-            rc = main(argv)
+        try:  # the search's one-line result on stdout joins its progress on stderr: the build's
+            with contextlib.redirect_stdout(sys.stderr):  # stdout is its own (`--json`: one object)
+                rc = main(argv)
         except (CliError, SystemExit) as err:
             rc = f"{type(err).__name__}: {err}"
         summary_path = run / "summary.json"
