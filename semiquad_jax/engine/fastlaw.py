@@ -85,22 +85,13 @@ class NumpyDynamics:
         """(F_t, F_n) [N] on the stance foot, m_tot (p̈_c + g e_y)
         (:func:`semiquad_jax.model.stance_foot_force`): with a = S q, m_tot p_c = Σ_j c_j (cos a_j,
         sin a_j) for c = Cᵀm, so m_tot p̈_c = Σ_j c_j (−sin a_j ä_j − cos a_j ȧ_j², cos a_j ä_j −
-        sin a_j ȧ_j²)."""
-        jac, bias = self.stance_force_map(q, qdot)
-        return tuple(jac @ qddot + bias)
-
-    def stance_force_map(self, q, qdot):
-        """(J (2, 5), b (2,)) with (F_t, F_n) = J q̈ + b: the reaction is affine in q̈ at a state
-        (:meth:`stance_force`), so a law that weighs several q̈ at one state pays the
-        trigonometry once."""
-        a, adot = _S @ q, _S @ qdot
+        sin a_j ȧ_j²) — affine in q̈, the form the contact-aware law evaluates in floats."""
+        a, adot, addot = _S @ q, _S @ qdot, _S @ qddot
         cos_a, sin_a, sq = np.cos(a), np.sin(a), adot * adot
         c = self.com_lever
-        rows = np.empty((2, 5))
-        rows[0], rows[1] = -c * sin_a, c * cos_a
-        jac = rows @ _S
-        bias = np.array([-c @ (cos_a * sq), self.total_mass * self.gravity - c @ (sin_a * sq)])
-        return jac, bias
+        f_t = -c @ (sin_a * addot + cos_a * sq)
+        f_n = c @ (cos_a * addot - sin_a * sq) + self.total_mass * self.gravity
+        return float(f_t), float(f_n)
 
 
 class NumpyCurves:
@@ -145,26 +136,20 @@ class NumpyCurves:
         return out[:4], out[4:8], out[8:]
 
 
-def _computed_torque(dyn, q, qdot, dphi, ddphi, ydd, terms=None):
+def _computed_torque(dyn, q, qdot, dphi, ddphi, ydd):
     """u with ÿ = `ydd` for y = q_{2..5} − Φ(θ)
     (:func:`semiquad_jax.control.transverse.feedback_linearising_torque`).
 
     u = N⁻¹(ÿ + Φ″θ̇² + L M⁻¹ h) with N = L M⁻¹ B is the u of M q̈ + h = B u with L q̈ = w,
     w = ÿ + Φ″θ̇², L = [−Φ′, I4]: then q̈_{2..5} = w + Φ′ q̈1, the passive first row gives
     q̈1 = −(h1 + M_1,2..5 · w) / (M11 + M_1,2..5 · Φ′), and u = M_2..5 q̈ + h_2..5."""
-    return _computed_torque_and_qddot(dyn, q, qdot, dphi, ddphi, ydd, terms)[0]
-
-
-def _computed_torque_and_qddot(dyn, q, qdot, dphi, ddphi, ydd, terms=None):
-    """(u, q̈) of :func:`_computed_torque`: q̈ is the motion that u causes, M⁻¹(B u − h), exactly
-    (the first row holds by the choice of q̈1, rows 2..5 define u).  `terms`: (M, h) if known."""
-    mass, h = dyn.mass_and_h(q, qdot) if terms is None else terms
+    mass, h = dyn.mass_and_h(q, qdot)
     w = ydd + ddphi * (qdot[0] * qdot[0])
     row = mass[0, 1:]
     qdd0 = -(h[0] + row @ w) / (mass[0, 0] + row @ dphi)
     qdd = np.empty(5)
     qdd[0], qdd[1:] = qdd0, w + dphi * qdd0
-    return mass[1:] @ qdd + h[1:], qdd
+    return mass[1:] @ qdd + h[1:]
 
 
 def _segment(xs: list, x: float) -> int:
@@ -265,7 +250,7 @@ class _Transverse:
         (a constraint violated at s = 0 is left out).
 
         In Python floats, not numpy: the arithmetic is that of :class:`NumpyDynamics` and
-        :func:`_computed_torque_and_qddot` (M = Sᵀ X S as suffix sums, X = W ∘ cos(a_i − a_j) +
+        :func:`_computed_torque` (M = Sᵀ X S as suffix sums, X = W ∘ cos(a_i − a_j) +
         diag(I) by the angle-difference identities; the computed torque is linear in ÿ, so u, q̈
         and F are affine in s: row 0 below is the motion at s = 0, ÿ = 0, row 1 its change per unit
         s, ÿ = v), at half the cost of some sixty numpy calls on 5-vectors (31 against 67 µs)."""
