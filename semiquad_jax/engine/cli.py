@@ -37,12 +37,19 @@ def cmd_mjcf(args) -> int:
     return 0
 
 
+def _walk_settings(args):
+    """(WalkSettings, ContactSettings) of the mujoco command's flags (raises their ValueError)."""
+    from .mjcf import ContactSettings
+    from .walk import WalkSettings
+
+    settings = WalkSettings(steps=args.steps, control_period=args.control_period, law_switch=args.law_switch)
+    return settings, ContactSettings() if args.timestep is None else ContactSettings(timestep=args.timestep)
+
+
 def cmd_mujoco(args) -> int:
     from ..cli import _load
     from ..control.cli import load_controller, parse_errors
-    from .mjcf import ContactSettings
     from .run import mujoco_walk, report_text
-    from .walk import WalkSettings
 
     if args.video:  # MuJoCo picks its OpenGL backend at import: headless EGL unless told otherwise
         os.environ.setdefault("MUJOCO_GL", "egl")
@@ -58,10 +65,7 @@ def cmd_mujoco(args) -> int:
     gait_id = args.id if args.id is not None else (controller[0]["id"] if controller else None)
     gait = _load(args.file, gait_id)
     try:
-        settings = WalkSettings(
-            steps=args.steps, control_period=args.control_period, law_switch=args.law_switch
-        )
-        contact = ContactSettings() if args.timestep is None else ContactSettings(timestep=args.timestep)
+        settings, contact = _walk_settings(args)
         result, summary = mujoco_walk(
             gait,
             args.law,
@@ -95,17 +99,12 @@ def cmd_mujoco(args) -> int:
 
 def _mujoco_library(args, errors) -> int:
     """`semiquad mujoco --library LIB`: the look-ahead's gait walked (library/walk.py)."""
+    from ..library.cli import reject_single_gait_flags
     from ..library.store import LibraryError
     from ..library.walk import mujoco_library_walk
-    from .mjcf import ContactSettings
     from .run import report_text
-    from .walk import WalkSettings
 
-    for flag, value in (("GAIT", args.file), ("--controller", args.controller), ("--id", args.id)):
-        if value is not None:
-            raise _cli_error()(
-                f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
-            )
+    reject_single_gait_flags(args)
     if args.video:
         raise _cli_error()(
             "--video: not available with --library (walk the chosen gait with `semiquad mujoco GAIT`)"
@@ -113,12 +112,8 @@ def _mujoco_library(args, errors) -> int:
     if args.impact != "rigid":
         raise _cli_error()("--impact: with --library each gait's controller gives its impact mode")
     try:
-        settings = WalkSettings(
-            steps=args.steps, control_period=args.control_period, law_switch=args.law_switch
-        )
-        contact = ContactSettings() if args.timestep is None else ContactSettings(timestep=args.timestep)
-        result, summary = mujoco_library_walk(
-            args.library, args.start, errors, args.floor, args.law, settings, contact, args.mu,
+        _, summary = mujoco_library_walk(
+            args.library, args.start, errors, args.floor, args.law, *_walk_settings(args), args.mu,
             args.support, not args.no_contact_aware,
             3 if args.lookahead_cycles is None else args.lookahead_cycles,
         )  # fmt: skip

@@ -22,6 +22,15 @@ def _error(msg: str):
     return _cli_error()(msg)
 
 
+def reject_single_gait_flags(args) -> None:
+    """The one-line error of GAIT, --controller or --id given beside --library (closedloop, mujoco)."""
+    for flag, value in (("GAIT", args.file), ("--controller", args.controller), ("--id", args.id)):
+        if value is not None:
+            raise _error(
+                f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
+            )
+
+
 def cmd_add(args) -> int:
     from .store import LibraryError, add_entry
 
@@ -119,11 +128,7 @@ def cmd_closedloop_library(args) -> int:
     from .store import LibraryError, load_library
     from .switching import run_library
 
-    for flag, value in (("GAIT", args.file), ("--controller", args.controller), ("--id", args.id)):
-        if value is not None:
-            raise _error(
-                f"{flag}: --library LIB replaces GAIT, --controller and --id (each gait has its own)"
-            )
+    reject_single_gait_flags(args)
     if args.cycles < 1:
         raise _error(f"--cycles must be >= 1, got {args.cycles}")
     if args.floor is not None and not (np.isfinite(args.floor) and abs(args.floor) < 0.5):

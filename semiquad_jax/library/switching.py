@@ -363,13 +363,40 @@ def _holding(count: int):
     return (np.full((count, 9), -np.inf), np.full((count, 9), np.inf), np.ones(count, dtype=bool))
 
 
-def _end_error(params, config, model, run, cycles: int) -> float:
-    """‖x⊥‖ of a run's state after its last impact, against the orbit of `model`'s gait."""
+def run_settings(runner):
+    """(params, config) of a library's closed loops: the default robot, the library's impact mode
+    and the robustness grid's samples a phase (``closedloop --library`` and its look-ahead,
+    ``mujoco --library``'s look-ahead)."""
+    from ..control.cli import ROBUSTNESS_GRID_SAMPLES
+    from ..hybrid import SimConfig
+    from ..params import RobotParams
+
+    return RobotParams(), SimConfig.for_impact(runner["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
+
+
+def _held_run(runner, x0, g: int, cycles: int, params, config, floor=None, lift_off_contact: bool = True):
+    """Gait g's closed loop alone from `x0` inside the library's compiled switching run (every gait
+    held, :func:`_holding`; no decision from the start): the runs of the look-ahead."""
+    return simulate_switching(
+        runner["sols"], runner["laws"], runner["stack"], x0, g, _holding(len(runner["ids"])), params,
+        config, int(cycles), True, floor, lift_off_contact, 0.2, 0.0, "cycle", False,
+    )  # fmt: skip
+
+
+def _step_length(params, x_end, c: int) -> float:
+    """The advance of cycle c of a run: the swing foot's x at its two impacts (ends of phases 2, 4)."""
+    from .. import model
+
+    return sum(float(model.swing_foot(params, jnp.asarray(x_end[4 * c + j, :5]))[0]) for j in (1, 3))
+
+
+def _error_after_impact(params, config, model, x_pre) -> float:
+    """‖x⊥‖ against the orbit of `model`'s gait of the state after the closing impact from the
+    pre-impact state `x_pre` (the end of phase 4)."""
     from ..control.closed_loop import transverse_error
     from ..control.transverse import switch_map
 
-    x_end = np.asarray(run.x_end)[4 * cycles - 1]
-    x_after = switch_map(params, config, 3, model.curve(0), jnp.asarray(x_end))
+    x_after = switch_map(params, config, 3, model.curve(0), jnp.asarray(x_pre))
     return float(np.linalg.norm(transverse_error(model, x_after)))
 
 
@@ -405,19 +432,16 @@ def predict_start(runner, x0, current: int, horizon: int = 3, params=None, confi
         raise ValueError(f"the look-ahead's `horizon` must be >= 1 cycle, got {horizon}")
     ids, count = runner["ids"], len(runner["ids"])
     params, config, _ = full._run_settings(params, config, int(horizon), None)
-    hold = _holding(count)
     records = []
 
     def run(g):
         t0 = time.perf_counter()
-        sw = simulate_switching(
-            runner["sols"], runner["laws"], runner["stack"], x0, g, hold, params, config,
-            int(horizon), True, None, lift_off_contact, 0.2, 0.0, "cycle", False,
-        )  # fmt: skip
+        sw = _held_run(runner, x0, g, horizon, params, config, None, lift_off_contact)
         code, phase = (int(v) for v in verdict(params, config, sw.run))
         rec = {"id": ids[g], "survived": code == 0, "status": VERDICTS[code], "failed_phase": phase or None}
+        x_pre = np.asarray(sw.run.x_end)[4 * int(horizon) - 1]
         rec["transverse_error"] = (
-            _end_error(params, config, runner["models"][g], sw.run, int(horizon)) if code == 0 else None
+            _error_after_impact(params, config, runner["models"][g], x_pre) if code == 0 else None
         )
         rec["seconds"] = time.perf_counter() - t0
         records.append(rec)
@@ -455,23 +479,18 @@ def predict_schedule(runner, x0, start: int, commands, horizon: int = 2, params=
     """
     import time
 
-    from .. import model
     from ..control.closed_loop import VERDICTS, verdict
 
     ids, count, speeds = runner["ids"], len(runner["ids"]), np.asarray(runner["speeds"], dtype=float)
     commands = np.asarray(commands, dtype=float)
     cycles = len(commands)
     params, config, floor = full._run_settings(params, config, cycles, floor)
-    hold = _holding(count)
     x, g = jnp.asarray(x0, dtype=float), int(start)
     per_cycle, switches, gaits_used, torque, contacts = [], [], [], 0.0, 0
     status, failed_phase, t0 = "survived", None, time.perf_counter()
 
     def run(gait, x_start, n, rows):
-        return simulate_switching(
-            runner["sols"], runner["laws"], runner["stack"], x_start, gait, hold, params, config,
-            n, True, rows, lift_off_contact, 0.2, 0.0, "cycle", False,
-        )  # fmt: skip
+        return _held_run(runner, x_start, gait, n, params, config, rows, lift_off_contact)
 
     def onto(gait, x_start):  # thesis mode: the joint rates on the gait's own phase-1 constraint
         if config.impact == "rigid" or gait == g:
@@ -503,12 +522,13 @@ def predict_schedule(runner, x0, start: int, commands, horizon: int = 2, params=
             status, failed_phase = VERDICTS[code], 4 * c + phase
             break
         x_end = np.asarray(res.x_end)
-        step = sum(float(model.swing_foot(params, jnp.asarray(x_end[j, :5]))[0]) for j in (1, 3))
+        step = _step_length(params, x_end, 0)
         t_cycle = float(np.asarray(res.duration).sum())
+        err = _error_after_impact(params, config, runner["models"][g], x_end[3])
         per_cycle.append({
             "cycle": c + 1, "gaits": [ids[g]] * 4, "step_length": step, "duration": t_cycle,
             "speed": step / t_cycle, "next_gait": ids[g], "commanded_speed": float(commands[c]),
-            "transverse_error": _end_error(params, config, runner["models"][g], res, 1), "lookahead": tried,
+            "transverse_error": err, "lookahead": tried,
         })  # fmt: skip
         x = jnp.asarray(res.x_final)
     survived = status == "survived"
@@ -621,11 +641,7 @@ def run_library(
         reason), ``per_cycle`` (gait, speed, duration, transverse error, commanded speed),
         ``final_transverse_error``, ``max_abs_torque``, ``contacts``.
     """
-    from ..control.cli import ROBUSTNESS_GRID_SAMPLES
-    from ..control.closed_loop import VERDICTS, transverse_error, verdict
-    from ..control.transverse import switch_map
-    from ..hybrid import SimConfig
-    from ..params import RobotParams
+    from ..control.closed_loop import VERDICTS, verdict
     from .store import LibraryError, load_library
     from .supervisor import REASONS
 
@@ -659,8 +675,7 @@ def run_library(
                 raise LibraryError(
                     f"a speed schedule needs one speed a cycle ({int(cycles)}), got shape {commands.shape}"
                 )
-    params = RobotParams()
-    config = SimConfig.for_impact(r["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
+    params, config = run_settings(r)
     x0 = full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {})
     floor = None if floor_dh is None else full.bump_floor(float(floor_dh), int(cycles))
     predicted = None
@@ -672,10 +687,7 @@ def run_library(
     if decide == "predict":
         g_pick, why, looked = predict_start(r, x0, g0, int(lookahead), params, config, lift_off_contact)
         predicted = {"gait": ids[g_pick], "reason": why, "horizon": int(lookahead), "lookahead": looked}
-        sw = simulate_switching(
-            r["sols"], r["laws"], r["stack"], x0, g_pick, _holding(len(ids)), params, config,
-            int(cycles), True, floor, lift_off_contact, hysteresis, margin, "cycle", False,
-        )  # fmt: skip
+        sw = _held_run(r, x0, g_pick, cycles, params, config, floor, lift_off_contact)
     else:
         sw = simulate_switching(
             r["sols"], r["laws"], r["stack"], x0, g0, r["basins"], params, config, int(cycles), True,
@@ -706,17 +718,13 @@ def run_library(
             )
     x_end = np.asarray(res.x_end)
     dur = np.asarray(res.duration)
-    from .. import model
 
     per_cycle = []
     for c in range(completed):
-        step = sum(float(model.swing_foot(params, jnp.asarray(x_end[4 * c + j, :5]))[0]) for j in (1, 3))
+        step = _step_length(params, x_end, c)
         t_cycle = float(dur[4 * c : 4 * c + 4].sum())
         g_next = int(choice[4 * c + 3]) if decided[4 * c + 3] else int(gait[4 * c + 3])
-        x_after = np.asarray(
-            switch_map(params, config, 3, r["models"][g_next].curve(0), jnp.asarray(x_end[4 * c + 3]))
-        )
-        err = float(np.linalg.norm(transverse_error(r["models"][g_next], x_after)))
+        err = _error_after_impact(params, config, r["models"][g_next], x_end[4 * c + 3])
         row = {
             "cycle": c + 1,
             "gaits": [ids[g] for g in gait[4 * c : 4 * c + 4]],

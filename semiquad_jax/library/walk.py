@@ -37,12 +37,9 @@ def mujoco_library_walk(lib, start=None, errors=None, floor=None, law_name: str 
     Raises:
         LibraryError: of the library, an unknown `start`, `lookahead` < 1.
     """
-    from ..control.cli import ROBUSTNESS_GRID_SAMPLES
     from ..engine.run import prepare_walk, walk_prepared
-    from ..hybrid import SimConfig
-    from ..params import RobotParams
     from .store import LibraryError, load_library
-    from .switching import library_runner, predict_start
+    from .switching import library_runner, predict_start, run_settings
 
     if not hasattr(lib, "stack"):
         lib = load_library(lib)
@@ -56,10 +53,9 @@ def mujoco_library_walk(lib, start=None, errors=None, floor=None, law_name: str 
         )
     g0 = 0 if start is None else ids.index(start)
     x0 = np.asarray(full.perturb_state(full.nominal_start(r["sols"][g0]), errors or {}))
-    # The look-ahead of `closedloop --library --decide predict`: the library's impact mode, the
-    # robustness grid's samples, the robot's own friction (`mu` is MuJoCo's floor only).
-    config = SimConfig.for_impact(r["impact"], grid=ROBUSTNESS_GRID_SAMPLES)
-    g, why, looked = predict_start(r, x0, g0, int(lookahead), RobotParams(), config, log=log)
+    # The look-ahead of `closedloop --library --decide predict` (the robot's own friction: `mu`
+    # is MuJoCo's floor only).
+    g, why, looked = predict_start(r, x0, g0, int(lookahead), *run_settings(r), log=log)
     entry = lib[ids[g]]
     prep = prepare_walk(
         entry.gait,
